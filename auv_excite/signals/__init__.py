@@ -1,0 +1,43 @@
+"""Input signals sampled on a time grid: APRBS (Eq. 13), PRBS, multisine, 3-2-1-1, zigzag.
+
+Every generator takes the grid ``t = dt * arange(N)`` [s] (see :func:`time_grid`) and
+returns the input as an array ``[N, channels]`` in SI units ([rad] for fins, [N] for
+thrust), held over each sample period (zero-order hold). Stochastic generators take
+``rng`` (None, int seed, numpy SeedSequence or Generator). Times that are not on the
+grid are snapped to it, as each generator documents.
+"""
+
+from ._common import SignalError, time_grid
+from .aprbs import AprbsSchedule, aprbs_from_levels, random_aprbs, random_aprbs_schedule
+from .doublet import doublet, pulse_sequence, three_two_one_one
+from .multisine import multisine, multisine_harmonics
+from .prbs import MLS_TAPS, mls, prbs
+
+__all__ = [
+    "MLS_TAPS",
+    "AprbsSchedule",
+    "SignalError",
+    "aprbs_from_levels",
+    "doublet",
+    "mls",
+    "multisine",
+    "multisine_harmonics",
+    "prbs",
+    "pulse_sequence",
+    "random_aprbs",
+    "random_aprbs_schedule",
+    "three_two_one_one",
+    "time_grid",
+    "zigzag",
+]
+
+
+def __getattr__(name):
+    # The zigzag is generated closed loop on a model (auv_excite.signals.zigzag, which
+    # imports the simulator); it is loaded on first use so that the open-loop generators
+    # above stay importable without JAX.
+    if name == "zigzag":
+        from .zigzag import zigzag
+
+        return zigzag
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

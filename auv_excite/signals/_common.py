@@ -1,0 +1,132 @@
+"""Helpers shared by the signal generators: time-grid checks, bounds, the rng rule.
+
+Conventions (stated once, here): every generator samples its input on a uniform grid
+``t = dt * arange(N)`` [s] and returns an array of shape ``[N, channels]`` in SI units
+([rad] for fins, [N] for thrust). Sample ``u[i]`` is held over ``[t_i, t_{i+1})``
+(zero-order hold), as in the profile format. Times given in seconds that are not on the
+grid (switch times, hold times, bit periods, pulse widths) are snapped to it; each
+generator says how.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["SignalError", "time_grid"]
+
+_GRID_RTOL = 1e-9
+
+
+class SignalError(ValueError):
+    """An argument of a signal generator is outside what the generator allows."""
+
+
+def time_grid(duration: float, sample_period: float) -> np.ndarray:
+    """The sample times ``t = dt * arange(N)`` [s] of a record, ``N = rint(duration / dt)``.
+
+    Parameters
+    ----------
+    duration : float
+        Record length T [s]; the last sample is at ``T - dt`` (the input is held over it).
+    sample_period : float
+        Sample period dt [s].
+    """
+    dt = float(sample_period)
+    if not np.isfinite(dt) or dt <= 0:
+        raise SignalError(f"sample_period: expected a positive finite time [s], got {dt}")
+    n = _samples(duration, dt, "duration", minimum=2)
+    return dt * np.arange(n)
+
+
+def _as_rng(rng) -> np.random.Generator:
+    """Normalise ``rng`` (None, int, SeedSequence or Generator) once, as scipy does."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or isinstance(rng, (int, np.integer, np.random.SeedSequence)):
+        if isinstance(rng, (int, np.integer)) and rng < 0:
+            raise SignalError(f"rng: a seed must be a non-negative integer, got {rng}")
+        return np.random.default_rng(rng)
+    raise SignalError(
+        f"rng: expected None, a non-negative int, a numpy SeedSequence or a numpy "
+        f"Generator, got {type(rng).__name__}"
+    )
+
+
+def _time_grid(t) -> tuple[np.ndarray, float]:
+    """Check that ``t`` [s] is a uniform grid ``t0 + dt * arange(N)``; return ``(t, dt)``."""
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1:
+        raise SignalError(f"t: expected a 1-D time grid [s], got shape {t.shape}")
+    if t.size < 2:
+        raise SignalError(f"t: need at least 2 samples, got {t.size}")
+    if not np.all(np.isfinite(t)):
+        raise SignalError("t: contains NaN or infinite times")
+    dt = (t[-1] - t[0]) / (t.size - 1)
+    if not dt > 0:
+        raise SignalError("t: times must be strictly increasing")
+    ideal = t[0] + dt * np.arange(t.size)
+    err = np.max(np.abs(t - ideal))
+    if err > _GRID_RTOL * max(abs(t[-1]), dt) + 1e-12:
+        raise SignalError(
+            f"t: expected a uniform grid t0 + dt*arange(N) (dt = {dt:.6g} s), but a sample "
+            f"is off it by {err:.3g} s"
+        )
+    return t, float(dt)
+
+
+def _samples(duration: float, dt: float, name: str, *, minimum: int = 1) -> int:
+    """Convert a duration [s] to a whole number of samples (nearest), at least ``minimum``."""
+    duration = float(duration)
+    if not np.isfinite(duration) or duration <= 0:
+        raise SignalError(f"{name}: expected a positive finite duration [s], got {duration}")
+    k = int(np.rint(duration / dt))
+    if k < minimum:
+        raise SignalError(
+            f"{name} = {duration:.6g} s is shorter than {minimum} sample(s) of dt = {dt:.6g} s"
+        )
+    return k
+
+
+def _per_channel(value, channels: int, name: str) -> np.ndarray:
+    """Broadcast a scalar or per-channel value to shape ``[channels]`` (finite floats)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim > 1:
+        raise SignalError(f"{name}: expected a scalar or one value per channel, got {arr.shape}")
+    if arr.ndim == 1 and arr.size not in (1, channels):
+        raise SignalError(
+            f"{name}: expected 1 or {channels} values (one per channel), got {arr.size}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise SignalError(f"{name}: contains NaN or infinite values")
+    return np.broadcast_to(arr.reshape(-1) if arr.ndim else arr, (channels,)).astype(float)
+
+
+def _channel_count(channels, *values) -> int:
+    """Number of channels from an explicit ``channels`` or the longest per-channel value."""
+    sizes = {np.asarray(v).size for v in values if np.asarray(v).ndim == 1}
+    sizes.discard(1)
+    if len(sizes) > 1:
+        raise SignalError(f"per-channel values disagree on the channel count: {sorted(sizes)}")
+    implied = sizes.pop() if sizes else 1
+    if channels is None:
+        return implied
+    channels = int(channels)
+    if channels < 1:
+        raise SignalError(f"channels: expected a positive integer, got {channels}")
+    if implied not in (1, channels):
+        raise SignalError(f"channels = {channels} but per-channel values have {implied} entries")
+    return channels
+
+
+def _bounds(lower, upper, channels) -> tuple[np.ndarray, np.ndarray, int]:
+    """Validate per-channel bounds ``lower < upper`` [SI]; return them and the channel count."""
+    m = _channel_count(channels, lower, upper)
+    lo = _per_channel(lower, m, "lower")
+    hi = _per_channel(upper, m, "upper")
+    bad = np.flatnonzero(~(lo < hi))
+    if bad.size:
+        c = int(bad[0])
+        raise SignalError(
+            f"channel {c}: lower bound {lo[c]:.6g} must be below upper bound {hi[c]:.6g}"
+        )
+    return lo, hi, m
