@@ -1,0 +1,145 @@
+"""MCAP recorder and reader: schemas, CRCs, times, refused payloads, recovery after a kill."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from auv_excite import contract as c
+from auv_excite.recording import McapRecorder, RecordingError, SequenceTracker, read_log
+
+KEYS = c.Keys("testbot")
+
+
+def _meas(k: int) -> c.Measurement:
+    return c.Measurement(
+        k, 1_000_000_000 + k, "tr", k, 0.05 * k, 0.05, {"v": 0.001 * k}, {"delta_r": 0.1}
+    )
+
+
+def _write(path, n=500, **kw):
+    with McapRecorder(path, KEYS, **kw) as rec:
+        rec.add_metadata("trial", {"trial_id": "tr", "rate_factor": 4.0})
+        for k in range(n):
+            m = _meas(k)
+            rec.write(
+                KEYS.meas,
+                c.encode(m),
+                log_time_ns=2_000_000_000 + k,
+                publish_time_ns=m.stamp_ns,
+                seq=m.seq,
+            )
+        rec.write_refused(
+            KEYS.cmd, b"\xffgarbage", reason="utf8", detail="not UTF-8", node="sim", log_time_ns=5
+        )
+    return path
+
+
+def test_round_trip_finished_file_with_crcs(tmp_path):
+    path = _write(tmp_path / "a.mcap")
+    log = read_log(path, validate_crcs=True)
+    assert log.finished and log.lost_bytes == 0 and log.problem == ""
+    assert log.counts() == {KEYS.meas: 500, KEYS.errors: 1}
+    assert set(log.schemas.values()) == {"jsonschema"}
+    assert log.metadata["trial"] == {"trial_id": "tr", "rate_factor": "4.0"}
+    meas = [m for m in log.messages if m.kind == "meas"]
+    assert [m.decode() for m in meas] == [_meas(k) for k in range(500)]
+    assert meas[7].publish_time_ns == _meas(7).stamp_ns and meas[7].log_time_ns == 2_000_000_007
+    assert log.sequence_gaps()[KEYS.meas] == {"received": 500, "missing": 0, "backwards": 0}
+    err = log.decoded("errors")[0]
+    assert err.reason == "utf8" and err.payload_len == 8 and err.node == "sim"
+
+
+def test_official_reader_reads_it_with_crcs(tmp_path):
+    from mcap.reader import make_reader
+
+    path = _write(tmp_path / "b.mcap")
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 501
+        for sch in summary.schemas.values():
+            assert sch.encoding == "jsonschema" and json.loads(sch.data)["type"] == "object"
+        assert {ch.message_encoding for ch in summary.channels.values()} == {"json"}
+        n = sum(1 for _ in reader.iter_messages())
+    assert n == 501
+
+
+def test_rerun_mcap_check_accepts_the_file(tmp_path):
+    exe = shutil.which("rerun") or str(__import__("pathlib").Path(sys.executable).parent / "rerun")
+    path = _write(tmp_path / "c.mcap")
+    res = subprocess.run(
+        [exe, "mcap", "check", str(path)], capture_output=True, text=True, timeout=60
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_truncated_file_recovers_complete_chunks_and_reports_loss(tmp_path):
+    full = _write(tmp_path / "d.mcap", n=3000, chunk_size=4096)
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    log = read_log(cut)
+    assert not log.finished
+    n = log.counts()[KEYS.meas]
+    assert 0 < n < 3000
+    assert [m.decode().seq for m in log.messages if m.kind == "meas"] == list(range(n))
+    assert log.lost_bytes > 0 and "not finished" in log.report()
+
+
+def test_recorder_refuses_foreign_keys_and_bad_options(tmp_path):
+    with McapRecorder(tmp_path / "e.mcap", KEYS) as rec:
+        with pytest.raises(RecordingError, match="not a key of auv/testbot"):
+            rec.write("auv/other/meas", b"{}", log_time_ns=0, publish_time_ns=0, seq=0)
+    with pytest.raises(RecordingError, match="chunk_size"):
+        McapRecorder(tmp_path / "f.mcap", KEYS, chunk_size=10)
+    with pytest.raises(RecordingError, match="does not exist"):
+        read_log(tmp_path / "missing.mcap")
+
+
+def test_sequence_tracker_counts_gaps_and_resets():
+    t = SequenceTracker()
+    for s in [0, 1, 2, 5, 6, 3]:
+        t.update("k", s)
+    assert t.summary()["k"] == {"received": 6, "missing": 2, "backwards": 1}
+    t.update("late", 4)  # a stream joined late: 0..3 missing
+    assert t.gaps["late"] == 4
+
+
+def test_sigkilled_recorder_loses_at_most_the_flush_period(tmp_path):
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(
+        f"""
+        import time, sys
+        from auv_excite import contract as c
+        from auv_excite.recording import McapRecorder
+        keys = c.Keys("testbot")
+        rec = McapRecorder({str(path)!r}, keys, flush_period=0.1)
+        k = 0
+        while True:
+            now = time.time_ns()
+            m = c.Measurement(k, now, "tr", k, 0.01 * k, 0.01, {{"v": 0.0}}, {{"delta_r": 0.0}})
+            rec.write(keys.meas, c.encode(m), log_time_ns=now, publish_time_ns=now, seq=k)
+            if k == 0:
+                print("started", flush=True)
+            k += 1
+            time.sleep(0.001)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "started"
+    time.sleep(1.0)
+    killed_at = time.time_ns()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    log = read_log(path)
+    assert not log.finished
+    seqs = [m.sequence for m in log.messages]
+    assert seqs == list(range(len(seqs))) and len(seqs) > 100
+    lost_s = (killed_at - log.messages[-1].log_time_ns) / 1e9
+    assert lost_s < 0.5  # flush period 0.1 s plus scheduling slack on a busy machine
