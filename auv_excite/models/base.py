@@ -1,0 +1,192 @@
+"""What every model is: pure dynamics and outputs of (state, input, parameters).
+
+A model holds no integrator and no controller (python-control's ``f(t, x, u, params)``
+separation). Its functions are JAX-traceable, so that exact sensitivities come from
+forward-mode autodiff for any model a user writes.
+
+Two levels are offered:
+
+- ``prepare(theta) -> aux`` does the per-parameter-set work once (assembling and
+  factorising the mass matrix, say), and ``rhs(x, u, aux)`` / ``observe(x, u, aux)`` are
+  cheap per sample. Integrators use these.
+- ``dynamics(x, u, theta)`` and ``outputs(x, u, theta)`` are the plain one-call forms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .._jax import jnp
+from ..errors import ModelError
+from ..vehicle import Vehicle
+
+__all__ = ["Model"]
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """Base of the vehicle models.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The parameter set; every numeric parameter becomes an entry of the full
+        parameter vector, the identified ones are replaced by ``theta``.
+    channels : tuple of str
+        The input channels given to :meth:`dynamics`, in order.
+    identified : tuple of str
+        The parameters in ``theta``, in order.
+
+    Subclasses define ``kind``, ``state_names``, ``output_names``, ``all_channels``,
+    :meth:`x0`, and the traced ``_prepare``, ``_rhs``, ``_observe``.
+    """
+
+    vehicle: Vehicle
+    channels: tuple[str, ...]
+    identified: tuple[str, ...]
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    kind: ClassVar[str] = "base"
+    state_names: ClassVar[tuple[str, ...]] = ()
+    output_names: ClassVar[tuple[str, ...]] = ()
+    output_units: ClassVar[tuple[str, ...]] = ()
+    all_channels: ClassVar[tuple[str, ...]] = ()
+    channel_units: ClassVar[dict] = {}
+
+    def __post_init__(self):
+        object.__setattr__(self, "channels", tuple(self.channels))
+        object.__setattr__(self, "identified", tuple(self.identified))
+        bad = [c for c in self.channels if c not in self.all_channels]
+        if bad or not self.channels or len(set(self.channels)) != len(self.channels):
+            raise ModelError(
+                f"{self.kind} model: channels {list(self.channels)} are not allowed; "
+                f"choose distinct names from {list(self.all_channels)}"
+            )
+        names = tuple(self.vehicle.parameters)
+        unknown = [n for n in self.identified if n not in names]
+        if unknown or not self.identified or len(set(self.identified)) != len(self.identified):
+            raise ModelError(
+                f"{self.kind} model: identified parameters {list(self.identified)} are not "
+                f"allowed; choose distinct names of vehicle {self.vehicle.name!r}"
+            )
+        object.__setattr__(self, "_names", names)
+        object.__setattr__(self, "_full_nominal", self.vehicle.values(names))
+        object.__setattr__(
+            self, "_theta_index", np.array([names.index(n) for n in self.identified])
+        )
+
+    # --- names and sizes --------------------------------------------------------------
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """Identified parameter names, the order of ``theta``."""
+        return self.identified
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Input channel names, the order of ``u``."""
+        return self.channels
+
+    @property
+    def input_units(self) -> tuple[str, ...]:
+        return tuple(self.channel_units[c] for c in self.channels)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.channels)
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.output_names)
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.identified)
+
+    @property
+    def theta_nominal(self) -> np.ndarray:
+        """Nominal values of the identified parameters [SI]."""
+        return self._full_nominal[self._theta_index].copy()
+
+    def prior_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Edges of the uniform prior box of ``theta`` [SI]."""
+        return self.vehicle.prior_bounds(self.identified)
+
+    def parameter_units(self) -> tuple[str, ...]:
+        return tuple(self.vehicle.parameters[n].unit for n in self.identified)
+
+    # --- inputs ---------------------------------------------------------------------------
+    def full_input_neutral(self) -> np.ndarray:
+        """Neutral value of every actuator of ``all_channels`` [SI]."""
+        return np.zeros(len(self.all_channels))
+
+    @property
+    def u0(self) -> np.ndarray:
+        """Neutral input of the model's channels [SI] (fins at zero, thrust at trim)."""
+        full = self.full_input_neutral()
+        return np.array([full[self.all_channels.index(c)] for c in self.channels])
+
+    def _channel_limits(self) -> dict[str, tuple[float, float]]:
+        raise NotImplementedError
+
+    @property
+    def input_lower(self) -> np.ndarray:
+        lim = self._channel_limits()
+        return np.array([lim[c][0] for c in self.channels])
+
+    @property
+    def input_upper(self) -> np.ndarray:
+        lim = self._channel_limits()
+        return np.array([lim[c][1] for c in self.channels])
+
+    def _expand(self, u):
+        """Input of the model's channels -> every actuator (others held neutral)."""
+        if self.channels == self.all_channels:
+            return u
+        full = jnp.asarray(self.full_input_neutral(), dtype=jnp.result_type(u, float))
+        idx = np.array([self.all_channels.index(c) for c in self.channels])
+        return full.at[idx].set(u)
+
+    # --- parameters -------------------------------------------------------------------
+    def full_parameters(self, theta) -> dict[str, Any]:
+        """Name -> value of every vehicle parameter, with ``theta`` substituted (traced)."""
+        theta = jnp.asarray(theta)
+        full = jnp.asarray(self._full_nominal, dtype=theta.dtype).at[self._theta_index].set(theta)
+        return {n: full[i] for i, n in enumerate(self._names)}
+
+    # --- the dynamics -------------------------------------------------------------------
+    @property
+    def x0(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def prepare(self, theta):
+        """Per-parameter-set work done once (traced): returns the ``aux`` of :meth:`rhs`."""
+        return self._prepare(self.full_parameters(theta))
+
+    def rhs(self, x, u, aux):
+        """State derivative ẋ for input ``u`` of the model's channels (traced)."""
+        return self._rhs(x, self._expand(u), aux)
+
+    def observe(self, x, u, aux):
+        """Outputs y (traced)."""
+        return self._observe(x, self._expand(u), aux)
+
+    def dynamics(self, x, u, theta):
+        """ẋ = f(x, u, θ) (traced; one sample)."""
+        return self.rhs(x, u, self.prepare(theta))
+
+    def outputs(self, x, u, theta):
+        """y = g(x, u, θ) (traced; one sample)."""
+        return self.observe(x, u, self.prepare(theta))
+
+    def describe(self) -> str:
+        return (
+            f"{self.kind} model of {self.vehicle.name}: inputs {list(self.channels)}, "
+            f"outputs {list(self.output_names)}, {self.n_parameters} identified parameters"
+        )

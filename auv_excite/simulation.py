@@ -1,0 +1,184 @@
+"""Fixed-step simulation: RK4, zero-order-hold inputs, batched.
+
+The reference discretisation of MODEL.md §6: one classical Runge–Kutta step per sample
+period with the input held over [t_i, t_{i+1}),
+
+    x_0 = model.x0,   x_{i+1} = RK4(x_i, u_i, dt),   y_i = g(x_i, u_i),   i = 0 … N−1,
+
+so ``N`` input rows give ``N`` output samples (the last input row acts only on outputs
+that depend on the input, such as v̇). ``substeps`` > 1 divides each sample period into
+that many RK4 steps (the input still held); the FIM is then that of the finer model.
+
+Shapes: inputs ``u`` are [N, m] or [B, N, m]; parameters ``theta`` are [p] or [B, p];
+either may carry the batch axis, the other is broadcast. Results are [B, N, ·] when
+anything was batched, else [N, ·].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._jax import jax, jnp
+from .errors import ModelError
+from .models import Model
+
+__all__ = ["Trajectory", "simulate", "make_stepper", "rk4_step", "broadcast_batch"]
+
+
+def rk4_step(rhs, x, u, dt, substeps: int = 1):
+    """``substeps`` classical RK4 steps of total length ``dt`` [s] with ``u`` held (traced)."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = rhs(x, u)
+        k2 = rhs(x + 0.5 * h * k1, u)
+        k3 = rhs(x + 0.5 * h * k2, u)
+        k4 = rhs(x + h * k3, u)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+def trajectory_function(model: Model, dt: float, substeps: int = 1):
+    """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory."""
+    x0 = jnp.asarray(model.x0, dtype=float)
+
+    def trajectory(theta, u):
+        aux = model.prepare(theta)
+
+        def rhs(x, ui):
+            return model.rhs(x, ui, aux)
+
+        def step(x, ui):
+            y = model.observe(x, ui, aux)
+            return rk4_step(rhs, x, ui, dt, substeps), (x, y)
+
+        _, (xs, ys) = jax.lax.scan(step, x0, u)
+        return xs, ys
+
+    return trajectory
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated run.
+
+    Attributes
+    ----------
+    t : ndarray [N]
+        Sample times from 0 [s].
+    x : ndarray [..., N, n]
+        States at the samples (SI).
+    y : ndarray [..., N, ny]
+        Noise-free outputs at the samples (SI).
+    u : ndarray [..., N, m]
+        The inputs that were held from each sample (SI).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+
+
+def _check_dt(dt) -> float:
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ModelError(f"sample period dt must be a positive finite number [s], got {dt}")
+    return dt
+
+
+def broadcast_batch(model: Model, u, theta):
+    """Validate and broadcast ``u`` and ``theta`` to a common batch.
+
+    Returns ``(u [B, N, m], theta [B, p], batched)``.
+    """
+    u = np.asarray(u, dtype=float)
+    if theta is None:
+        theta = model.theta_nominal
+    theta = np.asarray(theta, dtype=float)
+    if u.ndim == 1 and model.n_inputs == 1:
+        u = u[:, None]
+    if u.ndim not in (2, 3) or u.shape[-1] != model.n_inputs:
+        raise ModelError(
+            f"input u must have shape [N, {model.n_inputs}] or [B, N, {model.n_inputs}] "
+            f"(channels {list(model.input_names)}), got {u.shape}"
+        )
+    if theta.ndim not in (1, 2) or theta.shape[-1] != model.n_parameters:
+        raise ModelError(
+            f"theta must have shape [{model.n_parameters}] or [B, {model.n_parameters}] "
+            f"(parameters {list(model.parameter_names)}), got {theta.shape}"
+        )
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(theta))):
+        raise ModelError("input u and theta must be finite (no NaN or inf)")
+    batched = u.ndim == 3 or theta.ndim == 2
+    B = max(u.shape[0] if u.ndim == 3 else 1, theta.shape[0] if theta.ndim == 2 else 1)
+    if u.ndim == 3 and u.shape[0] not in (1, B) or theta.ndim == 2 and theta.shape[0] not in (1, B):
+        raise ModelError(f"batch sizes of u {u.shape} and theta {theta.shape} do not broadcast")
+    u = np.broadcast_to(u if u.ndim == 3 else u[None], (B, *u.shape[-2:]))
+    theta = np.broadcast_to(theta if theta.ndim == 2 else theta[None], (B, theta.shape[-1]))
+    return u, theta, batched
+
+
+def _compiled(model: Model, key, build):
+    cache = model._cache
+    if key not in cache:
+        cache[key] = build()
+    return cache[key]
+
+
+def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1) -> Trajectory:
+    """Simulate ``model`` from its initial state under the sampled input ``u``.
+
+    Parameters
+    ----------
+    model : Model
+        The vehicle model.
+    u : array_like [N, m] or [B, N, m]
+        Inputs of ``model.input_names`` held over each sample period [SI: rad, N].
+    dt : float
+        Sample period [s].
+    theta : array_like [p] or [B, p], optional
+        Identified parameters [SI]; default nominal.
+    substeps : int
+        RK4 steps per sample period (default 1, the reference discretisation).
+    """
+    dt = _check_dt(dt)
+    ub, thb, batched = broadcast_batch(model, u, theta)
+    fn = _compiled(
+        model,
+        ("simulate", dt, substeps),
+        lambda: jax.jit(jax.vmap(trajectory_function(model, dt, substeps))),
+    )
+    xs, ys = fn(jnp.asarray(thb), jnp.asarray(ub))
+    xs, ys = np.asarray(xs), np.asarray(ys)
+    t = dt * np.arange(ub.shape[1])
+    if not batched:
+        return Trajectory(t, xs[0], ys[0], np.array(ub[0]))
+    return Trajectory(t, xs, ys, np.array(ub))
+
+
+def make_stepper(model: Model, dt: float, *, substeps: int = 1):
+    """A jitted single step ``step(x [n], u [m], theta [p]) -> (x_next [n], y [ny])``.
+
+    For programs that advance the vehicle sample by sample (the simulator node, the
+    zigzag controller); numpy arrays in and out.
+    """
+    dt = _check_dt(dt)
+
+    def build():
+        def step(x, u, theta):
+            aux = model.prepare(theta)
+            y = model.observe(x, u, aux)
+            return rk4_step(lambda s, v: model.rhs(s, v, aux), x, u, dt, substeps), y
+
+        jitted = jax.jit(step)
+
+        def run(x, u, theta=None):
+            th = model.theta_nominal if theta is None else theta
+            xn, y = jitted(jnp.asarray(x, float), jnp.asarray(u, float), jnp.asarray(th, float))
+            return np.asarray(xn), np.asarray(y)
+
+        return run
+
+    return _compiled(model, ("stepper", dt, substeps), build)

@@ -1,0 +1,328 @@
+"""Vehicle parameter sets: loading, validation, prior box.
+
+A vehicle file is TOML (see ``auv_excite/vehicles/hydrolab300.toml``). Each parameter is
+``name = { value = ..., unit = "...", source = "..." }``; values are SI with radians.
+The unit of every parameter is checked against :data:`EXPECTED_UNITS`, so that a file
+written in, say, degrees or with a typo in a name is refused, not silently misread.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from .errors import VehicleFileError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["EXPECTED_UNITS", "Parameter", "Vehicle", "load_vehicle"]
+
+_ADDED_MASS = {
+    "Xudot": "kg",
+    "Yvdot": "kg",
+    "Yrdot": "kg m/rad",
+    "Zwdot": "kg",
+    "Zqdot": "kg m/rad",
+    "Kpdot": "kg m^2/rad",
+    "Mwdot": "kg m",
+    "Mqdot": "kg m^2/rad",
+    "Nvdot": "kg m",
+    "Nrdot": "kg m^2/rad",
+}
+_LINEAR = {
+    "Xu": "kg/s",
+    "Yv": "kg/s",
+    "Yr": "kg m/(s rad)",
+    "Zw": "kg/s",
+    "Zq": "kg m/(s rad)",
+    "Kp": "kg m^2/(s rad)",
+    "Mw": "kg m/s",
+    "Mq": "kg m^2/(s rad)",
+    "Nv": "kg m/s",
+    "Nr": "kg m^2/(s rad)",
+}
+_QUADRATIC = {
+    "Xuu": "kg/m",
+    "Yvv": "kg/m",
+    "Yrr": "kg m/rad^2",
+    "Zww": "kg/m",
+    "Zqq": "kg m/rad^2",
+    "Kpp": "kg m^2/rad^2",
+    "Mww": "kg",
+    "Mqq": "kg m^2/rad^2",
+    "Nvv": "kg",
+    "Nrr": "kg m^2/rad^2",
+}
+_KNOWN = {
+    "m": "kg",
+    "Ix": "kg m^2",
+    "Iy": "kg m^2",
+    "Iz": "kg m^2",
+    "xG": "m",
+    "yG": "m",
+    "zG": "m",
+    "xB": "m",
+    "yB": "m",
+    "zB": "m",
+    "g": "m/s^2",
+    "B": "N",
+    "U": "m/s",
+    "Yuudr": "kg/(m rad)",
+    "Zuuds": "kg/(m rad)",
+    "Nuudr": "kg/rad",
+    "Muuds": "kg/rad",
+    "Kuudr": "kg/rad",
+    "Kuuds": "kg/rad",
+    "delta_max": "rad",
+    "X_prop_band": "N",
+}
+
+#: Every parameter a vehicle file must define, with the unit the models expect.
+EXPECTED_UNITS: Mapping[str, str] = MappingProxyType(
+    {**_ADDED_MASS, **_LINEAR, **_QUADRATIC, **_KNOWN}
+)
+
+#: The 30 hydrodynamic derivatives of the 6-DOF model (MODEL.md §7), in table order.
+HYDRODYNAMIC_DERIVATIVES: tuple[str, ...] = (*_ADDED_MASS, *_LINEAR, *_QUADRATIC)
+
+
+def _normalise_unit(unit: str) -> str:
+    return unit.replace("²", "^2").replace("·", " ").replace("*", " ").replace(" ", "")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One vehicle parameter.
+
+    Parameters
+    ----------
+    name : str
+        SNAME-style name, e.g. ``"Yvv"`` for Y_{v|v|}.
+    value : float
+        Nominal value [in ``unit``, SI with radians].
+    unit : str
+        Unit as written in the file, e.g. ``"kg m/(s rad)"``.
+    source : str
+        Where the number comes from ("paper Table 4", "assumed ...").
+    """
+
+    name: str
+    value: float
+    unit: str
+    source: str
+
+    def __post_init__(self):
+        if not isinstance(self.value, (int, float)) or isinstance(self.value, bool):
+            raise VehicleFileError(
+                f"parameter {self.name!r}: value must be a number, got {self.value!r}"
+            )
+        if not math.isfinite(self.value):
+            raise VehicleFileError(
+                f"parameter {self.name!r}: value must be finite, got {self.value!r}"
+            )
+        expected = EXPECTED_UNITS.get(self.name)
+        if expected is not None and _normalise_unit(self.unit) != _normalise_unit(expected):
+            raise VehicleFileError(
+                f"parameter {self.name!r}: unit {self.unit!r} is not the expected "
+                f"{expected!r} (values are SI with radians)"
+            )
+        object.__setattr__(self, "value", float(self.value))
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A complete, validated vehicle parameter set.
+
+    Parameters
+    ----------
+    name : str
+        Vehicle name (also the Zenoh key prefix component ``auv/<name>/...``).
+    parameters : Mapping[str, Parameter]
+        Every parameter of :data:`EXPECTED_UNITS`.
+    identified : Mapping[str, tuple[str, ...]]
+        Per model kind (``"sway"``, ``"6dof"``), the parameters to identify, in order.
+    prior_fraction : float
+        Half-width of the uniform prior box as a fraction of ``|nominal|`` [-].
+    prior_overrides : Mapping[str, float]
+        Per-parameter fractions that replace ``prior_fraction`` [-].
+    description, source_path : str
+        Free text; the file the set was read from ("" when built in code).
+    """
+
+    name: str
+    parameters: Mapping[str, Parameter]
+    identified: Mapping[str, tuple[str, ...]]
+    prior_fraction: float = 0.25
+    prior_overrides: Mapping[str, float] = field(default_factory=dict)
+    description: str = ""
+    source_path: str = ""
+
+    def __post_init__(self):
+        missing = [n for n in EXPECTED_UNITS if n not in self.parameters]
+        if missing:
+            raise VehicleFileError(
+                f"vehicle {self.name!r}: missing parameter(s) {', '.join(missing)}; "
+                f"every one of {', '.join(EXPECTED_UNITS)} is required"
+            )
+        unknown = [n for n in self.parameters if n not in EXPECTED_UNITS]
+        if unknown:
+            raise VehicleFileError(
+                f"vehicle {self.name!r}: unknown parameter(s) {', '.join(unknown)}; "
+                f"allowed names are {', '.join(EXPECTED_UNITS)}"
+            )
+        if not (0.0 <= self.prior_fraction < 1.0):
+            raise VehicleFileError(
+                f"vehicle {self.name!r}: prior fraction must be in [0, 1), "
+                f"got {self.prior_fraction}"
+            )
+        for n, f in self.prior_overrides.items():
+            if n not in self.parameters:
+                raise VehicleFileError(f"vehicle {self.name!r}: prior override for unknown {n!r}")
+            if not (isinstance(f, (int, float)) and 0.0 <= f < 1.0):
+                raise VehicleFileError(
+                    f"vehicle {self.name!r}: prior override {n} = {f!r} must be in [0, 1)"
+                )
+        for kind, names in self.identified.items():
+            bad = [n for n in names if n not in self.parameters]
+            if bad:
+                raise VehicleFileError(
+                    f"vehicle {self.name!r}: [models.{kind}] identifies unknown "
+                    f"parameter(s) {', '.join(bad)}"
+                )
+            if len(set(names)) != len(names):
+                raise VehicleFileError(
+                    f"vehicle {self.name!r}: [models.{kind}] lists a parameter twice"
+                )
+        object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
+        object.__setattr__(
+            self, "identified", MappingProxyType({k: tuple(v) for k, v in self.identified.items()})
+        )
+        object.__setattr__(self, "prior_overrides", MappingProxyType(dict(self.prior_overrides)))
+
+    def value(self, name: str) -> float:
+        """Nominal value of parameter ``name`` [SI]."""
+        try:
+            return self.parameters[name].value
+        except KeyError:
+            raise VehicleFileError(f"vehicle {self.name!r} has no parameter {name!r}") from None
+
+    def values(self, names) -> np.ndarray:
+        """Nominal values of ``names`` as an array [SI]."""
+        return np.array([self.value(n) for n in names], dtype=float)
+
+    def prior_bounds(self, names) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper edges of the uniform prior box for ``names`` [SI]."""
+        nominal = self.values(names)
+        frac = np.array([self.prior_overrides.get(n, self.prior_fraction) for n in names])
+        half = frac * np.abs(nominal)
+        return nominal - half, nominal + half
+
+    def replace(self, **values: float) -> Vehicle:
+        """A copy with some parameter values replaced (units and sources kept)."""
+        params = dict(self.parameters)
+        for n, v in values.items():
+            if n not in params:
+                raise VehicleFileError(f"vehicle {self.name!r} has no parameter {n!r}")
+            p = params[n]
+            params[n] = Parameter(n, v, p.unit, p.source + " (replaced)")
+        return Vehicle(
+            self.name,
+            params,
+            self.identified,
+            self.prior_fraction,
+            self.prior_overrides,
+            self.description,
+            self.source_path,
+        )
+
+
+def _parse(doc: dict, where: str) -> Vehicle:
+    try:
+        name = doc["name"]
+    except KeyError:
+        raise VehicleFileError(f"{where}: no top-level 'name'") from None
+    raw = doc.get("parameters")
+    if not isinstance(raw, dict):
+        raise VehicleFileError(f"{where}: no [parameters] table")
+    params = {}
+    for pname, entry in raw.items():
+        if not isinstance(entry, dict) or "value" not in entry or "unit" not in entry:
+            raise VehicleFileError(
+                f"{where}: parameter {pname!r} must be a table with 'value', 'unit' "
+                f"and 'source', got {entry!r}"
+            )
+        extra = set(entry) - {"value", "unit", "source"}
+        if extra:
+            raise VehicleFileError(
+                f"{where}: parameter {pname!r} has unknown key(s) {sorted(extra)}; "
+                "allowed: value, unit, source"
+            )
+        try:
+            params[pname] = Parameter(
+                pname, entry["value"], str(entry["unit"]), str(entry.get("source", ""))
+            )
+        except VehicleFileError as exc:
+            raise VehicleFileError(f"{where}: {exc}") from None
+    prior = doc.get("prior", {})
+    models = doc.get("models", {})
+    identified = {k: tuple(v.get("identified", ())) for k, v in models.items()}
+    try:
+        return Vehicle(
+            name=str(name),
+            parameters=params,
+            identified=identified,
+            prior_fraction=float(prior.get("fraction", 0.25)),
+            prior_overrides=dict(prior.get("overrides", {})),
+            description=str(doc.get("description", "")),
+            source_path=where,
+        )
+    except VehicleFileError as exc:
+        raise VehicleFileError(f"{where}: {exc}") from None
+
+
+def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:
+    """Load a vehicle parameter set.
+
+    Parameters
+    ----------
+    name_or_path : str, Path or Vehicle
+        The name of a shipped vehicle (``"hydrolab300"``), or the path of a TOML file
+        written like it. A :class:`Vehicle` is returned unchanged.
+
+    Raises
+    ------
+    VehicleFileError
+        If the file is not found, is not TOML, or has a missing, unknown or non-finite
+        parameter, or a unit other than the expected one; the message names it.
+    """
+    from .vehicles import shipped_path, shipped_vehicles
+
+    if isinstance(name_or_path, Vehicle):
+        return name_or_path
+    text = str(name_or_path)
+    if text in shipped_vehicles():
+        where = f"shipped vehicle {text!r}"
+        data = shipped_path(text).read_text(encoding="utf-8")
+    else:
+        path = Path(text)
+        if not path.is_file():
+            raise VehicleFileError(
+                f"vehicle {text!r} is neither a shipped vehicle "
+                f"({', '.join(shipped_vehicles())}) nor an existing file"
+            )
+        where = str(path)
+        data = path.read_text(encoding="utf-8")
+    try:
+        doc = tomllib.loads(data)
+    except tomllib.TOMLDecodeError as exc:
+        raise VehicleFileError(f"{where}: not valid TOML: {exc}") from None
+    return _parse(doc, where)
