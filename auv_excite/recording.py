@@ -47,10 +47,14 @@ class SequenceTracker:
     """Counts gaps, repeats and resets in per-publisher sequence numbers.
 
     One stream per ``(key, publisher)``; a gap of ``n`` missing numbers adds ``n`` to
-    ``gaps[stream]``; a number lower than the last adds one to ``backwards[stream]``.
+    ``gaps[stream]``; a number lower than the last adds one to ``backwards[stream]``. A
+    stream first seen after 0 (the subscriber joined late) is reported in ``first`` and
+    counted in ``gaps`` only if ``count_join`` is set.
     """
 
-    def __init__(self):
+    def __init__(self, count_join: bool = False):
+        self.count_join = count_join
+        self.first: dict[Any, int] = {}
         self.last: dict[Any, int] = {}
         self.gaps: dict[Any, int] = defaultdict(int)
         self.backwards: dict[Any, int] = defaultdict(int)
@@ -62,7 +66,8 @@ class SequenceTracker:
         last = self.last.get(stream)
         self.last[stream] = seq
         if last is None:
-            missing = seq  # a stream starts at 0
+            self.first[stream] = seq
+            missing = seq if self.count_join else 0  # a stream starts at 0
         elif seq > last:
             missing = seq - last - 1
         else:
@@ -77,6 +82,7 @@ class SequenceTracker:
         return {
             str(s): {
                 "received": self.count[s],
+                "first": self.first.get(s, 0),
                 "missing": self.gaps.get(s, 0),
                 "backwards": self.backwards.get(s, 0),
             }

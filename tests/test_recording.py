@@ -50,7 +50,12 @@ def test_round_trip_finished_file_with_crcs(tmp_path):
     meas = [m for m in log.messages if m.kind == "meas"]
     assert [m.decode() for m in meas] == [_meas(k) for k in range(500)]
     assert meas[7].publish_time_ns == _meas(7).stamp_ns and meas[7].log_time_ns == 2_000_000_007
-    assert log.sequence_gaps()[KEYS.meas] == {"received": 500, "missing": 0, "backwards": 0}
+    assert log.sequence_gaps()[KEYS.meas] == {
+        "received": 500,
+        "first": 0,
+        "missing": 0,
+        "backwards": 0,
+    }
     err = log.decoded("errors")[0]
     assert err.reason == "utf8" and err.payload_len == 8 and err.node == "sim"
 
@@ -106,9 +111,12 @@ def test_sequence_tracker_counts_gaps_and_resets():
     t = SequenceTracker()
     for s in [0, 1, 2, 5, 6, 3]:
         t.update("k", s)
-    assert t.summary()["k"] == {"received": 6, "missing": 2, "backwards": 1}
-    t.update("late", 4)  # a stream joined late: 0..3 missing
-    assert t.gaps["late"] == 4
+    assert t.summary()["k"] == {"received": 6, "first": 0, "missing": 2, "backwards": 1}
+    t.update("late", 4)  # a stream joined late: reported as its first number, not a gap
+    assert t.gaps["late"] == 0 and t.summary()["late"]["first"] == 4
+    strict = SequenceTracker(count_join=True)
+    strict.update("late", 4)
+    assert strict.gaps["late"] == 4
 
 
 def test_sigkilled_recorder_loses_at_most_the_flush_period(tmp_path):

@@ -1,0 +1,141 @@
+"""From trial messages to estimator inputs and back: shared by the live identifier and
+the replay, so that both give the same numbers on the same data.
+
+The data window of a trial is the vehicle's samples ``k = 0, 1, …`` of that trial (the
+simulator restarts ``k`` and the state at the trial start) with ``t < duration`` (lead time
+plus profile length, announced by the player). Only the contiguous run from ``k = 0`` is
+used: after a missing sample the simulated trajectory cannot be continued without its
+input, so the rest is left out and the gap reported.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..contract import Estimate, Measurement, ParameterEstimate, Trial
+from ..errors import AuvExciteError
+
+__all__ = ["TrialData", "assemble", "model_for_trial", "identify", "estimate_message"]
+
+
+@dataclass(frozen=True)
+class TrialData:
+    """Estimator inputs taken from a trial's measurements.
+
+    Attributes
+    ----------
+    u : ndarray [N, m]
+        Applied inputs (fin feedback) [rad], [N].
+    z : ndarray [N, ny]
+        Measured outputs [SI].
+    dt : float
+        Sample period [s].
+    t_start, t_end : float
+        Vehicle time of the first sample and the end of the last sample period [s].
+    missing : int
+        Samples inside the window that never arrived (the window was cut at the first).
+    """
+
+    u: np.ndarray
+    z: np.ndarray
+    dt: float
+    t_start: float
+    t_end: float
+    missing: int
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.u.shape[0])
+
+
+def model_for_trial(trial: Trial):
+    """The model a trial identifies, built from its start announcement."""
+    from ..models import build_model
+
+    if not trial.model or not trial.channels or not trial.identified:
+        raise AuvExciteError(
+            f"trial {trial.trial_id!r}: the start message lacks model, channels or identified "
+            "parameters; cannot build the model"
+        )
+    return build_model(
+        trial.model, trial.vehicle, channels=trial.channels, identified=trial.identified
+    )
+
+
+def assemble(
+    trial: Trial, measurements: Iterable[Measurement], model, *, final: bool = True
+) -> TrialData:
+    """Collect the trial's contiguous samples into arrays.
+
+    Parameters
+    ----------
+    trial : Trial
+        The start message (gives ``trial_id`` and ``duration`` [s]).
+    measurements : iterable of Measurement
+        Any messages; those of other trials are ignored, repeats of a ``k`` keep the first.
+    model : Model
+        Gives the channel and output order.
+    final : bool
+        True: cut at ``t < duration``; False (rolling): everything received so far.
+    """
+    by_k: dict[int, Measurement] = {}
+    dt = None
+    for m in measurements:
+        if m.trial_id != trial.trial_id:
+            continue
+        if final and m.t >= trial.duration - 1e-9:
+            continue
+        by_k.setdefault(m.k, m)
+        dt = m.dt if dt is None else dt
+    if not by_k:
+        raise AuvExciteError(f"trial {trial.trial_id!r}: no measurements in the window")
+    n_window = max(by_k) + 1
+    n = 0
+    while n in by_k:
+        n += 1
+    if n == 0:
+        raise AuvExciteError(
+            f"trial {trial.trial_id!r}: the first sample (k = 0) is missing; the initial "
+            "state is unknown"
+        )
+    rows = [by_k[k] for k in range(n)]
+    try:
+        u = np.array([[r.u_applied[c] for c in model.input_names] for r in rows], dtype=float)
+        z = np.array([[r.y[o] for o in model.output_names] for r in rows], dtype=float)
+    except KeyError as exc:
+        raise AuvExciteError(
+            f"trial {trial.trial_id!r}: measurements lack channel or output {exc}; expected "
+            f"inputs {list(model.input_names)} and outputs {list(model.output_names)}"
+        ) from None
+    return TrialData(u, z, float(dt), rows[0].t, rows[-1].t + float(dt), n_window - n)
+
+
+def identify(model, data: TrialData):
+    """Output-error estimate on ``data`` (the offline estimator, noise estimated from the
+    residuals, nominal start) — the one call live and replay share."""
+    from ..estimation import estimate
+
+    return estimate(model, data.u, data.z, data.dt)
+
+
+def estimate_message(
+    result, data: TrialData, trial_id: str, *, final: bool, seq: int, source: str = "live"
+) -> Estimate:
+    """The :class:`Estimate` message of an estimation result."""
+    params = [
+        ParameterEstimate(
+            str(n), float(th), float(c) if np.isfinite(c) and c >= 0 else float("inf")
+        )
+        for n, th, c in zip(result.parameter_names, result.theta, result.crlb_std, strict=True)
+    ]
+    msg = str(result.message)
+    if data.missing:
+        msg += f" [{data.missing} samples after a gap left out]"
+    return Estimate(
+        seq, time.time_ns(), trial_id, final, data.t_start, data.t_end, data.n_samples,
+        params, bool(result.converged), msg[:4096], source,
+    )  # fmt: skip

@@ -1,0 +1,468 @@
+"""The player node: plays a profile onto ``cmd`` on absolute deadlines, and supervises.
+
+Before playing it waits for the vehicle (and any other required node) to be alive by
+Zenoh liveliness and for its first measurement; it then announces the trial, publishes
+command ``k`` at ``t0 + k · T / rate_factor`` (monotonic clock, drift-free: each deadline is
+computed from the start, never from the previous wake-up), and announces the end.
+
+A watcher thread owns the supervision state: it drains the measurements, checks the
+envelope ``|z_j − y0_j| ≤ λ_j`` (``y0`` the outputs at trim), notices silence longer than
+``silence_timeout`` and the loss of the vehicle's liveliness token, and on any of these
+aborts: neutral command, an ``aborted`` trial message with the reason, exit code 3.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..contract import Command, Keys, Measurement, Trial
+from ..errors import AuvExciteError
+from ..zenoh_config import ZenohSettings, open_session
+from .common import Inbox, Item, NodeExit, Refusals, SeqPublisher, sleep_until, wait_for_nodes
+
+__all__ = [
+    "PlayPlan",
+    "PlayerConfig",
+    "PlayerSummary",
+    "plan_from_profile",
+    "default_envelope",
+    "run_player",
+]
+
+log = logging.getLogger("auv_excite.nodes.player")
+
+
+@dataclass(frozen=True)
+class PlayPlan:
+    """What to play: a profile reduced to what the player needs.
+
+    Parameters
+    ----------
+    name : str
+        Profile name.
+    profile_hash : str
+        SHA-256 of the profile's canonical JSON, hex.
+    model, vehicle : str
+        Model kind and vehicle the profile was designed for.
+    channels : tuple of str
+        Input channels, the columns of ``u``.
+    identified : tuple of str
+        Parameters the trial identifies.
+    sample_period : float
+        Profile sample period [s].
+    u : ndarray [N, m]
+        Commands [rad] for fins, [N] for thrust.
+    lower, upper : ndarray [m]
+        Profile bounds; commands are clipped to them [same units as ``u``].
+    design : dict
+        Design metadata (criterion, seed, ...), str/number/bool values.
+    profile_text : str
+        The profile document, embedded in the trial start so the log is self-contained.
+    """
+
+    name: str
+    profile_hash: str
+    model: str
+    vehicle: str
+    channels: tuple
+    identified: tuple
+    sample_period: float
+    u: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    design: dict = field(default_factory=dict)
+    profile_text: str = ""
+
+    def __post_init__(self):
+        u = np.asarray(self.u, dtype=float)
+        if u.ndim != 2 or u.shape[1] != len(self.channels) or u.shape[0] < 1:
+            raise AuvExciteError(
+                f"play plan {self.name!r}: u must be [N, {len(self.channels)}] with N >= 1, "
+                f"got {u.shape}"
+            )
+        if not np.all(np.isfinite(u)):
+            raise AuvExciteError(f"play plan {self.name!r}: u has NaN or inf")
+        if not (np.isfinite(self.sample_period) and self.sample_period > 0):
+            raise AuvExciteError(
+                f"play plan {self.name!r}: sample_period must be > 0 s, got {self.sample_period}"
+            )
+        object.__setattr__(self, "u", u)
+
+    @property
+    def duration(self) -> float:
+        """Length of the profile [s]."""
+        return self.u.shape[0] * self.sample_period
+
+
+def canonical_hash(doc) -> str:
+    """SHA-256 (hex) of a JSON document written with sorted keys and no spaces."""
+    return hashlib.sha256(
+        json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()
+    ).hexdigest()
+
+
+def plan_from_profile(path: str | Path) -> PlayPlan:
+    """Load a profile file (:mod:`auv_excite.profiles`) into a :class:`PlayPlan`.
+
+    Parameters
+    ----------
+    path : str or Path
+        A profile JSON file.
+    """
+    from ..profiles import load_profile
+
+    path = Path(path)
+    text = path.read_text()
+    p = load_profile(path)
+    model = p.build_model()
+    design = {
+        str(k): v
+        for k, v in dict(getattr(p, "metadata", None) or getattr(p, "design", None) or {}).items()
+        if isinstance(v, (str, int, float, bool))
+    }
+    lower = np.asarray(getattr(p, "lower", None) or model.input_lower, dtype=float)
+    upper = np.asarray(getattr(p, "upper", None) or model.input_upper, dtype=float)
+    return PlayPlan(
+        name=str(getattr(p, "name", None) or path.stem),
+        profile_hash=canonical_hash(json.loads(text)),
+        model=model.kind,
+        vehicle=model.vehicle.name,
+        channels=tuple(model.input_names),
+        identified=tuple(model.parameter_names),
+        sample_period=float(p.sample_period),
+        u=np.asarray(p.u, dtype=float),
+        lower=np.maximum(lower, model.input_lower),
+        upper=np.minimum(upper, model.input_upper),
+        design=design,
+        profile_text=text,
+    )
+
+
+def default_envelope(plan: PlayPlan, *, factor: float = 3.0, snr: float = 10.0) -> dict:
+    """Envelope from the nominal response to the plan: ``λ_j = factor · max|y_j − y0_j|
+    + 6 · RMS(y_j) / snr`` (the second term keeps measurement noise at the given SNR from
+    tripping it) [output units].
+
+    Parameters
+    ----------
+    factor : float
+        Margin over the nominal excursion [-] (the true parameters may be ±25 % off).
+    snr : float
+        Lowest SNR the measurements will have [-].
+    """
+    from ..models import build_model
+    from ..simulation import simulate
+
+    model = build_model(plan.model, plan.vehicle, channels=plan.channels)
+    y = simulate(model, plan.u, plan.sample_period).y
+    y0 = np.asarray(model.outputs(model.x0, model.u0, model.theta_nominal), dtype=float)
+    excursion = np.max(np.abs(y - y0), axis=0)
+    rms = np.sqrt(np.mean(y**2, axis=0))
+    lam = factor * excursion + 6.0 * rms / snr
+    return {n: float(v) for n, v in zip(model.output_names, lam, strict=True)}
+
+
+@dataclass(frozen=True)
+class PlayerConfig:
+    """Settings of the player.
+
+    Parameters
+    ----------
+    plan : PlayPlan
+        What to play.
+    trial_id : str
+        Name of the trial.
+    rate_factor : float
+        Playback speed relative to real time [-].
+    require : tuple of str
+        Nodes that must be alive before starting (``"sim"``, ``"identifier"``).
+    wait_timeout : float
+        Longest wait for them and for the first measurement [s].
+    silence_timeout : float
+        Longest gap between measurements before aborting [s of wall time].
+    envelope : dict of str to float or None
+        ``λ_j`` per output [output units]; None for :func:`default_envelope`; ``{}`` for no
+        envelope check.
+    envelope_samples : int
+        Consecutive samples beyond the envelope that abort (noise robustness) [-].
+    lead : float
+        Vehicle time between the start announcement and the first command [s].
+    key_vehicle : str or None
+        Vehicle name of the key prefix (default ``plan.vehicle``).
+    zenoh : ZenohSettings
+    spin : float
+        Busy-wait margin before each deadline [s].
+    """
+
+    plan: PlayPlan
+    trial_id: str
+    rate_factor: float = 1.0
+    require: tuple = ("sim",)
+    wait_timeout: float = 30.0
+    silence_timeout: float = 1.0
+    envelope: dict | None = None
+    envelope_samples: int = 2
+    lead: float = 0.25
+    key_vehicle: str | None = None
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    spin: float = 0.002
+
+    def __post_init__(self):
+        if not (np.isfinite(self.rate_factor) and 1e-3 <= self.rate_factor <= 1e3):
+            raise AuvExciteError(f"rate_factor must be in [0.001, 1000], got {self.rate_factor}")
+        if not self.silence_timeout > 0 or not self.wait_timeout > 0:
+            raise AuvExciteError("silence_timeout and wait_timeout must be > 0 s")
+        if self.envelope_samples < 1:
+            raise AuvExciteError(f"envelope_samples must be >= 1, got {self.envelope_samples}")
+        if not self.lead >= 0:
+            raise AuvExciteError(f"lead must be >= 0 s, got {self.lead}")
+
+
+@dataclass
+class PlayerSummary:
+    """What the player did; jitter and latency figures in [ms]."""
+
+    exit_code: int = NodeExit.OK
+    trial_id: str = ""
+    event: str = ""
+    reason: str = ""
+    commands_sent: int = 0
+    commands_clipped: int = 0
+    measurements: int = 0
+    refused: dict = field(default_factory=dict)
+    dropped: int = 0
+    lateness_ms: dict = field(default_factory=dict)
+    period_error_ms: dict = field(default_factory=dict)
+    latency_ms: dict = field(default_factory=dict)
+    envelope: dict = field(default_factory=dict)
+
+
+def _percentiles(a) -> dict:
+    a = np.asarray(a, dtype=float)
+    if a.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(a.size),
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(np.max(a)),
+    }
+
+
+class _Watcher(threading.Thread):
+    """Owns the supervision state; sets ``halt`` with a reason on abort or stop."""
+
+    def __init__(self, keys, inbox, live_inbox, refusals, envelope, y0, samples, timeout, stop):
+        super().__init__(name="player-watcher", daemon=True)
+        self.keys, self.inbox, self.live_inbox = keys, inbox, live_inbox
+        self.refusals, self.envelope, self.y0 = refusals, envelope, y0
+        self.samples, self.timeout_ns, self.stop = samples, int(timeout * 1e9), stop
+        self.halt = threading.Event()
+        self.first_meas = threading.Event()
+        self.finished = threading.Event()
+        self.reason = ""
+        self.armed = False  # silence and liveliness watched once the trial started
+        self.last_rx = 0
+        self.count = 0
+        self.breaches: dict[str, int] = {}
+        self.last_cmd_seq = -1
+        self.lat_cmd, self.lat_meas, self.lat_rt, self.lat_cmd_to_meas = [], [], [], []
+
+    def _abort(self, reason: str) -> None:
+        if not self.halt.is_set():
+            self.reason = reason
+            log.warning("player: aborting: %s", reason)
+            self.halt.set()
+
+    def run(self) -> None:
+        while not self.finished.is_set():
+            if self.stop.is_set():
+                self._abort("player stopped by signal")
+            item = self.inbox.get(timeout=0.02)
+            if item is not None:
+                self._measurement(item)
+            while (live := self.live_inbox.get_nowait()) is not None:
+                if live.payload == b"DELETE" and self.armed:
+                    self._abort(f"vehicle liveliness lost ({live.key})")
+            if self.armed and time.monotonic_ns() - self.last_rx > self.timeout_ns:
+                self._abort(
+                    f"no measurement for more than {self.timeout_ns / 1e9:.3f} s (vehicle silent)"
+                )
+
+    def _measurement(self, item) -> None:
+        msg = self.refusals.decode(self.keys, item, expect="meas")
+        if not isinstance(msg, Measurement):
+            return
+        self.last_rx = time.monotonic_ns()
+        self.count += 1
+        self.first_meas.set()
+        if msg.cmd_seq >= 0 and msg.cmd_seq != self.last_cmd_seq and msg.cmd_stamp_ns > 0:
+            self.last_cmd_seq = msg.cmd_seq
+            cmd_transit = msg.cmd_recv_ns - msg.cmd_stamp_ns
+            meas_transit = item.recv_ns - msg.stamp_ns
+            self.lat_cmd.append(cmd_transit / 1e6)
+            self.lat_meas.append(meas_transit / 1e6)
+            self.lat_rt.append((cmd_transit + meas_transit) / 1e6)
+            self.lat_cmd_to_meas.append((item.recv_ns - msg.cmd_stamp_ns) / 1e6)
+        if not self.armed:
+            return
+        for name, lam in self.envelope.items():
+            if name not in msg.y:
+                continue
+            if abs(msg.y[name] - self.y0.get(name, 0.0)) > lam:
+                self.breaches[name] = self.breaches.get(name, 0) + 1
+                if self.breaches[name] >= self.samples:
+                    self._abort(
+                        f"envelope breached: |{name} - {self.y0.get(name, 0.0):.6g}| = "
+                        f"{abs(msg.y[name] - self.y0.get(name, 0.0)):.6g} > {lam:.6g} "
+                        f"for {self.samples} samples (t = {msg.t:.3f} s)"
+                    )
+            else:
+                self.breaches[name] = 0
+
+
+class _LiveInbox(Inbox):
+    """Liveliness changes as items whose payload is ``b"PUT"`` or ``b"DELETE"``."""
+
+    def callback(self, sample) -> None:
+        try:
+            kind = str(sample.kind).rpartition(".")[2].encode()
+            self.queue.put_nowait(Item(str(sample.key_expr), kind, time.time_ns()))
+        except Exception:  # a callback must never raise into Zenoh
+            with self._lock:
+                self.dropped += 1
+
+
+def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
+    """Play ``config.plan`` once; returns what happened (``exit_code`` 3 on an abort).
+
+    Parameters
+    ----------
+    config : PlayerConfig
+    stop : threading.Event
+        Set by a signal handler to stop early (the trial is then aborted cleanly).
+    """
+    from ..models import build_model
+
+    plan = config.plan
+    keys = Keys(config.key_vehicle or plan.vehicle)
+    model = build_model(plan.model, plan.vehicle, channels=plan.channels)
+    envelope = default_envelope(plan) if config.envelope is None else dict(config.envelope)
+    y0 = dict(
+        zip(
+            model.output_names,
+            np.asarray(model.outputs(model.x0, model.u0, model.theta_nominal)).tolist(),
+            strict=True,
+        )
+    )
+    neutral = dict(zip(plan.channels, model.u0.tolist(), strict=True))
+    summary = PlayerSummary(trial_id=config.trial_id, envelope=envelope)
+    refusals = Refusals("player")
+    inbox, live_inbox = Inbox(maxsize=50_000), _LiveInbox(maxsize=1000)
+    u = np.clip(plan.u, plan.lower, plan.upper)
+    summary.commands_clipped = int(np.sum(np.any(u != plan.u, axis=1)))
+    period_ns = int(round(plan.sample_period / config.rate_factor * 1e9))
+    spin_ns = int(config.spin * 1e9)
+
+    with open_session(config.zenoh) as session:
+        sub = session.declare_subscriber(keys.meas, inbox.callback)
+        live_sub = session.liveliness().declare_subscriber(keys.node("sim"), live_inbox.callback)
+        cmd_pub = SeqPublisher(session, keys.cmd)
+        trial_pub = SeqPublisher(session, keys.trial)
+        token = session.liveliness().declare_token(keys.node("player"))
+        watcher = _Watcher(
+            keys, inbox, live_inbox, refusals, envelope, y0,
+            config.envelope_samples, config.silence_timeout, stop,
+        )  # fmt: skip
+        watcher.start()
+
+        def send_trial(event: str, n: int, reason: str = "") -> None:
+            seq, stamp = trial_pub.stamp()
+            trial_pub.put(
+                Trial(
+                    seq, stamp, config.trial_id, event, plan.name, plan.profile_hash, plan.model,
+                    plan.vehicle, list(plan.channels), list(plan.identified), plan.sample_period,
+                    config.lead + plan.duration, config.lead, config.rate_factor, n, reason,
+                    plan.design, plan.profile_text if event == "start" else "",
+                )
+            )  # fmt: skip
+
+        def send_neutral(t: float) -> None:
+            seq, stamp = cmd_pub.stamp()
+            cmd_pub.put(Command(seq, stamp, config.trial_id, t, neutral, True))
+
+        try:
+            missing = wait_for_nodes(session, keys, config.require, config.wait_timeout, stop)
+            if missing or stop.is_set():
+                summary.exit_code = NodeExit.NOT_READY if missing else NodeExit.OK
+                summary.reason = f"nodes not alive after {config.wait_timeout} s: {missing}"
+                log.error("player: %s", summary.reason)
+                return summary
+            if not watcher.first_meas.wait(config.wait_timeout):
+                summary.exit_code = NodeExit.NOT_READY
+                summary.reason = f"no measurement within {config.wait_timeout} s"
+                log.error("player: %s", summary.reason)
+                return summary
+            send_trial("start", len(u))
+            watcher.last_rx = time.monotonic_ns()
+            watcher.armed = True
+            t0 = time.monotonic_ns() + int(config.lead / config.rate_factor * 1e9)
+            lateness, sent_at = [], []
+            for k in range(len(u)):
+                deadline = t0 + k * period_ns
+                if not sleep_until(deadline, watcher.halt, spin_ns) or watcher.halt.is_set():
+                    break
+                seq, stamp = cmd_pub.stamp()
+                cmd_pub.put(
+                    Command(
+                        seq, stamp, config.trial_id, k * plan.sample_period,
+                        dict(zip(plan.channels, u[k].tolist(), strict=True)),
+                    )
+                )  # fmt: skip
+                now = time.monotonic_ns()
+                lateness.append((now - deadline) / 1e6)
+                sent_at.append(now)
+                summary.commands_sent += 1
+            else:
+                sleep_until(t0 + len(u) * period_ns, watcher.halt, spin_ns)
+            t_end = summary.commands_sent * plan.sample_period
+            if watcher.halt.is_set():
+                for _ in range(3):
+                    send_neutral(t_end)
+                    time.sleep(min(0.05, period_ns / 1e9))
+                summary.event, summary.reason = "aborted", watcher.reason
+                send_trial("aborted", summary.commands_sent, watcher.reason)
+                stopped = stop.is_set() and watcher.reason == "player stopped by signal"
+                summary.exit_code = NodeExit.OK if stopped else NodeExit.ABORTED
+            else:
+                send_neutral(t_end)
+                summary.event = "end"
+                send_trial("end", summary.commands_sent)
+            summary.lateness_ms = _percentiles(lateness)
+            summary.period_error_ms = _percentiles(
+                np.abs(np.diff(np.asarray(sent_at)) - period_ns) / 1e6
+            )
+        finally:
+            watcher.finished.set()
+            watcher.join(timeout=2.0)
+            token.undeclare()
+            live_sub.undeclare()
+            sub.undeclare()
+    summary.measurements = watcher.count
+    summary.latency_ms = {
+        "cmd_transit": _percentiles(watcher.lat_cmd),
+        "meas_transit": _percentiles(watcher.lat_meas),
+        "round_trip_middleware": _percentiles(watcher.lat_rt),
+        "cmd_to_meas": _percentiles(watcher.lat_cmd_to_meas),
+    }
+    summary.refused = refusals.as_dict()
+    summary.dropped = inbox.dropped
+    return summary
