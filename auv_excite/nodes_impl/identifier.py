@@ -61,6 +61,8 @@ class IdentifierConfig:
         MCAP chunk size [bytes].
     flush_period : float
         Longest time a message stays unwritten [s].
+    drain_timeout : float
+        When stopped, longest time spent recording what was already received [s].
     zenoh : ZenohSettings
     """
 
@@ -75,6 +77,7 @@ class IdentifierConfig:
     exit_after_trial: bool = True
     chunk_size: int = 32 * 1024
     flush_period: float = 0.5
+    drain_timeout: float = 10.0
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self):
@@ -113,7 +116,9 @@ class _Estimator(threading.Thread):
 
         # Remote only: the worker records its own estimates from put_local, not twice.
         self.pub = session.declare_publisher(
-            keys.estimate, allowed_destination=zenoh.Locality.REMOTE
+            keys.estimate,
+            allowed_destination=zenoh.Locality.REMOTE,
+            congestion_control=zenoh.CongestionControl.BLOCK,
         )
         self.jobs: queue.Queue = queue.Queue()
         self.busy = threading.Event()
@@ -238,8 +243,13 @@ def _work(config, keys, inbox, recorder, review, refusals, seqs, estimator, summ
     end_wall = None
     final_submitted = False
     window_complete = False
-    while not stop.is_set():
+    drain_until = None  # once stopped: record what was already received, then return
+    while True:
+        if drain_until is None and stop.is_set():
+            drain_until = time.monotonic() + config.drain_timeout
         item = inbox.get(timeout=0.05)
+        if drain_until is not None and (item is None or time.monotonic() > drain_until):
+            return
         if item is not None:
             kind = keys.kind_of(item.key)
             msg = None
@@ -307,6 +317,8 @@ def _work(config, keys, inbox, recorder, review, refusals, seqs, estimator, summ
                     summary.rolling_estimates += 1
                 _log_review(review, msg, model, trial, kind)
         # -- estimation schedule
+        if drain_until is not None:
+            continue
         if trial is None or final_submitted:
             if final_submitted and estimator.final_failed.is_set() and config.exit_after_trial:
                 summary.exit_code = NodeExit.FAILED

@@ -376,7 +376,12 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
         sub = session.declare_subscriber(keys.meas, inbox.callback)
         live_sub = session.liveliness().declare_subscriber(keys.node("sim"), live_inbox.callback)
         cmd_pub = SeqPublisher(session, keys.cmd)
-        trial_pub = SeqPublisher(session, keys.trial)
+        import zenoh
+
+        # Trial announcements are rare and must arrive: block rather than drop when full.
+        trial_pub = SeqPublisher(
+            session, keys.trial, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         token = session.liveliness().declare_token(keys.node("player"))
         watcher = _Watcher(
             keys, inbox, live_inbox, refusals, envelope, y0,

@@ -1,0 +1,247 @@
+"""Replay a trial log: re-estimate from the MCAP file alone, review it, or republish it.
+
+The re-estimate uses the same window rule and the same estimator call as the live
+identifier (:mod:`auv_excite.nodes_impl.estimating`), on the payloads exactly as recorded,
+so it reproduces the live final estimate (to rounding, 1e-9 relative). A log whose
+recorder was killed is read up to its last complete chunk; the loss is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .contract import Estimate, Measurement, Trial, Truth, decode
+from .errors import AuvExciteError
+from .recording import LogContents, read_log
+
+__all__ = [
+    "ReplayResult",
+    "replay_log",
+    "write_review",
+    "publish_log",
+    "add_replay_arguments",
+    "run_replay",
+]
+
+
+@dataclass
+class ReplayResult:
+    """What a replay found.
+
+    Attributes
+    ----------
+    estimate : Estimate
+        The re-estimate (``source = "replay"``).
+    live_final : Estimate or None
+        The live final estimate recorded in the log, if any.
+    max_relative_difference : float or None
+        Largest ``|replay − live| / max(|live|, tiny)`` over estimates and CRLB stds [-].
+    truth : dict
+        True parameter values from the truth stream (empty if none) [SI].
+    log : LogContents
+        The log as read (completeness in ``log.report()``).
+    """
+
+    estimate: Estimate
+    live_final: Estimate | None
+    max_relative_difference: float | None
+    truth: dict
+    log: LogContents
+
+    def as_dict(self) -> dict:
+        """The ``replay --json`` document: the estimate message's shape plus the checks."""
+        d = self.estimate.as_dict()
+        d["live_final"] = None if self.live_final is None else self.live_final.as_dict()
+        d["max_relative_difference"] = self.max_relative_difference
+        d["truth"] = self.truth
+        d["log"] = {
+            "path": str(self.log.path),
+            "finished": self.log.finished,
+            "messages": len(self.log.messages),
+            "size_bytes": self.log.size_bytes,
+            "lost_bytes": self.log.lost_bytes,
+            "report": self.log.report(),
+            "sequences": self.log.sequence_gaps(),
+        }
+        return d
+
+
+def _relative_difference(a: Estimate, b: Estimate) -> float:
+    worst = 0.0
+    pb = {p.name: p for p in b.parameters}
+    for p in a.parameters:
+        q = pb.get(p.name)
+        if q is None:
+            return math.inf
+        for x, y in ((p.estimate, q.estimate), (p.crlb_std, q.crlb_std)):
+            if x == y:
+                continue
+            worst = max(worst, abs(x - y) / max(abs(y), 1e-300))
+    return worst
+
+
+def replay_log(path: str | Path) -> ReplayResult:
+    """Re-estimate a trial from its log.
+
+    Parameters
+    ----------
+    path : str or Path
+        An MCAP log written by the identifier (finished or not).
+    """
+    from .nodes_impl.estimating import assemble, estimate_message, identify, model_for_trial
+
+    log = read_log(path)
+    trial = None
+    measurements, live_final, truth = [], None, {}
+    for m in log.messages:
+        if m.kind not in ("trial", "meas", "estimate", "truth"):
+            continue
+        msg = decode(m.kind, m.data)
+        if isinstance(msg, Trial) and msg.event == "start" and trial is None:
+            trial = msg
+        elif isinstance(msg, Measurement):
+            measurements.append(msg)
+        elif isinstance(msg, Estimate) and msg.final and msg.source == "live":
+            live_final = msg
+        elif isinstance(msg, Truth) and msg.theta:
+            truth = dict(msg.theta)
+    if trial is None:
+        raise AuvExciteError(f"{path}: no trial start message in the log; nothing to estimate")
+    model = model_for_trial(trial)
+    data = assemble(trial, measurements, model, final=True)
+    result = identify(model, data)
+    est = estimate_message(result, data, trial.trial_id, final=True, seq=0, source="replay")
+    diff = None if live_final is None else _relative_difference(est, live_final)
+    return ReplayResult(est, live_final, diff, truth, log)
+
+
+def write_review(log: LogContents, rrd_path: str | Path) -> Path:
+    """Write the rerun review of a log's messages to ``rrd_path``."""
+    from .nodes_impl.estimating import model_for_trial
+    from .review import ReviewLog
+
+    lead, outputs = 0.0, ()
+    with ReviewLog(rrd_path) as review:
+        for m in log.messages:
+            if m.kind == "errors":
+                continue
+            msg = decode(m.kind, m.data)
+            if m.kind == "trial":
+                if msg.event == "start":
+                    lead = msg.lead
+                    try:
+                        outputs = model_for_trial(msg).output_names
+                    except AuvExciteError:
+                        outputs = ()
+                review.trial(msg, outputs)
+            elif m.kind == "meas":
+                review.measurement(msg)
+            elif m.kind == "truth":
+                review.truth(msg)
+            elif m.kind == "estimate":
+                review.estimate(msg)
+            elif m.kind == "cmd":
+                review.command(msg, msg.t + lead)
+    return Path(rrd_path)
+
+
+def publish_log(log: LogContents, settings, *, rate_factor: float = 1.0, stop=None) -> int:
+    """Republish every recorded message on its key with its original spacing (receive
+    times), ``rate_factor`` times faster; returns how many were published.
+
+    Parameters
+    ----------
+    log : LogContents
+    settings : ZenohSettings
+    rate_factor : float
+        Speed-up [-], > 0.
+    stop : threading.Event, optional
+    """
+    from .nodes_impl.common import sleep_until
+    from .zenoh_config import open_session
+
+    if not (math.isfinite(rate_factor) and rate_factor > 0):
+        raise AuvExciteError(f"rate_factor must be > 0, got {rate_factor}")
+    stop = stop or threading.Event()
+    msgs = [m for m in log.messages if m.kind != "errors"]
+    if not msgs:
+        return 0
+    n = 0
+    with open_session(settings) as session:
+        pubs = {}
+        t_log0, t_wall0 = msgs[0].log_time_ns, time.monotonic_ns()
+        for m in msgs:
+            deadline = t_wall0 + int((m.log_time_ns - t_log0) / rate_factor)
+            if not sleep_until(deadline, stop):
+                break
+            pub = pubs.get(m.topic)
+            if pub is None:
+                pub = pubs[m.topic] = session.declare_publisher(m.topic)
+            pub.put(m.data)
+            n += 1
+    return n
+
+
+def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``auv-excite replay``."""
+    from .zenoh_config import add_zenoh_arguments
+
+    parser.add_argument("log", help="MCAP log of a trial")
+    parser.add_argument("--json", action="store_true", help="print the estimate as JSON")
+    parser.add_argument("--rrd", default=None, metavar="OUT.rrd", help="write a rerun review")
+    parser.add_argument(
+        "--publish", action="store_true", help="republish the log onto Zenoh on its timing"
+    )
+    parser.add_argument(
+        "--rate-factor", type=float, default=1.0, help="speed of --publish (x real time)"
+    )
+    parser.add_argument(
+        "--no-estimate", action="store_true", help="only --rrd / --publish, no re-estimate"
+    )
+    add_zenoh_arguments(parser)
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    """Run ``auv-excite replay``; returns the exit code."""
+    from .nodes_impl.identifier import format_table
+    from .zenoh_config import settings_from_args
+
+    try:
+        if args.no_estimate:
+            log = read_log(args.log)
+            result = None
+        else:
+            result = replay_log(args.log)
+            log = result.log
+        if not log.finished:
+            print(log.report(), file=sys.stderr)
+        if args.rrd:
+            print(f"review written to {write_review(log, args.rrd)}", file=sys.stderr)
+        if args.publish:
+            stop = threading.Event()
+            from .nodes_impl.common import install_stop_handlers
+
+            install_stop_handlers(stop)
+            n = publish_log(log, settings_from_args(args), rate_factor=args.rate_factor, stop=stop)
+            print(f"republished {n} messages", file=sys.stderr)
+    except AuvExciteError as exc:
+        print(f"auv-excite replay: {exc}", file=sys.stderr)
+        return 1
+    if result is not None:
+        if args.json:
+            print(json.dumps(result.as_dict(), indent=2))
+        else:
+            print(format_table(result.estimate, result.truth))
+            if result.max_relative_difference is not None:
+                print(
+                    "largest relative difference to the live final estimate: "
+                    f"{result.max_relative_difference:.3g}"
+                )
+    return 0

@@ -1,0 +1,329 @@
+"""The launcher: ``auv-excite trial`` starts the identifier, the simulated AUV and the
+player as separate processes on one loopback Zenoh mesh, waits for the trial to end,
+stops them with SIGTERM, and reports.
+
+Processes are started with ``subprocess`` (never ``fork``: a forked Zenoh or rerun
+process can hang). Each node listens on its own free port on 127.0.0.1 and connects to
+the other two (peers do not relay, scouting is off). Order: identifier, simulator,
+player; the player waits for the other two by liveliness. The launcher then waits for
+the player to finish, for the identifier to record its final estimate, and sends
+SIGTERM to the simulator (SIGKILL only after ``stop_timeout``).
+
+Exit code: 0 when every node exited 0, the trial ended (not aborted) and a final estimate
+was recorded; otherwise the first failing node's code (3 for an aborted trial), or 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import AuvExciteError
+from .nodes_impl.common import SUMMARY_PREFIX, NodeExit
+
+__all__ = [
+    "TrialSpec",
+    "TrialOutcome",
+    "launch_trial",
+    "add_trial_arguments",
+    "run_trial",
+    "node_command",
+]
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial to run.
+
+    Parameters
+    ----------
+    profile : str or Path
+        Profile JSON to play.
+    out_dir : str or Path
+        Folder of logs (MCAP, .rrd, node output).
+    trial_id : str or None
+        Trial name (default: ``trial-<UTC time>``).
+    rate_factor : float
+        Speed relative to real time [-].
+    true_params : str
+        ``"nominal"`` or ``"prior"``.
+    seed : int
+        Seed of the hidden parameters and of the noise.
+    snr : float
+        Measurement signal-to-noise ratio [-] (σ = RMS of the response / snr).
+    rolling_period : float
+        Vehicle time between rolling estimates [s].
+    envelope : tuple of str
+        ``OUT=LIMIT`` overrides for the player (``("none",)`` for none).
+    silence_timeout : float
+        Player's measurement timeout [s].
+    rerun_connect : str or None
+        Identifier streams to this viewer too.
+    rrd : bool
+        Write the .rrd.
+    timeout : float
+        Longest run of the whole trial beyond the profile's length [s].
+    stop_timeout : float
+        Wait after SIGTERM before SIGKILL [s].
+    """
+
+    profile: str | Path
+    out_dir: str | Path = "logs"
+    trial_id: str | None = None
+    rate_factor: float = 1.0
+    true_params: str = "nominal"
+    seed: int = 0
+    snr: float = 30.0
+    rolling_period: float = 10.0
+    envelope: tuple = ()
+    silence_timeout: float = 1.0
+    rerun_connect: str | None = None
+    rrd: bool = True
+    timeout: float = 600.0
+    stop_timeout: float = 10.0
+
+
+@dataclass
+class TrialOutcome:
+    """What happened."""
+
+    exit_code: int
+    trial_id: str
+    mcap: str = ""
+    rrd: str = ""
+    codes: dict = field(default_factory=dict)
+    summaries: dict = field(default_factory=dict)
+    table: str = ""
+    message: str = ""
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def node_command(name: str, *args: str) -> list[str]:
+    """The command line that starts node ``name`` in a fresh interpreter."""
+    return [sys.executable, "-m", "auv_excite.middleware_cli", "node", name, *args]
+
+
+def _zenoh_args(settings) -> list[str]:
+    out = []
+    for ep in settings.listen:
+        out += ["--listen", ep]
+    for ep in settings.connect:
+        out += ["--connect", ep]
+    return out
+
+
+def _summary(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    found = None
+    for line in path.read_text(errors="replace").splitlines():
+        if line.startswith(SUMMARY_PREFIX):
+            try:
+                found = json.loads(line[len(SUMMARY_PREFIX) :])
+            except json.JSONDecodeError:
+                found = None
+    return found
+
+
+def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialOutcome:
+    """Run one trial as three processes; see the module docstring.
+
+    Parameters
+    ----------
+    spec : TrialSpec
+    stop : threading.Event, optional
+        Set (e.g. by a signal handler) to stop the nodes early.
+    """
+    from .models import build_model
+    from .nodes_impl.player import plan_from_profile
+    from .nodes_impl.sim import noise_sigma_for_profile, true_parameters
+    from .zenoh_config import free_tcp_ports, mesh
+
+    stop = stop or threading.Event()
+    plan = plan_from_profile(spec.profile)
+    trial_id = spec.trial_id or time.strftime("trial-%Y%m%dT%H%M%SZ", time.gmtime())
+    out = Path(spec.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    model = build_model(plan.model, plan.vehicle, channels=plan.channels)
+    theta = true_parameters(model, spec.true_params, spec.seed)
+    sigma = noise_sigma_for_profile(model, plan.u, plan.sample_period, theta, spec.snr)
+    z_id, z_sim, z_play = mesh(free_tcp_ports(3))
+    key_vehicle = plan.vehicle
+    commands = {
+        "identify": node_command(
+            "identify", "--key-vehicle", key_vehicle, "--trial-id", trial_id, "--out", str(out),
+            "--rolling-period", str(spec.rolling_period), "-v",
+            *(["--no-rrd"] if not spec.rrd else []),
+            *(["--rerun-connect", spec.rerun_connect] if spec.rerun_connect else []),
+            *_zenoh_args(z_id),
+        ),
+        "sim": node_command(
+            "sim", "--model", plan.model, "--vehicle", plan.vehicle,
+            "--channels", ",".join(plan.channels), "--dt", repr(plan.sample_period),
+            "--rate-factor", repr(spec.rate_factor), "--true-params", spec.true_params,
+            "--seed", str(spec.seed), "--key-vehicle", key_vehicle,
+            "--sigma", ",".join(f"{k}={v!r}" for k, v in sigma.items()), "-v",
+            *_zenoh_args(z_sim),
+        ),
+        "player": node_command(
+            "player", "--profile", str(spec.profile), "--trial-id", trial_id,
+            "--rate-factor", repr(spec.rate_factor), "--require", "sim,identifier",
+            "--silence-timeout", repr(spec.silence_timeout), "--key-vehicle", key_vehicle,
+            "--envelope-snr", repr(spec.snr), "-v",
+            *sum((["--envelope", e] for e in spec.envelope), []),
+            *_zenoh_args(z_play),
+        ),
+    }  # fmt: skip
+    procs: dict[str, subprocess.Popen] = {}
+    files = {}
+    outcome = TrialOutcome(exit_code=NodeExit.FAILED, trial_id=trial_id)
+    env = _env()
+    try:
+        for name in ("identify", "sim", "player"):
+            fo = open(out / f"{trial_id}.{name}.out", "w")  # noqa: SIM115 - closed below
+            fe = open(out / f"{trial_id}.{name}.err", "w")  # noqa: SIM115
+            files[name] = (fo, fe)
+            procs[name] = subprocess.Popen(commands[name], stdout=fo, stderr=fe, env=env)
+        deadline = time.monotonic() + plan.duration / spec.rate_factor + spec.timeout
+        # 1. the player finishes (end, abort, or not ready)
+        _wait(procs["player"], deadline, stop, watch=procs)
+        # 2. the identifier records its final estimate and exits
+        if procs["player"].poll() is not None and not stop.is_set():
+            _wait(procs["identify"], deadline, stop, watch={"identify": procs["identify"]})
+    finally:
+        for name in ("player", "identify", "sim"):
+            _terminate(procs.get(name), spec.stop_timeout)
+        for fo, fe in files.values():
+            fo.close()
+            fe.close()
+    for name, p in procs.items():
+        outcome.codes[name] = p.returncode
+        outcome.summaries[name] = _summary(out / f"{trial_id}.{name}.out")
+    ident = outcome.summaries.get("identify") or {}
+    outcome.mcap = ident.get("mcap", str(out / f"{trial_id}.mcap"))
+    outcome.rrd = ident.get("rrd", "")
+    play = outcome.summaries.get("player") or {}
+    failed = [n for n in ("player", "identify", "sim") if outcome.codes.get(n) != 0]
+    if ident.get("final"):
+        from .contract import decode
+        from .nodes_impl.identifier import format_table
+
+        est = decode("estimate", json.dumps(ident["final"]).encode())
+        outcome.table = format_table(est, ident.get("theta_true") or {})
+    if stop.is_set():
+        outcome.exit_code, outcome.message = NodeExit.FAILED, "stopped by signal"
+    elif failed:
+        first = failed[0]
+        code = outcome.codes[first]
+        outcome.exit_code = code if isinstance(code, int) and code > 0 else NodeExit.FAILED
+        outcome.message = f"node {first} exited with {code}" + (
+            f" ({play.get('reason')})" if first == "player" and play.get("reason") else ""
+        )
+    elif play.get("event") != "end":
+        outcome.exit_code, outcome.message = NodeExit.ABORTED, play.get("reason", "not ended")
+    elif not ident.get("final"):
+        outcome.exit_code, outcome.message = NodeExit.FAILED, "no final estimate recorded"
+    else:
+        outcome.exit_code, outcome.message = NodeExit.OK, "trial completed"
+    return outcome
+
+
+def _wait(proc, deadline: float, stop: threading.Event, watch: dict) -> None:
+    """Wait for ``proc`` to exit, the deadline, ``stop``, or another watched node to fail."""
+    while proc.poll() is None and time.monotonic() < deadline and not stop.is_set():
+        if any(p is not proc and p.poll() not in (None, 0) for p in watch.values()):
+            # another node died: the player notices by liveliness and aborts; give it time
+            stop.wait(0.1)
+        stop.wait(0.05)
+
+
+def _terminate(proc, timeout: float) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=timeout)
+
+
+def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``auv-excite trial``."""
+    parser.add_argument("--profile", default=None, help="profile JSON (default: shipped one)")
+    parser.add_argument(
+        "--model", choices=["sway", "6dof"], default=None,
+        help="pick the shipped profile of this model when --profile is not given",
+    )  # fmt: skip
+    parser.add_argument("--rate-factor", type=float, default=1.0, help="speed (x real time)")
+    parser.add_argument("--true-params", choices=["nominal", "prior"], default="nominal")
+    parser.add_argument("--seed", type=int, default=0, help="seed of true parameters and noise")
+    parser.add_argument("--snr", type=float, default=30.0, help="measurement SNR [-]")
+    parser.add_argument("--out", default="logs", help="output folder")
+    parser.add_argument("--trial-id", default=None, help="trial name")
+    parser.add_argument("--rolling-period", type=float, default=10.0, help="[s]; 0 = off")
+    parser.add_argument(
+        "--envelope", action="append", default=[], metavar="OUT=LIMIT",
+        help="player envelope override [SI] or 'none'",
+    )  # fmt: skip
+    parser.add_argument("--silence-timeout", type=float, default=1.0, help="[s]")
+    parser.add_argument("--rerun-connect", default=None, metavar="URL", help="live viewer")
+    parser.add_argument("--no-rrd", action="store_true", help="no .rrd file")
+    parser.add_argument("--timeout", type=float, default=600.0, help="extra time allowed [s]")
+
+
+def _shipped_profile(model: str | None) -> Path:
+    folder = Path(__file__).resolve().parent / "profiles_data"
+    found = sorted(folder.glob("*.json")) if folder.is_dir() else []
+    if model is not None:
+        found = [p for p in found if p.stem.lower().startswith(model.lower())]
+    if not found:
+        raise AuvExciteError(
+            f"no shipped profile for model {model!r} in {folder}; pass --profile FILE.json"
+        )
+    return found[0]
+
+
+def run_trial(args: argparse.Namespace) -> int:
+    """Run ``auv-excite trial``; prints where the logs are and the estimate table."""
+    from .nodes_impl.common import install_stop_handlers
+
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    try:
+        profile = args.profile or _shipped_profile(args.model)
+        spec = TrialSpec(
+            profile=profile, out_dir=args.out, trial_id=args.trial_id,
+            rate_factor=args.rate_factor, true_params=args.true_params, seed=args.seed,
+            snr=args.snr, rolling_period=args.rolling_period, envelope=tuple(args.envelope),
+            silence_timeout=args.silence_timeout, rerun_connect=args.rerun_connect,
+            rrd=not args.no_rrd, timeout=args.timeout,
+        )  # fmt: skip
+        outcome = launch_trial(spec, stop)
+    except AuvExciteError as exc:
+        print(f"auv-excite trial: {exc}", file=sys.stderr)
+        return 2
+    print(f"trial {outcome.trial_id}: {outcome.message}")
+    print(f"  MCAP: {outcome.mcap}")
+    if outcome.rrd:
+        print(f"  rerun: {outcome.rrd}")
+    if outcome.table:
+        print(outcome.table)
+    if outcome.exit_code != 0:
+        print(f"  node exit codes: {outcome.codes}", file=sys.stderr)
+    return int(outcome.exit_code)

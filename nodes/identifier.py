@@ -1,0 +1,13 @@
+#!/usr/bin/env python3
+"""The identify node as a program: `python nodes/identifier.py --help`.
+
+Thin on purpose: arguments, config and the typed run() live in
+:mod:`auv_excite.middleware_cli` and :mod:`auv_excite.nodes_impl`.
+"""
+
+import sys
+
+from auv_excite.middleware_cli import node_main
+
+if __name__ == "__main__":
+    sys.exit(node_main("identify"))

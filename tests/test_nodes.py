@@ -1,0 +1,304 @@
+"""The three nodes run in threads of this process, each with its own Zenoh session on its
+own loopback port (multicast scouting off): a whole trial, clipping, envelope abort,
+and a flood of malformed payloads."""
+
+import json
+import queue
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from auv_excite import contract as c
+from auv_excite.models import build_model
+from auv_excite.nodes_impl import (
+    IdentifierConfig,
+    NodeExit,
+    PlayerConfig,
+    PlayPlan,
+    SimConfig,
+    run_identifier,
+    run_player,
+    run_sim,
+)
+from auv_excite.recording import read_log
+from auv_excite.replay import replay_log
+from auv_excite.zenoh_config import free_tcp_ports, mesh, open_session
+
+KEYS = c.Keys("hydrolab300")
+SIGMA = {"v": 2e-4, "vdot": 5e-4}
+
+
+def sway_plan(duration=6.0, seed=1, dt=0.05) -> PlayPlan:
+    from auv_excite.signals.aprbs import random_aprbs
+
+    m = build_model("sway")
+    t = np.arange(0.0, duration, dt)
+    u = random_aprbs(t, -np.deg2rad(10), np.deg2rad(10), 0.5, channels=1, rng=seed)
+    return PlayPlan(
+        "test-aprbs", "0" * 64, "sway", "hydrolab300", m.input_names, m.parameter_names,
+        dt, u, m.input_lower, m.input_upper, {"criterion": "A", "seed": seed},
+    )  # fmt: skip
+
+
+class Node(threading.Thread):
+    """Runs a node's run() in a thread and keeps its summary."""
+
+    def __init__(self, fn, config, stop=None):
+        super().__init__(daemon=True)
+        self.fn, self.config = fn, config
+        self.stop = stop or threading.Event()
+        self.summary = None
+        self.error = None
+
+    def run(self):
+        try:
+            self.summary = self.fn(self.config, self.stop)
+        except BaseException as exc:  # reported by the test
+            self.error = exc
+
+    def finish(self, timeout=60):
+        self.stop.set()
+        self.join(timeout)
+        assert not self.is_alive(), f"{self.fn.__name__} did not stop"
+        assert self.error is None, self.error
+        return self.summary
+
+
+class Probe:
+    """A plain session that listens on keys and can publish raw payloads."""
+
+    def __init__(self, settings, keys):
+        self.session = open_session(settings)
+        self.got = {k: queue.Queue() for k in keys}
+        self.subs = [
+            self.session.declare_subscriber(k, lambda s, k=k: self.got[k].put(s.payload.to_bytes()))
+            for k in keys
+        ]
+
+    def messages(self, key, kind):
+        """Valid messages received so far (the fuzz test's own garbage is skipped)."""
+        out = []
+        while not self.got[key].empty():
+            try:
+                out.append(c.decode(kind, self.got[key].get()))
+            except c.ContractError:
+                pass
+        return out
+
+    def close(self):
+        self.session.close()
+
+
+@pytest.mark.realtime
+def test_trial_in_process_records_estimates_and_replays_identically(tmp_path):
+    z_id, z_sim, z_play = mesh(free_tcp_ports(3))
+    plan = sway_plan(duration=8.0)
+    ident = Node(
+        run_identifier,
+        IdentifierConfig(trial_id="t-inproc", out_dir=tmp_path, rolling_period=3.0, zenoh=z_id),
+    )
+    sim = Node(
+        run_sim,
+        SimConfig(rate_factor=4.0, sigma=SIGMA, true_params="prior", seed=7, zenoh=z_sim),
+    )
+    ident.start()
+    sim.start()
+    player = run_player(
+        PlayerConfig(
+            plan, "t-inproc", rate_factor=4.0, require=("sim", "identifier"), zenoh=z_play
+        ),
+        threading.Event(),
+    )
+    assert player.exit_code == NodeExit.OK and player.event == "end", player
+    assert player.commands_sent == len(plan.u)
+    ident.join(120)
+    summary = ident.finish()
+    sim_summary = sim.finish()
+    assert summary.exit_code == 0 and summary.final is not None
+    assert summary.rolling_estimates >= 1
+    assert summary.refused == {} and summary.dropped == 0
+    # Every recorded stream is gap-free after the identifier joined.
+    for stream, counts in summary.sequences.items():
+        assert counts["missing"] == 0 and counts["backwards"] == 0, (stream, counts)
+
+    log = read_log(tmp_path / "t-inproc.mcap", validate_crcs=True)
+    assert log.finished and set(log.schemas.values()) == {"jsonschema"}
+    assert log.metadata["trial"]["profile_name"] == "test-aprbs"
+    assert log.metadata["trial"]["design.criterion"] == "A"
+    assert log.counts()[KEYS.cmd] == len(plan.u) + 1  # the profile and the neutral end
+    # Replay from the file alone gives the live numbers.
+    res = replay_log(tmp_path / "t-inproc.mcap")
+    assert res.live_final is not None and res.max_relative_difference <= 1e-9
+    # Truth in 3 sigma (sway: all three parameters).
+    truth = sim_summary.theta_true
+    for p in res.estimate.parameters:
+        assert abs(p.estimate - truth[p.name]) <= 3 * p.crlb_std, (p, truth[p.name])
+    assert (tmp_path / "t-inproc.rrd").stat().st_size > 0
+
+
+def test_sim_clips_commands_beyond_the_fin_limits_and_says_so():
+    z_sim, z_probe = mesh(free_tcp_ports(2))
+    sim = Node(run_sim, SimConfig(rate_factor=10.0, zenoh=z_sim, rate_limit=np.deg2rad(20)))
+    sim.start()
+    probe = Probe(z_probe, [KEYS.meas])
+    try:
+        deadline = time.monotonic() + 30
+        while probe.got[KEYS.meas].empty() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pub = probe.session.declare_publisher(KEYS.cmd)
+        limit = build_model("sway").input_upper[0]
+        for i in range(30):
+            pub.put(c.encode(c.Command(i, time.time_ns(), "", 0.0, {"delta_r": 3 * limit})))
+            time.sleep(0.01)
+        time.sleep(0.5)
+        meas = probe.messages(KEYS.meas, "meas")
+    finally:
+        probe.close()
+        summary = sim.finish()
+    applied = [m for m in meas if m.cmd_seq >= 0]
+    assert applied, "no measurement reflected the commands"
+    assert all("delta_r" in m.clipped for m in applied)
+    assert all(m.u_applied["delta_r"] <= limit + 1e-15 for m in applied)
+    # 20 deg/s at dt = 0.05 s: the fin moves 1 deg per sample until it reaches the limit
+    steps = np.diff([m.u_applied["delta_r"] for m in applied])
+    assert np.max(steps) <= np.deg2rad(20) * 0.05 + 1e-12
+    assert applied[-1].u_applied["delta_r"] == pytest.approx(limit)
+    assert summary.clipped_samples >= len(applied)
+
+
+@pytest.mark.realtime
+def test_envelope_breach_aborts_with_neutral_fins_and_the_reason():
+    z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    sim.start()
+    probe = Probe(z_probe, [KEYS.cmd, KEYS.trial])
+    try:
+        player = run_player(
+            PlayerConfig(sway_plan(), "t-env", rate_factor=4.0, envelope={"v": 1e-3}, zenoh=z_play),
+            threading.Event(),
+        )
+        time.sleep(0.3)
+        cmds = probe.messages(KEYS.cmd, "cmd")
+        trials = probe.messages(KEYS.trial, "trial")
+    finally:
+        probe.close()
+        sim.finish()
+    assert player.exit_code == NodeExit.ABORTED and player.event == "aborted"
+    assert "envelope breached" in player.reason and "|v" in player.reason
+    assert player.commands_sent < len(sway_plan().u)
+    assert [t.event for t in trials] == ["start", "aborted"]
+    assert "envelope breached" in trials[-1].reason
+    assert cmds[-1].neutral and cmds[-1].u == {"delta_r": 0.0}
+
+
+def _malformed(kind: str, rng: np.random.Generator) -> bytes:
+    """A payload that ``decode(kind)`` refuses: garbage, broken or wrongly typed JSON."""
+    good = {
+        "seq": 1, "stamp_ns": 1, "trial_id": "x", "t": 0.0, "u": {"delta_r": 0.0}, "k": 0,
+        "dt": 0.05, "y": {"v": 0.0}, "u_applied": {"delta_r": 0.0}, "x": {"v": 0.0},
+        "event": "start", "final": True, "t_start": 0.0, "t_end": 1.0, "n_samples": 1,
+        "parameters": [], "converged": True, "node": "n", "key": "k", "reason": "r",
+        "detail": "d", "payload_b64": "", "payload_len": 0,
+    }  # fmt: skip
+    while True:
+        choice = rng.integers(8)
+        if choice == 0:
+            payload = rng.bytes(int(rng.integers(0, 200)))
+        elif choice == 1:
+            payload = json.dumps(good).encode()[: int(rng.integers(1, 50))]
+        elif choice == 2:
+            d = dict(good)
+            bad = ["x", None, [], {}, True, -5, 1e300]
+            d[str(rng.choice(list(d)))] = bad[int(rng.integers(len(bad)))]
+            payload = json.dumps(d).encode()
+        elif choice == 3:
+            d = dict(good)
+            d.pop(str(rng.choice(["seq", "stamp_ns", "trial_id"])))
+            payload = json.dumps(d).encode()
+        elif choice == 4:
+            payload = json.dumps(good).replace("0.05", "NaN").replace("1.0", "1e999").encode()
+        elif choice == 5:
+            payload = b"[" * int(rng.integers(1, 5000)) + b"]" * int(rng.integers(0, 3))
+        elif choice == 6:
+            payload = json.dumps({**good, "seq": int(rng.integers(-1000, 0))}).encode()
+        else:
+            payload = json.dumps([good, rng.integers(100).item()]).encode()
+        try:
+            c.decode(kind, payload)
+        except c.ContractError:
+            return payload
+
+
+@pytest.mark.realtime
+def test_ten_thousand_malformed_payloads_per_key_are_counted_and_stall_nothing(tmp_path):
+    z_id, z_sim, z_play, z_fuzz = mesh(free_tcp_ports(4))
+    stop_all = threading.Event()
+    ident = Node(
+        run_identifier,
+        IdentifierConfig(trial_id="t-fuzz", out_dir=tmp_path, rolling_period=0, rrd=False,
+                         zenoh=z_id),
+    )  # fmt: skip
+    sim = Node(run_sim, SimConfig(rate_factor=1.0, sigma=SIGMA, zenoh=z_sim))
+    plan = sway_plan(duration=120.0)
+    player = Node(
+        run_player,
+        PlayerConfig(plan, "t-fuzz", rate_factor=1.0, require=("sim", "identifier"),
+                     silence_timeout=5.0, envelope={}, zenoh=z_play),
+        stop_all,
+    )  # fmt: skip
+    fuzz_keys = {k: KEYS.key(k) for k in c.KINDS}
+    n_per_key = 10_000
+    rng = np.random.default_rng(2024)
+    payloads = {k: [_malformed(k, rng) for _ in range(n_per_key)] for k in fuzz_keys}
+    for n in (ident, sim, player):
+        n.start()
+    fz = Probe(z_fuzz, [KEYS.meas])
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # wait for the trial to be under way
+            if any(m.trial_id == "t-fuzz" for m in fz.messages(KEYS.meas, "meas")):
+                break
+            time.sleep(0.05)
+        import zenoh
+
+        # BLOCK: the fuzzer waits when the links are full, so every payload is delivered
+        # (Zenoh's default DROP would shed them at the source, before any node sees them).
+        block = zenoh.CongestionControl.BLOCK
+        pubs = {
+            k: fz.session.declare_publisher(key, congestion_control=block)
+            for k, key in fuzz_keys.items()
+        }
+        for i in range(n_per_key):
+            for k, pub in pubs.items():
+                pub.put(payloads[k][i])
+            if i % 500 == 0:
+                time.sleep(0.02)  # let the nodes breathe; nothing here may block them
+        time.sleep(2.0)
+        before = len(fz.messages(KEYS.meas, "meas"))
+        time.sleep(0.5)
+        after = len(fz.messages(KEYS.meas, "meas"))
+    finally:
+        fz.close()
+    assert after > 0 and before >= 0, "the simulator stopped publishing during the flood"
+    play = player.finish()
+    id_summary = ident.finish()
+    sim_summary = sim.finish()
+    # The player was stopped by us, not by the flood.
+    assert play.reason == "player stopped by signal", play.reason
+    total = lambda refused, key: sum(refused.get(key, {}).values())  # noqa: E731
+    assert total(sim_summary.refused, KEYS.cmd) + sim_summary.dropped >= n_per_key
+    assert total(sim_summary.refused, KEYS.trial) + sim_summary.dropped >= n_per_key
+    assert (
+        total(sim_summary.refused, KEYS.cmd)
+        + total(sim_summary.refused, KEYS.trial)
+        + sim_summary.dropped
+        == 2 * n_per_key
+    )
+    assert total(play.refused, KEYS.meas) + play.dropped == n_per_key
+    refused_id = sum(total(id_summary.refused, key) for key in fuzz_keys.values())
+    assert refused_id + id_summary.dropped == len(fuzz_keys) * n_per_key
+    log = read_log(tmp_path / "t-fuzz.mcap")
+    assert log.finished
+    assert log.counts()[KEYS.errors] == refused_id  # every refused payload kept raw
