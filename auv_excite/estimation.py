@@ -32,6 +32,7 @@ from scipy.optimize import least_squares
 
 from .errors import AuvExciteError
 from .sensitivity import output_sensitivities
+from .simulation import simulate
 
 __all__ = [
     "MEASUREMENT_FORMAT",
@@ -47,6 +48,8 @@ __all__ = [
 # Residual used at a trial point where the simulation left the finite numbers: large, so
 # LM rejects the step, but finite so MINPACK carries on.
 _BLOWUP_RESIDUAL = 1e8
+# Up to this many parameters the Jacobian is computed with every residual (see _Problem).
+_EAGER_JACOBIAN_MAX_P = 8
 
 
 class EstimationError(AuvExciteError):
@@ -222,19 +225,39 @@ class _Problem:
         self.model, self.u, self.z, self.dt = model, u, z, dt
         self.scale = scale
         self.substeps = substeps
-        self._key = None
-        self._value = None
+        self._key = self._ykey = None
+        self._value = self._y = None
         self.inv_sigma = None
 
     def evaluate(self, theta):
+        """Outputs and sensitivities at ``theta`` (computed once per point)."""
         key = theta.tobytes()
         if key != self._key:
             y, S = output_sensitivities(self.model, self.u, self.dt, theta, substeps=self.substeps)
             self._key, self._value = key, (y, S)
+            self._ykey, self._y = key, y
         return self._value
 
+    def outputs(self, theta):
+        """Outputs at ``theta``.
+
+        With few parameters the sensitivities cost about one simulation more, and LM asks
+        for the Jacobian at almost every trial point (accepted steps), so they are computed
+        together; with many (``p > _EAGER_JACOBIAN_MAX_P``) a rejected trial point would
+        waste most of the work, so the outputs alone are simulated until LM asks.
+        """
+        key = theta.tobytes()
+        if key == self._key:
+            return self._value[0]
+        if self.scale.size <= _EAGER_JACOBIAN_MAX_P:
+            return self.evaluate(theta)[0]
+        if key != self._ykey:
+            y = simulate(self.model, self.u, self.dt, theta, substeps=self.substeps).y
+            self._ykey, self._y = key, y
+        return self._y
+
     def residuals(self, x):
-        y, _ = self.evaluate(x * self.scale)
+        y = self.outputs(x * self.scale)
         r = ((y - self.z) * self.inv_sigma).ravel()
         if not np.all(np.isfinite(r)):
             return np.full(r.size, _BLOWUP_RESIDUAL)
@@ -328,8 +351,7 @@ def estimate(
     prob = _Problem(model, u, z, dt, scale, substeps)
     estimate_noise = estimate_noise or sigma is None
     if sigma is None:
-        y0, _ = prob.evaluate(theta0)
-        sigma = _rms(z - y0)
+        sigma = _rms(z - prob.outputs(theta0))
         if not np.all(np.isfinite(sigma) & (sigma > 0)):
             sigma = np.where(np.isfinite(sigma) & (sigma > 0), sigma, 1.0)
     x = theta0 / scale
@@ -345,8 +367,7 @@ def estimate(
         x = sol.x
         if not estimate_noise or sol.status < 0:
             break
-        y, _ = prob.evaluate(x * scale)
-        new_sigma = _rms(z - y)
+        new_sigma = _rms(z - prob.outputs(x * scale))
         if not np.all(np.isfinite(new_sigma) & (new_sigma > 0)):
             break
         change = np.max(np.abs(new_sigma - sigma) / sigma)
