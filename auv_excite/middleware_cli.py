@@ -237,7 +237,7 @@ def run_node(args: argparse.Namespace) -> int:
 
 def node_main(name: str, argv=None) -> int:
     """Entry of ``nodes/<name>.py``: parse ``argv`` for node ``name`` and run it."""
-    parser = argparse.ArgumentParser(prog=f"auv-excite node {name}")
+    parser = argparse.ArgumentParser(prog="auv-excite node")
     add_node_arguments(parser)
     args = parser.parse_args([name, *(sys.argv[1:] if argv is None else argv)])
     return run_node(args)
