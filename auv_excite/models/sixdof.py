@@ -3,9 +3,10 @@
     (M_RB + M_A) ν̇ + C_RB(ν) ν + C_A(ν) ν + D(ν) ν + g(η) = τ(u),   η̇ = J(η) ν
 
 State x = [φ, θ, ψ, u, v, w, p, q, r] (zyx Euler angles [rad], body velocities [m/s] and
-rates [rad/s]), preceded by the NED position [x, y, z] [m] when ``position=True``. Outputs (IMU + DVL) are
-[u, v, w, p, q, r, φ, θ, ψ]. Inputs: fins δrT, δrB, δsR, δsL [rad] and thrust X_prop [N];
-a channel not designed is held neutral (fins 0, thrust at its trim value, a known input).
+rates [rad/s]), preceded by the NED position [x, y, z] [m] when ``position=True``.
+Outputs (IMU + DVL) are [u, v, w, p, q, r, φ, θ, ψ]. Inputs: fins δrT, δrB, δsR, δsL
+[rad] and thrust X_prop [N]; a channel not designed is held neutral (fins 0, thrust at
+its trim value, a known input).
 
 **Errata.** The paper's printed Eq. 21 has every added-mass Coriolis term and the pitch
 restoring term with the wrong sign (Munk moment stabilising, bottom-heavy vehicle
