@@ -1,0 +1,275 @@
+"""The profile file: the one input format that designer, CLI and player share.
+
+JSON, format tag ``"auv-excite.profile/1"``::
+
+    {"format": "auv-excite.profile/1",
+     "name": "sway-robust",                 # optional, default from the file name
+     "model": "sway" | "6dof",
+     "vehicle": "<shipped name or path>",
+     "sample_period": 0.05,                 # [s]
+     "channels": ["delta_r"],               # sway; 6-DOF: delta_rT, delta_rB, delta_sR,
+                                            #   delta_sL, optionally X_prop
+     "units": ["rad"],                      # per channel: "rad" for fins, "N" for X_prop
+     "t": [0.0, 0.05, ...],                 # N sample times from 0 [s], uniform
+     "u": [[...], ...],                     # N rows x channels [SI]
+     "aprbs": {...},                        # optional: levels and switch times per channel
+     "design": {...}}                       # optional: how the profile was made
+
+Input row u[i] is held over [t_i, t_{i+1}); outputs are sampled at every t_i; the initial
+state is rest (sway) or trim (6-DOF). A malformed profile is refused with a
+:class:`~auv_excite.errors.ProfileError` that says where.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ProfileError
+from .models import MODEL_KINDS, Model, build_model
+
+__all__ = ["FORMAT", "Profile", "load_profile", "save_profile", "profile_from_input"]
+
+FORMAT = "auv-excite.profile/1"
+_UNITS = {"delta_r": "rad", "delta_rT": "rad", "delta_rB": "rad", "delta_sR": "rad",
+          "delta_sL": "rad", "X_prop": "N"}  # fmt: skip
+_KEYS = {"format", "name", "model", "vehicle", "sample_period", "channels", "units", "t", "u",
+         "aprbs", "design"}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A sampled multi-channel input with what it is for.
+
+    Parameters
+    ----------
+    model : {"sway", "6dof"}
+    vehicle : str
+        Shipped vehicle name or path of a vehicle file.
+    sample_period : float
+        [s].
+    channels : tuple of str
+    t : ndarray [N]
+        Sample times from 0 [s].
+    u : ndarray [N, m]
+        Inputs held from each sample [rad, N].
+    name : str
+    aprbs, design : dict
+        Optional APRBS structure and design metadata (kept as written).
+    """
+
+    model: str
+    vehicle: str
+    sample_period: float
+    channels: tuple
+    t: np.ndarray
+    u: np.ndarray
+    name: str = "profile"
+    aprbs: dict = field(default_factory=dict)
+    design: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, "channels", tuple(self.channels))
+        object.__setattr__(self, "t", np.asarray(self.t, dtype=float))
+        object.__setattr__(self, "u", np.asarray(self.u, dtype=float))
+        _validate(self)
+
+    @property
+    def units(self) -> tuple:
+        return tuple(_UNITS[c] for c in self.channels)
+
+    @property
+    def duration(self) -> float:
+        """Length of the profile, N · sample_period [s]."""
+        return self.t.size * self.sample_period
+
+    def build_model(self, **kwargs) -> Model:
+        """The model this profile drives, with the profile's channels."""
+        return build_model(self.model, self.vehicle, channels=self.channels, **kwargs)
+
+    def check_bounds(self, model: Model | None = None) -> None:
+        """Refuse inputs outside the actuator limits of ``model`` (default: its own)."""
+        model = model or self.build_model()
+        lo, hi = model.input_lower, model.input_upper
+        tol = 1e-9 * np.maximum(1.0, np.abs(hi))
+        for j, c in enumerate(self.channels):
+            bad = np.flatnonzero((self.u[:, j] < lo[j] - tol[j]) | (self.u[:, j] > hi[j] + tol[j]))
+            if bad.size:
+                i = int(bad[0])
+                raise ProfileError(
+                    f"profile {self.name!r}: u[{i}] channel {c!r} = {self.u[i, j]:.6g} "
+                    f"{_UNITS[c]} is outside the actuator limits [{lo[j]:.6g}, {hi[j]:.6g}] "
+                    f"({bad.size} sample(s) out of bounds)"
+                )
+
+    def to_json(self) -> dict:
+        return {
+            "format": FORMAT,
+            "name": self.name,
+            "model": self.model,
+            "vehicle": self.vehicle,
+            "sample_period": self.sample_period,
+            "channels": list(self.channels),
+            "units": list(self.units),
+            "t": self.t.tolist(),
+            "u": self.u.tolist(),
+            "aprbs": self.aprbs,
+            "design": self.design,
+        }
+
+    def content_hash(self) -> str:
+        """SHA-256 of the canonical JSON of the profile (what the player announces)."""
+        text = json.dumps(self.to_json(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _validate(p: Profile) -> None:
+    where = f"profile {p.name!r}"
+    if p.model not in MODEL_KINDS:
+        raise ProfileError(f"{where}: model {p.model!r} is not one of {list(MODEL_KINDS)}")
+    dt = p.sample_period
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ProfileError(f"{where}: sample_period must be a positive number [s], got {dt!r}")
+    allowed = {"sway": ("delta_r",), "6dof": tuple(_UNITS)[1:]}[p.model]
+    bad = [c for c in p.channels if c not in allowed]
+    if bad or not p.channels or len(set(p.channels)) != len(p.channels):
+        raise ProfileError(
+            f"{where}: channels {list(p.channels)} are not allowed for model {p.model!r}; "
+            f"choose distinct names from {list(allowed)}"
+        )
+    if p.t.ndim != 1 or p.t.size < 2:
+        raise ProfileError(f"{where}: t must be a list of at least 2 times, got shape {p.t.shape}")
+    if not np.all(np.isfinite(p.t)):
+        i = int(np.flatnonzero(~np.isfinite(p.t))[0])
+        raise ProfileError(f"{where}: t[{i}] is not finite ({p.t[i]})")
+    if abs(p.t[0]) > 1e-9:
+        raise ProfileError(f"{where}: t must start at 0, t[0] = {p.t[0]}")
+    steps = np.diff(p.t)
+    if np.any(steps <= 0):
+        i = int(np.flatnonzero(steps <= 0)[0])
+        raise ProfileError(
+            f"{where}: t is not increasing at index {i + 1} ({p.t[i]} then {p.t[i + 1]})"
+        )
+    off = np.abs(steps - dt) > 1e-6 * dt + 1e-9
+    if np.any(off):
+        i = int(np.flatnonzero(off)[0])
+        raise ProfileError(
+            f"{where}: t must be uniform with the sample_period {dt} s; "
+            f"t[{i + 1}] - t[{i}] = {steps[i]}"
+        )
+    if p.u.ndim != 2 or p.u.shape != (p.t.size, len(p.channels)):
+        raise ProfileError(
+            f"{where}: u must be {p.t.size} rows x {len(p.channels)} channels, got shape "
+            f"{p.u.shape}"
+        )
+    if not np.all(np.isfinite(p.u)):
+        i, j = (int(k[0]) for k in np.nonzero(~np.isfinite(p.u)))
+        raise ProfileError(f"{where}: u[{i}][{j}] (channel {p.channels[j]!r}) is not finite")
+
+
+def _rows(value, where: str, width: int | None) -> np.ndarray:
+    if not isinstance(value, list):
+        raise ProfileError(f"{where}: 'u' must be a list of rows, got {type(value).__name__}")
+    for i, row in enumerate(value):
+        if not isinstance(row, list):
+            raise ProfileError(f"{where}: u[{i}] must be a list of numbers, got {row!r}")
+        if width is not None and len(row) != width:
+            raise ProfileError(f"{where}: u[{i}] has {len(row)} values, expected {width} (ragged)")
+        for j, v in enumerate(row):
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                raise ProfileError(f"{where}: u[{i}][{j}] must be a number, got {v!r}")
+    return np.array(value, dtype=float)
+
+
+def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = True) -> Profile:
+    """Build and validate a :class:`Profile` from its JSON object."""
+    where = f"profile {doc.get('name', name)!r}" if isinstance(doc, dict) else "profile"
+    if not isinstance(doc, dict):
+        raise ProfileError(f"{where}: the file must hold a JSON object")
+    if doc.get("format") != FORMAT:
+        raise ProfileError(f"{where}: format tag {doc.get('format')!r} is not {FORMAT!r}")
+    unknown = set(doc) - _KEYS
+    if unknown:
+        raise ProfileError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_KEYS)}")
+    for key in ("model", "vehicle", "sample_period", "channels", "t", "u"):
+        if key not in doc:
+            raise ProfileError(f"{where}: missing key {key!r}")
+    channels = doc["channels"]
+    if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
+        raise ProfileError(f"{where}: 'channels' must be a list of names")
+    units = doc.get("units")
+    if units is not None:
+        expected = [_UNITS.get(c, "?") for c in channels]
+        if list(units) != expected:
+            raise ProfileError(
+                f"{where}: units {units} do not match channels {channels}; expected {expected} "
+                "(inputs are SI with radians)"
+            )
+    t = doc["t"]
+    if not isinstance(t, list) or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in t
+    ):
+        raise ProfileError(f"{where}: 't' must be a list of numbers [s]")
+    prof = Profile(
+        model=doc["model"],
+        vehicle=str(doc["vehicle"]),
+        sample_period=doc["sample_period"],
+        channels=tuple(channels),
+        t=np.array(t, dtype=float),
+        u=_rows(doc["u"], where, len(channels)),
+        name=str(doc.get("name", name)),
+        aprbs=dict(doc.get("aprbs") or {}),
+        design=dict(doc.get("design") or {}),
+    )
+    if check_bounds:
+        prof.check_bounds()
+    return prof
+
+
+def load_profile(path, *, check_bounds: bool = True) -> Profile:
+    """Read and validate a profile file (JSON, format ``auv-excite.profile/1``)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ProfileError(f"profile {str(path)!r} cannot be read: {exc}") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ProfileError(f"profile {str(path)!r} is not valid JSON: {exc}") from None
+    return profile_from_json(doc, name=path.stem, check_bounds=check_bounds)
+
+
+def save_profile(profile: Profile, path) -> Path:
+    """Write ``profile`` as JSON (atomically: a temporary file, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(profile.to_json(), indent=1) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def profile_from_input(
+    model: Model, u, dt: float, *, name: str, aprbs=None, design=None
+) -> Profile:
+    """A profile for ``model`` from a sampled input ``u`` [N, m] with period ``dt`` [s]."""
+    u = np.asarray(u, dtype=float)
+    return Profile(
+        model=model.kind,
+        vehicle=model.vehicle.source_path
+        if not model.vehicle.source_path.startswith("shipped")
+        else model.vehicle.name,
+        sample_period=float(dt),
+        channels=model.input_names,
+        t=dt * np.arange(u.shape[0]),
+        u=u,
+        name=name,
+        aprbs=dict(aprbs or {}),
+        design=dict(design or {}),
+    )
