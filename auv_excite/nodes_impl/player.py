@@ -13,6 +13,7 @@ aborts: neutral command, an ``aborted`` trial message with the reason, exit code
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import logging
@@ -25,6 +26,7 @@ import numpy as np
 
 from ..contract import Command, Keys, Measurement, Trial
 from ..errors import AuvExciteError
+from ..recording import SequenceTracker
 from ..zenoh_config import ZenohSettings, open_session
 from .common import Inbox, Item, NodeExit, Refusals, SeqPublisher, sleep_until, wait_for_nodes
 
@@ -237,6 +239,7 @@ class PlayerSummary:
     commands_sent: int = 0
     commands_clipped: int = 0
     measurements: int = 0
+    measurement_gaps: int = 0
     refused: dict = field(default_factory=dict)
     dropped: int = 0
     lateness_ms: dict = field(default_factory=dict)
@@ -274,6 +277,7 @@ class _Watcher(threading.Thread):
         self.count = 0
         self.breaches: dict[str, int] = {}
         self.last_cmd_seq = -1
+        self.seqs = SequenceTracker()
         self.lat_cmd, self.lat_meas, self.lat_rt, self.lat_cmd_to_meas = [], [], [], []
 
     def _abort(self, reason: str) -> None:
@@ -303,6 +307,7 @@ class _Watcher(threading.Thread):
             return
         self.last_rx = time.monotonic_ns()
         self.count += 1
+        self.seqs.update(item.key, msg.seq)
         self.first_meas.set()
         if msg.cmd_seq >= 0 and msg.cmd_seq != self.last_cmd_seq and msg.cmd_stamp_ns > 0:
             self.last_cmd_seq = msg.cmd_seq
@@ -416,6 +421,10 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
                 summary.reason = f"no measurement within {config.wait_timeout} s"
                 log.error("player: %s", summary.reason)
                 return summary
+            # A full collection of the heap JAX and zenoh leave behind takes tens of ms:
+            # move it out of the collector's reach before playing on deadlines.
+            gc.collect()
+            gc.freeze()
             send_trial("start", len(u))
             watcher.last_rx = time.monotonic_ns()
             watcher.armed = True
@@ -425,6 +434,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
                 deadline = t0 + k * period_ns
                 if not sleep_until(deadline, watcher.halt, spin_ns) or watcher.halt.is_set():
                     break
+                woke = time.monotonic_ns()
                 seq, stamp = cmd_pub.stamp()
                 cmd_pub.put(
                     Command(
@@ -432,9 +442,8 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
                         dict(zip(plan.channels, u[k].tolist(), strict=True)),
                     )
                 )  # fmt: skip
-                now = time.monotonic_ns()
-                lateness.append((now - deadline) / 1e6)
-                sent_at.append(now)
+                lateness.append((woke - deadline) / 1e6)
+                sent_at.append(woke)
                 summary.commands_sent += 1
             else:
                 sleep_until(t0 + len(u) * period_ns, watcher.halt, spin_ns)
@@ -462,6 +471,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
             live_sub.undeclare()
             sub.undeclare()
     summary.measurements = watcher.count
+    summary.measurement_gaps = int(sum(watcher.seqs.gaps.values()))
     summary.latency_ms = {
         "cmd_transit": _percentiles(watcher.lat_cmd),
         "meas_transit": _percentiles(watcher.lat_meas),

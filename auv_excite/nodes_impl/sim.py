@@ -14,6 +14,7 @@ Per tick ``k`` (period ``dt / rate_factor`` of wall time, on absolute deadlines)
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -169,6 +170,8 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     sigma = np.array([config.sigma.get(n, 0.0) for n in model.output_names])
     step = make_stepper(model, config.dt)
     step(model.x0, model.u0, theta)  # compile before going live
+    gc.collect()
+    gc.freeze()  # keep the long-lived JAX heap out of the collector's pauses
     names_in, names_out, names_x = model.input_names, model.output_names, model.state_names
     lower, upper, u0 = model.input_lower, model.input_upper, model.u0
     max_du = None if config.rate_limit is None else config.rate_limit * config.dt
