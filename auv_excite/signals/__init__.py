@@ -12,6 +12,7 @@ from .aprbs import AprbsSchedule, aprbs_from_levels, random_aprbs, random_aprbs_
 from .doublet import doublet, pulse_sequence, three_two_one_one
 from .multisine import multisine, multisine_harmonics
 from .prbs import MLS_TAPS, mls, prbs
+from .zigzag import zigzag
 
 __all__ = [
     "MLS_TAPS",
@@ -31,13 +32,3 @@ __all__ = [
     "zigzag",
 ]
 
-
-def __getattr__(name):
-    # The zigzag is generated closed loop on a model (auv_excite.signals.zigzag, which
-    # imports the simulator); it is loaded on first use so that the open-loop generators
-    # above stay importable without JAX.
-    if name == "zigzag":
-        from .zigzag import zigzag
-
-        return zigzag
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
