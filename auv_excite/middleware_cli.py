@@ -95,7 +95,7 @@ def _add_player_arguments(p: argparse.ArgumentParser) -> None:
         "--envelope", action="append", default=None, metavar="OUT=LIMIT",
         help="abort if |z - y0| > LIMIT [SI]; 'none' for no envelope; default from the profile",
     )  # fmt: skip
-    p.add_argument("--envelope-factor", type=float, default=3.0, help="default envelope margin")
+    p.add_argument("--envelope-factor", type=float, default=2.0, help="default envelope margin")
     p.add_argument("--envelope-snr", type=float, default=10.0, help="lowest SNR expected")
     p.add_argument("--lead", type=float, default=0.25, help="start to first command [s]")
     p.add_argument("--key-vehicle", default=None, help="vehicle name in the keys")

@@ -163,7 +163,7 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     theta = true_parameters(model, spec.true_params, spec.seed)
     sigma = noise_sigma_for_profile(model, plan.u, plan.sample_period, theta, spec.snr)
     z_id, z_sim, z_play = mesh(free_tcp_ports(3))
-    key_vehicle = plan.vehicle
+    key_vehicle = model.vehicle.name
     commands = {
         "identify": node_command(
             "identify", "--key-vehicle", key_vehicle, "--trial-id", trial_id, "--out", str(out),

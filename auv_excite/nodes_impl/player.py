@@ -14,8 +14,6 @@ aborts: neutral command, an ``aborted`` trial message with the reason, exit code
 from __future__ import annotations
 
 import gc
-import hashlib
-import json
 import logging
 import threading
 import time
@@ -63,7 +61,8 @@ class PlayPlan:
     u : ndarray [N, m]
         Commands [rad] for fins, [N] for thrust.
     lower, upper : ndarray [m]
-        Profile bounds; commands are clipped to them [same units as ``u``].
+        Bounds the commands are clipped to (the actuator limits of the profile's model,
+        which :func:`auv_excite.profiles.load_profile` already checks) [units of ``u``].
     design : dict
         Design metadata (criterion, seed, ...), str/number/bool values.
     profile_text : str
@@ -104,13 +103,6 @@ class PlayPlan:
         return self.u.shape[0] * self.sample_period
 
 
-def canonical_hash(doc) -> str:
-    """SHA-256 (hex) of a JSON document written with sorted keys and no spaces."""
-    return hashlib.sha256(
-        json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()
-    ).hexdigest()
-
-
 def plan_from_profile(path: str | Path) -> PlayPlan:
     """Load a profile file (:mod:`auv_excite.profiles`) into a :class:`PlayPlan`.
 
@@ -125,51 +117,57 @@ def plan_from_profile(path: str | Path) -> PlayPlan:
     text = path.read_text()
     p = load_profile(path)
     model = p.build_model()
-    design = {
-        str(k): v
-        for k, v in dict(getattr(p, "metadata", None) or getattr(p, "design", None) or {}).items()
-        if isinstance(v, (str, int, float, bool))
-    }
-    lower = np.asarray(getattr(p, "lower", None) or model.input_lower, dtype=float)
-    upper = np.asarray(getattr(p, "upper", None) or model.input_upper, dtype=float)
+    design = {str(k): v for k, v in p.design.items() if isinstance(v, (str, int, float, bool))}
     return PlayPlan(
-        name=str(getattr(p, "name", None) or path.stem),
-        profile_hash=canonical_hash(json.loads(text)),
+        name=p.name,
+        profile_hash=p.content_hash(),
         model=model.kind,
-        vehicle=model.vehicle.name,
+        vehicle=p.vehicle,
         channels=tuple(model.input_names),
         identified=tuple(model.parameter_names),
         sample_period=float(p.sample_period),
         u=np.asarray(p.u, dtype=float),
-        lower=np.maximum(lower, model.input_lower),
-        upper=np.minimum(upper, model.input_upper),
+        lower=model.input_lower,
+        upper=model.input_upper,
         design=design,
         profile_text=text,
     )
 
 
-def default_envelope(plan: PlayPlan, *, factor: float = 3.0, snr: float = 10.0) -> dict:
-    """Envelope from the nominal response to the plan: ``λ_j = factor · max|y_j − y0_j|
-    + 6 · RMS(y_j) / snr`` (the second term keeps measurement noise at the given SNR from
-    tripping it) [output units].
+def default_envelope(
+    plan: PlayPlan, *, factor: float = 2.0, snr: float = 10.0, draws: int = 16, seed: int = 0
+) -> dict:
+    """Envelope from what the plan does to vehicles of the prior: ``λ_j = factor ·
+    max_θ max_i |y_ij(θ) − y0_j| + 6 · RMS(y_j) / snr`` [output units], the maximum taken
+    over the nominal parameters and ``draws`` uniform draws from the prior box (a surge
+    derivative 25 % off moves the trim speed itself), the second term keeping measurement
+    noise at the given SNR from tripping it.
 
     Parameters
     ----------
     factor : float
-        Margin over the nominal excursion [-] (the true parameters may be ±25 % off).
+        Margin over the largest excursion [-].
     snr : float
         Lowest SNR the measurements will have [-].
+    draws : int
+        Prior draws simulated besides the nominal [-].
+    seed : int
+        Seed of the draws (the envelope is reproducible).
     """
     from ..models import build_model
     from ..simulation import simulate
 
     model = build_model(plan.model, plan.vehicle, channels=plan.channels)
-    y = simulate(model, plan.u, plan.sample_period).y
+    lo, hi = model.prior_bounds()
+    rng = np.random.default_rng(seed)
+    thetas = np.vstack([model.theta_nominal, rng.uniform(lo, hi, size=(draws, lo.size))])
+    y = simulate(model, plan.u, plan.sample_period, thetas).y  # [B, N, ny]
     y0 = np.asarray(model.outputs(model.x0, model.u0, model.theta_nominal), dtype=float)
-    excursion = np.max(np.abs(y - y0), axis=0)
-    rms = np.sqrt(np.mean(y**2, axis=0))
+    y = np.where(np.isfinite(y), y, np.inf)  # a draw that diverges leaves no envelope
+    excursion = np.max(np.abs(y - y0), axis=(0, 1))
+    rms = np.sqrt(np.mean(y[0] ** 2, axis=0))
     lam = factor * excursion + 6.0 * rms / snr
-    return {n: float(v) for n, v in zip(model.output_names, lam, strict=True)}
+    return {n: float(v) for n, v in zip(model.output_names, lam, strict=True) if np.isfinite(v)}
 
 
 @dataclass(frozen=True)
@@ -198,7 +196,7 @@ class PlayerConfig:
     lead : float
         Vehicle time between the start announcement and the first command [s].
     key_vehicle : str or None
-        Vehicle name of the key prefix (default ``plan.vehicle``).
+        Vehicle name of the key prefix (default: the plan's vehicle's name).
     zenoh : ZenohSettings
     spin : float
         Busy-wait margin before each deadline [s].
@@ -358,8 +356,8 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
     from ..models import build_model
 
     plan = config.plan
-    keys = Keys(config.key_vehicle or plan.vehicle)
     model = build_model(plan.model, plan.vehicle, channels=plan.channels)
+    keys = Keys(config.key_vehicle or model.vehicle.name)
     envelope = default_envelope(plan) if config.envelope is None else dict(config.envelope)
     y0 = dict(
         zip(
