@@ -7,13 +7,14 @@
 so that tr(M_rel⁻¹) = Σ_j (σ_j/θ_j)², the sum of squared relative CRLBs, and no parameter
 dominates by its unit. ``scaling="none"`` uses M itself (the paper's raw tr(M⁻¹)).
 All criteria are "smaller is better" and are evaluated on M⁻¹ by eigenvalues of the
-symmetric M_rel (no explicit inverse):
+symmetric M_rel, equilibrated by its diagonal (no explicit inverse):
 
 - ``"trace"`` (A-optimal, the paper's choice): tr(M_rel⁻¹) = Σ 1/λ_k;
 - ``"maxeig"`` (E-optimal): λ_max(M_rel⁻¹) = 1/λ_min;
 - ``"det"`` (D-optimal): log det(M_rel⁻¹) = −Σ log λ_k.
 
-A singular or indefinite M (λ_min ≤ 1e-14·λ_max) gives ``inf``.
+A singular M (a parameter without sensitivity, or λ_min ≤ 1e-14·λ_max of the
+equilibrated matrix) gives ``inf`` (criteria) or NaN (bounds).
 """
 
 from __future__ import annotations
@@ -70,19 +71,33 @@ def fisher_information(S, sigma) -> np.ndarray:
     return 0.5 * (M + np.swapaxes(M, -1, -2))
 
 
-def _eigh_checked(M):
-    lam, V = np.linalg.eigh(M)
-    bad = lam[..., 0] <= _RCOND * np.maximum(lam[..., -1], 0.0)
-    return lam, V, bad
+def _jacobi(M):
+    """M = D M_s D with D = sqrt(diag M): eigen-decomposition of the equilibrated M_s.
+
+    Equilibration makes the decomposition independent of the parameters' units (the
+    30 derivatives span six orders of magnitude); a zero diagonal (a parameter with no
+    sensitivity at all) marks M singular. Returns (d, lam, V, singular).
+    """
+    diag = np.diagonal(M, axis1=-2, axis2=-1)
+    singular = np.any(diag <= 0, axis=-1)
+    d = np.sqrt(np.where(diag > 0, diag, 1.0))
+    Ms = M / (d[..., :, None] * d[..., None, :])
+    lam, V = np.linalg.eigh(Ms)
+    singular = singular | (lam[..., 0] <= _RCOND * np.maximum(lam[..., -1], 0.0))
+    return d, lam, V, singular
 
 
 def crlb_covariance(M) -> np.ndarray:
-    """M⁻¹, the Cramér–Rao lower bound on cov(θ̂) (Eq. 4); NaN where M is singular."""
+    """M⁻¹, the Cramér–Rao lower bound on cov(θ̂) (Eq. 4); NaN where M is singular.
+
+    Computed as D⁻¹ M_s⁻¹ D⁻¹ from the equilibrated M_s (see :func:`_jacobi`).
+    """
     M = np.asarray(M, dtype=float)
-    lam, V, bad = _eigh_checked(M)
+    d, lam, V, singular = _jacobi(M)
     with np.errstate(divide="ignore", invalid="ignore"):
-        C = np.einsum("...ik,...k,...jk->...ij", V, 1.0 / lam, V)
-    return np.where(bad[..., None, None], np.nan, C)
+        Cs = np.einsum("...ik,...k,...jk->...ij", V, 1.0 / lam, V)
+        C = Cs / (d[..., :, None] * d[..., None, :])
+    return np.where(singular[..., None, None], np.nan, C)
 
 
 def crlb_std(M) -> np.ndarray:
@@ -116,17 +131,22 @@ def criterion(M, theta_ref=None, kind: str = "trace", scaling: str = "relative")
     if scaling == "relative":
         if theta_ref is None:
             raise AuvExciteError("scaling='relative' needs theta_ref (the nominal θ)")
-        d = np.abs(np.asarray(theta_ref, dtype=float))
-        M = M * d[..., :, None] * d[..., None, :]
-    lam, _, bad = _eigh_checked(M)
+        r = np.abs(np.asarray(theta_ref, dtype=float))
+        M = M * r[..., :, None] * r[..., None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        if kind == "trace":
-            val = np.sum(1.0 / lam, axis=-1)
-        elif kind == "maxeig":
+        if kind == "maxeig":
+            # E-optimality is a property of the scaled matrix itself: no equilibration.
+            lam = np.linalg.eigvalsh(M)
+            singular = lam[..., 0] <= _RCOND * np.maximum(lam[..., -1], 0.0)
             val = 1.0 / lam[..., 0]
         else:
-            val = -np.sum(np.log(lam), axis=-1)
-    val = np.where(bad, np.inf, val)
+            d, lam, V, singular = _jacobi(M)
+            if kind == "trace":
+                # tr(M⁻¹) = Σ_j Σ_k V_jk² / (λ_k d_j²)
+                val = np.einsum("...jk,...k,...j->...", V**2, 1.0 / lam, 1.0 / d**2)
+            else:
+                val = -(np.sum(np.log(lam), axis=-1) + 2.0 * np.sum(np.log(d), axis=-1))
+    val = np.where(singular, np.inf, val)
     return float(val) if np.ndim(val) == 0 else val
 
 

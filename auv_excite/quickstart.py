@@ -1,0 +1,98 @@
+"""The main job on embedded defaults (``auv-excite run``, the README's first command).
+
+1. What an input is worth: the relative Cramér–Rao bounds of the zigzag manoeuvre, a
+   random APRBS and the shipped robust design, on the sway and the 6-DOF models.
+2. A trial: the shipped robust sway profile is played by the player node to the simulated
+   AUV (hidden "true" derivatives drawn from the ±25 % prior), the identification node
+   records MCAP and rerun logs and estimates; the estimate table is printed.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .information import analyse
+from .models import build_model
+from .profiles import load_profile
+from .signals import time_grid
+from .signals.standard import standard_input
+
+__all__ = ["run_quickstart", "shipped_profile", "compare_inputs"]
+
+_PROFILES = Path(__file__).resolve().parent / "profiles_data"
+
+
+def shipped_profile(model: str) -> Path | None:
+    """The shipped robust design for ``model`` ("sway" or "6dof"), if there is one."""
+    path = _PROFILES / f"{model}-robust.json"
+    return path if path.is_file() else None
+
+
+def compare_inputs(kind: str, *, seed: int = 1) -> str:
+    """Table of relative CRLB [%] per parameter for the standard inputs of ``kind``."""
+    model = build_model(kind)
+    t = time_grid(60.0, 0.05)
+    inputs = {
+        "zigzag": standard_input("zigzag", model, t),
+        "APRBS": standard_input("aprbs", model, t, rng=seed),
+    }
+    shipped = shipped_profile(kind)
+    if shipped is not None:
+        prof = load_profile(shipped)
+        inputs["robust"] = prof.u
+    results = {}
+    for name, u in inputs.items():
+        print(f"  {kind}: Fisher information of the {name} input ...", file=sys.stderr)
+        results[name] = analyse(model, u, 0.05)
+    names = list(results)
+    lines = [
+        f"relative CRLB [%] on the {kind} model (60 s at 20 Hz, SNR 30)",
+        f"{'parameter':<10}" + "".join(f"{n:>12}" for n in names),
+    ]
+    for j, p in enumerate(model.parameter_names):
+        row = "".join(f"{results[n].relative_crlb_percent[j]:>12.4g}" for n in names)
+        lines.append(f"{p:<10}{row}")
+    crit = "".join(f"{results[n].criteria['trace']:>12.4g}" for n in names)
+    lines.append(f"{'tr(M_rel^-1)':<10}{crit}")
+    if "robust" in results:
+        ratio = results["zigzag"].relative_crlb_percent / results["robust"].relative_crlb_percent
+        lines.append(
+            f"robust vs zigzag: better on {int(np.sum(ratio > 1))}/{ratio.size} parameters, "
+            f"median factor {np.median(ratio):.3g}"
+        )
+    return "\n".join(lines)
+
+
+def run_quickstart(args) -> int:
+    for kind in ("sway", "6dof"):
+        print(compare_inputs(kind, seed=args.seed))
+        print()
+    if args.no_trial:
+        return 0
+    from .trial import TrialSpec, launch_trial
+
+    profile = shipped_profile("sway")
+    if profile is None:
+        print("no shipped sway profile; skipping the trial", file=sys.stderr)
+        return 1
+    print(f"trial: {profile.name} at {args.rate_factor}x real time, true parameters drawn "
+          f"from the prior (seed {args.seed}) ...", file=sys.stderr)  # fmt: skip
+    outcome = launch_trial(
+        TrialSpec(
+            profile=profile,
+            out_dir=args.out,
+            rate_factor=args.rate_factor,
+            true_params="prior",
+            seed=args.seed,
+        )
+    )
+    print(f"trial {outcome.trial_id}: {outcome.message}")
+    print(f"  MCAP:  {outcome.mcap}")
+    if outcome.rrd:
+        print(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
+    if outcome.table:
+        print(outcome.table)
+    return int(outcome.exit_code)
