@@ -1,0 +1,41 @@
+"""The command line: signal writes a valid profile, crlb prints the documented JSON."""
+
+import json
+
+import numpy as np
+import pytest
+
+from auv_excite.cli import main
+from auv_excite.profiles import load_profile
+
+
+@pytest.mark.parametrize("kind", ["aprbs", "prbs", "multisine", "3211", "zigzag"])
+def test_signal_then_crlb_json(tmp_path, capsys, kind):
+    out = tmp_path / f"{kind}.json"
+    assert main(["signal", kind, "--model", "sway", "--out", str(out), "--seed", "3"]) == 0
+    prof = load_profile(out)
+    assert prof.u.shape == (1200, 1)
+    assert np.max(np.abs(prof.u)) <= np.radians(10) + 1e-12
+    capsys.readouterr()
+    assert main(["crlb", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    names = [p["name"] for p in doc["parameters"]]
+    assert names == ["Yvdot", "Yv", "Yvv"]
+    for p in doc["parameters"]:
+        assert set(p) == {"name", "nominal", "crlb_std", "relative_crlb_percent"}
+        assert p["crlb_std"] > 0
+        assert p["relative_crlb_percent"] == pytest.approx(100 * p["crlb_std"] / abs(p["nominal"]))
+    assert set(doc["criteria"]) == {"trace", "maxeig", "det"}
+
+
+def test_crlb_table_and_bad_profile(tmp_path, capsys):
+    out = tmp_path / "z.json"
+    main(["signal", "aprbs", "--model", "sway", "--out", str(out), "--seed", "1"])
+    capsys.readouterr()
+    assert main(["crlb", str(out), "--snr", "10"]) == 0
+    text = capsys.readouterr().out
+    assert "Yvv" in text and "rel. CRLB %" in text
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "nope"}')
+    assert main(["crlb", str(bad)]) == 2
+    assert "format tag" in capsys.readouterr().err

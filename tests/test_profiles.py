@@ -1,0 +1,90 @@
+"""The profile file: round trip, and every malformed case refused with where it is."""
+
+import json
+
+import numpy as np
+import pytest
+
+from auv_excite.errors import ProfileError
+from auv_excite.models import build_model
+from auv_excite.profiles import FORMAT, load_profile, profile_from_input, save_profile
+
+
+def _doc(n=5, channels=("delta_r",), model="sway"):
+    return {
+        "format": FORMAT,
+        "name": "t",
+        "model": model,
+        "vehicle": "hydrolab300",
+        "sample_period": 0.05,
+        "channels": list(channels),
+        "units": ["rad"] * len(channels),
+        "t": [0.05 * i for i in range(n)],
+        "u": [[0.01 * i] * len(channels) for i in range(n)],
+    }
+
+
+def _write(tmp_path, doc):
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_round_trip(tmp_path):
+    model = build_model("6dof")
+    u = np.random.default_rng(0).uniform(-0.1, 0.1, (40, 4))
+    prof = profile_from_input(model, u, 0.05, name="x", design={"seed": 3})
+    path = save_profile(prof, tmp_path / "sub" / "x.json")
+    back = load_profile(path)
+    np.testing.assert_array_equal(back.u, u)
+    np.testing.assert_allclose(back.t, 0.05 * np.arange(40))
+    assert back.channels == model.input_names
+    assert back.units == ("rad",) * 4
+    assert back.design == {"seed": 3}
+    assert back.content_hash() == prof.content_hash()
+    assert back.build_model().input_names == model.input_names
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda d: d.update(format="auv-excite.profile/2"), "format tag"),
+        (lambda d: d.update(model="4dof"), "model '4dof'"),
+        (lambda d: d["u"].__setitem__(2, [float("nan")]), r"u\[2\]\[0\].*not finite"),
+        (lambda d: d["u"].__setitem__(3, [0.0, 0.1]), r"u\[3\] has 2 values.*ragged"),
+        (lambda d: d["t"].__setitem__(3, 0.1), "not increasing at index 3"),
+        (lambda d: d["t"].__setitem__(4, 0.3), "uniform"),
+        (lambda d: d["u"].__setitem__(1, [0.5]), r"u\[1\].*outside the actuator limits"),
+        (lambda d: d.update(channels=["delta_sR"]), "not allowed for model 'sway'"),
+        (lambda d: d.update(units=["deg"]), "units"),
+        (lambda d: d.pop("t"), "missing key 't'"),
+        (lambda d: d.update(extra=1), "unknown key"),
+        (lambda d: d["u"].__setitem__(0, ["x"]), "must be a number"),
+        (lambda d: d.update(sample_period=-1), "sample_period"),
+    ],
+)
+def test_malformed_profile_is_refused_with_where(tmp_path, mutate, message):
+    doc = _doc()
+    mutate(doc)
+    with pytest.raises(ProfileError, match=message):
+        load_profile(_write(tmp_path, doc))
+
+
+def test_not_json_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ProfileError, match="not valid JSON"):
+        load_profile(bad)
+    with pytest.raises(ProfileError, match="cannot be read"):
+        load_profile(tmp_path / "none.json")
+
+
+def test_thrust_channel_bounds(tmp_path):
+    doc = _doc(channels=("delta_rT", "delta_rB", "delta_sR", "delta_sL", "X_prop"), model="6dof")
+    doc["units"] = ["rad"] * 4 + ["N"]
+    for row in doc["u"]:
+        row[4] = 275.0
+    assert load_profile(_write(tmp_path, doc)).units[-1] == "N"
+    doc["u"][2][4] = 0.0
+    with pytest.raises(ProfileError, match="X_prop"):
+        load_profile(_write(tmp_path, doc))
