@@ -40,10 +40,15 @@ def rk4_step(rhs, x, u, dt, substeps: int = 1):
 
 
 def trajectory_function(model: Model, dt: float, substeps: int = 1):
-    """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory."""
-    x0 = jnp.asarray(model.x0, dtype=float)
+    """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory.
 
-    def trajectory(theta, u):
+    The trajectory starts from ``model.x0``; an optional third argument ``x0`` [n]
+    starts it elsewhere.
+    """
+    default_x0 = jnp.asarray(model.x0, dtype=float)
+
+    def trajectory(theta, u, x0=None):
+        x0 = default_x0 if x0 is None else x0
         aux = model.prepare(theta)
 
         def rhs(x, ui):
@@ -127,7 +132,7 @@ def _compiled(model: Model, key, build):
     return cache[key]
 
 
-def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1) -> Trajectory:
+def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1, x0=None) -> Trajectory:
     """Simulate ``model`` from its initial state under the sampled input ``u``.
 
     Parameters
@@ -142,15 +147,24 @@ def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1) -> Tr
         Identified parameters [SI]; default nominal.
     substeps : int
         RK4 steps per sample period (default 1, the reference discretisation).
+    x0 : array_like [n], optional
+        Initial state [SI] (order ``model.state_names``); default ``model.x0`` (rest
+        or trim). The same for every member of a batch.
     """
     dt = _check_dt(dt)
     ub, thb, batched = broadcast_batch(model, u, theta)
+    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
+    if x0.shape != (model.n_states,) or not np.all(np.isfinite(x0)):
+        raise ModelError(
+            f"x0 must be a finite array of shape [{model.n_states}] "
+            f"(states {list(model.state_names)}), got shape {x0.shape}"
+        )
     fn = _compiled(
         model,
         ("simulate", dt, substeps),
-        lambda: jax.jit(jax.vmap(trajectory_function(model, dt, substeps))),
+        lambda: jax.jit(jax.vmap(trajectory_function(model, dt, substeps), (0, 0, None))),
     )
-    xs, ys = fn(jnp.asarray(thb), jnp.asarray(ub))
+    xs, ys = fn(jnp.asarray(thb), jnp.asarray(ub), jnp.asarray(x0))
     xs, ys = np.asarray(xs), np.asarray(ys)
     t = dt * np.arange(ub.shape[1])
     if not batched:
