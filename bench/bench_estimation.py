@@ -101,7 +101,7 @@ def bench_fit(name, model, u, repeat, with_fd):
         out["fd_fit_s"] = t_fd
         out["fd_over_exact"] = t_fd / t_fit
         line += f"\n{'':>{len(name)}}  finite-difference Jacobian: {1e3 * t_fd:9.1f} ms "
-        line += f"({sol.nfev} evaluations) -> exact is {t_fd / t_fit:.1f}x faster"
+        line += f"({sol.nfev} evaluations); time FD / exact = {t_fd / t_fit:.2f}"
     print(line, flush=True)
     return out
 

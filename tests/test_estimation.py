@@ -86,6 +86,11 @@ def test_crlb_is_that_of_the_fisher_information_at_the_estimate(sway):
     M = np.einsum("nci,ncj->ij", S / sigma[None, :, None], S / sigma[None, :, None])
     np.testing.assert_allclose(res.fim, M, rtol=1e-9)
     np.testing.assert_allclose(res.crlb_std, np.sqrt(np.diag(np.linalg.inv(M))), rtol=1e-8)
+    # ... and the core's information module gives the same bound from the same FIM.
+    from auv_excite.information import crlb_std, fisher_information
+
+    np.testing.assert_allclose(fisher_information(S, sigma), M, rtol=1e-10)
+    np.testing.assert_allclose(res.crlb_std, crlb_std(M), rtol=1e-8)
     np.testing.assert_allclose(
         res.relative_crlb_percent, 100 * res.crlb_std / np.abs(res.theta), rtol=1e-12
     )

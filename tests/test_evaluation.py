@@ -289,3 +289,31 @@ def test_evaluate_cli_writes_the_json_of_issue_3(tmp_path, sway, capsys):
     assert doc["parameters"] == json.loads(json.dumps(direct.to_dict()))["parameters"]
     bad = parser.parse_args([str(prof), "--runs", "0", "--no-progress"])
     assert run_evaluate_cli(bad) == 2
+
+
+def test_a_designed_profile_brings_its_output_constraints(tmp_path, sway):
+    from auv_excite.profiles import Profile, save_profile
+
+    design = {"problem": {"constraints": [{"output": "vdot", "bound": 0.3}]}}
+    prof = tmp_path / "designed.json"
+    save_profile(
+        Profile(
+            model="sway",
+            vehicle="hydrolab300",
+            sample_period=DT,
+            channels=["delta_r"],
+            t=time_grid(60.0, DT),
+            u=sway.u,
+            design=design,
+        ),
+        prof,
+    )
+    exp = Experiment.from_profile(prof)
+    assert dict(exp.output_bounds) == {"vdot": (-0.3, 0.3)}  # y0 = vdot at rest = 0
+    with _threads() as ex:
+        res = monte_carlo(exp, MonteCarloConfig(runs=3, seed=1), executor=ex, progress=False)
+        # The configuration's bounds take precedence over the profile's.
+        cfg = MonteCarloConfig(runs=3, seed=1, output_bounds={"vdot": (-0.05, 0.05)})
+        strict = monte_carlo(exp, cfg, executor=ex, progress=False)
+    # 10 deg steps give |vdot| ~ 0.2 m/s^2: inside 0.3, outside 0.05.
+    assert (res.constraint_kept, strict.constraint_kept) == (3, 0)
