@@ -116,7 +116,7 @@ def test_identifier_sigkilled_mid_trial_leaves_a_log_replay_recovers(tmp_path):
     )
     sim.start()
     result = {}
-    plan = sway_plan(12.0)
+    plan = sway_plan(20.0)
     cfg = PlayerConfig(plan, "killed", rate_factor=2.0, require=("sim", "identifier"), zenoh=z_play)
     player = threading.Thread(target=lambda: result.update(p=run_player(cfg, threading.Event())))
     try:
@@ -146,7 +146,8 @@ def test_identifier_sigkilled_mid_trial_leaves_a_log_replay_recovers(tmp_path):
     assert gaps[KEYS.meas]["missing"] == 0
     res = replay_log(path)
     assert res.live_final is None
-    assert res.estimate.n_samples == len({m.k for m in trial_meas})
+    window = cfg.lead + plan.duration  # samples after the window are not estimation data
+    assert res.estimate.n_samples == len({m.k for m in trial_meas if m.t < window - 1e-9})
     assert all(np.isfinite(p.estimate) for p in res.estimate.parameters)
 
 
