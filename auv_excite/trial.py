@@ -203,7 +203,9 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
         # 1. the player finishes (end, abort, or not ready)
         _wait(procs["player"], deadline, stop, watch=procs)
         # 2. the identifier records its final estimate and exits
-        if procs["player"].poll() is not None and not stop.is_set():
+        # (only if a trial was played: after NOT_READY the identifier has nothing to finish)
+        played = procs["player"].poll() in (NodeExit.OK, NodeExit.ABORTED)
+        if played and not stop.is_set():
             _wait(procs["identify"], deadline, stop, watch={"identify": procs["identify"]})
     finally:
         for name in ("player", "identify", "sim"):

@@ -1,0 +1,75 @@
+"""rerun review: entity layout, blueprint, file validity, quaternion convention."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from auv_excite import contract as c
+from auv_excite.review import ReviewError, ReviewLog, euler_to_quaternion
+
+
+def test_quaternion_of_zyx_euler_angles():
+    q = euler_to_quaternion(0.0, 0.0, np.pi / 2)  # yaw 90 deg about z (down)
+    np.testing.assert_allclose(q, [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)], atol=1e-15)
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-3, 3, size=(100, 3))
+    qs = euler_to_quaternion(a[:, 0], a[:, 1], a[:, 2])
+    np.testing.assert_allclose(np.linalg.norm(qs, axis=1), 1.0, atol=1e-14)
+
+    # roll then pitch then yaw (R = Rz Ry Rx): compare with the product of axis quaternions
+    def mul(p, q):
+        (x1, y1, z1, w1), (x2, y2, z2, w2) = p, q
+        return np.array(
+            [
+                w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            ]
+        )
+
+    phi, theta, psi = a[0]
+    qx = [np.sin(phi / 2), 0, 0, np.cos(phi / 2)]
+    qy = [0, np.sin(theta / 2), 0, np.cos(theta / 2)]
+    qz = [0, 0, np.sin(psi / 2), np.cos(psi / 2)]
+    np.testing.assert_allclose(qs[0], mul(mul(qz, qy), qx), atol=1e-14)
+
+
+def test_review_needs_a_sink():
+    with pytest.raises(ReviewError, match="needs a sink"):
+        ReviewLog(None)
+
+
+def test_review_file_has_the_blueprint_and_the_entities(tmp_path):
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "r.rrd"
+    with ReviewLog(path, recording_id="test") as r:
+        r.trial(
+            c.Trial(0, 1, "tr", "start", channels=["delta_r"], identified=["Yv"]), ["v", "vdot"]
+        )
+        for k in range(50):
+            t = 0.05 * k
+            r.command(c.Command(k, 1, "tr", t, {"delta_r": 0.1}), t + 0.25)
+            r.measurement(c.Measurement(k, 1, "tr", k, t, 0.05, {"v": 0.01, "vdot": 0.0},
+                                        {"delta_r": 0.1}))  # fmt: skip
+            r.truth(c.Truth(k, 1, "tr", k, t, {"v": 0.01}, {"v": 0.01, "vdot": 0.0},
+                            {"Yv": -1936.0} if k == 0 else None))  # fmt: skip
+        r.estimate(c.Estimate(0, 1, "tr", True, 0.0, 2.5, 50,
+                              [c.ParameterEstimate("Yv", -1900.0, 20.0)], True))  # fmt: skip
+    reader = RrdReader(path)
+    assert len(reader.blueprints()) == 1 and len(reader.recordings()) == 1
+    paths = {ch.entity_path for ch in reader.stream().to_chunks()}
+    for p in [
+        "/inputs/commanded/delta_r", "/inputs/applied/delta_r", "/outputs/v/measured",
+        "/outputs/v/true", "/estimates/Yv/estimate", "/estimates/Yv/plus_2sigma",
+        "/estimates/Yv/minus_2sigma", "/estimates/Yv/true", "/world/vehicle", "/world/path",
+    ]:  # fmt: skip
+        assert p in paths, p
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    res = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, timeout=120)
+    assert res.returncode == 0, res.stderr
