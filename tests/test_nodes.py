@@ -302,3 +302,28 @@ def test_ten_thousand_malformed_payloads_per_key_are_counted_and_stall_nothing(t
     log = read_log(tmp_path / "t-fuzz.mcap")
     assert log.finished
     assert log.counts()[KEYS.errors] == refused_id  # every refused payload kept raw
+
+
+def test_replay_publish_republishes_the_log_on_its_timing_faster(tmp_path):
+    from auv_excite.recording import McapRecorder
+    from auv_excite.replay import publish_log
+
+    path = tmp_path / "pub.mcap"
+    with McapRecorder(path, KEYS) as rec:
+        for k in range(40):  # 40 samples 50 ms apart: 1.95 s of log
+            m = c.Measurement(k, 10**18 + k, "", k, 0.05 * k, 0.05, {"v": 0.0}, {"delta_r": 0.0})
+            rec.write(KEYS.meas, c.encode(m), log_time_ns=10**18 + k * 50_000_000,
+                      publish_time_ns=m.stamp_ns, seq=k)  # fmt: skip
+    z_pub, z_probe = mesh(free_tcp_ports(2))
+    probe = Probe(z_probe, [KEYS.meas])
+    try:
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        n = publish_log(read_log(path), z_pub, rate_factor=4.0)
+        elapsed = time.monotonic() - t0
+        time.sleep(0.3)
+        got = probe.messages(KEYS.meas, "meas")
+    finally:
+        probe.close()
+    assert n == 40 and [m.k for m in got] == list(range(40))
+    assert 1.95 / 4 <= elapsed < 1.95 / 4 + 1.0  # the original spacing, four times faster
