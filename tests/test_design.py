@@ -1,0 +1,300 @@
+"""Tests of the robust input design (MODEL.md §3–5, paper Table 1).
+
+Fast tests use short horizons and tiny swarms; the paper-scale comparisons of robust and
+optimal designs are behind ``@pytest.mark.slow``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from auv_excite.design import (
+    ChannelSpec,
+    DesignError,
+    DesignProblem,
+    OutputConstraint,
+    _Objective,
+    _reference_cost,
+    _Setup,
+    _switch_samples,
+    add_design_arguments,
+    aprbs_input,
+    design,
+)
+from auv_excite.information import criterion, fisher_information
+from auv_excite.noise import NoiseModel
+from auv_excite.pso import PenaltySchedule, PSOOptions
+from auv_excite.sensitivity import output_sensitivities
+from auv_excite.signals import aprbs_from_levels
+from auv_excite.simulation import simulate
+
+D10 = math.radians(10.0)
+
+
+def _short_sway(**kw):
+    base = dict(
+        model="sway",
+        horizon=6.0,
+        channels=(ChannelSpec("delta_r", D10, segments=6, min_hold=0.5),),
+        samples=3,
+        constraint_samples=4,
+        rescore_samples=16,
+        check_samples=32,
+    )
+    base.update(kw)
+    return DesignProblem(**base)
+
+
+# ------------------------------------------------------------------ problem definition
+
+
+def test_defaults_reproduce_the_paper_cases():
+    sway = DesignProblem()
+    assert sway.model == "sway" and sway.robustness == "bayesian" and sway.criterion == "trace"
+    assert sway.horizon == 60.0 and sway.sample_period == 0.05 and sway.n_samples == 1200
+    assert [c.name for c in sway.channels] == ["delta_r"]
+    assert sway.channels[0].bound == pytest.approx(D10)
+    assert sway.constraints == (OutputConstraint("vdot", 0.05),)
+    six = DesignProblem(model="6dof")
+    assert [c.name for c in six.channels] == ["delta_rT", "delta_rB", "delta_sR", "delta_sL"]
+    assert all(c.bound == pytest.approx(D10) for c in six.channels)
+    assert {c.output for c in six.constraints} == {"phi", "theta"}
+    assert all(c.bound == pytest.approx(math.radians(25)) for c in six.constraints)
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"model": "3dof"}, "model"),
+        ({"criterion": "trace2"}, "criterion"),
+        ({"robustness": "worst"}, "robustness"),
+        ({"sampling": "halton"}, "sampling"),
+        ({"samples": 0}, "samples"),
+        ({"horizon": -1.0}, "horizon"),
+        ({"prior_fraction": 1.5}, "prior_fraction"),
+        ({"margin_sigmas": -1.0}, "margin_sigmas"),
+        ({"channels": (ChannelSpec("delta_r", D10, segments=200, min_hold=1.0),)}, "do not fit"),
+        ({"prior_overrides": {"Yv": 2.0}}, "prior_overrides"),
+    ],
+)
+def test_problem_validation_names_the_field(kwargs, match):
+    with pytest.raises(DesignError, match=match):
+        DesignProblem(**kwargs)
+
+
+def test_channel_and_constraint_validation():
+    with pytest.raises(DesignError, match="bound"):
+        ChannelSpec("delta_r", 0.0)
+    with pytest.raises(DesignError, match="min_hold"):
+        ChannelSpec("delta_r", D10, min_hold=0.0)
+    with pytest.raises(DesignError, match="bound"):
+        OutputConstraint("vdot", -1.0)
+    with pytest.raises(DesignError, match="unknown outputs"):
+        _Setup(_short_sway(constraints=(OutputConstraint("w", 1.0),)), 1)
+    with pytest.raises(DesignError, match="unknown parameters"):
+        _Setup(_short_sway(prior_overrides={"Nrr": 0.1}), 1)
+
+
+def test_prior_box_and_overrides():
+    s = _Setup(_short_sway(prior_overrides={"Yv": 0.1}), 1)
+    th = s.theta_nominal
+    names = list(s.model.parameter_names)
+    half = 0.25 * np.abs(th)
+    half[names.index("Yv")] = 0.1 * abs(th[names.index("Yv")])
+    np.testing.assert_allclose(s.prior_lo, th - half)
+    np.testing.assert_allclose(s.prior_hi, th + half)
+    assert s.corners().shape == (8, 3)
+
+
+@pytest.mark.parametrize("method", ["random", "lhs", "sobol"])
+def test_prior_samples_lie_in_the_box_and_reproduce(method):
+    s = _Setup(_short_sway(), 1)
+    a = s.draw(16, method, np.random.default_rng(4))
+    b = s.draw(16, method, np.random.default_rng(4))
+    assert np.array_equal(a, b)
+    assert np.all(a >= s.prior_lo) and np.all(a <= s.prior_hi)
+    if method == "lhs":  # one point per stratum in every coordinate
+        unit = (a - s.prior_lo) / (s.prior_hi - s.prior_lo)
+        for j in range(unit.shape[1]):
+            assert sorted(np.floor(unit[:, j] * 16).astype(int)) == list(range(16))
+
+
+# ------------------------------------------------------------------ APRBS mapping
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    segments=st.integers(1, 12),
+    min_hold=st.floats(0.05, 0.5),
+    zero_weights=st.booleans(),
+)
+def test_aprbs_mapping_keeps_bounds_and_min_hold(seed, segments, min_hold, zero_weights):
+    pr = _short_sway(channels=(ChannelSpec("delta_r", D10, segments=segments, min_hold=min_hold),))
+    rng = np.random.default_rng(seed)
+    d = 2 * segments
+    lb = np.r_[-D10 * np.ones(segments), np.zeros(segments)]
+    ub = np.r_[D10 * np.ones(segments), np.ones(segments)]
+    x = lb + rng.random((5, d)) * (ub - lb)
+    if zero_weights:
+        x[:, segments:] = 0.0
+    u = aprbs_input(pr, x, np.zeros(1))
+    assert u.shape == (5, pr.n_samples, 1)
+    assert np.all(np.abs(u) <= D10)
+    kmin = math.ceil(min_hold / pr.sample_period - 1e-9)
+    k = _switch_samples(x[:, segments:], pr.n_samples, kmin)
+    assert np.all(k[:, 0] == 0)
+    holds = np.diff(np.concatenate([k, np.full((5, 1), pr.n_samples)], axis=1), axis=1)
+    assert np.all(holds >= kmin)
+    # The same input from the signals module, switch times on the grid.
+    for i in range(5):
+        t = pr.sample_period * np.arange(pr.n_samples)
+        ref = aprbs_from_levels(x[i, :segments], k[i] * pr.sample_period, t)
+        np.testing.assert_array_equal(u[i], ref)
+
+
+# ------------------------------------------------------------------ batched evaluation
+
+
+@pytest.mark.parametrize("kind", ["sway", "6dof"])
+def test_fused_fim_equals_core_sensitivities(kind):
+    if kind == "sway":
+        pr = _short_sway()
+    else:
+        pr = DesignProblem(
+            model="6dof",
+            horizon=3.0,
+            channels=tuple(
+                ChannelSpec(c, D10, segments=3, min_hold=0.5)
+                for c in ("delta_rT", "delta_rB", "delta_sR", "delta_sL")
+            ),
+        )
+    s = _Setup(pr, 2)
+    rng = np.random.default_rng(0)
+    th = s.draw(3, "random", rng)
+    x = s.lb + rng.random((3, s.lb.size)) * (s.ub - s.lb)
+    u = aprbs_input(pr, x, s.u0)
+    G, ss, dev = s.ev.sens(th, u)
+    y, S = output_sensitivities(s.model, u, pr.sample_period, th)
+    sigma = NoiseModel(snr=pr.snr).sigma(y)
+    np.testing.assert_allclose(s.sigma(ss), sigma, rtol=1e-12)
+    M_core = fisher_information(S, sigma)
+    M_fused = np.einsum("bc,bcpq->bpq", 1 / sigma**2, G)
+    np.testing.assert_allclose(M_fused, M_core, rtol=1e-10, atol=1e-12 * np.abs(M_core).max())
+    np.testing.assert_allclose(
+        s.criteria(G, ss, th), criterion(M_core, th, kind=pr.criterion), rtol=1e-8
+    )
+    ref_dev = np.max(np.abs(y[..., s.cidx] - s.y0[s.cidx]), axis=1)
+    np.testing.assert_allclose(dev, ref_dev, rtol=1e-12, atol=1e-15)
+    ss2, dev2 = s.ev.sim(th, u)
+    np.testing.assert_allclose(ss2, ss, rtol=1e-12)
+    np.testing.assert_allclose(dev2, dev, rtol=1e-12, atol=1e-15)
+
+
+def test_violation_is_relative_exceedance_of_the_tightened_bound():
+    s = _Setup(_short_sway(margin_sigmas=2.0), 1)
+    n = s.problem.n_samples
+    # One constrained output (vdot); sigma from ss = N (30 sigma)^2 -> sigma_c = 1/30 * 30 ...
+    ss = np.array([[1.0, (0.3**2) * n], [1.0, (0.3**2) * n]])  # RMS(vdot) = 0.3 -> sigma 0.01
+    dev = np.array([[0.02], [0.045]])
+    v = s.violation(ss, dev)
+    bound = 0.05 - 2.0 * 0.01
+    np.testing.assert_allclose(v, [0.0, (0.045 - bound) / 0.05])
+
+
+def test_objective_aggregates_bayesian_minimax_and_nominal():
+    rng = np.random.default_rng(1)
+    out = {}
+    for rob in ("none", "bayesian", "minimax"):
+        s = _Setup(_short_sway(robustness=rob), 1)
+        ob = _Objective(s, seed=3, ref=1.0)
+        x = s.lb + np.random.default_rng(2).random((4, s.lb.size)) * (s.ub - s.lb)
+        out[rob] = ob(x, 0)
+        crit_th, con_th = ob.fixed
+        if rob == "none":
+            assert crit_th.shape == (1, 3) and np.array_equal(crit_th[0], s.theta_nominal)
+        else:
+            assert crit_th.shape == (3, 3) and con_th.shape == (8 + 4, 3)
+    del rng
+    # Same fixed samples (same seed): worst case >= mean for every particle.
+    assert np.all(out["minimax"][0] >= out["bayesian"][0] - 1e-12)
+    assert np.all(out["minimax"][1] >= out["bayesian"][1] - 1e-12)
+
+
+# ------------------------------------------------------------------ whole design
+
+
+def test_small_design_runs_reproducibly_and_records_its_settings():
+    pr = _short_sway()
+    opt = PSOOptions(particles=6, iterations=4, penalty=PenaltySchedule(scale=10.0))
+    seen = []
+    r1 = design(pr, pso=opt, rng=11, progress=lambda r: seen.append(r.nit))
+    r2 = design(pr, pso=opt, rng=11)
+    assert seen == [0, 1, 2, 3, 4]
+    assert np.array_equal(r1.u, r2.u) and r1.criterion_expected == r2.criterion_expected
+    assert r1.u.shape == (pr.n_samples, 1) and np.all(np.abs(r1.u) <= D10 + 1e-15)
+    assert r1.pso.nfev == 6 * 5
+    b = r1.design_block
+    assert b["seed"] == 11
+    assert b["problem"]["robustness"] == "bayesian" and b["problem"]["samples"] == 3
+    assert b["pso"]["particles"] == 6 and b["pso"]["iterations"] == 4
+    assert b["prior"]["parameters"] == ["Yvdot", "Yv", "Yvv"]
+    assert b["criterion"]["expected_samples"] == 16
+    assert 0.0 <= b["constraint_satisfaction"]["fraction"] <= 1.0
+    assert b["software"]["version"]
+    np.testing.assert_array_equal(r1.schedule.sample(r1.t), r1.u)
+
+
+def test_design_resumes_from_checkpoint(tmp_path):
+    pr = _short_sway(resample=True)  # redrawn samples are derived from (seed, iteration)
+    full = design(pr, pso=PSOOptions(particles=5, iterations=6), rng=2)
+    ck = tmp_path / "design.npz"
+    design(pr, pso=PSOOptions(particles=5, iterations=3), rng=2, checkpoint=ck)
+    resumed = design(
+        pr, pso=PSOOptions(particles=5, iterations=6), rng=2, checkpoint=ck, resume=True
+    )
+    assert np.array_equal(resumed.x, full.x)
+    assert np.array_equal(resumed.pso.history.best_fun, full.pso.history.best_fun)
+
+
+def test_reference_cost_is_finite_and_positive():
+    s = _Setup(_short_sway(), 1)
+    assert np.isfinite(_reference_cost(s)) and _reference_cost(s) > 0
+
+
+def test_cli_arguments_parse_with_paper_defaults():
+    p = argparse.ArgumentParser()
+    add_design_arguments(p)
+    a = p.parse_args(["--out", "x.json"])
+    assert (a.model, a.robust, a.criterion, a.seed) == ("sway", "bayesian", "trace", 0)
+    a = p.parse_args(
+        ["--model", "6dof", "--robust", "minimax", "--samples", "4", "--particles", "9"]
+        + ["--iterations", "3", "--criterion", "det", "--seed", "5", "--out", "p.json"]
+    )
+    assert (a.model, a.robust, a.samples, a.particles, a.iterations) == ("6dof", "minimax", 4, 9, 3)
+    with pytest.raises(SystemExit):
+        p.parse_args(["--robust", "maybe", "--out", "x.json"])
+
+
+@pytest.mark.slow
+def test_sway_robust_design_keeps_constraint_where_optimal_does_not():
+    # Reduced paper case (full horizon, smaller swarm): the robust design keeps the v̇
+    # envelope on measured outputs for >= 99 % of prior draws, the nominal optimum does not.
+    opt = PSOOptions(particles=20, iterations=60, penalty=PenaltySchedule(scale=10.0))
+    res = {}
+    for rob in ("bayesian", "none"):
+        pr = DesignProblem(robustness=rob, samples=8, rescore_samples=200, check_samples=400)
+        res[rob] = design(pr, pso=opt, rng=0)
+    assert res["bayesian"].pso.success and res["none"].pso.success
+    assert res["bayesian"].constraint_satisfaction >= 0.99
+    assert res["none"].constraint_satisfaction <= 0.90
+    # Simulated independently: the robust input's |v̇| stays inside 0.05 at every corner.
+    s = _Setup(res["bayesian"].problem, 1)
+    y = simulate(s.model, res["bayesian"].u, 0.05, s.corners()).y
+    assert np.max(np.abs(y[..., 1])) <= 0.05
