@@ -31,4 +31,3 @@ __all__ = [
     "time_grid",
     "zigzag",
 ]
-
