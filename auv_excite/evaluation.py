@@ -737,9 +737,9 @@ def add_evaluate_arguments(parser) -> None:
     parser.add_argument(
         "--uncertainty",
         type=float,
-        default=0.0,
+        default=0.25,
         help="draw the true parameters from nominal +/- this fraction of |nominal| "
-        "(0, the default, runs at nominal as in Table 2; 0.25 is Table 3)",
+        "(0.25, the default, is Table 3 and the paper's prior; 0 runs at nominal, Table 2)",
     )
     parser.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio (30)")
     parser.add_argument(
