@@ -252,6 +252,8 @@ def test_evaluate_cli_writes_the_json_of_issue_3(tmp_path, sway, capsys):
             str(prof),
             "--runs",
             "4",
+            "--uncertainty",
+            "0",
             "--seed",
             "3",
             "--workers",
