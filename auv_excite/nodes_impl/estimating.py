@@ -67,7 +67,12 @@ def model_for_trial(trial: Trial):
 
 
 def assemble(
-    trial: Trial, measurements: Iterable[Measurement], model, *, final: bool = True
+    trial: Trial,
+    measurements: Iterable[Measurement],
+    model,
+    *,
+    final: bool = True,
+    block: int = 1,
 ) -> TrialData:
     """Collect the trial's contiguous samples into arrays.
 
@@ -81,7 +86,13 @@ def assemble(
         Gives the channel and output order.
     final : bool
         True: cut at ``t < duration``; False (rolling): everything received so far.
+    block : int
+        Rolling windows are cut to a whole number of ``block`` samples, so that their
+        lengths repeat from trial to trial and the compiled estimator (cached on disk by
+        JAX) is reused instead of recompiled for every new length.
     """
+    if block < 1:
+        raise AuvExciteError(f"block must be a positive number of samples, got {block}")
     by_k: dict[int, Measurement] = {}
     dt = None
     for m in measurements:
@@ -102,6 +113,13 @@ def assemble(
             f"trial {trial.trial_id!r}: the first sample (k = 0) is missing; the initial "
             "state is unknown"
         )
+    if not final and block > 1:
+        if n < block:
+            raise AuvExciteError(
+                f"trial {trial.trial_id!r}: {n} contiguous samples, fewer than one rolling "
+                f"block of {block}"
+            )
+        n -= n % block
     rows = [by_k[k] for k in range(n)]
     try:
         u = np.array([[r.u_applied[c] for c in model.input_names] for r in rows], dtype=float)

@@ -341,13 +341,17 @@ def _work(config, keys, inbox, recorder, review, refusals, seqs, estimator, summ
             and measurements[-1].t >= next_rolling
             and len(measurements) >= config.min_rolling_samples
         ):
-            if _submit(estimator, model, trial, measurements, final=False):
+            # Rolling windows are whole multiples of the rolling period, so their lengths
+            # (and the compiled estimator) repeat from trial to trial.
+            dt = trial.sample_period
+            block = max(1, round(config.rolling_period / dt)) if dt > 0 else 1
+            if _submit(estimator, model, trial, measurements, final=False, block=block):
                 next_rolling = measurements[-1].t + config.rolling_period
 
 
-def _submit(estimator, model, trial, measurements, *, final: bool) -> bool:
+def _submit(estimator, model, trial, measurements, *, final: bool, block: int = 1) -> bool:
     try:
-        data = assemble(trial, measurements, model, final=final)
+        data = assemble(trial, measurements, model, final=final, block=block)
     except AuvExciteError as exc:
         log.error("identifier: cannot estimate: %s", exc)
         estimator.failures.append(str(exc))
