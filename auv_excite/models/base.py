@@ -155,10 +155,17 @@ class Model:
 
     # --- parameters -------------------------------------------------------------------
     def full_parameters(self, theta) -> dict[str, Any]:
-        """Name -> value of every vehicle parameter, with ``theta`` substituted (traced)."""
+        """Name -> value of every vehicle parameter, with ``theta`` substituted (traced).
+
+        Identified parameters are the traced entries of ``theta``; the known ones are
+        plain Python floats, constants of the traced function, so that a model can drop
+        the terms a known zero kills (and autodiff carries no tangent for them).
+        """
         theta = jnp.asarray(theta)
-        full = jnp.asarray(self._full_nominal, dtype=theta.dtype).at[self._theta_index].set(theta)
-        return {n: full[i] for i, n in enumerate(self._names)}
+        P = {n: float(v) for n, v in zip(self._names, self._full_nominal)}
+        for j, i in enumerate(self._theta_index):
+            P[self._names[i]] = theta[j]
+        return P
 
     # --- the dynamics -------------------------------------------------------------------
     @property

@@ -23,7 +23,7 @@ import numpy as np
 from .._jax import jnp
 from .base import Model
 
-__all__ = ["SixDofModel", "mass_matrices", "skew"]
+__all__ = ["SixDofModel", "mass_matrices", "mass_matrices_rows", "skew"]
 
 
 def skew(a):
@@ -38,43 +38,127 @@ def skew(a):
 
 
 def mass_matrices(P):
-    """Rigid-body and added-mass matrices M_RB, M_A (6 × 6) from the parameters P.
+    """Rigid-body and added-mass matrices M_RB, M_A (6 × 6 arrays) from the parameters P.
 
     M_RB = [[m I, −m S(r_G)], [m S(r_G), I_o]] (Fossen 2011, Eq. 3.44), inertia about
     the body origin, products of inertia zero (assumed). M_A as in MODEL.md §7.
     """
-    m = P["m"]
-    rg = jnp.stack([P["xG"], P["yG"], P["zG"]])
-    Io = jnp.diag(jnp.stack([P["Ix"], P["Iy"], P["Iz"]]))
-    S = skew(rg)
-    eye = jnp.eye(3)
-    M_RB = jnp.block([[m * eye, -m * S], [m * S, Io]])
-    z = 0.0 * m
-    M_A = -jnp.array(
-        [
-            [P["Xudot"], z, z, z, z, z],
-            [z, P["Yvdot"], z, z, z, P["Yrdot"]],
-            [z, z, P["Zwdot"], z, P["Zqdot"], z],
-            [z, z, z, P["Kpdot"], z, z],
-            [z, z, P["Mwdot"], z, P["Mqdot"], z],
-            [z, P["Nvdot"], z, z, z, P["Nrdot"]],
-        ]
-    )
-    return M_RB, M_A
+    M_RB, M_A = mass_matrices_rows(P)
+    as_array = lambda rows: jnp.stack([jnp.stack([jnp.asarray(e, float) for e in r]) for r in rows])
+    return as_array(M_RB), as_array(M_A)
+
+
+# --- zero-aware scalar algebra -------------------------------------------------------------
+#
+# Known (not identified) parameters reach the model as Python floats (Model.full_parameters),
+# so a vehicle's structural zeros (r_G = (0, 0, z_G), r_B = 0, B = W, the zero entries of
+# M_A and of its inverse) are known when the model is traced. These helpers drop the terms
+# they kill instead of emitting `0 * x` operations, which XLA may not remove (NaN
+# semantics); the result is the same function, with about half the operations.
+
+
+def _zero(a) -> bool:
+    return isinstance(a, (int, float)) and a == 0
+
+
+def _mul(*factors):
+    """Product of scalars; an exact Python zero factor makes it 0.0 without an operation."""
+    if any(_zero(f) for f in factors):
+        return 0.0
+    out = factors[0]
+    for f in factors[1:]:
+        out = out * f
+    return out
+
+
+def _add(*terms):
+    """Sum of scalars, exact Python zeros dropped."""
+    kept = [t for t in terms if not _zero(t)]
+    if not kept:
+        return 0.0
+    out = kept[0]
+    for t in kept[1:]:
+        out = out + t
+    return out
+
+
+def _neg(a):
+    return 0.0 if _zero(a) else -a
+
+
+def _sub(a, b):
+    return _add(a, _neg(b))
 
 
 def _cross(a, b):
     """a × b for 3-tuples of scalars (kept scalar so that XLA fuses the whole step)."""
     return (
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
+        _sub(_mul(a[1], b[2]), _mul(a[2], b[1])),
+        _sub(_mul(a[2], b[0]), _mul(a[0], b[2])),
+        _sub(_mul(a[0], b[1]), _mul(a[1], b[0])),
     )
 
 
 def _matvec(A, x):
-    """A x for a tuple-of-rows A and a tuple x of scalars."""
-    return tuple(sum(a * xi for a, xi in zip(row, x)) for row in A)
+    """A x for a tuple-of-rows A and a tuple x of scalars (zero entries skipped)."""
+    return tuple(_add(*(_mul(a, xi) for a, xi in zip(row, x))) for row in A)
+
+
+def _spd_inverse(A):
+    """Inverse of a symmetric positive-definite matrix given as rows of scalars.
+
+    Gauss–Jordan elimination without pivoting (stable for SPD matrices), with structural
+    zeros tracked: entries of the inverse that are zero for every parameter value (the
+    couplings between {u, w, q} and {v, p, r} of a vehicle with r_G on the z axis) come
+    out as Python zeros, so that M⁻¹ τ costs only its non-zero products.
+    """
+    n = len(A)
+    a = [list(row) + [1.0 if i == j else 0.0 for j in range(n)] for i, row in enumerate(A)]
+    for k in range(n):
+        if _zero(a[k][k]):
+            raise ValueError("mass matrix has a structurally zero diagonal entry")
+        inv = 1.0 / a[k][k]
+        a[k] = [_mul(e, inv) for e in a[k]]
+        a[k][k] = 1.0
+        for i in range(n):
+            if i == k or _zero(a[i][k]):
+                continue
+            f = a[i][k]
+            a[i] = [_sub(e, _mul(f, ek)) for e, ek in zip(a[i], a[k])]
+            a[i][k] = 0.0
+    return tuple(tuple(row[n:]) for row in a)
+
+
+def _mass_rows(P):
+    """(M_RB + M_A) and M_A as tuples of rows of scalars (zeros as Python zeros)."""
+    M_RB, M_A = mass_matrices_rows(P)
+    M = tuple(tuple(_add(a, b) for a, b in zip(r1, r2)) for r1, r2 in zip(M_RB, M_A))
+    return M, M_A
+
+
+def mass_matrices_rows(P):
+    """M_RB and M_A (Fossen 2011, Eq. 3.44; MODEL.md §7) as tuples of rows of scalars."""
+    m = P["m"]
+    xg, yg, zg = P["xG"], P["yG"], P["zG"]
+    mx, my, mz = _mul(m, xg), _mul(m, yg), _mul(m, zg)
+    # m S(r_G) with S(a) = [[0, -a3, a2], [a3, 0, -a1], [-a2, a1, 0]]
+    mS = ((0.0, _neg(mz), my), (mz, 0.0, _neg(mx)), (_neg(my), mx, 0.0))
+    Io = ((P["Ix"], 0.0, 0.0), (0.0, P["Iy"], 0.0), (0.0, 0.0, P["Iz"]))
+    eye = ((m, 0.0, 0.0), (0.0, m, 0.0), (0.0, 0.0, m))
+    top = tuple(eye[i] + tuple(_neg(e) for e in mS[i]) for i in range(3))
+    bottom = tuple(mS[i] + Io[i] for i in range(3))
+    M_RB = top + bottom
+    z = 0.0
+    n = _neg
+    M_A = (
+        (n(P["Xudot"]), z, z, z, z, z),
+        (z, n(P["Yvdot"]), z, z, z, n(P["Yrdot"])),
+        (z, z, n(P["Zwdot"]), z, n(P["Zqdot"]), z),
+        (z, z, z, n(P["Kpdot"]), z, z),
+        (z, z, n(P["Mwdot"]), z, n(P["Mqdot"]), z),
+        (z, n(P["Nvdot"]), z, z, z, n(P["Nrdot"])),
+    )
+    return M_RB, M_A
 
 
 def coriolis_rigid_body(nu, P):
@@ -86,13 +170,13 @@ def coriolis_rigid_body(nu, P):
     v, w = nu[:3], nu[3:]
     m = P["m"]
     rg = (P["xG"], P["yG"], P["zG"])
-    Io_w = (P["Ix"] * w[0], P["Iy"] * w[1], P["Iz"] * w[2])
+    Io_w = (_mul(P["Ix"], w[0]), _mul(P["Iy"], w[1]), _mul(P["Iz"], w[2]))
     wxv = _cross(w, v)
     wxwxr = _cross(w, _cross(w, rg))
     wxIw = _cross(w, Io_w)
     rxwxv = _cross(rg, wxv)
-    return tuple(m * (a + b) for a, b in zip(wxv, wxwxr)) + tuple(
-        a + m * b for a, b in zip(wxIw, rxwxv)
+    return tuple(_mul(m, _add(a, b)) for a, b in zip(wxv, wxwxr)) + tuple(
+        _add(a, _mul(m, b)) for a, b in zip(wxIw, rxwxv)
     )
 
 
@@ -109,72 +193,75 @@ def coriolis_added_mass(nu, MA):
     a1, a2 = a[:3], a[3:]
     f = _cross(w, a1)
     m1, m2 = _cross(v, a1), _cross(w, a2)
-    return f + tuple(x + y for x, y in zip(m1, m2))
+    return f + tuple(_add(x, y) for x, y in zip(m1, m2))
 
 
 def damping_forces(nu, P):
     """Hydrodynamic damping forces −D(ν) ν: the linear and quadratic terms of Eq. 21."""
     u, v, w, p, q, r = nu
     au, av, aw, ap, aq, ar = (jnp.abs(c) for c in nu)
+    uu, vv, ww, pp, qq, rr = u * au, v * av, w * aw, p * ap, q * aq, r * ar
+    M = _mul
     return (
-        P["Xu"] * u + P["Xuu"] * u * au,
-        P["Yv"] * v + P["Yr"] * r + P["Yvv"] * v * av + P["Yrr"] * r * ar,
-        P["Zw"] * w + P["Zq"] * q + P["Zww"] * w * aw + P["Zqq"] * q * aq,
-        P["Kp"] * p + P["Kpp"] * p * ap,
-        P["Mw"] * w + P["Mq"] * q + P["Mww"] * w * aw + P["Mqq"] * q * aq,
-        P["Nv"] * v + P["Nr"] * r + P["Nvv"] * v * av + P["Nrr"] * r * ar,
+        _add(M(P["Xu"], u), M(P["Xuu"], uu)),
+        _add(M(P["Yv"], v), M(P["Yr"], r), M(P["Yvv"], vv), M(P["Yrr"], rr)),
+        _add(M(P["Zw"], w), M(P["Zq"], q), M(P["Zww"], ww), M(P["Zqq"], qq)),
+        _add(M(P["Kp"], p), M(P["Kpp"], pp)),
+        _add(M(P["Mw"], w), M(P["Mq"], q), M(P["Mww"], ww), M(P["Mqq"], qq)),
+        _add(M(P["Nv"], v), M(P["Nr"], r), M(P["Nvv"], vv), M(P["Nrr"], rr)),
     )
 
 
-def restoring_forces(phi, theta, P):
-    """g(η): weight W = m g at r_G and buoyancy B at r_B (Fossen 2011, Eq. 4.6)."""
-    W = P["m"] * P["g"]
+def restoring_forces(trig, P):
+    """g(η): weight W = m g at r_G and buoyancy B at r_B (Fossen 2011, Eq. 4.6).
+
+    ``trig`` = (sin φ, cos φ, sin θ, cos θ), computed once per stage.
+    """
+    sphi, cphi, sth, cth = trig
+    W = _mul(P["m"], P["g"])
     B = P["B"]
-    sphi, cphi = jnp.sin(phi), jnp.cos(phi)
-    sth, cth = jnp.sin(theta), jnp.cos(theta)
-    xg, yg, zg = P["xG"], P["yG"], P["zG"]
-    xb, yb, zb = P["xB"], P["yB"], P["zB"]
+    WB = _sub(W, B)
+    xw = _sub(_mul(P["xG"], W), _mul(P["xB"], B))
+    yw = _sub(_mul(P["yG"], W), _mul(P["yB"], B))
+    zw = _sub(_mul(P["zG"], W), _mul(P["zB"], B))
+    cs, cc = cth * sphi, cth * cphi
     return (
-        (W - B) * sth,
-        -(W - B) * cth * sphi,
-        -(W - B) * cth * cphi,
-        -(yg * W - yb * B) * cth * cphi + (zg * W - zb * B) * cth * sphi,
-        (zg * W - zb * B) * sth + (xg * W - xb * B) * cth * cphi,
-        -(xg * W - xb * B) * cth * sphi - (yg * W - yb * B) * sth,
+        _mul(WB, sth),
+        _neg(_mul(WB, cs)),
+        _neg(_mul(WB, cc)),
+        _add(_neg(_mul(yw, cc)), _mul(zw, cs)),
+        _add(_mul(zw, sth), _mul(xw, cc)),
+        _sub(_neg(_mul(xw, cs)), _mul(yw, sth)),
     )
 
 
 def control_forces(nu, uact, P):
     """τ(u) from fins and thrust (MODEL.md §7); fin forces scale with u² (u = surge)."""
     dT, dB, dR, dL, X_prop = (uact[i] for i in range(5))
-    uu = nu[0] ** 2
+    uu = nu[0] * nu[0]
     rud, sterns = dT + dB, dR + dL
+    roll = _add(_mul(P["Kuudr"], dT - dB), _mul(P["Kuuds"], dR - dL))
     return (
         X_prop,
-        P["Yuudr"] * uu * rud,
-        P["Zuuds"] * uu * sterns,
-        P["Kuudr"] * uu * (dT - dB) + P["Kuuds"] * uu * (dR - dL),
-        P["Muuds"] * uu * sterns,
-        P["Nuudr"] * uu * rud,
+        _mul(P["Yuudr"], uu, rud),
+        _mul(P["Zuuds"], uu, sterns),
+        _mul(uu, roll),
+        _mul(P["Muuds"], uu, sterns),
+        _mul(P["Nuudr"], uu, rud),
     )
 
 
-def euler_rates(phi, theta, pqr):
-    """Θ̇ = T(Θ) ω for zyx Euler angles (Fossen 2011, Eq. 2.29)."""
+def euler_rates(trig, pqr):
+    """Θ̇ = T(Θ) ω for zyx Euler angles (Fossen 2011, Eq. 2.29); tan θ = sin θ / cos θ."""
+    sphi, cphi, sth, cth = trig
     p, q, r = pqr
-    cphi, sphi = jnp.cos(phi), jnp.sin(phi)
-    cth, tth = jnp.cos(theta), jnp.tan(theta)
-    return (
-        p + (sphi * q + cphi * r) * tth,
-        cphi * q - sphi * r,
-        (sphi * q + cphi * r) / cth,
-    )
+    a = (sphi * q + cphi * r) / cth
+    return (p + a * sth, cphi * q - sphi * r, a)
 
 
-def position_rates(phi, theta, psi, uvw):
+def position_rates(trig, psi, uvw):
     """ṗ = R(Θ) v, the NED velocity of the body origin (Fossen 2011, Eq. 2.18)."""
-    cphi, sphi = jnp.cos(phi), jnp.sin(phi)
-    cth, sth = jnp.cos(theta), jnp.sin(theta)
+    sphi, cphi, sth, cth = trig
     cpsi, spsi = jnp.cos(psi), jnp.sin(psi)
     R = (
         (cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth),
@@ -240,29 +327,28 @@ class SixDofModel(Model):
         return x
 
     def _prepare(self, P):
-        M_RB, M_A = mass_matrices(P)
-        Minv = jnp.linalg.inv(M_RB + M_A)
-        rows = lambda A: tuple(tuple(A[i, j] for j in range(6)) for i in range(6))
-        return P, rows(M_A), rows(Minv)
+        M, M_A = _mass_rows(P)
+        return P, M_A, _spd_inverse(M)
 
     def _rhs(self, x, uact, aux):
         P, MA, Minv = aux
         k = 3 if self.position else 0
         phi, theta, psi = x[k], x[k + 1], x[k + 2]
         nu = tuple(x[k + 3 + i] for i in range(6))
+        trig = (jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta))
         terms = zip(
             control_forces(nu, uact, P),
             damping_forces(nu, P),
             coriolis_rigid_body(nu, P),
             coriolis_added_mass(nu, MA),
-            restoring_forces(phi, theta, P),
+            restoring_forces(trig, P),
         )
-        tau = tuple(c + d - crb - ca - g for c, d, crb, ca, g in terms)
-        rates = (*euler_rates(phi, theta, nu[3:]), *_matvec(Minv, tau))
+        tau = tuple(_sub(_add(c, d), _add(crb, ca, g)) for c, d, crb, ca, g in terms)
+        rates = (*euler_rates(trig, nu[3:]), *_matvec(Minv, tau))
         if self.position:
-            rates = (*position_rates(phi, theta, psi, nu[:3]), *rates)
-        return jnp.stack(rates)
+            rates = (*position_rates(trig, psi, nu[:3]), *rates)
+        return jnp.stack([jnp.asarray(r, dtype=x.dtype) for r in rates])
 
     def _observe(self, x, uact, aux):
         k = 3 if self.position else 0
-        return x[np.array([3, 4, 5, 6, 7, 8, 0, 1, 2]) + k]
+        return jnp.concatenate([x[k + 3 : k + 9], x[k : k + 3]])
