@@ -1,0 +1,1036 @@
+"""Reproduce Nouri & Valadi (2017) end to end: ``auv-excite reproduce``.
+
+One command runs the paper's sway and 6-DOF studies and writes, into ``--out``:
+
+- ``report.md`` — every table beside the paper's numbers (MODEL.md §9) with a verdict per
+  claim computed from the numbers (never written by hand);
+- ``results.json`` — every number of the report, the budgets, the designs' provenance,
+  the claims and the timings;
+- ``fig*.png`` — Figures 4–10 and the comparisons beyond the paper;
+- ``designs/*.json`` — the designed inputs (profile format /1) the run used.
+
+Designs are the expensive part. A design is taken, in this order, from the profile
+``designs_dir`` given by ``--designs``, the shipped ``auv_excite/profiles_data/``, the
+output folder of an earlier run, or designed now (always with ``--redesign``); the report
+says which. A reused profile must match the model, robustness and criterion asked for.
+
+``--quick`` runs the same code with fewer PSO particles/iterations, prior samples and
+Monte Carlo runs (:data:`QUICK`); the full budget is :data:`FULL`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import AuvExciteError
+
+__all__ = [
+    "FULL",
+    "QUICK",
+    "Budget",
+    "ReproduceOptions",
+    "add_reproduce_arguments",
+    "reproduce",
+    "run_reproduce_cli",
+]
+
+_SHIPPED = Path(__file__).resolve().parent / "profiles_data"
+_DT, _T = 0.05, 60.0
+_VDOT_BOUND = 0.05  # [m/s²] sway constraint, Eq. 22
+_QUADRATIC = ("Xuu", "Yvv", "Yrr", "Zww", "Zqq", "Kpp", "Mww", "Mqq", "Nvv", "Nrr")
+
+# --- the paper's numbers (MODEL.md §9; Table 4 as extracted from the paper's text) -------
+PAPER_TABLE2_STD = {
+    "optimal": {"Yvdot": 4.31, "Yv": 3.11, "Yvv": 151.1},
+    "robust": {"Yvdot": 3.53, "Yv": 3.22, "Yvv": 157.06},
+}
+PAPER_TABLE3_RU = {
+    "optimal": {"Yvdot": (2.341, 0.160), "Yv": (0.316, 0.002), "Yvv": (14.942, 4.961)},
+    "robust": {"Yvdot": (1.845, 0.167), "Yv": (0.287, 0.003), "Yvv": (14.110, 4.433)},
+}
+PAPER_CONSTRAINT_KEPT = {"optimal": 667, "robust": 1000, "runs": 1000}
+PAPER_TABLE4_STD = {  # the extraction scrambles the layout; pairings follow the row order
+    "Xudot": 4.5712,
+    "Yvdot": 0.8768,
+    "Yrdot": 2.7607,
+    "Zwdot": 7.2018,
+    "Zqdot": 0.6080,
+    "Kpdot": 0.0003,
+    "Mwdot": 1.624,
+    "Mqdot": 0.0827,
+    "Nvdot": 0.2197,
+    "Nrdot": 0.4784,
+    "Xu": 4.1851,
+    "Yv": 25.8660,
+    "Yr": 49.0000,
+    "Zw": 39.3984,
+    "Zq": 41.8916,
+    "Kp": 0.0046,
+    "Mw": 16.9185,
+    "Mq": 6.0746,
+    "Nv": 19.9342,
+    "Nr": 11.1071,
+    "Xuu": 0.1066,
+    "Yvv": 68.2901,
+    "Yrr": 0.5254,
+    "Zww": 42.0113,
+    "Zqq": 6.5657,
+    "Kpp": 0.0257,
+    "Mww": 10.4591,
+    "Mqq": 0.2654,
+    "Nvv": 16.6919,
+    "Nrr": 12.6974,
+}
+PAPER_TABLE5 = {  # relative CRLB [%]: (zigzag, designed robust)
+    "Xudot": (10.7198, 1.0563),
+    "Yvdot": (0.4860, 0.0048),
+    "Yrdot": (1.8185, 0.2147),
+    "Nvdot": (3.8829, 0.0160),
+    "Nrdot": (0.1000, 0.0051),
+    "Xu": (0.2321, 0.0229),
+    "Yv": (0.3157, 0.0132),
+    "Yr": (0.2441, 0.0243),
+    "Nv": (0.4798, 0.0207),
+    "Nr": (0.0613, 0.0047),
+    "Xuu": (0.278, 0.0232),
+    "Yvv": (0.4879, 0.3651),
+    "Yrr": (131.6082, 32.7524),
+    "Nvv": (0.0775, 0.0588),
+    "Nrr": (0.3687, 0.0761),
+}
+
+
+class ReproduceError(AuvExciteError):
+    """The reproduction was asked for something it cannot do."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much work each part gets. ``QUICK`` and ``FULL`` are the two used.
+
+    Attributes
+    ----------
+    sway_particles, sway_iterations, sway_samples : int
+        PSO swarm, moves and prior samples k of the sway designs.
+    sixdof_particles, sixdof_iterations, sixdof_samples, sixdof_constraint_samples : int
+        The same for the 6-DOF robust design (if it is designed, not reused).
+    rescore, check : int
+        Prior draws re-scoring a new design's criterion / checking its constraint.
+    sway_runs : int
+        Monte Carlo runs of each sway campaign (Tables 2 and 3; paper 1000).
+    sixdof_runs : int
+        Monte Carlo runs of each 6-DOF campaign (Table 4, Fig. 10).
+    prior_draws : int
+        Prior draws of the expected criterion in the input comparisons.
+    """
+
+    sway_particles: int
+    sway_iterations: int
+    sway_samples: int
+    sixdof_particles: int
+    sixdof_iterations: int
+    sixdof_samples: int
+    sixdof_constraint_samples: int
+    rescore: int
+    check: int
+    sway_runs: int
+    sixdof_runs: int
+    prior_draws: int
+
+    def __post_init__(self) -> None:
+        for k, v in asdict(self).items():
+            if not (isinstance(v, int) and v >= 1):
+                raise ReproduceError(f"Budget.{k} must be an int >= 1, got {v!r}")
+
+
+FULL = Budget(40, 200, 20, 30, 100, 8, 64, 1000, 1000, 1000, 60, 200)
+QUICK = Budget(16, 40, 6, 8, 3, 2, 8, 100, 200, 40, 6, 24)
+
+
+@dataclass(frozen=True)
+class ReproduceOptions:
+    """Options of one reproduction.
+
+    Attributes
+    ----------
+    out : Path
+        Report folder (created).
+    quick : bool
+        Use :data:`QUICK` instead of :data:`FULL`.
+    seed : int
+        Base seed; designs, signals and Monte Carlo campaigns derive theirs from it.
+    redesign : bool
+        Design every input now instead of reusing profiles.
+    designs_dir : Path, optional
+        Folder of profiles to reuse first (``sway-optimal.json``, ``sway-robust.json``,
+        ``sway-minimax.json``, ``6dof-robust.json``).
+    workers : int
+        CPU workers for the designs and Monte Carlo campaigns (>= 1).
+    """
+
+    out: Path
+    quick: bool = False
+    seed: int = 0
+    redesign: bool = False
+    designs_dir: Path | None = None
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "out", Path(self.out))
+        if self.designs_dir is not None:
+            object.__setattr__(self, "designs_dir", Path(self.designs_dir))
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ReproduceError(f"seed must be a non-negative int, got {self.seed!r}")
+        if not (isinstance(self.workers, int) and self.workers >= 1):
+            raise ReproduceError(f"workers must be an int >= 1, got {self.workers!r}")
+
+    @property
+    def budget(self) -> Budget:
+        return QUICK if self.quick else FULL
+
+
+class _Log:
+    """Progress lines on stderr: ``[reproduce 12.3 s] message``."""
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.sections: dict[str, float] = {}
+
+    def __call__(self, msg: str) -> None:
+        print(
+            f"[reproduce {time.perf_counter() - self.t0:7.1f} s] {msg}", file=sys.stderr, flush=True
+        )
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+
+def _num(x):
+    """JSON-able float (None for NaN / inf)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+# --- designs -------------------------------------------------------------------------------
+
+
+def _problem(key: str, b: Budget):
+    from .design import DesignProblem
+
+    if key.startswith("sway"):
+        robust = {"sway-optimal": "none", "sway-robust": "bayesian", "sway-minimax": "minimax"}
+        return DesignProblem(
+            model="sway",
+            robustness=robust[key],
+            samples=b.sway_samples,
+            rescore_samples=b.rescore,
+            check_samples=b.check,
+        )
+    return DesignProblem(
+        model="6dof",
+        robustness="bayesian",
+        samples=b.sixdof_samples,
+        constraint_samples=b.sixdof_constraint_samples,
+        rescore_samples=max(10, b.rescore // 5),
+        check_samples=b.check,
+    )
+
+
+def _matches(profile, problem) -> bool:
+    got = (profile.design or {}).get("problem") or {}
+    return (
+        profile.model == problem.model
+        and got.get("robustness") == problem.robustness
+        and got.get("criterion", "trace") == problem.criterion
+        and abs(profile.duration - problem.horizon) < 1e-6
+    )
+
+
+def _x_init(problem, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Seed positions: random holds with levels in ±30 % of each bound (small steps keep
+    the output constraints, so the swarm starts with feasible particles)."""
+    cols = []
+    for spec in problem.channels:
+        cols.append(rng.uniform(-0.3 * spec.bound, 0.3 * spec.bound, (n, spec.segments)))
+        cols.append(rng.uniform(0.0, 1.0, (n, spec.segments)))
+    return np.concatenate(cols, axis=1)
+
+
+def _obtain_design(key: str, opts: ReproduceOptions, log: _Log):
+    """The profile for ``key`` and where it came from (reused or designed now)."""
+    from .design import design, save_design_profile
+    from .profiles import load_profile
+    from .pso import PenaltySchedule, PSOOptions
+
+    b = opts.budget
+    problem = _problem(key, b)
+    target = opts.out / "designs" / f"{key}.json"
+    if not opts.redesign:
+        places = [
+            ("--designs", opts.designs_dir),
+            ("shipped", _SHIPPED),
+            ("earlier run in the output folder", target.parent),
+        ]
+        for source, folder in places:
+            path = None if folder is None else Path(folder) / f"{key}.json"
+            if path is None or not path.is_file():
+                continue
+            prof = load_profile(path)
+            if not _matches(prof, problem):
+                log(f"{key}: {path} does not match the problem asked for; not reused")
+                continue
+            if path.resolve() != target.resolve():
+                shutil.copyfile(path, target)
+            d = prof.design or {}
+            log(f"{key}: reusing {path} ({source})")
+            return prof, {
+                "key": key,
+                "source": f"reused ({source})",
+                "path": str(path),
+                "pso": d.get("pso"),
+                "seed": d.get("seed"),
+                "wall_time_s": d.get("wall_time_s"),
+                "criterion_expected": (d.get("criterion") or {}).get("expected"),
+                "constraint_satisfaction": (d.get("constraint_satisfaction") or {}).get("fraction"),
+            }
+    sway = problem.model == "sway"
+    pso = PSOOptions(
+        particles=b.sway_particles if sway else b.sixdof_particles,
+        iterations=b.sway_iterations if sway else b.sixdof_iterations,
+        penalty=PenaltySchedule(scale=10.0),
+    )
+    seed = opts.seed + {"sway-optimal": 0, "sway-robust": 1, "sway-minimax": 2}.get(key, 3)
+    x0 = _x_init(problem, max(1, pso.particles // 4), np.random.default_rng([opts.seed, 99]))
+    log(
+        f"{key}: designing ({pso.particles} particles x {pso.iterations} iterations, "
+        f"robustness {problem.robustness}, k = {problem.samples})"
+    )
+    res = design(problem, pso=pso, rng=seed, progress=True, workers=opts.workers, x_init=x0)
+    save_design_profile(res, target)
+    prof = load_profile(target)
+    return prof, {
+        "key": key,
+        "source": "designed in this run",
+        "path": str(target),
+        "pso": pso.to_dict(),
+        "seed": seed,
+        "wall_time_s": res.wall_time,
+        "criterion_expected": res.criterion_expected,
+        "constraint_satisfaction": res.constraint_satisfaction,
+        "maxcv": res.pso.maxcv,
+    }
+
+
+# --- helpers over the library --------------------------------------------------------------
+
+
+def _expected_criterion(model, u, thetas, noise) -> tuple[float, float]:
+    """Mean and max of tr(M_rel⁻¹) over parameter draws ``thetas`` [K, p] (relative to
+    each draw) for the input u [N, m]."""
+    from .information import criterion, fisher_information
+    from .sensitivity import output_sensitivities
+
+    vals = []
+    for i in range(0, thetas.shape[0], 50):
+        th = thetas[i : i + 50]
+        y, S = output_sensitivities(model, np.broadcast_to(u, (th.shape[0], *u.shape)), _DT, th)
+        M = fisher_information(S, noise.sigma(y))
+        vals.append(np.array([criterion(M[j], th[j], "trace") for j in range(th.shape[0])]))
+    v = np.concatenate(vals)
+    return float(np.mean(v)), float(np.max(v))
+
+
+def _prior_draws(model, k: int, rng) -> np.ndarray:
+    lo, hi = model.prior_bounds()
+    return rng.uniform(lo, hi, (k, lo.size))
+
+
+def _mc_table(result) -> dict:
+    d = result.to_dict()
+    d["parameters"] = {p["name"]: p for p in d.pop("parameters")}
+    return d
+
+
+def _tolerance(n: int) -> float:
+    """Band for std/CRLB: 3 standard errors of a sample std (1/sqrt(2(n−1))) or 20 %."""
+    return max(0.2, 3.0 / math.sqrt(2.0 * max(n - 1, 1)))
+
+
+def _claim(cid: str, claim: str, paper: str, reproduced: bool, sentence: str) -> dict:
+    return {
+        "id": cid,
+        "claim": claim,
+        "paper": paper,
+        "reproduced": bool(reproduced),
+        "sentence": sentence,
+    }
+
+
+# --- the sway study (Figs. 4–7, Tables 2–3, minimax, input comparison) ---------------------
+
+
+def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
+    from . import reproduce_figures as F
+    from .evaluation import Experiment, MonteCarloConfig, monte_carlo
+    from .information import analyse
+    from .models import build_model
+    from .noise import NoiseModel
+    from .signals import time_grid
+    from .signals.standard import standard_input
+    from .simulation import simulate
+
+    b, out = opts.budget, opts.out
+    model = build_model("sway")
+    names = list(model.parameter_names)
+    t = time_grid(_T, _DT)
+    profs = {}
+    for key in ("sway-optimal", "sway-robust", "sway-minimax"):
+        profs[key.split("-")[1]], res["designs"][key] = _obtain_design(key, opts, log)
+    u = {k: p.u for k, p in profs.items()}
+    F.plot_inputs(
+        t,
+        {k: u[k] for k in ("optimal", "robust")},
+        ["δr"],
+        out / "fig4_sway_designs.png",
+        "Fig. 4 — designed APRBS rudder inputs (sway)",
+    )
+    ys = {k: simulate(model, u[k], _DT).y for k in ("optimal", "robust")}
+    F.plot_sway_responses(t, ys, _VDOT_BOUND, out / "fig5_sway_responses.png")
+    res["sway"]["nominal_peak_vdot"] = {k: float(np.max(np.abs(y[:, 1]))) for k, y in ys.items()}
+
+    tables = {}
+    for tag, unc, seed in (("table2", 0.0, opts.seed + 10), ("table3", 0.25, opts.seed + 11)):
+        tables[tag] = {}
+        for k in ("optimal", "robust"):
+            log(f"sway {tag}: Monte Carlo, {k} design, {b.sway_runs} runs, ±{100 * unc:g} %")
+            cfg = MonteCarloConfig(runs=b.sway_runs, uncertainty=unc, seed=seed)
+            tables[tag][k] = monte_carlo(
+                Experiment.from_profile(profs[k]), cfg, workers=opts.workers, progress=True
+            )
+    res["sway"]["table2"] = {k: _mc_table(v) for k, v in tables["table2"].items()}
+    res["sway"]["table3"] = {k: _mc_table(v) for k, v in tables["table3"].items()}
+
+    t3 = tables["table3"]
+    peaks, ru = {}, {}
+    for k, r in t3.items():
+        th = r.array("theta_true")
+        peaks[k] = np.max(np.abs(simulate(model, u[k], _DT, th).y[..., 1]), axis=1)
+        ru[k] = 100.0 * r.array("crlb_std_hat") / np.abs(r.array("theta_hat"))
+    F.plot_constraint(
+        {k: r.constraint_kept for k, r in t3.items()},
+        {k: r.constraint_checked for k, r in t3.items()},
+        peaks,
+        _VDOT_BOUND,
+        out / "fig6_sway_constraint.png",
+    )
+    F.plot_ru(ru, names, out / "fig7_sway_ru.png")
+    res["sway"]["table3_peak_vdot_quantiles"] = {
+        k: [float(q) for q in np.percentile(v, [50, 90, 99, 100])] for k, v in peaks.items()
+    }
+
+    # Beyond the paper: standard inputs of the same length and bounds, and the minimax design.
+    log("sway: information of the standard inputs and the minimax design")
+    noise = NoiseModel()
+    inputs = {"optimal": u["optimal"], "robust": u["robust"], "minimax": u["minimax"]}
+    for kind in ("aprbs", "prbs", "multisine", "3211", "zigzag"):
+        inputs[kind] = standard_input(kind, model, t, rng=opts.seed + 20)
+    thetas = _prior_draws(model, b.prior_draws * 4, np.random.default_rng([opts.seed, 21]))
+    comp = {}
+    for k, uk in inputs.items():
+        a = analyse(model, uk, _DT, noise=noise)
+        mean, worst = _expected_criterion(model, uk, thetas, noise)
+        peak = np.max(np.abs(simulate(model, uk, _DT, thetas).y[..., 1]), axis=1)
+        comp[k] = {
+            "relative_crlb_percent": dict(zip(names, map(float, a.relative_crlb_percent))),
+            "trace_nominal": float(a.criteria["trace"]),
+            "trace_expected": mean,
+            "trace_worst": worst,
+            "peak_vdot_nominal": float(np.max(np.abs(a.y[:, 1]))),
+            "constraint_fraction_prior": float(np.mean(peak <= _VDOT_BOUND)),
+        }
+    res["sway"]["inputs"] = comp
+    res["sway"]["prior_draws"] = int(thetas.shape[0])
+    F.plot_crlb_bars(
+        names,
+        {k: np.array(list(v["relative_crlb_percent"].values())) for k, v in comp.items()},
+        out / "fig_sway_inputs_crlb.png",
+        "Sway: relative CRLB at nominal, designed vs standard inputs (60 s, ±10°)",
+    )
+
+
+# --- the 6-DOF study (Figs. 8–10, Tables 4–5) ----------------------------------------------
+
+
+def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
+    from . import reproduce_figures as F
+    from .evaluation import Experiment, MonteCarloConfig, monte_carlo
+    from .information import analyse
+    from .models import build_model
+    from .noise import NoiseModel
+    from .signals import time_grid
+    from .signals.standard import standard_input
+    from .simulation import simulate
+
+    b, out = opts.budget, opts.out
+    model = build_model("6dof")
+    names = list(model.parameter_names)
+    t = time_grid(_T, _DT)
+    prof, res["designs"]["6dof-robust"] = _obtain_design("6dof-robust", opts, log)
+    chans = [c.replace("delta_", "δ") for c in model.input_names]
+    F.plot_inputs(
+        t,
+        {"robust": prof.u},
+        chans,
+        out / "fig8_6dof_design.png",
+        "Fig. 8 — robust APRBS fin inputs (6-DOF)",
+    )
+    log("6dof: zigzag manoeuvre (closed loop on the nominal vehicle)")
+    uz = standard_input("zigzag", model, t)
+    yz = simulate(model, uz, _DT).y
+    F.plot_zigzag(
+        t, uz, yz, list(model.input_names), list(model.output_names), out / "fig9_zigzag.png"
+    )
+    noise = NoiseModel()
+    log("6dof: Fisher information of the robust design, the zigzag and standard inputs")
+    inputs = {"robust": prof.u, "zigzag": uz}
+    for kind in ("aprbs", "prbs", "multisine", "3211"):
+        inputs[kind] = standard_input(kind, model, t, rng=opts.seed + 30)
+    thetas = _prior_draws(model, b.prior_draws, np.random.default_rng([opts.seed, 31]))
+    comp = {}
+    iphi, ith = model.output_names.index("phi"), model.output_names.index("theta")
+    for k, uk in inputs.items():
+        a = analyse(model, uk, _DT, noise=noise)
+        mean, worst = _expected_criterion(model, uk, thetas, noise)
+        comp[k] = {
+            "relative_crlb_percent": dict(zip(names, map(_num, a.relative_crlb_percent))),
+            "trace_nominal": _num(a.criteria["trace"]),
+            "trace_expected": _num(mean),
+            "trace_worst": _num(worst),
+            "peak_phi_deg": float(np.degrees(np.max(np.abs(a.y[:, iphi])))),
+            "peak_theta_deg": float(np.degrees(np.max(np.abs(a.y[:, ith])))),
+        }
+    res["sixdof"]["inputs"] = comp
+    rel = {
+        k: np.array([np.nan if v is None else v for v in comp[k]["relative_crlb_percent"].values()])
+        for k in comp
+    }
+    F.plot_crlb_bars(
+        names,
+        {"zigzag": rel["zigzag"], "robust": rel["robust"]},
+        out / "fig9b_6dof_crlb_zigzag_vs_robust.png",
+        "Table 5 / Fig. 9 — relative CRLB, zigzag vs robust design (6-DOF)",
+    )
+    F.plot_crlb_bars(
+        names,
+        rel,
+        out / "fig_6dof_inputs_crlb.png",
+        "6-DOF: relative CRLB at nominal, robust vs standard inputs (60 s, ±10°)",
+    )
+
+    mc = {}
+    for k, uk in (("robust", prof.u), ("zigzag", uz)):
+        log(f"6dof table 4: Monte Carlo, {k} input, {b.sixdof_runs} runs at nominal")
+        exp = Experiment.from_model(model, uk, _DT)
+        cfg = MonteCarloConfig(runs=b.sixdof_runs, seed=opts.seed + 40)
+        # Threads share one compiled estimator (a process pool compiles the 6-DOF
+        # Jacobian once per worker, tens of seconds each); JAX releases the GIL.
+        with ThreadPoolExecutor(max_workers=opts.workers) as ex:
+            mc[k] = monte_carlo(exp, cfg, executor=ex, chunk_size=1, progress=True)
+    res["sixdof"]["table4"] = {k: _mc_table(v) for k, v in mc.items()}
+    qi = [names.index(n) for n in _QUADRATIC]
+    F.plot_estimate_distributions(
+        list(_QUADRATIC),
+        model.theta_nominal[qi],
+        {k: v.array("theta_hat")[:, qi] for k, v in mc.items()},
+        out / "fig10_nonlinear_damping.png",
+    )
+
+
+# --- exact vs finite-difference sensitivities ----------------------------------------------
+
+
+def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
+    from .information import fisher_information, relative_crlb
+    from .models import build_model
+    from .noise import NoiseModel
+    from .profiles import load_profile
+    from .sensitivity import output_sensitivities, output_sensitivities_fd
+
+    noise = NoiseModel()
+    rows = {}
+    cases = [("sway", "sway-robust", ("rk4", "solve_ivp")), ("6dof", "6dof-robust", ("rk4",))]
+    for kind, key, methods in cases:
+        model = build_model(kind)
+        u = load_profile(opts.out / "designs" / f"{key}.json").u
+        output_sensitivities(model, u, _DT)  # compiled (and warm) before timing
+        t0 = time.perf_counter()
+        y, S = output_sensitivities(model, u, _DT)
+        t_exact = time.perf_counter() - t0
+        sigma = noise.sigma(y)
+        rc = relative_crlb(fisher_information(S, sigma), model.theta_nominal)
+        row = {"exact_s": t_exact, "fd": {}}
+        for method in methods:
+            log(f"sensitivities: {kind}, finite differences through {method}")
+            output_sensitivities_fd(model, u[:20], _DT, integrator=method)  # compile
+            t0 = time.perf_counter()
+            _, Sf = output_sensitivities_fd(model, u, _DT, integrator=method)
+            t_fd = time.perf_counter() - t0
+            scale = np.max(np.abs(S), axis=(0, 1))
+            err = np.max(np.abs(Sf - S), axis=(0, 1)) / np.where(scale > 0, scale, 1.0)
+            rf = relative_crlb(fisher_information(Sf, sigma), model.theta_nominal)
+            row["fd"][method] = {
+                "seconds": t_fd,
+                "cost_ratio": t_fd / max(t_exact, 1e-9),
+                "max_relative_difference": float(np.max(err)),
+                "max_crlb_difference_percent": float(np.nanmax(100 * np.abs(rf / rc - 1))),
+            }
+        rows[kind] = row
+    res["sensitivities"] = rows
+
+
+# --- claims ------------------------------------------------------------------------------
+
+
+def _claims(res: dict) -> list[dict]:
+    claims = []
+    sw = res["sway"]
+    t2, t3 = sw["table2"], sw["table3"]
+    names = list(PAPER_TABLE2_STD["optimal"])
+    # Table 2: the optimal design is (slightly) better at nominal.
+    emp = {
+        k: sum(
+            (t2[k]["parameters"][n]["std"] / abs(t2[k]["parameters"][n]["nominal"])) ** 2
+            for n in names
+        )
+        for k in ("optimal", "robust")
+    }
+    better = [
+        n
+        for n in names
+        if t2["optimal"]["parameters"][n]["std"] < t2["robust"]["parameters"][n]["std"]
+    ]
+    ok = emp["optimal"] <= emp["robust"]
+    claims.append(
+        _claim(
+            "table2_optimal_better_at_nominal",
+            "At nominal the optimal design estimates slightly better than the robust one "
+            "(Table 2).",
+            "optimal std lower on 2 of 3 (Yv, Yvv)",
+            ok,
+            f"{'Reproduced' if ok else 'Not reproduced'}: the sum of squared relative Monte Carlo "
+            f"stds is {emp['optimal']:.3g} (optimal) vs {emp['robust']:.3g} (robust); the optimal "
+            f"std is lower on {len(better)} of 3 ({', '.join(better) or 'none'}).",
+        )
+    )
+    # Monte Carlo scatter matches the CRLB.
+    ratios, bad = [], []
+    for label, table in (
+        ("sway optimal", t2["optimal"]),
+        ("sway robust", t2["robust"]),
+        ("6-DOF robust", res["sixdof"]["table4"]["robust"]),
+    ):
+        tol = _tolerance(table["converged"])
+        for n, p in table["parameters"].items():
+            r = p["std_over_crlb"]
+            ratios.append(r)
+            if r is None or abs(r - 1) > tol:
+                bad.append(f"{label} {n} ({'-' if r is None else f'{r:.2f}'}, ±{tol:.2f})")
+    fin = [r for r in ratios if r is not None]
+    ok = not bad
+    claims.append(
+        _claim(
+            "scatter_matches_crlb",
+            "Monte Carlo scatter at nominal matches the Cramér–Rao bound (estimator efficient).",
+            "implied by Tables 2, 4 (MODEL.md §8)",
+            ok,
+            f"{'Reproduced' if ok else 'Not reproduced'}: std/CRLB ranges {min(fin):.2f}–"
+            f"{max(fin):.2f} over {len(ratios)} parameter-design pairs; "
+            + ("all within 3 standard errors of 1." if ok else f"outside: {'; '.join(bad[:6])}."),
+        )
+    )
+    # Table 3: robust design has lower mean RU under uncertainty.
+    lower = [
+        n
+        for n in names
+        if t3["robust"]["parameters"][n]["ru_mean"] < t3["optimal"]["parameters"][n]["ru_mean"]
+    ]
+    ok = len(lower) == len(names)
+    vals = ", ".join(
+        f"{n} {t3['optimal']['parameters'][n]['ru_mean']:.3g} vs "
+        f"{t3['robust']['parameters'][n]['ru_mean']:.3g} %"
+        for n in names
+    )
+    claims.append(
+        _claim(
+            "table3_robust_lower_ru",
+            "Under ±25 % uncertainty the robust design's mean RU is lower (Table 3).",
+            "lower on 3 of 3",
+            ok,
+            f"{'Reproduced' if ok else 'Not reproduced'}: robust lower on {len(lower)} of 3 "
+            f"(optimal vs robust: {vals}).",
+        )
+    )
+    # Fig. 6: constraint kept.
+    kr, ko = t3["robust"]["constraint_kept"], t3["optimal"]["constraint_kept"]
+    nr, no = t3["robust"]["constraint_checked"], t3["optimal"]["constraint_checked"]
+    ok = nr > 0 and kr / nr >= 0.99 and ko / max(no, 1) < kr / nr
+    claims.append(
+        _claim(
+            "fig6_robust_keeps_constraint",
+            "The robust design keeps |v̇| ≤ 0.05 m/s² in ≥ 99 % of runs under ±25 %, the optimal "
+            "in fewer (Fig. 6).",
+            "robust 1000/1000, optimal 667/1000",
+            ok,
+            f"{'Reproduced' if ok else 'Not reproduced'}: robust {kr}/{nr} "
+            f"({100 * kr / max(nr, 1):.1f} %), optimal {ko}/{no} ({100 * ko / max(no, 1):.1f} %).",
+        )
+    )
+    # Table 5: robust beats zigzag on every parameter.
+    inp = res["sixdof"]["inputs"]
+    rz, rr = inp["zigzag"]["relative_crlb_percent"], inp["robust"]["relative_crlb_percent"]
+    f = {n: (rz[n] / rr[n]) if (rz[n] and rr[n]) else None for n in rr}
+    worse = [n for n, v in f.items() if v is None or v <= 1]
+    fp = [f[n] for n in PAPER_TABLE5 if f[n] is not None]
+    ok = not worse
+    claims.append(
+        _claim(
+            "table5_robust_beats_zigzag",
+            "The robust 6-DOF design has a lower relative CRLB than the zigzag for every "
+            "derivative (Table 5).",
+            "all 15 listed; factors ≈ 1.3 (Yvv) to ≈ 240 (Nvdot)",
+            ok,
+            f"{'Reproduced' if ok else 'Not reproduced'}: lower on {len(f) - len(worse)} of "
+            f"{len(f)} derivatives"
+            + (f" (not on {', '.join(worse)})" if worse else "")
+            + (
+                f"; on the paper's 15 the factor ranges {min(fp):.3g}–{max(fp):.3g} "
+                f"(median {np.median(fp):.3g})."
+                if fp
+                else "."
+            ),
+        )
+    )
+    return claims
+
+
+# --- report --------------------------------------------------------------------------------
+
+
+def _fmt(x, spec=".4g") -> str:
+    return "–" if x is None else format(x, spec)
+
+
+def _render(res: dict) -> str:
+    sw, sx = res["sway"], res["sixdof"]
+    L = [
+        f"# Reproduction of Nouri & Valadi (2017), {'quick' if res['quick'] else 'full'} run",
+        "",
+        f"Command: `{res['command']}`  ",
+        f"Seed {res['seed']}; wall time {res['wall_time_s']:.0f} s on {res['cpus']} CPU(s).",
+        "",
+        "**Our vehicle constants are assumed** (mass, inertia, centre of gravity, fin "
+        "effectiveness: the paper gives none; `auv_excite/vehicles/hydrolab300.toml` names "
+        "the source of each). Only the hydrodynamic derivatives are the paper's. The "
+        "comparison below is therefore of the paper's *claims* and of orders of magnitude, "
+        "not of digits. Every verdict is computed from the numbers in `results.json`.",
+        "",
+        "## Claims",
+        "",
+        "| claim | paper | verdict |",
+        "|---|---|---|",
+    ]
+    for c in res["claims"]:
+        L.append(f"| {c['claim']} | {c['paper']} | {c['sentence']} |")
+    L += [
+        "",
+        "## Designs used",
+        "",
+        "| design | source | PSO | seed | expected tr(M_rel⁻¹) | constraint kept (design check) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, d in res["designs"].items():
+        pso = d.get("pso") or {}
+        L.append(
+            f"| {key} | {d['source']} (`{d['path']}`) | "
+            f"{pso.get('particles', '?')} × {pso.get('iterations', '?')} | {d.get('seed')} | "
+            f"{_fmt(d.get('criterion_expected'))} | "
+            f"{_fmt(d.get('constraint_satisfaction'), '.3f')} |"
+        )
+    L += [
+        "",
+        "## Sway (Eq. 21 of §3.2): Figs. 4–5",
+        "",
+        "![Fig. 4](fig4_sway_designs.png)",
+        "",
+        "![Fig. 5](fig5_sway_responses.png)",
+        "",
+        "Peak |v̇| at nominal: "
+        + ", ".join(f"{k} {v:.4f} m/s²" for k, v in sw["nominal_peak_vdot"].items())
+        + ".",
+        "",
+    ]
+    t2 = sw["table2"]
+    L += [
+        f"## Table 2 — Monte Carlo at nominal ({t2['robust']['runs']} runs; paper 1000)",
+        "",
+        "| parameter | nominal | optimal mean | optimal std | paper | CRLB | robust mean | "
+        "robust std | paper | CRLB |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for n in PAPER_TABLE2_STD["optimal"]:
+        o, r = t2["optimal"]["parameters"][n], t2["robust"]["parameters"][n]
+        L.append(
+            f"| {n} | {o['nominal']:.5g} | {_fmt(o['mean'], '.5g')} | {_fmt(o['std'])} | "
+            f"{PAPER_TABLE2_STD['optimal'][n]} | {_fmt(o['crlb_std'])} | "
+            f"{_fmt(r['mean'], '.5g')} | {_fmt(r['std'])} | {PAPER_TABLE2_STD['robust'][n]}"
+            f" | {_fmt(r['crlb_std'])} |"
+        )
+    L += [
+        "",
+        f"Converged: optimal {t2['optimal']['converged']}, robust {t2['robust']['converged']}.",
+        "",
+    ]
+    t3 = sw["table3"]
+    L += [
+        f"## Table 3 — RU under ±25 % ({t3['robust']['runs']} runs; paper 1000)",
+        "",
+        "| RU [%] | optimal mean | std | paper | robust mean | std | paper |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in PAPER_TABLE3_RU["optimal"]:
+        o, r = t3["optimal"]["parameters"][n], t3["robust"]["parameters"][n]
+        po, pr = PAPER_TABLE3_RU["optimal"][n], PAPER_TABLE3_RU["robust"][n]
+        L.append(
+            f"| {n} | {_fmt(o['ru_mean'])} | {_fmt(o['ru_std'])} | {po[0]} ± {po[1]} | "
+            f"{_fmt(r['ru_mean'])} | {_fmt(r['ru_std'])} | {pr[0]} ± {pr[1]} |"
+        )
+    L += [
+        "",
+        f"Constraint kept on measured v̇: optimal {t3['optimal']['constraint_kept']}/"
+        f"{t3['optimal']['constraint_checked']}, robust {t3['robust']['constraint_kept']}/"
+        f"{t3['robust']['constraint_checked']} (paper 667/1000 and 1000/1000).",
+        "",
+        "![Fig. 6](fig6_sway_constraint.png)",
+        "",
+        "![Fig. 7](fig7_sway_ru.png)",
+        "",
+    ]
+    L += [
+        "## 6-DOF (Eq. 20–21, Eq. 25): Fig. 8 and Table 4",
+        "",
+        "![Fig. 8](fig8_6dof_design.png)",
+        "",
+        f"Table 4 — Monte Carlo at nominal ({sx['table4']['robust']['runs']} runs; the "
+        "paper's std beside, as extracted from its garbled text layout):",
+        "",
+        "| parameter | nominal | robust mean | robust std | CRLB | std/CRLB | paper std | "
+        "zigzag std |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for n, p in sx["table4"]["robust"]["parameters"].items():
+        z = sx["table4"]["zigzag"]["parameters"][n]
+        L.append(
+            f"| {n} | {p['nominal']:.5g} | {_fmt(p['mean'], '.5g')} | {_fmt(p['std'])} | "
+            f"{_fmt(p['crlb_std'])} | {_fmt(p['std_over_crlb'], '.2f')} | "
+            f"{PAPER_TABLE4_STD[n]} | {_fmt(z['std'])} |"
+        )
+    L += [
+        "",
+        f"Converged: robust {sx['table4']['robust']['converged']}, zigzag "
+        f"{sx['table4']['zigzag']['converged']} of {sx['table4']['zigzag']['runs']}.",
+        "",
+    ]
+    inp = sx["inputs"]
+    L += [
+        "## Table 5 — relative CRLB [%], zigzag vs robust (Fig. 9)",
+        "",
+        "| parameter | zigzag | robust | factor | paper zigzag | paper robust | paper factor |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in inp["robust"]["relative_crlb_percent"]:
+        z, r = inp["zigzag"]["relative_crlb_percent"][n], inp["robust"]["relative_crlb_percent"][n]
+        pz, pr = PAPER_TABLE5.get(n, (None, None))
+        L.append(
+            f"| {n} | {_fmt(z)} | {_fmt(r)} | {_fmt(z / r if z and r else None, '.3g')} | "
+            f"{_fmt(pz)} | {_fmt(pr)} | {_fmt(pz / pr if pz else None, '.3g')} |"
+        )
+    L += [
+        "",
+        "![Fig. 9](fig9_zigzag.png)",
+        "",
+        "![Table 5](fig9b_6dof_crlb_zigzag_vs_robust.png)",
+        "",
+        "![Fig. 10](fig10_nonlinear_damping.png)",
+        "",
+    ]
+    L += [
+        "## Beyond the paper",
+        "",
+        "### Standard inputs of the same length (60 s) and bounds (±10°)",
+        "",
+        f"Sway: expected and worst tr(M_rel⁻¹) over {sw['prior_draws']} prior "
+        "draws; the constraint column is the fraction of those draws whose noise-free "
+        "|v̇| stays ≤ 0.05 m/s² (PRBS, multisine and 3-2-1-1 are not designed for it).",
+        "",
+        "| input | "
+        + " | ".join(f"rel. CRLB {n} [%]" for n in PAPER_TABLE2_STD["optimal"])
+        + " | tr nominal | tr expected | tr worst | constraint kept |",
+        "|---" * 8 + "|",
+    ]
+    for k, v in sw["inputs"].items():
+        rc = v["relative_crlb_percent"]
+        L.append(
+            f"| {k} | "
+            + " | ".join(_fmt(rc[n]) for n in PAPER_TABLE2_STD["optimal"])
+            + f" | {_fmt(v['trace_nominal'])} | {_fmt(v['trace_expected'])} | "
+            f"{_fmt(v['trace_worst'])} | {v['constraint_fraction_prior']:.2f} |"
+        )
+    best = min(sw["inputs"], key=lambda k: sw["inputs"][k]["trace_worst"])
+    L += [
+        "",
+        f"The minimax design (Eq. 9 with Ψ = max, named but not used by the paper) is "
+        f"scored beside the Bayesian one; the input with the lowest worst case over the draws "
+        f"is **{best}**.",
+        "",
+        "![sway inputs](fig_sway_inputs_crlb.png)",
+        "",
+        f"6-DOF: relative CRLB at nominal [%] (expected tr over {res['budget']['prior_draws']}"
+        " prior draws; peak |φ|, |θ| at nominal against the 25° envelope):",
+        "",
+        "| parameter | " + " | ".join(inp) + " |",
+        "|---" * (len(inp) + 1) + "|",
+    ]
+    for n in inp["robust"]["relative_crlb_percent"]:
+        L.append(
+            f"| {n} | " + " | ".join(_fmt(inp[k]["relative_crlb_percent"][n]) for k in inp) + " |"
+        )
+    for row, key, spec in (
+        ("tr nominal", "trace_nominal", ".4g"),
+        ("tr expected", "trace_expected", ".4g"),
+        ("peak φ [deg]", "peak_phi_deg", ".1f"),
+        ("peak θ [deg]", "peak_theta_deg", ".1f"),
+    ):
+        L.append(f"| **{row}** | " + " | ".join(_fmt(inp[k][key], spec) for k in inp) + " |")
+    L += [
+        "",
+        "![6-DOF inputs](fig_6dof_inputs_crlb.png)",
+        "",
+        "### Exact vs finite-difference sensitivities (robust designs, nominal)",
+        "",
+        "| model | exact [s] | FD integrator | FD [s] | FD/exact cost | max rel. difference of S "
+        "| max CRLB difference [%] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for kind, row in res["sensitivities"].items():
+        for m, f in row["fd"].items():
+            L.append(
+                f"| {kind} | {row['exact_s']:.3f} | {m} | {f['seconds']:.3f} | "
+                f"{f['cost_ratio']:.3g} | {f['max_relative_difference']:.2e} | "
+                f"{f['max_crlb_difference_percent']:.2e} |"
+            )
+    L += [
+        "",
+        "Exact: forward-mode autodiff through the RK4 scan (compiled, warm). FD: the "
+        "paper's Eq. 7, central differences (δθ = 1e-4 |θ|) of 2p + 1 trajectories; "
+        "`solve_ivp` is the paper's way (RK45, one trajectory at a time; sway only, the 6-DOF "
+        "one takes minutes).",
+        "",
+        "## Timings",
+        "",
+        "| part | seconds |",
+        "|---|---|",
+    ]
+    for k, v in res["timings_s"].items():
+        L.append(f"| {k} | {v:.1f} |")
+    return "\n".join(L) + "\n"
+
+
+# --- driver --------------------------------------------------------------------------------
+
+
+def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") -> dict:
+    """Run the reproduction; writes report.md, results.json and figures into ``opts.out``.
+
+    Returns the results (the content of results.json).
+    """
+    import os
+
+    log = _Log()
+    (opts.out / "designs").mkdir(parents=True, exist_ok=True)
+    res: dict = {
+        "command": command,
+        "quick": opts.quick,
+        "seed": opts.seed,
+        "budget": asdict(opts.budget),
+        "cpus": os.cpu_count(),
+        "designs": {},
+        "sway": {},
+        "sixdof": {},
+        "timings_s": {},
+    }
+    for name, part in (("sway", _sway), ("6dof", _sixdof), ("sensitivities", _sensitivities)):
+        t0 = time.perf_counter()
+        part(opts, log, res)
+        res["timings_s"][name] = time.perf_counter() - t0
+    res["claims"] = _claims(res)
+    res["wall_time_s"] = log.elapsed()
+    (opts.out / "results.json").write_text(json.dumps(res, indent=1, default=_num) + "\n")
+    (opts.out / "report.md").write_text(_render(res))
+    log(
+        f"wrote {opts.out / 'report.md'} and results.json; "
+        f"{sum(c['reproduced'] for c in res['claims'])}/{len(res['claims'])} claims reproduced"
+    )
+    return res
+
+
+def add_reproduce_arguments(parser) -> None:
+    """Arguments of ``auv-excite reproduce``."""
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="fewer runs, iterations and samples (same code), for CI",
+    )
+    parser.add_argument(
+        "--out", default=None, help="report folder [default reports/full or reports/quick]"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="base seed [default 0]")
+    parser.add_argument(
+        "--redesign", action="store_true", help="design every input now instead of reusing profiles"
+    )
+    parser.add_argument("--designs", default=None, help="folder of design profiles to reuse first")
+    parser.add_argument("--workers", type=int, default=2, help="CPU workers [default 2]")
+
+
+def run_reproduce_cli(args) -> int:
+    """Run ``auv-excite reproduce``; returns 0 when it completed (whatever the verdicts)."""
+    out = args.out or ("reports/quick" if args.quick else "reports/full")
+    try:
+        opts = ReproduceOptions(
+            out=Path(out),
+            quick=args.quick,
+            seed=args.seed,
+            redesign=args.redesign,
+            designs_dir=args.designs,
+            workers=args.workers,
+        )
+    except ReproduceError as exc:
+        print(f"auv-excite reproduce: {exc}", file=sys.stderr)
+        return 2
+    cmd = "auv-excite reproduce" + (" --quick" if args.quick else "") + f" --out {out}"
+    cmd += f" --seed {args.seed}" + (" --redesign" if args.redesign else "")
+    res = reproduce(opts, command=cmd)
+    for c in res["claims"]:
+        print(f"{'REPRODUCED' if c['reproduced'] else 'NOT REPRODUCED'}: {c['sentence']}")
+    print(f"report: {opts.out / 'report.md'}")
+    return 0

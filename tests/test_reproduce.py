@@ -1,0 +1,187 @@
+"""The reproduction report: ``auv-excite reproduce --quick`` end to end, and its claims.
+
+The slow test runs the quick reproduction once (same code as the full run, smaller budget)
+and checks that the report holds every table and figure, that each verdict agrees with the
+numbers it was computed from, and the claims that a quick budget must already reproduce.
+The paper's numbers are Nouri & Valadi (2017), Tables 2, 3 and 5 (MODEL.md §9).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import pytest
+
+from auv_excite.reproduce import (
+    FULL,
+    PAPER_TABLE5,
+    QUICK,
+    Budget,
+    ReproduceError,
+    ReproduceOptions,
+    _claims,
+)
+
+FIGURES = (
+    "fig4_sway_designs.png",
+    "fig5_sway_responses.png",
+    "fig6_sway_constraint.png",
+    "fig7_sway_ru.png",
+    "fig8_6dof_design.png",
+    "fig9_zigzag.png",
+    "fig9b_6dof_crlb_zigzag_vs_robust.png",
+    "fig10_nonlinear_damping.png",
+    "fig_sway_inputs_crlb.png",
+    "fig_6dof_inputs_crlb.png",
+)
+CLAIMS = (
+    "table2_optimal_better_at_nominal",
+    "scatter_matches_crlb",
+    "table3_robust_lower_ru",
+    "fig6_robust_keeps_constraint",
+    "table5_robust_beats_zigzag",
+)
+
+
+# --- fast: the verdict logic on hand-made numbers -------------------------------------------
+
+
+def _param(nominal, std, crlb, ru=1.0):
+    return {"nominal": nominal, "std": std, "crlb_std": crlb, "std_over_crlb": std / crlb,
+            "ru_mean": ru}  # fmt: skip
+
+
+def _table(stds, ru=(1.0, 1.0, 1.0), n=1000, kept=1000):
+    noms = {"Yvdot": -189.9, "Yv": -1936.0, "Yvv": -2067.0}
+    return {
+        "runs": n, "converged": n, "constraint_kept": kept, "constraint_checked": n,
+        "parameters": {k: _param(v, s, s, r) for (k, v), s, r in zip(noms.items(), stds, ru)},
+    }  # fmt: skip
+
+
+def _results():
+    rel_r = {n: 1.0 for n in PAPER_TABLE5}
+    rel_z = {n: 10.0 for n in PAPER_TABLE5}
+    return {
+        "sway": {
+            "table2": {"optimal": _table((4.0, 3.0, 150.0)), "robust": _table((3.5, 3.2, 157))},
+            "table3": {
+                "optimal": _table((1, 1, 1), ru=(2.3, 0.32, 15.0), kept=667),
+                "robust": _table((1, 1, 1), ru=(1.8, 0.29, 14.0), kept=1000),
+            },
+        },
+        "sixdof": {
+            "table4": {"robust": _table((1.0, 1.0, 1.0), n=60)},
+            "inputs": {
+                "zigzag": {"relative_crlb_percent": rel_z},
+                "robust": {"relative_crlb_percent": rel_r},
+            },
+        },
+    }
+
+
+def test_claims_follow_the_numbers():
+    res = _results()
+    verdict = {c["id"]: c["reproduced"] for c in _claims(res)}
+    assert verdict == dict.fromkeys(CLAIMS, True)
+
+    worse = copy.deepcopy(res)  # the optimal design loses its constraint advantage
+    worse["sway"]["table3"]["robust"]["constraint_kept"] = 980
+    worse["sway"]["table3"]["robust"]["parameters"]["Yv"]["ru_mean"] = 0.5
+    worse["sixdof"]["inputs"]["zigzag"]["relative_crlb_percent"]["Yrr"] = 0.5
+    worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std_over_crlb"] = 1.6
+    worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std"] = 400.0
+    verdict = {c["id"]: c for c in _claims(worse)}
+    assert not any(c["reproduced"] for c in verdict.values())
+    assert "robust 980/1000 (98.0 %)" in verdict["fig6_robust_keeps_constraint"]["sentence"]
+    assert "not on Yrr" in verdict["table5_robust_beats_zigzag"]["sentence"]
+
+
+def test_options_and_budgets_are_validated():
+    assert QUICK.sway_runs < FULL.sway_runs and QUICK.sway_iterations < FULL.sway_iterations
+    assert FULL.sway_runs == 1000  # the paper's Monte Carlo size (Tables 2-3)
+    with pytest.raises(ReproduceError, match="sway_runs"):
+        Budget(**{**QUICK.__dict__, "sway_runs": 0})
+    with pytest.raises(ReproduceError, match="seed"):
+        ReproduceOptions(out="x", seed=-1)
+    assert ReproduceOptions(out="x", quick=True).budget is QUICK
+
+
+# --- slow: the quick reproduction end to end -----------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory):
+    from auv_excite.cli import main
+
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--quick", "--out", str(out), "--seed", "0"]) == 0
+    return out, json.loads((out / "results.json").read_text()), (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_quick_report_has_every_table_and_figure(quick_report):
+    out, res, report = quick_report
+    for f in FIGURES:
+        data = (out / f).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, f
+        assert f in report
+    for heading in ("Table 2", "Table 3", "Table 4", "Table 5", "Standard inputs",
+                    "finite-difference", "Designs used"):  # fmt: skip
+        assert heading in report
+    assert "constants are assumed" in report
+    # The paper's numbers stand beside ours (MODEL.md §9).
+    for paper_number in ("4.31", "157.06", "14.942", "1.845", "131.6082", "667/1000"):
+        assert paper_number in report
+    for key in ("sway-optimal", "sway-robust", "sway-minimax", "6dof-robust"):
+        assert res["designs"][key]["source"]
+        assert (out / "designs" / f"{key}.json").is_file()
+    assert res["budget"] == QUICK.__dict__
+
+
+@pytest.mark.slow
+def test_quick_report_verdicts_agree_with_its_numbers(quick_report):
+    _, res, report = quick_report
+    assert [c["id"] for c in res["claims"]] == list(CLAIMS)
+    assert _claims(res) == res["claims"]  # recomputed from the stored numbers
+    for c in res["claims"]:
+        assert c["sentence"] in report
+        assert c["sentence"].startswith("Reproduced" if c["reproduced"] else "Not reproduced")
+    # Independent re-check of two verdicts from the raw numbers.
+    t3 = res["sway"]["table3"]
+    kept = t3["robust"]["constraint_kept"] / t3["robust"]["constraint_checked"]
+    assert res["claims"][3]["reproduced"] == (
+        kept >= 0.99
+        and t3["optimal"]["constraint_kept"] / t3["optimal"]["constraint_checked"] < kept
+    )
+    inp = res["sixdof"]["inputs"]
+    beats = all(
+        (inp["zigzag"]["relative_crlb_percent"][n] or math.inf) > r
+        for n, r in inp["robust"]["relative_crlb_percent"].items()
+    )
+    assert res["claims"][4]["reproduced"] == beats
+
+
+@pytest.mark.slow
+def test_quick_report_reproduces_what_a_small_budget_must(quick_report):
+    _, res, _ = quick_report
+    claims = {c["id"]: c["reproduced"] for c in res["claims"]}
+    # Even a 3-iteration 6-DOF design beats the zigzag on every CRLB (Table 5), and the
+    # robust sway design keeps its constraint under ±25 % (Fig. 6, robust side).
+    assert claims["table5_robust_beats_zigzag"]
+    t3 = res["sway"]["table3"]["robust"]
+    assert t3["constraint_kept"] >= 0.99 * t3["constraint_checked"]
+    # The sway estimator is efficient at nominal: scatter within 3 standard errors of the
+    # CRLB (40 runs: ±0.34).
+    for design in ("optimal", "robust"):
+        t2 = res["sway"]["table2"][design]
+        assert t2["converged"] == t2["runs"]
+        for p in t2["parameters"].values():
+            assert abs(p["std_over_crlb"] - 1.0) < 3.0 / math.sqrt(2 * (t2["converged"] - 1))
+    # Exact and finite-difference sensitivities agree (paper Eq. 6 vs Eq. 7).
+    for kind, row in res["sensitivities"].items():
+        for method, f in row["fd"].items():
+            assert f["max_relative_difference"] < 1e-3, (kind, method)
+            assert f["max_crlb_difference_percent"] < 0.1, (kind, method)
