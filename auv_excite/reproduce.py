@@ -40,12 +40,14 @@ __all__ = [
     "ReproduceOptions",
     "add_reproduce_arguments",
     "reproduce",
+    "rerender",
     "run_reproduce_cli",
 ]
 
 _SHIPPED = Path(__file__).resolve().parent / "profiles_data"
 _DT, _T = 0.05, 60.0
 _VDOT_BOUND = 0.05  # [m/s²] sway constraint, Eq. 22
+_MAX_NFEV = 300  # per 6-DOF fit; converged fits need ~25, the rest are counted as failed
 _QUADRATIC = ("Xuu", "Yvv", "Yrr", "Zww", "Zqq", "Kpp", "Mww", "Mqq", "Nvv", "Nrr")
 
 # --- the paper's numbers (MODEL.md §9; Table 4 as extracted from the paper's text) -------
@@ -152,8 +154,8 @@ class Budget:
                 raise ReproduceError(f"Budget.{k} must be an int >= 1, got {v!r}")
 
 
-FULL = Budget(40, 200, 20, 30, 100, 8, 64, 1000, 1000, 1000, 60, 200)
-QUICK = Budget(16, 40, 6, 8, 3, 2, 8, 100, 200, 40, 6, 24)
+FULL = Budget(40, 200, 20, 30, 100, 8, 64, 1000, 1000, 1000, 50, 40)
+QUICK = Budget(16, 40, 6, 8, 3, 2, 8, 100, 200, 40, 6, 6)
 
 
 @dataclass(frozen=True)
@@ -445,7 +447,7 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     inputs = {"optimal": u["optimal"], "robust": u["robust"], "minimax": u["minimax"]}
     for kind in ("aprbs", "prbs", "multisine", "3211", "zigzag"):
         inputs[kind] = standard_input(kind, model, t, rng=opts.seed + 20)
-    thetas = _prior_draws(model, b.prior_draws * 4, np.random.default_rng([opts.seed, 21]))
+    thetas = _prior_draws(model, b.prior_draws * 10, np.random.default_rng([opts.seed, 21]))
     comp = {}
     for k, uk in inputs.items():
         a = analyse(model, uk, _DT, noise=noise)
@@ -542,7 +544,7 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     for k, uk in (("robust", prof.u), ("zigzag", uz)):
         log(f"6dof table 4: Monte Carlo, {k} input, {b.sixdof_runs} runs at nominal")
         exp = Experiment.from_model(model, uk, _DT)
-        cfg = MonteCarloConfig(runs=b.sixdof_runs, seed=opts.seed + 40)
+        cfg = MonteCarloConfig(runs=b.sixdof_runs, seed=opts.seed + 40, max_nfev=_MAX_NFEV)
         # Threads share one compiled estimator (a process pool compiles the 6-DOF
         # Jacobian once per worker, tens of seconds each); JAX releases the GIL.
         with ThreadPoolExecutor(max_workers=opts.workers) as ex:
@@ -633,32 +635,46 @@ def _claims(res: dict) -> list[dict]:
             f"std is lower on {len(better)} of 3 ({', '.join(better) or 'none'}).",
         )
     )
-    # Monte Carlo scatter matches the CRLB.
-    ratios, bad = [], []
-    for label, table in (
-        ("sway optimal", t2["optimal"]),
-        ("sway robust", t2["robust"]),
-        ("6-DOF robust", res["sixdof"]["table4"]["robust"]),
+    # Monte Carlo scatter matches the CRLB (sway Table 2, 6-DOF Table 4).
+    for cid, what, tables in (
+        (
+            "scatter_matches_crlb_sway",
+            "sway (Table 2)",
+            (("optimal", t2["optimal"]), ("robust", t2["robust"])),
+        ),
+        (
+            "scatter_matches_crlb_6dof",
+            "6-DOF robust design (Table 4)",
+            (("robust", res["sixdof"]["table4"]["robust"]),),
+        ),
     ):
-        tol = _tolerance(table["converged"])
-        for n, p in table["parameters"].items():
-            r = p["std_over_crlb"]
-            ratios.append(r)
-            if r is None or abs(r - 1) > tol:
-                bad.append(f"{label} {n} ({'-' if r is None else f'{r:.2f}'}, ±{tol:.2f})")
-    fin = [r for r in ratios if r is not None]
-    ok = not bad
-    claims.append(
-        _claim(
-            "scatter_matches_crlb",
-            "Monte Carlo scatter at nominal matches the Cramér–Rao bound (estimator efficient).",
-            "implied by Tables 2, 4 (MODEL.md §8)",
-            ok,
-            f"{'Reproduced' if ok else 'Not reproduced'}: std/CRLB ranges {min(fin):.2f}–"
-            f"{max(fin):.2f} over {len(ratios)} parameter-design pairs; "
-            + ("all within 3 standard errors of 1." if ok else f"outside: {'; '.join(bad[:6])}."),
+        ratios, bad = [], []
+        for label, table in tables:
+            tol = _tolerance(table["converged"])
+            for n, p in table["parameters"].items():
+                r = p["std_over_crlb"]
+                ratios.append(r)
+                if r is None or abs(r - 1) > tol:
+                    bad.append(f"{label} {n} ({'-' if r is None else f'{r:.2f}'}, ±{tol:.2f})")
+        fin = [r for r in ratios if r is not None] or [math.nan]
+        ok = not bad
+        claims.append(
+            _claim(
+                cid,
+                f"Monte Carlo scatter at nominal matches the Cramér–Rao bound, {what}.",
+                "implied (an efficient estimator; MODEL.md §8)",
+                ok,
+                f"{'Reproduced' if ok else 'Not reproduced'}: std/CRLB ranges {min(fin):.2f}–"
+                f"{max(fin):.2f} over {len(ratios)} parameters ({tables[0][1]['converged']} "
+                "converged runs); "
+                + (
+                    "all within 3 standard errors of 1."
+                    if ok
+                    else f"outside: {'; '.join(bad[:6])}"
+                    + (f" and {len(bad) - 6} more." if len(bad) > 6 else ".")
+                ),
+            )
         )
-    )
     # Table 3: robust design has lower mean RU under uncertainty.
     lower = [
         n
@@ -727,235 +743,6 @@ def _claims(res: dict) -> list[dict]:
 # --- report --------------------------------------------------------------------------------
 
 
-def _fmt(x, spec=".4g") -> str:
-    return "–" if x is None else format(x, spec)
-
-
-def _render(res: dict) -> str:
-    sw, sx = res["sway"], res["sixdof"]
-    L = [
-        f"# Reproduction of Nouri & Valadi (2017), {'quick' if res['quick'] else 'full'} run",
-        "",
-        f"Command: `{res['command']}`  ",
-        f"Seed {res['seed']}; wall time {res['wall_time_s']:.0f} s on {res['cpus']} CPU(s).",
-        "",
-        "**Our vehicle constants are assumed** (mass, inertia, centre of gravity, fin "
-        "effectiveness: the paper gives none; `auv_excite/vehicles/hydrolab300.toml` names "
-        "the source of each). Only the hydrodynamic derivatives are the paper's. The "
-        "comparison below is therefore of the paper's *claims* and of orders of magnitude, "
-        "not of digits. Every verdict is computed from the numbers in `results.json`.",
-        "",
-        "## Claims",
-        "",
-        "| claim | paper | verdict |",
-        "|---|---|---|",
-    ]
-    for c in res["claims"]:
-        L.append(f"| {c['claim']} | {c['paper']} | {c['sentence']} |")
-    L += [
-        "",
-        "## Designs used",
-        "",
-        "| design | source | PSO | seed | expected tr(M_rel⁻¹) | constraint kept (design check) |",
-        "|---|---|---|---|---|---|",
-    ]
-    for key, d in res["designs"].items():
-        pso = d.get("pso") or {}
-        L.append(
-            f"| {key} | {d['source']} (`{d['path']}`) | "
-            f"{pso.get('particles', '?')} × {pso.get('iterations', '?')} | {d.get('seed')} | "
-            f"{_fmt(d.get('criterion_expected'))} | "
-            f"{_fmt(d.get('constraint_satisfaction'), '.3f')} |"
-        )
-    L += [
-        "",
-        "## Sway (Eq. 21 of §3.2): Figs. 4–5",
-        "",
-        "![Fig. 4](fig4_sway_designs.png)",
-        "",
-        "![Fig. 5](fig5_sway_responses.png)",
-        "",
-        "Peak |v̇| at nominal: "
-        + ", ".join(f"{k} {v:.4f} m/s²" for k, v in sw["nominal_peak_vdot"].items())
-        + ".",
-        "",
-    ]
-    t2 = sw["table2"]
-    L += [
-        f"## Table 2 — Monte Carlo at nominal ({t2['robust']['runs']} runs; paper 1000)",
-        "",
-        "| parameter | nominal | optimal mean | optimal std | paper | CRLB | robust mean | "
-        "robust std | paper | CRLB |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for n in PAPER_TABLE2_STD["optimal"]:
-        o, r = t2["optimal"]["parameters"][n], t2["robust"]["parameters"][n]
-        L.append(
-            f"| {n} | {o['nominal']:.5g} | {_fmt(o['mean'], '.5g')} | {_fmt(o['std'])} | "
-            f"{PAPER_TABLE2_STD['optimal'][n]} | {_fmt(o['crlb_std'])} | "
-            f"{_fmt(r['mean'], '.5g')} | {_fmt(r['std'])} | {PAPER_TABLE2_STD['robust'][n]}"
-            f" | {_fmt(r['crlb_std'])} |"
-        )
-    L += [
-        "",
-        f"Converged: optimal {t2['optimal']['converged']}, robust {t2['robust']['converged']}.",
-        "",
-    ]
-    t3 = sw["table3"]
-    L += [
-        f"## Table 3 — RU under ±25 % ({t3['robust']['runs']} runs; paper 1000)",
-        "",
-        "| RU [%] | optimal mean | std | paper | robust mean | std | paper |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for n in PAPER_TABLE3_RU["optimal"]:
-        o, r = t3["optimal"]["parameters"][n], t3["robust"]["parameters"][n]
-        po, pr = PAPER_TABLE3_RU["optimal"][n], PAPER_TABLE3_RU["robust"][n]
-        L.append(
-            f"| {n} | {_fmt(o['ru_mean'])} | {_fmt(o['ru_std'])} | {po[0]} ± {po[1]} | "
-            f"{_fmt(r['ru_mean'])} | {_fmt(r['ru_std'])} | {pr[0]} ± {pr[1]} |"
-        )
-    L += [
-        "",
-        f"Constraint kept on measured v̇: optimal {t3['optimal']['constraint_kept']}/"
-        f"{t3['optimal']['constraint_checked']}, robust {t3['robust']['constraint_kept']}/"
-        f"{t3['robust']['constraint_checked']} (paper 667/1000 and 1000/1000).",
-        "",
-        "![Fig. 6](fig6_sway_constraint.png)",
-        "",
-        "![Fig. 7](fig7_sway_ru.png)",
-        "",
-    ]
-    L += [
-        "## 6-DOF (Eq. 20–21, Eq. 25): Fig. 8 and Table 4",
-        "",
-        "![Fig. 8](fig8_6dof_design.png)",
-        "",
-        f"Table 4 — Monte Carlo at nominal ({sx['table4']['robust']['runs']} runs; the "
-        "paper's std beside, as extracted from its garbled text layout):",
-        "",
-        "| parameter | nominal | robust mean | robust std | CRLB | std/CRLB | paper std | "
-        "zigzag std |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for n, p in sx["table4"]["robust"]["parameters"].items():
-        z = sx["table4"]["zigzag"]["parameters"][n]
-        L.append(
-            f"| {n} | {p['nominal']:.5g} | {_fmt(p['mean'], '.5g')} | {_fmt(p['std'])} | "
-            f"{_fmt(p['crlb_std'])} | {_fmt(p['std_over_crlb'], '.2f')} | "
-            f"{PAPER_TABLE4_STD[n]} | {_fmt(z['std'])} |"
-        )
-    L += [
-        "",
-        f"Converged: robust {sx['table4']['robust']['converged']}, zigzag "
-        f"{sx['table4']['zigzag']['converged']} of {sx['table4']['zigzag']['runs']}.",
-        "",
-    ]
-    inp = sx["inputs"]
-    L += [
-        "## Table 5 — relative CRLB [%], zigzag vs robust (Fig. 9)",
-        "",
-        "| parameter | zigzag | robust | factor | paper zigzag | paper robust | paper factor |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for n in inp["robust"]["relative_crlb_percent"]:
-        z, r = inp["zigzag"]["relative_crlb_percent"][n], inp["robust"]["relative_crlb_percent"][n]
-        pz, pr = PAPER_TABLE5.get(n, (None, None))
-        L.append(
-            f"| {n} | {_fmt(z)} | {_fmt(r)} | {_fmt(z / r if z and r else None, '.3g')} | "
-            f"{_fmt(pz)} | {_fmt(pr)} | {_fmt(pz / pr if pz else None, '.3g')} |"
-        )
-    L += [
-        "",
-        "![Fig. 9](fig9_zigzag.png)",
-        "",
-        "![Table 5](fig9b_6dof_crlb_zigzag_vs_robust.png)",
-        "",
-        "![Fig. 10](fig10_nonlinear_damping.png)",
-        "",
-    ]
-    L += [
-        "## Beyond the paper",
-        "",
-        "### Standard inputs of the same length (60 s) and bounds (±10°)",
-        "",
-        f"Sway: expected and worst tr(M_rel⁻¹) over {sw['prior_draws']} prior "
-        "draws; the constraint column is the fraction of those draws whose noise-free "
-        "|v̇| stays ≤ 0.05 m/s² (PRBS, multisine and 3-2-1-1 are not designed for it).",
-        "",
-        "| input | "
-        + " | ".join(f"rel. CRLB {n} [%]" for n in PAPER_TABLE2_STD["optimal"])
-        + " | tr nominal | tr expected | tr worst | constraint kept |",
-        "|---" * 8 + "|",
-    ]
-    for k, v in sw["inputs"].items():
-        rc = v["relative_crlb_percent"]
-        L.append(
-            f"| {k} | "
-            + " | ".join(_fmt(rc[n]) for n in PAPER_TABLE2_STD["optimal"])
-            + f" | {_fmt(v['trace_nominal'])} | {_fmt(v['trace_expected'])} | "
-            f"{_fmt(v['trace_worst'])} | {v['constraint_fraction_prior']:.2f} |"
-        )
-    best = min(sw["inputs"], key=lambda k: sw["inputs"][k]["trace_worst"])
-    L += [
-        "",
-        f"The minimax design (Eq. 9 with Ψ = max, named but not used by the paper) is "
-        f"scored beside the Bayesian one; the input with the lowest worst case over the draws "
-        f"is **{best}**.",
-        "",
-        "![sway inputs](fig_sway_inputs_crlb.png)",
-        "",
-        f"6-DOF: relative CRLB at nominal [%] (expected tr over {res['budget']['prior_draws']}"
-        " prior draws; peak |φ|, |θ| at nominal against the 25° envelope):",
-        "",
-        "| parameter | " + " | ".join(inp) + " |",
-        "|---" * (len(inp) + 1) + "|",
-    ]
-    for n in inp["robust"]["relative_crlb_percent"]:
-        L.append(
-            f"| {n} | " + " | ".join(_fmt(inp[k]["relative_crlb_percent"][n]) for k in inp) + " |"
-        )
-    for row, key, spec in (
-        ("tr nominal", "trace_nominal", ".4g"),
-        ("tr expected", "trace_expected", ".4g"),
-        ("peak φ [deg]", "peak_phi_deg", ".1f"),
-        ("peak θ [deg]", "peak_theta_deg", ".1f"),
-    ):
-        L.append(f"| **{row}** | " + " | ".join(_fmt(inp[k][key], spec) for k in inp) + " |")
-    L += [
-        "",
-        "![6-DOF inputs](fig_6dof_inputs_crlb.png)",
-        "",
-        "### Exact vs finite-difference sensitivities (robust designs, nominal)",
-        "",
-        "| model | exact [s] | FD integrator | FD [s] | FD/exact cost | max rel. difference of S "
-        "| max CRLB difference [%] |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for kind, row in res["sensitivities"].items():
-        for m, f in row["fd"].items():
-            L.append(
-                f"| {kind} | {row['exact_s']:.3f} | {m} | {f['seconds']:.3f} | "
-                f"{f['cost_ratio']:.3g} | {f['max_relative_difference']:.2e} | "
-                f"{f['max_crlb_difference_percent']:.2e} |"
-            )
-    L += [
-        "",
-        "Exact: forward-mode autodiff through the RK4 scan (compiled, warm). FD: the "
-        "paper's Eq. 7, central differences (δθ = 1e-4 |θ|) of 2p + 1 trajectories; "
-        "`solve_ivp` is the paper's way (RK45, one trajectory at a time; sway only, the 6-DOF "
-        "one takes minutes).",
-        "",
-        "## Timings",
-        "",
-        "| part | seconds |",
-        "|---|---|",
-    ]
-    for k, v in res["timings_s"].items():
-        L.append(f"| {k} | {v:.1f} |")
-    return "\n".join(L) + "\n"
-
-
 # --- driver --------------------------------------------------------------------------------
 
 
@@ -984,13 +771,27 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
         part(opts, log, res)
         res["timings_s"][name] = time.perf_counter() - t0
     res["claims"] = _claims(res)
+    from .reproduce_figures import render_report
+
     res["wall_time_s"] = log.elapsed()
     (opts.out / "results.json").write_text(json.dumps(res, indent=1, default=_num) + "\n")
-    (opts.out / "report.md").write_text(_render(res))
+    (opts.out / "report.md").write_text(render_report(res))
     log(
         f"wrote {opts.out / 'report.md'} and results.json; "
         f"{sum(c['reproduced'] for c in res['claims'])}/{len(res['claims'])} claims reproduced"
     )
+    return res
+
+
+def rerender(out) -> dict:
+    """Recompute the claims from ``out/results.json`` and rewrite it and ``report.md``."""
+    from .reproduce_figures import render_report
+
+    out = Path(out)
+    res = json.loads((out / "results.json").read_text())
+    res["claims"] = _claims(res)
+    (out / "results.json").write_text(json.dumps(res, indent=1, default=_num) + "\n")
+    (out / "report.md").write_text(render_report(res))
     return res
 
 
@@ -1010,6 +811,11 @@ def add_reproduce_arguments(parser) -> None:
     )
     parser.add_argument("--designs", default=None, help="folder of design profiles to reuse first")
     parser.add_argument("--workers", type=int, default=2, help="CPU workers [default 2]")
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="recompute the claims and rewrite report.md from the results.json in --out",
+    )
 
 
 def run_reproduce_cli(args) -> int:
@@ -1027,6 +833,14 @@ def run_reproduce_cli(args) -> int:
     except ReproduceError as exc:
         print(f"auv-excite reproduce: {exc}", file=sys.stderr)
         return 2
+    if args.report_only:
+        path = opts.out / "results.json"
+        if not path.is_file():
+            print(f"auv-excite reproduce: {path} does not exist", file=sys.stderr)
+            return 2
+        res = rerender(opts.out)
+        print(f"report: {opts.out / 'report.md'} (re-rendered from {path})")
+        return 0
     cmd = "auv-excite reproduce" + (" --quick" if args.quick else "") + f" --out {out}"
     cmd += f" --seed {args.seed}" + (" --redesign" if args.redesign else "")
     res = reproduce(opts, command=cmd)

@@ -1,4 +1,4 @@
-"""Figures of the reproduction report (matplotlib, Agg backend, PNG).
+"""Figures and the markdown of the reproduction report (matplotlib, Agg backend, PNG).
 
 Each function takes plain arrays (degrees only here, at the edge, for people) and a path,
 writes one PNG and returns the path. Figure numbers follow Nouri & Valadi (2017).
@@ -23,6 +23,7 @@ __all__ = [
     "plot_ru",
     "plot_sway_responses",
     "plot_zigzag",
+    "render_report",
 ]
 
 _DEG = 180.0 / math.pi
@@ -220,3 +221,240 @@ def plot_estimate_distributions(names, nominal, estimates: dict, path: Path) -> 
     axes[0, 0].legend(fontsize=8, loc="upper right")
     fig.suptitle("Fig. 10 — Monte Carlo estimates of the nonlinear damping derivatives (nominal)")
     return _save(fig, path)
+
+
+def _fmt(x, spec=".4g") -> str:
+    return "–" if x is None else format(x, spec)
+
+
+def _cell(text: str) -> str:
+    """Markdown table cell: pipes escaped."""
+    return str(text).replace("|", "\\|")
+
+
+def render_report(res: dict) -> str:
+    """report.md from the results of :func:`auv_excite.reproduce.reproduce`."""
+    from .reproduce import PAPER_TABLE2_STD, PAPER_TABLE3_RU, PAPER_TABLE4_STD, PAPER_TABLE5
+
+    sw, sx = res["sway"], res["sixdof"]
+    L = [
+        f"# Reproduction of Nouri & Valadi (2017), {'quick' if res['quick'] else 'full'} run",
+        "",
+        f"Command: `{res['command']}`  ",
+        f"Seed {res['seed']}; wall time {res['wall_time_s']:.0f} s on {res['cpus']} CPU(s).",
+        "",
+        "**Our vehicle constants are assumed** (mass, inertia, centre of gravity, fin "
+        "effectiveness: the paper gives none; `auv_excite/vehicles/hydrolab300.toml` names "
+        "the source of each). Only the hydrodynamic derivatives are the paper's. The "
+        "comparison below is therefore of the paper's *claims* and of orders of magnitude, "
+        "not of digits. Every verdict is computed from the numbers in `results.json`.",
+        "",
+        "## Claims",
+        "",
+        "| claim | paper | verdict |",
+        "|---|---|---|",
+    ]
+    for c in res["claims"]:
+        L.append(f"| {_cell(c['claim'])} | {_cell(c['paper'])} | {_cell(c['sentence'])} |")
+    L += [
+        "",
+        "## Designs used",
+        "",
+        "| design | source | PSO | seed | expected tr(M_rel⁻¹) | constraint kept (design check) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, d in res["designs"].items():
+        pso = d.get("pso") or {}
+        L.append(
+            f"| {key} | {d['source']} (`{d['path']}`) | "
+            f"{pso.get('particles', '?')} × {pso.get('iterations', '?')} | {d.get('seed')} | "
+            f"{_fmt(d.get('criterion_expected'))} | "
+            f"{_fmt(d.get('constraint_satisfaction'), '.3f')} |"
+        )
+    L += [
+        "",
+        "## Sway (Eq. 21 of §3.2): Figs. 4–5",
+        "",
+        "![Fig. 4](fig4_sway_designs.png)",
+        "",
+        "![Fig. 5](fig5_sway_responses.png)",
+        "",
+        "Peak |v̇| at nominal: "
+        + ", ".join(f"{k} {v:.4f} m/s²" for k, v in sw["nominal_peak_vdot"].items())
+        + ".",
+        "",
+    ]
+    t2 = sw["table2"]
+    L += [
+        f"## Table 2 — Monte Carlo at nominal ({t2['robust']['runs']} runs; paper 1000)",
+        "",
+        "| parameter | nominal | optimal mean | optimal std | paper | CRLB | robust mean | "
+        "robust std | paper | CRLB |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for n in PAPER_TABLE2_STD["optimal"]:
+        o, r = t2["optimal"]["parameters"][n], t2["robust"]["parameters"][n]
+        L.append(
+            f"| {n} | {o['nominal']:.5g} | {_fmt(o['mean'], '.5g')} | {_fmt(o['std'])} | "
+            f"{PAPER_TABLE2_STD['optimal'][n]} | {_fmt(o['crlb_std'])} | "
+            f"{_fmt(r['mean'], '.5g')} | {_fmt(r['std'])} | {PAPER_TABLE2_STD['robust'][n]}"
+            f" | {_fmt(r['crlb_std'])} |"
+        )
+    L += [
+        "",
+        f"Converged: optimal {t2['optimal']['converged']}, robust {t2['robust']['converged']}.",
+        "",
+    ]
+    t3 = sw["table3"]
+    L += [
+        f"## Table 3 — RU under ±25 % ({t3['robust']['runs']} runs; paper 1000)",
+        "",
+        "| RU [%] | optimal mean | std | paper | robust mean | std | paper |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in PAPER_TABLE3_RU["optimal"]:
+        o, r = t3["optimal"]["parameters"][n], t3["robust"]["parameters"][n]
+        po, pr = PAPER_TABLE3_RU["optimal"][n], PAPER_TABLE3_RU["robust"][n]
+        L.append(
+            f"| {n} | {_fmt(o['ru_mean'])} | {_fmt(o['ru_std'])} | {po[0]} ± {po[1]} | "
+            f"{_fmt(r['ru_mean'])} | {_fmt(r['ru_std'])} | {pr[0]} ± {pr[1]} |"
+        )
+    L += [
+        "",
+        f"Constraint kept on measured v̇: optimal {t3['optimal']['constraint_kept']}/"
+        f"{t3['optimal']['constraint_checked']}, robust {t3['robust']['constraint_kept']}/"
+        f"{t3['robust']['constraint_checked']} (paper 667/1000 and 1000/1000).",
+        "",
+        "![Fig. 6](fig6_sway_constraint.png)",
+        "",
+        "![Fig. 7](fig7_sway_ru.png)",
+        "",
+    ]
+    L += [
+        "## 6-DOF (Eq. 20–21, Eq. 25): Fig. 8 and Table 4",
+        "",
+        "![Fig. 8](fig8_6dof_design.png)",
+        "",
+        f"Table 4 — Monte Carlo at nominal ({sx['table4']['robust']['runs']} runs; the "
+        "paper's std beside, as extracted from its garbled text layout):",
+        "",
+        "| parameter | nominal | robust mean | robust std | CRLB | std/CRLB | paper std | "
+        "zigzag std |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for n, p in sx["table4"]["robust"]["parameters"].items():
+        z = sx["table4"]["zigzag"]["parameters"][n]
+        L.append(
+            f"| {n} | {p['nominal']:.5g} | {_fmt(p['mean'], '.5g')} | {_fmt(p['std'])} | "
+            f"{_fmt(p['crlb_std'])} | {_fmt(p['std_over_crlb'], '.2f')} | "
+            f"{PAPER_TABLE4_STD[n]} | {_fmt(z['std'])} |"
+        )
+    L += [
+        "",
+        f"Converged: robust {sx['table4']['robust']['converged']}, zigzag "
+        f"{sx['table4']['zigzag']['converged']} of {sx['table4']['zigzag']['runs']}.",
+        "",
+    ]
+    inp = sx["inputs"]
+    L += [
+        "## Table 5 — relative CRLB [%], zigzag vs robust (Fig. 9)",
+        "",
+        "| parameter | zigzag | robust | factor | paper zigzag | paper robust | paper factor |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in inp["robust"]["relative_crlb_percent"]:
+        z, r = inp["zigzag"]["relative_crlb_percent"][n], inp["robust"]["relative_crlb_percent"][n]
+        pz, pr = PAPER_TABLE5.get(n, (None, None))
+        L.append(
+            f"| {n} | {_fmt(z)} | {_fmt(r)} | {_fmt(z / r if z and r else None, '.3g')} | "
+            f"{_fmt(pz)} | {_fmt(pr)} | {_fmt(pz / pr if pz else None, '.3g')} |"
+        )
+    L += [
+        "",
+        "![Fig. 9](fig9_zigzag.png)",
+        "",
+        "![Table 5](fig9b_6dof_crlb_zigzag_vs_robust.png)",
+        "",
+        "![Fig. 10](fig10_nonlinear_damping.png)",
+        "",
+    ]
+    L += [
+        "## Beyond the paper",
+        "",
+        "### Standard inputs of the same length (60 s) and bounds (±10°)",
+        "",
+        f"Sway: expected and worst tr(M_rel⁻¹) over {sw['prior_draws']} prior "
+        "draws; the constraint column is the fraction of those draws whose noise-free "
+        "|v̇| stays ≤ 0.05 m/s² (PRBS, multisine and 3-2-1-1 are not designed for it).",
+        "",
+        "| input | "
+        + " | ".join(f"rel. CRLB {n} [%]" for n in PAPER_TABLE2_STD["optimal"])
+        + " | tr nominal | tr expected | tr worst | constraint kept |",
+        "|---" * 8 + "|",
+    ]
+    for k, v in sw["inputs"].items():
+        rc = v["relative_crlb_percent"]
+        L.append(
+            f"| {k} | "
+            + " | ".join(_fmt(rc[n]) for n in PAPER_TABLE2_STD["optimal"])
+            + f" | {_fmt(v['trace_nominal'])} | {_fmt(v['trace_expected'])} | "
+            f"{_fmt(v['trace_worst'])} | {v['constraint_fraction_prior']:.2f} |"
+        )
+    best = min(sw["inputs"], key=lambda k: sw["inputs"][k]["trace_worst"])
+    L += [
+        "",
+        f"The minimax design (Eq. 9 with Ψ = max, named but not used by the paper) is "
+        f"scored beside the Bayesian one; the input with the lowest worst case over the draws "
+        f"is **{best}**.",
+        "",
+        "![sway inputs](fig_sway_inputs_crlb.png)",
+        "",
+        f"6-DOF: relative CRLB at nominal [%] (expected tr over {res['budget']['prior_draws']}"
+        " prior draws; peak |φ|, |θ| at nominal against the 25° envelope):",
+        "",
+        "| parameter | " + " | ".join(inp) + " |",
+        "|---" * (len(inp) + 1) + "|",
+    ]
+    for n in inp["robust"]["relative_crlb_percent"]:
+        L.append(
+            f"| {n} | " + " | ".join(_fmt(inp[k]["relative_crlb_percent"][n]) for k in inp) + " |"
+        )
+    for row, key, spec in (
+        ("tr nominal", "trace_nominal", ".4g"),
+        ("tr expected", "trace_expected", ".4g"),
+        ("peak φ [deg]", "peak_phi_deg", ".1f"),
+        ("peak θ [deg]", "peak_theta_deg", ".1f"),
+    ):
+        L.append(f"| **{row}** | " + " | ".join(_fmt(inp[k][key], spec) for k in inp) + " |")
+    L += [
+        "",
+        "![6-DOF inputs](fig_6dof_inputs_crlb.png)",
+        "",
+        "### Exact vs finite-difference sensitivities (robust designs, nominal)",
+        "",
+        "| model | exact [s] | FD integrator | FD [s] | FD/exact cost | max rel. difference of S "
+        "| max CRLB difference [%] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for kind, row in res["sensitivities"].items():
+        for m, f in row["fd"].items():
+            L.append(
+                f"| {kind} | {row['exact_s']:.3f} | {m} | {f['seconds']:.3f} | "
+                f"{f['cost_ratio']:.3g} | {f['max_relative_difference']:.2e} | "
+                f"{f['max_crlb_difference_percent']:.2e} |"
+            )
+    L += [
+        "",
+        "Exact: forward-mode autodiff through the RK4 scan (compiled, warm). FD: the "
+        "paper's Eq. 7, central differences (δθ = 1e-4 |θ|) of 2p + 1 trajectories; "
+        "`solve_ivp` is the paper's way (RK45, one trajectory at a time; sway only, the 6-DOF "
+        "one takes minutes).",
+        "",
+        "## Timings",
+        "",
+        "| part | seconds |",
+        "|---|---|",
+    ]
+    for k, v in res["timings_s"].items():
+        L.append(f"| {k} | {v:.1f} |")
+    return "\n".join(L) + "\n"

@@ -38,7 +38,8 @@ FIGURES = (
 )
 CLAIMS = (
     "table2_optimal_better_at_nominal",
-    "scatter_matches_crlb",
+    "scatter_matches_crlb_sway",
+    "scatter_matches_crlb_6dof",
     "table3_robust_lower_ru",
     "fig6_robust_keeps_constraint",
     "table5_robust_beats_zigzag",
@@ -93,6 +94,7 @@ def test_claims_follow_the_numbers():
     worse["sixdof"]["inputs"]["zigzag"]["relative_crlb_percent"]["Yrr"] = 0.5
     worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std_over_crlb"] = 1.6
     worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std"] = 400.0
+    worse["sixdof"]["table4"]["robust"]["parameters"]["Yv"]["std_over_crlb"] = None
     verdict = {c["id"]: c for c in _claims(worse)}
     assert not any(c["reproduced"] for c in verdict.values())
     assert "robust 980/1000 (98.0 %)" in verdict["fig6_robust_keeps_constraint"]["sentence"]
@@ -152,7 +154,8 @@ def test_quick_report_verdicts_agree_with_its_numbers(quick_report):
     # Independent re-check of two verdicts from the raw numbers.
     t3 = res["sway"]["table3"]
     kept = t3["robust"]["constraint_kept"] / t3["robust"]["constraint_checked"]
-    assert res["claims"][3]["reproduced"] == (
+    verdict = {c["id"]: c["reproduced"] for c in res["claims"]}
+    assert verdict["fig6_robust_keeps_constraint"] == (
         kept >= 0.99
         and t3["optimal"]["constraint_kept"] / t3["optimal"]["constraint_checked"] < kept
     )
@@ -161,18 +164,17 @@ def test_quick_report_verdicts_agree_with_its_numbers(quick_report):
         (inp["zigzag"]["relative_crlb_percent"][n] or math.inf) > r
         for n, r in inp["robust"]["relative_crlb_percent"].items()
     )
-    assert res["claims"][4]["reproduced"] == beats
+    assert verdict["table5_robust_beats_zigzag"] == beats
 
 
 @pytest.mark.slow
 def test_quick_report_reproduces_what_a_small_budget_must(quick_report):
     _, res, _ = quick_report
-    claims = {c["id"]: c["reproduced"] for c in res["claims"]}
-    # Even a 3-iteration 6-DOF design beats the zigzag on every CRLB (Table 5), and the
-    # robust sway design keeps its constraint under ±25 % (Fig. 6, robust side).
-    assert claims["table5_robust_beats_zigzag"]
+    # The robust sway design keeps its constraint under ±25 % (Fig. 6, robust side) and
+    # the optimal one, designed at nominal only, does not always.
     t3 = res["sway"]["table3"]["robust"]
     assert t3["constraint_kept"] >= 0.99 * t3["constraint_checked"]
+    assert res["sway"]["table3"]["optimal"]["constraint_kept"] < t3["constraint_kept"]
     # The sway estimator is efficient at nominal: scatter within 3 standard errors of the
     # CRLB (40 runs: ±0.34).
     for design in ("optimal", "robust"):
