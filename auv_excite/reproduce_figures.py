@@ -171,7 +171,7 @@ def plot_crlb_bars(names, values: dict, path: Path, title: str) -> Path:
     """Relative CRLB [%] per parameter on a log axis, one bar group per input."""
     p, k = len(names), len(values)
     width = 0.8 / k
-    fig, ax = plt.subplots(figsize=(max(8, 0.42 * p * max(k, 2)), 4.6))
+    fig, ax = plt.subplots(figsize=(min(15.0, max(8.0, 0.25 * p * k)), 4.8))
     x = np.arange(p)
     for i, (label, v) in enumerate(values.items()):
         ax.bar(x + (i - (k - 1) / 2) * width, v, width, label=label, color=_COLOURS.get(label))
@@ -179,7 +179,7 @@ def plot_crlb_bars(names, values: dict, path: Path, title: str) -> Path:
     ax.set_xticks(x, names, rotation=60, fontsize=8)
     ax.set_ylabel("relative CRLB 100·σ/|θ| [%]")
     ax.set_title(title)
-    ax.grid(alpha=0.3, axis="y", which="both")
+    ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=8, ncol=min(k, 4))
     return _save(fig, path)
 
