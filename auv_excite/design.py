@@ -94,12 +94,19 @@ class ChannelSpec:
         Number of APRBS levels n (>= 1).
     min_hold : float
         Minimum hold time between switches [s], > 0.
+    encoding : {"increments", "levels"}
+        What the PSO coordinates of the levels are: the level changes a_i − a_{i−1} of
+        Eq. 13 within ±bound, accumulated with saturation at ±bound (a_i = clip(a_{i−1} +
+        d_i), a_{−1} = 0; default), or the levels a_i themselves within ±bound. Increments
+        make a step-size-limited output constraint (sway v̇) a box in the search space,
+        which the swarm explores far better than the diagonal band it is in level space.
     """
 
     name: str
     bound: float
     segments: int = 20
     min_hold: float = 1.0
+    encoding: str = "increments"
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.bound) and self.bound > 0):
@@ -108,6 +115,11 @@ class ChannelSpec:
             raise DesignError(f"channel {self.name!r}: segments must be an int >= 1")
         if not (np.isfinite(self.min_hold) and self.min_hold > 0):
             raise DesignError(f"channel {self.name!r}: min_hold must be > 0 [s]")
+        if self.encoding not in ("increments", "levels"):
+            raise DesignError(
+                f"channel {self.name!r}: encoding must be 'increments' or 'levels', "
+                f"got {self.encoding!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -180,8 +192,10 @@ class DesignProblem:
         Half-width of the uniform box as a fraction of |θN|; default the vehicle's (0.25).
     prior_overrides : mapping name -> fraction, optional
         Per-parameter half-widths on top of the vehicle's own overrides.
-    constraint_samples : int
-        Extra prior samples on which only the constraint is checked (>= 0).
+    constraint_samples : int, optional
+        Extra prior samples on which only the constraint is checked (>= 0); default 0 when
+        the box's corners are checked (p <= 10: the sway case, whose worst case sits at a
+        corner), else 64.
     corners : bool
         Also check the 2^p corners of the box when p <= 10.
     snr : float
@@ -208,7 +222,7 @@ class DesignProblem:
     resample: bool = False
     prior_fraction: float | None = None
     prior_overrides: Mapping[str, float] = field(default_factory=dict)
-    constraint_samples: int = 32
+    constraint_samples: int | None = None
     corners: bool = True
     snr: float = 30.0
     margin_sigmas: float = 4.0
@@ -249,6 +263,8 @@ class DesignProblem:
             raise DesignError(f"sampling must be one of {_SAMPLING}, got {self.sampling!r}")
         if not (isinstance(self.samples, int) and self.samples >= 1):
             raise DesignError(f"samples must be an int >= 1, got {self.samples!r}")
+        if self.constraint_samples is None:
+            object.__setattr__(self, "constraint_samples", 0 if self.model == "sway" else 64)
         if not (isinstance(self.constraint_samples, int) and self.constraint_samples >= 0):
             raise DesignError(
                 f"constraint_samples must be an int >= 0, got {self.constraint_samples!r}"
@@ -305,6 +321,18 @@ def _switch_samples(w: np.ndarray, n_total: int, kmin: int) -> np.ndarray:
     return k
 
 
+def _levels(spec: ChannelSpec, a: np.ndarray) -> np.ndarray:
+    """Levels [P, n] [SI, relative to u0] from the PSO coordinates a [P, n]."""
+    if spec.encoding == "levels":
+        return a
+    out = np.empty_like(a)
+    level = np.zeros(a.shape[0])
+    for i in range(a.shape[1]):
+        level = np.clip(level + a[:, i], -spec.bound, spec.bound)
+        out[:, i] = level
+    return out
+
+
 def aprbs_input(problem: DesignProblem, x: np.ndarray, u0: np.ndarray) -> np.ndarray:
     """Sampled inputs [P, N, m] [SI] for positions x [P, d] (or [d] -> [N, m])."""
     x = np.asarray(x, dtype=float)
@@ -316,7 +344,7 @@ def aprbs_input(problem: DesignProblem, x: np.ndarray, u0: np.ndarray) -> np.nda
     off = 0
     for c, spec in enumerate(problem.channels):
         n = spec.segments
-        a, w = x[:, off : off + n], x[:, off + n : off + 2 * n]
+        a, w = _levels(spec, x[:, off : off + n]), x[:, off + n : off + 2 * n]
         off += 2 * n
         k = _switch_samples(w, n_total, _hold_samples(spec, dt))
         idx = np.sum(k[:, None, :] <= grid[None, :, None], axis=2) - 1
@@ -331,7 +359,7 @@ def _schedule(problem: DesignProblem, x: np.ndarray, u0: np.ndarray):
     levels, times, off = [], [], 0
     for spec in problem.channels:
         n = spec.segments
-        a, w = x[off : off + n], x[off + n : off + 2 * n]
+        a, w = _levels(spec, x[None, off : off + n])[0], x[off + n : off + 2 * n]
         off += 2 * n
         k = _switch_samples(w[None], problem.n_samples, _hold_samples(spec, problem.sample_period))
         levels.append(a.copy())
@@ -348,6 +376,20 @@ def _bounds(problem: DesignProblem) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- kernels
+
+
+def _theta_dependent_leaves(model) -> list[bool]:
+    """Which leaves of ``model.prepare(θ)`` vary with θ (exact-zero tangent test at 2 points)."""
+    from ._jax import jax, jnp
+
+    lo, hi = model.prior_bounds()
+    flags = None
+    for frac in (0.3, 0.8):
+        th = jnp.asarray(lo + frac * (hi - lo))
+        _, tan = jax.jvp(model.prepare, (th,), (jnp.ones_like(th) + jnp.arange(th.size),))
+        nz = [bool(np.any(np.asarray(t) != 0)) for t in jax.tree_util.tree_leaves(tan)]
+        flags = nz if flags is None else [a or b for a, b in zip(flags, nz)]
+    return flags
 
 
 class _Evaluator:
@@ -373,19 +415,42 @@ class _Evaluator:
             y = model.observe(x, ui, aux)
             return rk4_step(lambda s, v: model.rhs(s, v, aux), x, ui, dt), y
 
+        # Leaves of model.prepare(θ) that do not depend on θ (the vehicle's known
+        # constants) get no tangent: found once, numerically, at two points of the box.
+        varying = _theta_dependent_leaves(model)
+        treedef = jax.tree_util.tree_structure(model.prepare(jnp.asarray(model.theta_nominal)))
+
+        def split(aux):
+            leaves = jax.tree_util.tree_leaves(aux)
+            return [lf for lf, v in zip(leaves, varying) if v], [
+                lf for lf, v in zip(leaves, varying) if not v
+            ]
+
+        def merge(var, const):
+            it_v, it_c = iter(var), iter(const)
+            leaves = [next(it_v) if v else next(it_c) for v in varying]
+            return jax.tree_util.tree_unflatten(treedef, leaves)
+
         def sens_one(theta, u):
             p = theta.shape[0]
-            aux, daux = jax.vmap(
-                lambda e: jax.jvp(model.prepare, (theta,), (e,)), out_axes=(None, 0)
-            )(jnp.eye(p, dtype=theta.dtype))
+
+            def prep_var(th):
+                return split(model.prepare(th))[0]
+
+            var, dvar = jax.vmap(lambda e: jax.jvp(prep_var, (theta,), (e,)), out_axes=(None, 0))(
+                jnp.eye(p, dtype=theta.dtype)
+            )
+            const = split(model.prepare(theta))[1]
 
             def body(carry, ui):
                 x, dx, G, ss, dev = carry
 
-                def tangent(dxj, dauxj):
-                    return jax.jvp(lambda xx, aa: step(xx, ui, aa), (x, aux), (dxj, dauxj))
+                def tangent(dxj, dvarj):
+                    return jax.jvp(
+                        lambda xx, vv: step(xx, ui, merge(vv, const)), (x, var), (dxj, dvarj)
+                    )
 
-                (xn, y), (dxn, dy) = jax.vmap(tangent, out_axes=((None, None), (0, 0)))(dx, daux)
+                (xn, y), (dxn, dy) = jax.vmap(tangent, out_axes=((None, None), (0, 0)))(dx, dvar)
                 dyt = dy.T  # [ny, p]
                 G = G + dyt[:, :, None] * dyt[:, None, :]
                 return (xn, dxn, G, ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c))), None
@@ -681,7 +746,9 @@ def _reference_cost(setup: _Setup) -> float:
     """Raw criterion at θN of a fixed reference input: levels ±κ/2 alternating, equal holds."""
     x = []
     for spec in setup.problem.channels:
-        x += [0.5 * spec.bound * (-1) ** i for i in range(spec.segments)] + [1.0] * spec.segments
+        lv = 0.5 * spec.bound * (-1.0) ** np.arange(spec.segments)
+        coords = lv if spec.encoding == "levels" else np.diff(lv, prepend=0.0)
+        x += list(coords) + [1.0] * spec.segments
     u = aprbs_input(setup.problem, np.array(x), setup.u0)
     G, ss, _ = setup.ev.sens(setup.theta_nominal[None], u[None])
     ref = float(setup.criteria(G, ss, setup.theta_nominal[None])[0])
@@ -837,21 +904,21 @@ def design(
 
 
 def save_design_profile(result: DesignResult, path: str | os.PathLike[str]) -> Path:
-    """Write the designed input as a profile (format /1) with its ``design`` block."""
-    from . import profiles
+    """Write the designed input as a profile (format /1) with its ``aprbs`` and ``design``."""
+    from .models import build_model
+    from .profiles import profile_from_input, save_profile
 
     pr = result.problem
-    prof = profiles.Profile(
-        t=result.t,
-        u=result.u,
-        channels=tuple(c.name for c in pr.channels),
-        sample_period=pr.sample_period,
-        model=pr.model,
-        vehicle=pr.vehicle,
+    model = build_model(pr.model, pr.vehicle, channels=[c.name for c in pr.channels])
+    prof = profile_from_input(
+        model,
+        result.u,
+        pr.sample_period,
+        name=f"{pr.model}-{pr.robustness}-design",
+        aprbs=result.schedule.to_dict(),
         design=result.design_block,
     )
-    profiles.save_profile(prof, path)
-    return Path(path)
+    return save_profile(prof, path)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -896,7 +963,6 @@ def run_design_cli(args: argparse.Namespace) -> int:
             samples=args.samples if args.samples is not None else (20 if sway else 8),
             sampling=args.sampling,
             resample=args.resample,
-            constraint_samples=32 if sway else 64,
         )
         pso = PSOOptions(
             particles=args.particles if args.particles is not None else (40 if sway else 30),

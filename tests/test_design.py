@@ -93,6 +93,8 @@ def test_channel_and_constraint_validation():
         ChannelSpec("delta_r", 0.0)
     with pytest.raises(DesignError, match="min_hold"):
         ChannelSpec("delta_r", D10, min_hold=0.0)
+    with pytest.raises(DesignError, match="encoding"):
+        ChannelSpec("delta_r", D10, encoding="deltas")
     with pytest.raises(DesignError, match="bound"):
         OutputConstraint("vdot", -1.0)
     with pytest.raises(DesignError, match="unknown outputs"):
@@ -134,9 +136,11 @@ def test_prior_samples_lie_in_the_box_and_reproduce(method):
     segments=st.integers(1, 12),
     min_hold=st.floats(0.05, 0.5),
     zero_weights=st.booleans(),
+    encoding=st.sampled_from(["increments", "levels"]),
 )
-def test_aprbs_mapping_keeps_bounds_and_min_hold(seed, segments, min_hold, zero_weights):
-    pr = _short_sway(channels=(ChannelSpec("delta_r", D10, segments=segments, min_hold=min_hold),))
+def test_aprbs_mapping_keeps_bounds_and_min_hold(seed, segments, min_hold, zero_weights, encoding):
+    spec = ChannelSpec("delta_r", D10, segments=segments, min_hold=min_hold, encoding=encoding)
+    pr = _short_sway(channels=(spec,))
     rng = np.random.default_rng(seed)
     d = 2 * segments
     lb = np.r_[-D10 * np.ones(segments), np.zeros(segments)]
@@ -152,17 +156,21 @@ def test_aprbs_mapping_keeps_bounds_and_min_hold(seed, segments, min_hold, zero_
     assert np.all(k[:, 0] == 0)
     holds = np.diff(np.concatenate([k, np.full((5, 1), pr.n_samples)], axis=1), axis=1)
     assert np.all(holds >= kmin)
+    levels = x[:, :segments].copy()
+    if encoding == "increments":  # Eq. 13's level changes, saturated at the bound
+        for i in range(1, segments):
+            levels[:, i] = np.clip(levels[:, i - 1] + x[:, i], -D10, D10)
     # The same input from the signals module, switch times on the grid.
     for i in range(5):
         t = pr.sample_period * np.arange(pr.n_samples)
-        ref = aprbs_from_levels(x[i, :segments], k[i] * pr.sample_period, t)
+        ref = aprbs_from_levels(levels[i], k[i] * pr.sample_period, t)
         np.testing.assert_array_equal(u[i], ref)
 
 
 # ------------------------------------------------------------------ batched evaluation
 
 
-@pytest.mark.parametrize("kind", ["sway", "6dof"])
+@pytest.mark.parametrize("kind", ["sway", pytest.param("6dof", marks=pytest.mark.slow)])
 def test_fused_fim_equals_core_sensitivities(kind):
     if kind == "sway":
         pr = _short_sway()
@@ -220,7 +228,7 @@ def test_objective_aggregates_bayesian_minimax_and_nominal():
         if rob == "none":
             assert crit_th.shape == (1, 3) and np.array_equal(crit_th[0], s.theta_nominal)
         else:
-            assert crit_th.shape == (3, 3) and con_th.shape == (8 + 4, 3)
+            assert crit_th.shape == (3, 3) and con_th.shape == (8 + 4, 3)  # corners + extra
     del rng
     # Same fixed samples (same seed): worst case >= mean for every particle.
     assert np.all(out["minimax"][0] >= out["bayesian"][0] - 1e-12)

@@ -1,0 +1,119 @@
+"""Benchmarks of the robust input design (issue 4).
+
+Prints, in one run, with a baseline measured in the same run:
+
+- one population evaluation (P × k sensitivity trajectories) through the design's fused
+  kernel, and the same population through the core path
+  (``output_sensitivities`` → ``fisher_information`` → ``criterion``), as a ratio;
+- the sway robust design (k = 20, 40 particles, 200 iterations), wall time of the PSO and
+  of the whole call (compilation, re-scoring on 1000 draws and the 1000-draw measured
+  constraint check included);
+- with ``--sixdof``: the 6-DOF robust design (k = 8, 30 particles, 100 iterations);
+  ``--sixdof-iterations`` runs fewer iterations and also prints the per-iteration cost.
+
+Targets (issue 4): sway < 10 s, 6-DOF < 5 min on the 2-core CI machine. The figures
+depend on what else the machine runs; the ratios do not.
+
+    python bench/bench_design.py [--sixdof] [--sixdof-iterations 100] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from auv_excite.design import DesignProblem, _reference_cost, _Setup, aprbs_input, design
+from auv_excite.information import criterion, fisher_information
+from auv_excite.noise import NoiseModel
+from auv_excite.pso import PenaltySchedule, PSOOptions
+from auv_excite.sensitivity import output_sensitivities
+
+
+def population_ratio(problem: DesignProblem, particles: int) -> dict:
+    """Fused kernel vs core path on one population (compilation excluded)."""
+    s = _Setup(problem, min(4, os.cpu_count() or 1))
+    _reference_cost(s)
+    rng = np.random.default_rng(0)
+    th = np.tile(s.draw(problem.samples, "lhs", rng), (particles, 1))
+    x = s.lb + rng.random((particles, s.lb.size)) * (s.ub - s.lb)
+    u = np.repeat(aprbs_input(problem, x, s.u0), problem.samples, axis=0)
+
+    def fused():
+        G, ss, _ = s.ev.sens(th, u)
+        return s.criteria(G, ss, th)
+
+    def core():
+        y, S = output_sensitivities(s.model, u, problem.sample_period, th)
+        M = fisher_information(S, NoiseModel(snr=problem.snr).sigma(y))
+        return criterion(M, th, kind=problem.criterion)
+
+    out = {}
+    for name, fn in (("fused", fused), ("core", core)):
+        fn()  # compile
+        t0 = time.perf_counter()
+        val = fn()
+        out[name] = time.perf_counter() - t0
+        out[name + "_value"] = val
+    agree = float(np.max(np.abs(out["fused_value"] - out["core_value"]) / out["core_value"]))
+    return {
+        "batch": int(th.shape[0]),
+        "fused_s": out["fused"],
+        "core_s": out["core"],
+        "speedup": out["core"] / out["fused"],
+        "max_rel_difference": agree,
+    }
+
+
+def run_design(problem: DesignProblem, particles: int, iterations: int) -> dict:
+    opt = PSOOptions(
+        particles=particles, iterations=iterations, penalty=PenaltySchedule(scale=10.0)
+    )
+    t0 = time.perf_counter()
+    r = design(problem, pso=opt, rng=0)
+    total = time.perf_counter() - t0
+    return {
+        "pso_wall_s": r.wall_time,
+        "total_s": total,
+        "per_iteration_s": r.wall_time / (iterations + 1),
+        "criterion_expected": r.criterion_expected,
+        "criterion_nominal": r.criterion_nominal,
+        "constraint_satisfaction": r.constraint_satisfaction,
+        "success": r.pso.success,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sixdof", action="store_true", help="also run the 6-DOF design")
+    ap.add_argument("--sixdof-iterations", type=int, default=100)
+    ap.add_argument("--json", default=None, help="write the figures to this file")
+    a = ap.parse_args()
+    out = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg()}
+    sway = DesignProblem(model="sway", samples=20)
+    out["sway_population"] = population_ratio(sway, 40)
+    print("sway population (40 x 20):", json.dumps(out["sway_population"]), flush=True)
+    out["sway_design"] = run_design(sway, 40, 200)
+    print(
+        "sway robust design k=20, 40 particles, 200 it:", json.dumps(out["sway_design"]), flush=True
+    )
+    if a.sixdof:
+        six = DesignProblem(model="6dof", samples=8, constraint_samples=64)
+        out["sixdof_population"] = population_ratio(six, 30)
+        print("6-DOF population (30 x 8):", json.dumps(out["sixdof_population"]), flush=True)
+        out["sixdof_design"] = run_design(six, 30, a.sixdof_iterations)
+        print(
+            f"6-DOF robust design k=8, 30 particles, {a.sixdof_iterations} it:",
+            json.dumps(out["sixdof_design"]),
+            flush=True,
+        )
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(out, fh, indent=2, default=float)
+
+
+if __name__ == "__main__":
+    main()
