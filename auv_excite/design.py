@@ -1,9 +1,11 @@
 """Robust input design: APRBS inputs by constraint-robust PSO (MODEL.md §3–5, Table 1).
 
-The design variables Ξ are, per designed channel c with n_c APRBS segments, the levels
-a_0 … a_{n−1} (relative to the neutral input u0, inside ±κ_c, Eq. 3) and n_c duration
-weights w_i ∈ [0, 1]. A position vector is mapped to the sampled input (Eq. 13) so that
-every hold lasts at least the minimum hold *on the sample grid*:
+The design variables Ξ are, per designed channel c with n_c APRBS segments, n_c level
+coordinates and n_c duration weights w_i ∈ [0, 1]. The level coordinates are either the
+level changes d_i of Eq. 13 (``encoding="increments"``, default: a_i = clip(a_{i−1} + d_i,
+±κ_c), a_{−1} = 0) or the levels a_i themselves (``"levels"``), all relative to the
+neutral input u0 and inside ±κ_c (Eq. 3). A position vector is mapped to the sampled
+input (Eq. 13) so that every hold lasts at least the minimum hold *on the sample grid*:
 
     k_min = ceil(min_hold / dt),   free = N − n k_min,   W_i = (w_0 + … + w_i) / Σ w,
     k_0 = 0,   k_i = i k_min + floor(free · W_{i−1})   (i = 1 … n−1),
@@ -15,8 +17,9 @@ already on the grid).
 
 Cost of a candidate Ξ over parameter samples θ_1 … θ_k of the prior box:
 
-- criterion (Eq. 8, 11–12): F(M⁻¹(θ_j, Ξ)) with M the Fisher information of the
-  discretised model for *relative* parameters, M_rel = D M D, D = diag(θ_j), so that
+- criterion (Eq. 8, 11–12): F(M⁻¹(θ_j, Ξ)) by :func:`auv_excite.information.criterion`,
+  M the Fisher information of the discretised model for *relative* parameters,
+  M_rel = D M D, D = diag(|θ_j|) (each sample's own θ_j, as RU of Eq. 25), so that
   tr(M_rel⁻¹) = Σ_l CRLB_l² / θ_l² (the squared relative CRLBs) and no parameter's unit
   dominates. Noise σ_c = RMS(noise-free y_c(θ_j, Ξ)) / snr per output (MODEL.md §8).
   Aggregated by the mean over samples (``bayesian``), the maximum (``minimax``) or taken
@@ -29,12 +32,16 @@ Cost of a candidate Ξ over parameter samples θ_1 … θ_k of the prior box:
   averaged over samples (``bayesian``), maximised (``minimax``) or at θN (``none``).
   The constraint is checked on the criterion samples *and* on ``constraint_samples``
   further samples (plus the box's corners when p ≤ 10), which need simulation only.
+  Criterion and violation use one sample set for the whole run (common random numbers)
+  unless ``resample``; the final design is re-scored on an independent sample.
 
 Population evaluation is batched: every iteration evaluates P × k sensitivity
 trajectories in one jitted, vmapped forward-mode pass (exact sensitivities, the same RK4
 discretisation as :func:`auv_excite.sensitivity.output_sensitivities`, with the FIM
-accumulated inside the scan instead of materialising S [B, N, ny, p]), split across CPU
-threads.
+accumulated inside the scan instead of materialising S [B, N, ny, p]; leaves of
+``model.prepare(θ)`` that do not depend on θ carry no tangent), split across CPU threads.
+``tests/test_design.py`` checks the fused FIM against ``output_sensitivities`` →
+``fisher_information`` to 1e-10.
 """
 
 from __future__ import annotations

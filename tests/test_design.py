@@ -306,3 +306,25 @@ def test_sway_robust_design_keeps_constraint_where_optimal_does_not():
     s = _Setup(res["bayesian"].problem, 1)
     y = simulate(s.model, res["bayesian"].u, 0.05, s.corners()).y
     assert np.max(np.abs(y[..., 1])) <= 0.05
+
+
+@pytest.mark.slow
+def test_cli_writes_a_loadable_profile_with_the_design_block(tmp_path):
+    from auv_excite.design import run_design_cli
+    from auv_excite.profiles import load_profile
+
+    p = argparse.ArgumentParser()
+    add_design_arguments(p)
+    out = tmp_path / "sway.json"
+    args = p.parse_args(
+        ["--iterations", "2", "--particles", "4", "--samples", "2", "--seed", "3"]
+        + ["--quiet", "--out", str(out)]
+    )
+    rc = run_design_cli(args)
+    assert rc in (0, 1)  # 1: best point infeasible after 2 moves; the profile is written
+    prof = load_profile(out)
+    assert prof.model == "sway" and prof.u.shape == (1200, 1)
+    d = prof.design
+    assert d["seed"] == 3 and d["pso"]["particles"] == 4 and d["problem"]["samples"] == 2
+    assert d["criterion"]["expected_samples"] == 1000
+    assert d["prior"]["parameters"] == ["Yvdot", "Yv", "Yvv"]
