@@ -22,7 +22,7 @@ from ._jax import jax, jnp
 from .models import Model
 from .simulation import _check_dt, _compiled, broadcast_batch, simulate, trajectory_function
 
-__all__ = ["output_sensitivities", "output_sensitivities_fd"]
+__all__ = ["output_gram", "output_sensitivities", "output_sensitivities_fd"]
 
 
 def output_sensitivities(model: Model, u, dt: float, theta=None, *, substeps: int = 1):
@@ -69,8 +69,53 @@ def output_sensitivities(model: Model, u, dt: float, theta=None, *, substeps: in
     return (y, S) if batched else (y[0], S[0])
 
 
+def output_gram(model: Model, u, dt: float, theta=None, *, substeps: int = 1):
+    """Outputs and the per-channel Gram matrices of the exact sensitivities.
+
+    G_c = Σ_i (∂y_ic/∂θ)ᵀ (∂y_ic/∂θ), contracted inside the same compiled call as the
+    sensitivities, so that S [..., N, ny, p] never reaches numpy. For a noise model with
+    independent channels (MODEL.md §8) the Fisher information is then
+    M = Σ_c G_c / σ_c² (paper Eq. 5) for any σ, e.g. σ from the RMS of ``y``.
+
+    Parameters are those of :func:`output_sensitivities`.
+
+    Returns
+    -------
+    y : ndarray [..., N, ny]
+        Noise-free outputs [SI].
+    G : ndarray [..., ny, p, p]
+        Per-channel Gram matrices [output unit² / (parameter unit × parameter unit)].
+    """
+    dt = _check_dt(dt)
+    ub, thb, batched = broadcast_batch(model, u, theta)
+
+    def build():
+        traj = trajectory_function(model, dt, substeps)
+
+        def one(theta, u):
+            def f(th):
+                y = traj(th, u)[1]
+                return y, y
+
+            S, y = jax.jacfwd(f, has_aux=True)(theta)
+            return y, jnp.einsum("nip,niq->ipq", S, S)
+
+        return jax.jit(jax.vmap(one))
+
+    fn = _compiled(model, ("gram", dt, substeps), build)
+    y, G = fn(jnp.asarray(thb), jnp.asarray(ub))
+    y, G = np.asarray(y), np.asarray(G)
+    return (y, G) if batched else (y[0], G[0])
+
+
 def _solve_ivp_outputs(model: Model, u: np.ndarray, dt: float, theta: np.ndarray) -> np.ndarray:
-    """Outputs at the samples from ``solve_ivp`` (RK45) with the ZOH input."""
+    """Outputs at the samples from ``solve_ivp`` (RK45, rtol 1e-8, atol 1e-10), ZOH input.
+
+    Integrated piece by piece between the samples where the input changes, restarting
+    at each switch, as a careful user of an adaptive integrator would: stepping across
+    the input's jumps instead costs the error control hundreds of rejected steps per
+    switch. The rhs is the jitted ``model.dynamics``, called from Python per evaluation.
+    """
     from scipy.integrate import solve_ivp
 
     rhs = _compiled(model, "rhs_jit", lambda: jax.jit(model.dynamics))
@@ -78,13 +123,25 @@ def _solve_ivp_outputs(model: Model, u: np.ndarray, dt: float, theta: np.ndarray
     N = u.shape[0]
     t = dt * np.arange(N)
     th = jnp.asarray(theta)
+    starts = np.concatenate([[0], 1 + np.flatnonzero(np.any(np.diff(u, axis=0) != 0, axis=1))])
+    ends = np.concatenate([starts[1:], [N]])
+    xs = np.empty((N, model.n_states))
+    x = np.asarray(model.x0, dtype=float)
+    for a, b in zip(starts, ends):
+        ua = jnp.asarray(u[a])
 
-    def fun(ti, x):
-        i = min(int(ti / dt + 1e-9), N - 1)
-        return np.asarray(rhs(jnp.asarray(x), jnp.asarray(u[i]), th))
+        def fun(_t, xx, ua=ua):
+            return np.asarray(rhs(jnp.asarray(xx), ua, th))
 
-    sol = solve_ivp(fun, (0.0, t[-1]), model.x0, t_eval=t, rtol=1e-8, atol=1e-10, max_step=dt)
-    return np.stack([np.asarray(out(jnp.asarray(sol.y[:, i]), u[i], th)) for i in range(N)])
+        t_end = t[b] if b < N else t[-1]
+        xs[a] = x
+        if t_end > t[a]:
+            sol = solve_ivp(fun, (t[a], t_end), x, t_eval=t[a + 1 : b + 1], rtol=1e-8, atol=1e-10)
+            if not sol.success:
+                raise RuntimeError(f"solve_ivp failed on [{t[a]}, {t_end}] s: {sol.message}")
+            xs[a + 1 : b] = sol.y[:, : b - a - 1].T
+            x = sol.y[:, -1]
+    return np.stack([np.asarray(out(jnp.asarray(xs[i]), u[i], th)) for i in range(N)])
 
 
 def output_sensitivities_fd(

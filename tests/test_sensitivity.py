@@ -14,7 +14,7 @@ from hypothesis.extra.numpy import arrays
 from auv_excite._jax import jax, jnp
 from auv_excite.information import fisher_information
 from auv_excite.models import build_model
-from auv_excite.sensitivity import output_sensitivities, output_sensitivities_fd
+from auv_excite.sensitivity import output_gram, output_sensitivities, output_sensitivities_fd
 from auv_excite.simulation import simulate, trajectory_function
 
 DT = 0.05  # [s]
@@ -87,20 +87,20 @@ def test_sixdof_exact_matches_central_differences(sixdof, sixdof_case):
     assert np.all(np.max(np.abs(S), axis=(0, 1)) > 0)
 
 
-def test_sway_paper_way_agrees_to_discretisation_accuracy(sway, sway_input):
+def test_sway_paper_way_agrees_with_exact_in_the_continuous_limit(sway, sway_input):
     """solve_ivp (RK45, rtol 1e-8) central differences vs exact sensitivities.
 
     Both tend to the continuous-time sensitivities; the exact ones are taken with 16 RK4
     substeps so that the RK4 discretisation (~4e-4 at dt = 0.05 s) is out of the way.
-    The step is large (3 %) because the adaptive integrator's step choice changes with
-    θ and puts noise of order rtol/δθ on the weakly excited Y_{v|v|} column (at 1e-4 it
-    is ~70 % off): a weakness of the paper's method that the exact one does not have.
+    solve_ivp restarts at each input switch; stepping across the jumps instead made its
+    step choice depend on θ and put noise of order rtol/δθ on the weakly excited
+    Y_{v|v|} column (70 % at δθ = 1e-4).
     """
     u = sway_input[:120]
     y, S = output_sensitivities(sway, u, DT, substeps=16)
-    y_ivp, S_ivp = output_sensitivities_fd(sway, u, DT, rel_step=0.03, integrator="solve_ivp")
-    assert np.all(_column_error(S_ivp, S) < 5e-3)
-    assert np.max(np.abs(y_ivp - y)) < 1e-6 * np.max(np.abs(y))
+    y_ivp, S_ivp = output_sensitivities_fd(sway, u, DT, integrator="solve_ivp")
+    assert np.all(_column_error(S_ivp, S) < 1e-4)
+    assert np.max(np.abs(y_ivp - y)) < 1e-7 * np.max(np.abs(y))
 
 
 def test_batched_sensitivities_match_single(sway, sway_input):
@@ -197,3 +197,15 @@ def test_log_reparameterisation_of_sixdof(sixdof, sixdof_case):
     M_fd = fisher_information(S_fd * theta, sigma)  # ∂y/∂ψ_j = θ_j ∂y/∂θ_j
     d = np.sqrt(np.diag(M_expected))
     np.testing.assert_allclose(M_fd / np.outer(d, d), M_expected / np.outer(d, d), atol=1e-5)
+
+
+def test_output_gram_matches_sensitivities(sixdof, sixdof_case):
+    """G_c = Σ_i S_icᵀ S_ic from the same compiled call; Σ_c G_c/σ_c² is the FIM."""
+    u, theta, y, S = sixdof_case
+    yg, G = output_gram(sixdof, u, DT, theta)
+    np.testing.assert_allclose(yg, y, rtol=0, atol=1e-15)
+    assert G.shape == (9, 30, 30)
+    np.testing.assert_allclose(G, np.einsum("nip,niq->ipq", S, S), rtol=1e-12, atol=0)
+    sigma = np.maximum(_sigma(y), 1e-6)
+    M = np.einsum("ipq,i->pq", G, 1.0 / sigma**2)
+    np.testing.assert_allclose(M, fisher_information(S, sigma), rtol=1e-10)
