@@ -67,7 +67,8 @@ def fisher_information(S, sigma) -> np.ndarray:
     if np.any(sigma <= 0):
         raise AuvExciteError("sigma must be positive in every channel")
     W = S / sigma[..., None, :, None]
-    M = np.einsum("...nip,...niq->...pq", W, W)
+    W = W.reshape(*W.shape[:-3], -1, W.shape[-1])  # [..., N·ny, p]: one BLAS product
+    M = np.swapaxes(W, -1, -2) @ W
     return 0.5 * (M + np.swapaxes(M, -1, -2))
 
 
