@@ -152,7 +152,9 @@ class OutputConstraint:
 def _default_channels(model: str) -> tuple[ChannelSpec, ...]:
     d10 = math.radians(10.0)
     if model == "sway":
-        return (ChannelSpec("delta_r", d10, segments=30, min_hold=0.5),)
+        # 15 levels held >= 1 s: with 30 levels held >= 0.5 s the 40 x 200 swarm ends far
+        # from the optimum (mean tr over the prior 0.0063 against 0.0045, seed 1).
+        return (ChannelSpec("delta_r", d10, segments=15, min_hold=1.0),)
     return tuple(
         ChannelSpec(c, d10, segments=12, min_hold=2.0)
         for c in ("delta_rT", "delta_rB", "delta_sR", "delta_sL")
@@ -176,7 +178,7 @@ class DesignProblem:
     vehicle : str
         Shipped vehicle name or vehicle TOML path.
     channels : tuple of ChannelSpec, optional
-        Designed channels; default sway: δr ±10°, 30 segments, 0.5 s hold; 6-DOF: four fins
+        Designed channels; default sway: δr ±10°, 15 segments, 1 s hold; 6-DOF: four fins
         ±10°, 12 segments, 2 s hold.
     constraints : tuple of OutputConstraint, optional
         Default sway: |v̇| ≤ 0.05 m/s²; 6-DOF: |φ|, |θ| ≤ 25°.
