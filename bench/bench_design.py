@@ -3,8 +3,9 @@
 Prints, in one run, with a baseline measured in the same run:
 
 - one population evaluation (P × k sensitivity trajectories) through the design's fused
-  kernel, and the same population through the core path
-  (``output_sensitivities`` → ``fisher_information`` → ``criterion``), as a ratio;
+  kernel, and the same population through the core paths
+  (``output_sensitivities`` → ``fisher_information`` → ``criterion``, and
+  ``output_gram`` → ``criterion``), as ratios;
 - the sway robust design (k = 20, 40 particles, 200 iterations), wall time of the PSO and
   of the whole call (compilation, re-scoring on 1000 draws and the 1000-draw measured
   constraint check included);
@@ -51,8 +52,16 @@ def population_ratio(problem: DesignProblem, particles: int) -> dict:
         M = fisher_information(S, NoiseModel(snr=problem.snr).sigma(y))
         return criterion(M, th, kind=problem.criterion)
 
+    def gram():
+        from auv_excite.sensitivity import output_gram
+
+        y, G = output_gram(s.model, u, problem.sample_period, th)
+        sig = NoiseModel(snr=problem.snr).sigma(y)
+        M = np.einsum("bc,bcpq->bpq", 1.0 / sig**2, G)
+        return criterion(M, th, kind=problem.criterion)
+
     out = {}
-    for name, fn in (("fused", fused), ("core", core)):
+    for name, fn in (("fused", fused), ("core", core), ("gram", gram)):
         fn()  # compile
         t0 = time.perf_counter()
         val = fn()
@@ -64,6 +73,8 @@ def population_ratio(problem: DesignProblem, particles: int) -> dict:
         "fused_s": out["fused"],
         "core_s": out["core"],
         "speedup": out["core"] / out["fused"],
+        "core_output_gram_s": out["gram"],
+        "speedup_vs_output_gram": out["gram"] / out["fused"],
         "max_rel_difference": agree,
     }
 
