@@ -227,6 +227,11 @@ def _fmt(x, spec=".4g") -> str:
     return "–" if x is None else format(x, spec)
 
 
+def _paper(x) -> str:
+    """A number of the paper, as the paper prints it."""
+    return "–" if x is None else str(x)
+
+
 def _cell(text: str) -> str:
     """Markdown table cell: pipes escaped."""
     return str(text).replace("|", "\\|")
@@ -367,7 +372,7 @@ def render_report(res: dict) -> str:
         pz, pr = PAPER_TABLE5.get(n, (None, None))
         L.append(
             f"| {n} | {_fmt(z)} | {_fmt(r)} | {_fmt(z / r if z and r else None, '.3g')} | "
-            f"{_fmt(pz)} | {_fmt(pr)} | {_fmt(pz / pr if pz else None, '.3g')} |"
+            f"{_paper(pz)} | {_paper(pr)} | {_fmt(pz / pr if pz else None, '.3g')} |"
         )
     L += [
         "",
