@@ -47,6 +47,12 @@ def output_sensitivities(model: Model, u, dt: float, theta=None, *, substeps: in
     S : ndarray [..., N, ny, p]
         ∂y/∂θ [output unit / parameter unit].
     """
+    return _exact(model, u, dt, theta, substeps, "sens", lambda S: S)
+
+
+def _exact(model: Model, u, dt, theta, substeps: int, name: str, contract):
+    """Run jacfwd through the RK4 scan, batched; ``contract(S [N, ny, p])`` is applied
+    inside the compiled call (the identity, or a reduction such as the Gram matrices)."""
     dt = _check_dt(dt)
     ub, thb, batched = broadcast_batch(model, u, theta)
 
@@ -59,14 +65,14 @@ def output_sensitivities(model: Model, u, dt: float, theta=None, *, substeps: in
                 return y, y
 
             S, y = jax.jacfwd(f, has_aux=True)(theta)
-            return y, S
+            return y, contract(S)
 
         return jax.jit(jax.vmap(one))
 
-    fn = _compiled(model, ("sens", dt, substeps), build)
-    y, S = fn(jnp.asarray(thb), jnp.asarray(ub))
-    y, S = np.asarray(y), np.asarray(S)
-    return (y, S) if batched else (y[0], S[0])
+    fn = _compiled(model, (name, dt, substeps), build)
+    y, out = fn(jnp.asarray(thb), jnp.asarray(ub))
+    y, out = np.asarray(y), np.asarray(out)
+    return (y, out) if batched else (y[0], out[0])
 
 
 def output_gram(model: Model, u, dt: float, theta=None, *, substeps: int = 1):
@@ -86,26 +92,11 @@ def output_gram(model: Model, u, dt: float, theta=None, *, substeps: int = 1):
     G : ndarray [..., ny, p, p]
         Per-channel Gram matrices [output unit² / (parameter unit × parameter unit)].
     """
-    dt = _check_dt(dt)
-    ub, thb, batched = broadcast_batch(model, u, theta)
+    return _exact(model, u, dt, theta, substeps, "gram", _gram)
 
-    def build():
-        traj = trajectory_function(model, dt, substeps)
 
-        def one(theta, u):
-            def f(th):
-                y = traj(th, u)[1]
-                return y, y
-
-            S, y = jax.jacfwd(f, has_aux=True)(theta)
-            return y, jnp.einsum("nip,niq->ipq", S, S)
-
-        return jax.jit(jax.vmap(one))
-
-    fn = _compiled(model, ("gram", dt, substeps), build)
-    y, G = fn(jnp.asarray(thb), jnp.asarray(ub))
-    y, G = np.asarray(y), np.asarray(G)
-    return (y, G) if batched else (y[0], G[0])
+def _gram(S):
+    return jnp.einsum("nip,niq->ipq", S, S)
 
 
 def _solve_ivp_outputs(model: Model, u: np.ndarray, dt: float, theta: np.ndarray) -> np.ndarray:
