@@ -33,15 +33,17 @@ def shipped_profile(model: str) -> Path | None:
 
 def compare_inputs(kind: str, *, seed: int = 1) -> str:
     """Table of relative CRLB [%] per parameter for the standard inputs of ``kind``."""
-    model = build_model(kind)
+    shipped = shipped_profile(kind)
+    prof = load_profile(shipped) if shipped is not None else None
+    # All inputs drive the same channels: the shipped design's (the 6-DOF one designs the
+    # thrust too; the zigzag holds it at trim).
+    model = prof.build_model() if prof is not None else build_model(kind)
     t = time_grid(60.0, 0.05)
     inputs = {
         "zigzag": standard_input("zigzag", model, t),
         "APRBS": standard_input("aprbs", model, t, rng=seed),
     }
-    shipped = shipped_profile(kind)
-    if shipped is not None:
-        prof = load_profile(shipped)
+    if prof is not None:
         inputs["robust"] = prof.u
     results = {}
     for name, u in inputs.items():
@@ -49,7 +51,8 @@ def compare_inputs(kind: str, *, seed: int = 1) -> str:
         results[name] = analyse(model, u, 0.05)
     names = list(results)
     lines = [
-        f"relative CRLB [%] on the {kind} model (60 s at 20 Hz, SNR 30)",
+        f"relative CRLB [%] on the {kind} model, inputs {', '.join(model.input_names)} "
+        "(60 s at 20 Hz, SNR 30)",
         f"{'parameter':<10}" + "".join(f"{n:>12}" for n in names),
     ]
     for j, p in enumerate(model.parameter_names):

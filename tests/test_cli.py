@@ -39,3 +39,16 @@ def test_crlb_table_and_bad_profile(tmp_path, capsys):
     bad.write_text('{"format": "nope"}')
     assert main(["crlb", str(bad)]) == 2
     assert "format tag" in capsys.readouterr().err
+
+
+def test_main_job_comparison_uses_the_shipped_design():
+    from auv_excite.quickstart import compare_inputs, shipped_profile
+
+    assert shipped_profile("sway") is not None and shipped_profile("6dof") is not None
+    table = compare_inputs("sway", seed=1)
+    lines = table.splitlines()
+    assert lines[1].split() == ["parameter", "zigzag", "APRBS", "robust"]
+    rows = {ln.split()[0]: [float(x) for x in ln.split()[1:]] for ln in lines[2:5]}
+    assert set(rows) == {"Yvdot", "Yv", "Yvv"}
+    assert all(v > 0 for r in rows.values() for v in r)
+    assert "robust vs zigzag: better on" in table
