@@ -239,8 +239,18 @@ def _problem(key: str, b: Budget):
             rescore_samples=b.rescore,
             check_samples=b.check,
         )
+    # Four fins plus the thrust (within ±50 N of trim): with the thrust held at trim the
+    # surge derivatives are barely excited (MODEL.md §7), and no fin input can beat the
+    # zigzag on them. The shipped design (bench/design_6dof_xprop.py) is this problem.
+    from .design import ChannelSpec
+
+    d10 = math.radians(10.0)
+    fins = ("delta_rT", "delta_rB", "delta_sR", "delta_sL")
+    channels = tuple(ChannelSpec(c, d10, segments=12, min_hold=2.0) for c in fins)
+    channels += (ChannelSpec("X_prop", 50.0, segments=12, min_hold=2.0),)
     return DesignProblem(
         model="6dof",
+        channels=channels,
         robustness="bayesian",
         samples=b.sixdof_samples,
         constraint_samples=b.sixdof_constraint_samples,
@@ -253,6 +263,7 @@ def _matches(profile, problem) -> bool:
     got = (profile.design or {}).get("problem") or {}
     return (
         profile.model == problem.model
+        and tuple(profile.channels) == tuple(c.name for c in problem.channels)
         and got.get("robustness") == problem.robustness
         and got.get("criterion", "trace") == problem.criterion
         and abs(profile.duration - problem.horizon) < 1e-6
@@ -478,24 +489,25 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     from . import reproduce_figures as F
     from .evaluation import Experiment, MonteCarloConfig, monte_carlo
     from .information import analyse
-    from .models import build_model
     from .noise import NoiseModel
     from .signals import time_grid
     from .signals.standard import standard_input
     from .simulation import simulate
 
     b, out = opts.budget, opts.out
-    model = build_model("6dof")
-    names = list(model.parameter_names)
     t = time_grid(_T, _DT)
     prof, res["designs"]["6dof-robust"] = _obtain_design("6dof-robust", opts, log)
+    # Every input of the comparison drives the design's channels (the zigzag and the
+    # standard inputs hold or vary the thrust as the catalogue says).
+    model = prof.build_model()
+    names = list(model.parameter_names)
     chans = [c.replace("delta_", "δ") for c in model.input_names]
     F.plot_inputs(
         t,
         {"robust": prof.u},
         chans,
         out / "fig8_6dof_design.png",
-        "Fig. 8 — robust APRBS fin inputs (6-DOF)",
+        "Fig. 8 — robust APRBS inputs (6-DOF: fins and thrust)",
     )
     log("6dof: zigzag manoeuvre (closed loop on the nominal vehicle)")
     uz = standard_input("zigzag", model, t)
@@ -564,7 +576,6 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
 
 def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     from .information import fisher_information, relative_crlb
-    from .models import build_model
     from .noise import NoiseModel
     from .profiles import load_profile
     from .sensitivity import output_sensitivities, output_sensitivities_fd
@@ -573,8 +584,8 @@ def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     rows = {}
     cases = [("sway", "sway-robust", ("rk4", "solve_ivp")), ("6dof", "6dof-robust", ("rk4",))]
     for kind, key, methods in cases:
-        model = build_model(kind)
-        u = load_profile(opts.out / "designs" / f"{key}.json").u
+        prof = load_profile(opts.out / "designs" / f"{key}.json")
+        model, u = prof.build_model(), prof.u
         output_sensitivities(model, u, _DT)  # compiled (and warm) before timing
         t0 = time.perf_counter()
         y, S = output_sensitivities(model, u, _DT)

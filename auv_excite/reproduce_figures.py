@@ -38,18 +38,23 @@ def _save(fig, path: Path) -> Path:
 
 
 def plot_inputs(t, inputs: dict, channels, path: Path, title: str) -> Path:
-    """Fin commands [deg] against time [s]: one panel per channel, one line per input.
+    """Fin commands [deg] (and thrust [N]) against time [s]: one panel per channel.
 
-    ``inputs`` maps a label to u [N, m] [rad].
+    ``inputs`` maps a label to u [N, m] [rad, N].
     """
     m = len(channels)
     fig, axes = plt.subplots(m, 1, figsize=(9, 1.9 * m + 1.0), sharex=True, squeeze=False)
     for j, (ax, ch) in enumerate(zip(axes[:, 0], channels)):
+        thrust = ch == "X_prop"  # a force [N], plotted as it is; fins in degrees
+        scale = 1.0 if thrust else _DEG
         for label, u in inputs.items():
-            ax.step(t, _DEG * u[:, j], where="post", label=label, lw=1.2, color=_COLOURS.get(label))
-        ax.set_ylabel(f"{ch} [deg]")
-        ax.axhline(10.0, color="grey", ls=":", lw=0.8)
-        ax.axhline(-10.0, color="grey", ls=":", lw=0.8)
+            ax.step(
+                t, scale * u[:, j], where="post", label=label, lw=1.2, color=_COLOURS.get(label)
+            )
+        ax.set_ylabel(f"{ch} [N]" if thrust else f"{ch} [deg]")
+        if not thrust:
+            ax.axhline(10.0, color="grey", ls=":", lw=0.8)
+            ax.axhline(-10.0, color="grey", ls=":", lw=0.8)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")

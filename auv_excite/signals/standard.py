@@ -8,7 +8,8 @@ the reproduction report use the same signals of the same length and bounds:
 - ``"prbs"``    m-sequence of order 7, bit period 0.5 s (127 bits ≈ 63.5 s), the
   channels cyclically shifted against each other so that they are uncorrelated;
 - ``"multisine"`` Schroeder-phased, orthogonal harmonics per channel, 1/T … 1 Hz;
-- ``"3211"``    3-2-1-1 pulses of 1 s per unit, the channels one after another;
+- ``"3211"``    3-2-1-1 pulses of 1 s per unit (shorter when the channels would not fit),
+  the channels one after another;
 - ``"zigzag"``  the closed-loop 10°/10° zigzag (see :mod:`.zigzag`).
 
 Fin channels use ±``amplitude`` [rad] about neutral; the thrust channel its band.
@@ -93,5 +94,9 @@ def standard_input(
     if kind == "multisine":
         return multisine(t, lower, upper, f_min=1.0 / (t.size * dt), f_max=1.0)
     if kind == "3211":
-        return three_two_one_one(t, half, 1.0, offset=centre)
+        # 1 s per unit, shortened (to the grid) when the channels, one after another with a
+        # 7-unit gap after 1 s of rest, would not fit in the record: 1 + (14 m - 7) w <= T.
+        width = min(1.0, (t.size * dt - 1.0) / (14 * m - 7))
+        width = max(dt, dt * math.floor(width / dt + 1e-9))
+        return three_two_one_one(t, half, width, offset=centre)
     return zigzag(model, t, delta=amplitude, switch=math.radians(10.0))
