@@ -123,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _register_optional(sub) -> None:
-    """Sub-commands implemented next to their modules (design, evaluation, middleware)."""
+    """Sub-commands implemented next to their modules (design, evaluation, middleware,
+    reproduction)."""
     from .design import add_design_arguments, run_design_cli
     from .estimation import add_estimate_arguments, run_estimate_cli
     from .evaluation import add_evaluate_arguments, run_evaluate_cli
@@ -139,10 +140,8 @@ def _register_optional(sub) -> None:
     add_estimate_arguments(p)
     p.set_defaults(func=run_estimate_cli)
     register_cli(sub)
-    try:
-        from .reproduce import add_reproduce_arguments, run_reproduce_cli
-    except ImportError:  # the reproduction report is optional
-        return
+    from .reproduce import add_reproduce_arguments, run_reproduce_cli
+
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
     add_reproduce_arguments(p)
     p.set_defaults(func=run_reproduce_cli)
