@@ -46,7 +46,8 @@ def _cmd_crlb(args) -> int:
     if args.json:
         print(json.dumps(result.to_dict(), indent=1))
     else:
-        print(_crlb_table(result, f"{profile.name}: {model.describe()}, SNR {args.snr}"))
+        snr = f"SNR {args.snr:g}" + (" dB" if args.snr_unit == "db" else " (amplitude ratio)")
+        print(_crlb_table(result, f"{profile.name}: {model.describe()}, {snr}"))
     return 0
 
 

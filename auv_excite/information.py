@@ -167,7 +167,8 @@ class InformationResult:
     relative_crlb_percent : ndarray [p]
         100 · crlb_std / |θ| [%].
     criteria : dict
-        ``trace``, ``maxeig``, ``det`` on the relative scaling (module docstring).
+        ``trace``, ``maxeig``, ``det`` on the scaling relative to ``theta`` (module
+        docstring), consistent with ``relative_crlb_percent``.
     sigma : ndarray [ny]
         Noise standard deviation per output channel [output unit].
     y : ndarray [N, ny]
@@ -233,7 +234,7 @@ def analyse(
         raise AuvExciteError("analyse takes one input and one theta (no batch axis)")
     sig = (noise or NoiseModel()).sigma(y) if sigma is None else np.asarray(sigma, float)
     M = fisher_information(S, sig)
-    crit = {k: criterion(M, model.theta_nominal, k) for k in CRITERIA}
+    crit = {k: criterion(M, theta, k) for k in CRITERIA}  # relative to this θ
     return InformationResult(
         tuple(model.parameter_names),
         theta,

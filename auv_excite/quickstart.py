@@ -38,7 +38,8 @@ def compare_inputs(kind: str, *, seed: int = 1) -> str:
     # All inputs drive the same channels: the shipped design's (the 6-DOF one designs the
     # thrust too; the zigzag holds it at trim).
     model = prof.build_model() if prof is not None else build_model(kind)
-    t = time_grid(60.0, 0.05)
+    t = prof.t if prof is not None else time_grid(60.0, 0.05)
+    dt = prof.sample_period if prof is not None else 0.05
     inputs = {
         "zigzag": standard_input("zigzag", model, t),
         "APRBS": standard_input("aprbs", model, t, rng=seed),
@@ -48,11 +49,11 @@ def compare_inputs(kind: str, *, seed: int = 1) -> str:
     results = {}
     for name, u in inputs.items():
         print(f"  {kind}: Fisher information of the {name} input ...", file=sys.stderr)
-        results[name] = analyse(model, u, 0.05)
+        results[name] = analyse(model, u, dt)
     names = list(results)
     lines = [
         f"relative CRLB [%] on the {kind} model, inputs {', '.join(model.input_names)} "
-        "(60 s at 20 Hz, SNR 30)",
+        f"({t.size * dt:g} s at {1 / dt:g} Hz, SNR 30)",
         f"{'parameter':<10}" + "".join(f"{n:>12}" for n in names),
     ]
     for j, p in enumerate(model.parameter_names):

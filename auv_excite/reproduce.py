@@ -243,11 +243,13 @@ def _problem(key: str, b: Budget):
     # surge derivatives are barely excited (MODEL.md §7), and no fin input can beat the
     # zigzag on them. The shipped design (bench/design_6dof_xprop.py) is this problem.
     from .design import ChannelSpec
+    from .vehicle import load_vehicle
 
     d10 = math.radians(10.0)
     fins = ("delta_rT", "delta_rB", "delta_sR", "delta_sL")
     channels = tuple(ChannelSpec(c, d10, segments=12, min_hold=2.0) for c in fins)
-    channels += (ChannelSpec("X_prop", 50.0, segments=12, min_hold=2.0),)
+    band = load_vehicle("hydrolab300").value("X_prop_band")  # the thrust's band [N]
+    channels += (ChannelSpec("X_prop", band, segments=12, min_hold=2.0),)
     return DesignProblem(
         model="6dof",
         channels=channels,
@@ -260,13 +262,22 @@ def _problem(key: str, b: Budget):
 
 
 def _matches(profile, problem) -> bool:
+    """Whether a saved design answers ``problem``: same model, vehicle, grid, channels (with
+    their bounds, levels and holds), robustness and criterion. Sample counts and the PSO
+    budget may differ (they say how well, not what, was designed)."""
+    import dataclasses
+
     got = (profile.design or {}).get("problem") or {}
+    want = [dataclasses.asdict(c) for c in problem.channels]
     return (
         profile.model == problem.model
+        and got.get("vehicle", profile.vehicle) == problem.vehicle
+        and abs(profile.sample_period - problem.sample_period) < 1e-12
+        and abs(profile.duration - problem.horizon) < 1e-6
         and tuple(profile.channels) == tuple(c.name for c in problem.channels)
+        and got.get("channels") == want
         and got.get("robustness") == problem.robustness
         and got.get("criterion", "trace") == problem.criterion
-        and abs(profile.duration - problem.horizon) < 1e-6
     )
 
 

@@ -39,6 +39,7 @@ def test_rolling_windows_are_whole_blocks():
     data = assemble(TRIAL, msgs, MODEL, final=False, block=20)
     assert data.n_samples == 40
     assert data.t_end == pytest.approx(40 * 0.05)
+    assert data.missing == 0  # the block cut is no gap
     with pytest.raises(AuvExciteError, match="fewer than one rolling block"):
         assemble(TRIAL, msgs[:15], MODEL, final=False, block=20)
     with pytest.raises(AuvExciteError, match="block must be a positive"):

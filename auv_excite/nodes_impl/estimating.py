@@ -37,7 +37,7 @@ class TrialData:
     t_start, t_end : float
         Vehicle time of the first sample and the end of the last sample period [s].
     missing : int
-        Samples inside the window that never arrived (the window was cut at the first).
+        Samples of the window after its first gap (left out, received or not).
     """
 
     u: np.ndarray
@@ -113,6 +113,7 @@ def assemble(
             f"trial {trial.trial_id!r}: the first sample (k = 0) is missing; the initial "
             "state is unknown"
         )
+    n_contiguous = n
     if not final and block > 1:
         if n < block:
             raise AuvExciteError(
@@ -129,7 +130,10 @@ def assemble(
             f"trial {trial.trial_id!r}: measurements lack channel or output {exc}; expected "
             f"inputs {list(model.input_names)} and outputs {list(model.output_names)}"
         ) from None
-    return TrialData(u, z, float(dt), rows[0].t, rows[-1].t + float(dt), n_window - n)
+    # Samples after the first gap (received or not) are left out; the block cut of a
+    # rolling window is no gap and is not counted.
+    missing = n_window - n_contiguous
+    return TrialData(u, z, float(dt), rows[0].t, rows[-1].t + float(dt), missing)
 
 
 def identify(model, data: TrialData):
