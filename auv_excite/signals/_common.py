@@ -10,6 +10,8 @@ generator says how.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["SignalError", "time_grid"]
@@ -130,3 +132,13 @@ def _bounds(lower, upper, channels) -> tuple[np.ndarray, np.ndarray, int]:
             f"channel {c}: lower bound {lo[c]:.6g} must be below upper bound {hi[c]:.6g}"
         )
     return lo, hi, m
+
+
+def _check_fin_angle(model, value: float, name: str) -> None:
+    """Refuse a fin amplitude outside (0, the vehicle's actuator limit] [rad]."""
+    limit = model.vehicle.value("delta_max")
+    if not (0 < value <= limit + 1e-12):
+        raise SignalError(
+            f"{name}: expected a fin angle in (0, {limit:.4f}] rad "
+            f"({math.degrees(limit):.1f} deg), got {value}"
+        )

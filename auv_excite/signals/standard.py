@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from ..models import Model
-from ._common import SignalError, _time_grid
+from ._common import SignalError, _check_fin_angle, _time_grid
 from .aprbs import random_aprbs
 from .doublet import three_two_one_one
 from .multisine import multisine
@@ -36,12 +36,7 @@ SIGNAL_KINDS = ("aprbs", "prbs", "multisine", "3211", "zigzag")
 
 def channel_bounds(model: Model, amplitude: float) -> tuple[np.ndarray, np.ndarray]:
     """Per-channel bounds: fins ±``amplitude`` [rad] (within the limit), thrust its band [N]."""
-    limit = model.vehicle.value("delta_max")
-    if not (0 < amplitude <= limit + 1e-12):
-        raise SignalError(
-            f"amplitude: expected a fin angle in (0, {limit:.4f}] rad "
-            f"({math.degrees(limit):.1f} deg), got {amplitude}"
-        )
+    _check_fin_angle(model, amplitude, "amplitude")
     u0 = model.u0
     lower, upper = model.input_lower.copy(), model.input_upper.copy()
     for j, c in enumerate(model.input_names):

@@ -22,7 +22,7 @@ import numpy as np
 from .._jax import jax, jnp
 from ..models import Model, build_model
 from ..simulation import rk4_step
-from ._common import SignalError, _time_grid
+from ._common import SignalError, _check_fin_angle, _time_grid
 
 __all__ = ["zigzag"]
 
@@ -115,13 +115,8 @@ def zigzag(
         raise SignalError("plane: the sway model has only the horizontal zigzag")
     pitch_delta = delta if pitch_delta is None else pitch_delta
     pitch_switch = switch if pitch_switch is None else pitch_switch
-    limit = model.vehicle.value("delta_max")
     for name, value in (("delta", delta), ("pitch_delta", pitch_delta)):
-        if not (0 < value <= limit + 1e-12):
-            raise SignalError(
-                f"{name}: expected a fin angle in (0, {limit:.4f}] rad "
-                f"({math.degrees(limit):.1f} deg), got {value}"
-            )
+        _check_fin_angle(model, value, name)
     for name, value in (("switch", switch), ("pitch_switch", pitch_switch)):
         if not (0 < value < math.pi / 2):
             raise SignalError(f"{name}: expected an angle in (0, pi/2) rad, got {value}")
