@@ -76,7 +76,10 @@ def run_quickstart(args) -> int:
         print()
     if args.no_trial:
         return 0
-    from .trial import TrialSpec, launch_trial
+    import threading
+
+    from .nodes_impl.common import install_stop_handlers
+    from .trial import TrialSpec, launch_trial, report_outcome
 
     profile = shipped_profile("sway")
     if profile is None:
@@ -84,19 +87,13 @@ def run_quickstart(args) -> int:
         return 1
     print(f"trial: {profile.name} at {args.rate_factor}x real time, true parameters drawn "
           f"from the prior (seed {args.seed}) ...", file=sys.stderr)  # fmt: skip
-    outcome = launch_trial(
-        TrialSpec(
-            profile=profile,
-            out_dir=args.out,
-            rate_factor=args.rate_factor,
-            true_params="prior",
-            seed=args.seed,
-        )
+    stop = threading.Event()  # SIGINT/SIGTERM stop the nodes cleanly, as `auv-excite trial`
+    install_stop_handlers(stop)
+    spec = TrialSpec(
+        profile=profile,
+        out_dir=args.out,
+        rate_factor=args.rate_factor,
+        true_params="prior",
+        seed=args.seed,
     )
-    print(f"trial {outcome.trial_id}: {outcome.message}")
-    print(f"  MCAP:  {outcome.mcap}")
-    if outcome.rrd:
-        print(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
-    if outcome.table:
-        print(outcome.table)
-    return int(outcome.exit_code)
+    return report_outcome(launch_trial(spec, stop))

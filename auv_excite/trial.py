@@ -35,6 +35,7 @@ __all__ = [
     "launch_trial",
     "add_trial_arguments",
     "run_trial",
+    "report_outcome",
     "node_command",
 ]
 
@@ -320,10 +321,15 @@ def run_trial(args: argparse.Namespace) -> int:
     except AuvExciteError as exc:
         print(f"auv-excite trial: {exc}", file=sys.stderr)
         return 2
+    return report_outcome(outcome)
+
+
+def report_outcome(outcome: TrialOutcome) -> int:
+    """Print where the logs are and the estimate table; return the trial's exit code."""
     print(f"trial {outcome.trial_id}: {outcome.message}")
-    print(f"  MCAP: {outcome.mcap}")
+    print(f"  MCAP:  {outcome.mcap}")
     if outcome.rrd:
-        print(f"  rerun: {outcome.rrd}")
+        print(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
     if outcome.table:
         print(outcome.table)
     if outcome.exit_code != 0:
