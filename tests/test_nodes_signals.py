@@ -1,6 +1,7 @@
-"""Nodes as separate processes: clean exit on SIGINT and SIGTERM, an identifier SIGKILLed
-mid-trial leaves a log that replay recovers, a simulator killed mid-trial makes the
-player abort within its timeout."""
+"""Nodes as separate processes: clean exit on SIGINT and SIGTERM (the player mid-trial:
+neutral command, ``aborted`` announcement, exit 0), an identifier SIGKILLed mid-trial
+leaves a log that replay recovers, a simulator killed mid-trial makes the player abort
+within its timeout."""
 
 import os
 import signal
@@ -100,6 +101,72 @@ def test_node_exits_cleanly_on_signal(node, sig, tmp_path):
         assert log.finished and log.counts()[KEYS.meas] == 20
     else:
         assert s["ticks"] > 0
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_player_stopped_mid_trial_aborts_it_cleanly(sig, tmp_path):
+    from auv_excite.profiles import profile_from_input, save_profile
+
+    plan = sway_plan(30.0)  # far longer than the test: the signal lands mid-trial
+    profile = save_profile(
+        profile_from_input(build_model("sway"), plan.u, plan.sample_period, name="sig-player"),
+        tmp_path / "sig-player.json",
+    )
+    z_play, z_sim, z_probe = mesh(free_tcp_ports(3))
+    stop_sim = threading.Event()
+    sim = threading.Thread(
+        target=run_sim, args=(SimConfig(sigma={"v": 2e-4, "vdot": 5e-4}, zenoh=z_sim), stop_sim)
+    )
+    trials, cmds = [], []
+    proc = None
+    try:
+        with open_session(z_probe) as probe:
+            probe.declare_subscriber(KEYS.trial, lambda s: trials.append(s.payload.to_bytes()))
+            probe.declare_subscriber(KEYS.cmd, lambda s: cmds.append(s.payload.to_bytes()))
+            sim.start()
+            assert wait_alive(probe, "sim")
+            proc = start_node(
+                "player", z_play, "--profile", str(profile), "--trial-id", "sig-player",
+                "--envelope", "none", "--require", "sim", "--wait-timeout", "60",
+            )  # fmt: skip
+            assert wait_alive(probe, "player")
+            deadline = time.monotonic() + 60
+            while not trials and time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.05)
+            assert trials, "the player never announced the trial"
+            time.sleep(1.0)  # some commands played
+            t0 = time.monotonic()
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=20)
+            elapsed = time.monotonic() - t0
+            deadline = time.monotonic() + 2.0  # its last messages may still be in flight
+            while len(trials) < 2 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            time.sleep(0.2)
+    finally:
+        stop_sim.set()
+        if sim.is_alive():
+            sim.join(30)
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert elapsed < 10.0
+    s = summary_of(out)
+    assert s["node"] == "player" and s["exit_code"] == 0
+    assert s["event"] == "aborted" and s["reason"] == "player stopped by signal"
+    assert 0 < s["commands_sent"] < len(plan.u)
+    announced = [c.decode("trial", t) for t in trials]
+    assert [(t.event, t.trial_id) for t in announced] == [
+        ("start", "sig-player"),
+        ("aborted", "sig-player"),
+    ]
+    assert announced[1].reason == "player stopped by signal"
+    assert announced[1].n_commands == s["commands_sent"]
+    commands = [c.decode("cmd", m) for m in cmds]
+    played = [m for m in commands if not m.neutral]
+    assert len(played) == s["commands_sent"]
+    assert commands[-1].neutral and all(m.neutral for m in commands[len(played) :])
 
 
 @pytest.mark.realtime
