@@ -21,14 +21,23 @@ Cost of a candidate Ξ over parameter samples θ_1 … θ_k of the prior box:
   M the Fisher information of the discretised model for *relative* parameters,
   M_rel = D M D, D = diag(|θ_j|) (each sample's own θ_j, as RU of Eq. 25), so that
   tr(M_rel⁻¹) = Σ_l CRLB_l² / θ_l² (the squared relative CRLBs) and no parameter's unit
-  dominates. Noise σ_c = RMS(noise-free y_c(θ_j, Ξ)) / snr per output (MODEL.md §8).
+  dominates. The noise R of Eq. 5 is *known* (the paper: "assumed to be known"): by
+  default (``noise="reference"``) σ_c = RMS_c / snr of the noise-free outputs of a fixed
+  reference input (levels ±κ/2 alternating, equal holds) at θN, the same σ for every
+  candidate and sample, so that exciting the vehicle harder is worth something and the
+  output constraints bind. ``noise="own"`` instead sets σ_c = RMS(y_c(θ_j, Ξ)) / snr
+  from each candidate's own outputs (SNR held at ``snr`` for every input, as the Monte
+  Carlo protocol of MODEL.md §8 adds noise): the information is then nearly invariant to
+  the input's amplitude, and the nominal optimum of the sway case sits well inside
+  |v̇| ≤ 0.05, so the "optimal" design keeps the constraint under the prior too.
   Aggregated by the mean over samples (``bayesian``), the maximum (``minimax``) or taken
   at θN alone (``none``, the paper's "optimal" design). "trace" and "maxeig" are divided
   by the value of a reference input (so the cost is ~1), "det" is used as
   (log det M_rel⁻¹ − reference) / p.
 - violation (Eq. 17, 19): per sample, max over constrained outputs and samples of
   max(0, |y_c − y0_c| − (λ_c − margin_sigmas · σ_c)) / λ_c — the output constraint
-  tightened by a multiple of the noise σ so that it holds on *measured* outputs —
+  tightened by a multiple of the noise σ so that it holds on *measured* outputs (σ_c
+  here is the candidate's own RMS / snr, the noise the evaluation adds) —
   averaged over samples (``bayesian``), maximised (``minimax``) or at θN (``none``).
   The constraint is checked on the criterion samples *and* on ``constraint_samples``
   further samples (plus the box's corners when p ≤ 10), which need simulation only.
@@ -74,13 +83,16 @@ __all__ = [
     "OutputConstraint",
     "add_design_arguments",
     "aprbs_input",
+    "channels_from_arguments",
     "design",
     "run_design_cli",
+    "warm_start_positions",
 ]
 
 _CRITERIA = ("trace", "maxeig", "det")
 _ROBUST = ("none", "bayesian", "minimax")
 _SAMPLING = ("random", "lhs", "sobol")
+_NOISE = ("reference", "own")
 
 
 class DesignError(AuvExciteError):
@@ -209,6 +221,9 @@ class DesignProblem:
         Also check the 2^p corners of the box when p <= 10.
     snr : float
         Noise σ_c = RMS(y_c) / snr [-] (amplitude ratio), default 30.
+    noise : {"reference", "own"}
+        Whose RMS sets σ_c in the Fisher information: the reference input's at θN (a
+        known, fixed R; default) or each candidate's own (see the module docstring).
     margin_sigmas : float
         Tighten λ by this many σ_c so the constraint holds on measured outputs (>= 0).
     rescore_samples : int, optional
@@ -234,6 +249,7 @@ class DesignProblem:
     constraint_samples: int | None = None
     corners: bool = True
     snr: float = 30.0
+    noise: str = "reference"
     margin_sigmas: float = 4.0
     rescore_samples: int | None = None
     check_samples: int = 1000
@@ -268,6 +284,8 @@ class DesignProblem:
             raise DesignError(f"criterion must be one of {_CRITERIA}, got {self.criterion!r}")
         if self.robustness not in _ROBUST:
             raise DesignError(f"robustness must be one of {_ROBUST}, got {self.robustness!r}")
+        if self.noise not in _NOISE:
+            raise DesignError(f"noise must be one of {_NOISE}, got {self.noise!r}")
         if self.sampling not in _SAMPLING:
             raise DesignError(f"sampling must be one of {_SAMPLING}, got {self.sampling!r}")
         if not (isinstance(self.samples, int) and self.samples >= 1):
@@ -567,6 +585,10 @@ class _Setup:
             _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers)
         self.ev = _EVALUATORS[key]
         self.lb, self.ub = _bounds(problem)
+        self.sigma_known = None  # [ny] σ of the information when noise="reference"
+        if problem.noise == "reference":
+            ss, _ = self.ev.sim(self.theta_nominal[None], reference_input(self)[None])
+            self.sigma_known = self.sigma(ss)[0]
 
     def draw(self, k: int, method: str, rng: np.random.Generator) -> np.ndarray:
         from scipy.stats import qmc
@@ -598,7 +620,8 @@ class _Setup:
         """F(M_rel⁻¹) per batch entry, M = Σ_c G_c / σ_c², relative to each θ_j."""
         from .information import criterion
 
-        M = np.einsum("bc,bcpq->bpq", 1.0 / self.sigma(ss) ** 2, G)
+        sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
+        M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
         return np.asarray(criterion(M, theta, kind=self.problem.criterion), dtype=float)
 
     def violation(self, ss, dev) -> np.ndarray:
@@ -751,14 +774,19 @@ def constraint_satisfaction(
     return float(np.mean(np.concatenate(ok)))
 
 
-def _reference_cost(setup: _Setup) -> float:
-    """Raw criterion at θN of a fixed reference input: levels ±κ/2 alternating, equal holds."""
+def reference_input(setup: _Setup) -> np.ndarray:
+    """The fixed reference input [N, m]: levels ±κ/2 alternating, equal holds."""
     x = []
     for spec in setup.problem.channels:
         lv = 0.5 * spec.bound * (-1.0) ** np.arange(spec.segments)
         coords = lv if spec.encoding == "levels" else np.diff(lv, prepend=0.0)
         x += list(coords) + [1.0] * spec.segments
-    u = aprbs_input(setup.problem, np.array(x), setup.u0)
+    return aprbs_input(setup.problem, np.array(x), setup.u0)
+
+
+def _reference_cost(setup: _Setup) -> float:
+    """Raw criterion at θN of the reference input (the cost's normalisation)."""
+    u = reference_input(setup)
     G, ss, _ = setup.ev.sens(setup.theta_nominal[None], u[None])
     ref = float(setup.criteria(G, ss, setup.theta_nominal[None])[0])
     if not np.isfinite(ref):
@@ -873,6 +901,12 @@ def design(
         "criterion": {
             "kind": problem.criterion,
             "scaling": "relative to each sample's theta (M_rel = D M D)",
+            "noise": (
+                "known R: sigma = RMS of the reference input's outputs at nominal / snr"
+                if problem.noise == "reference"
+                else "sigma = RMS of each candidate's own outputs / snr"
+            ),
+            "sigma": None if setup.sigma_known is None else setup.sigma_known.tolist(),
             "expected": expected,
             "expected_samples": problem.rescore_samples,
             "nominal": nominal,
@@ -884,6 +918,7 @@ def design(
             "measured": f"noise at snr {problem.snr} (amplitude ratio)",
         },
         "pso_result": {
+            "x": [float(v) for v in res.x],
             "fun": res.fun,
             "criterion_normalised": res.criterion,
             "maxcv": res.maxcv,
@@ -933,6 +968,78 @@ def save_design_profile(result: DesignResult, path: str | os.PathLike[str]) -> P
 # ----------------------------------------------------------------------------- CLI
 
 
+def warm_start_positions(profiles, problem: DesignProblem) -> np.ndarray:
+    """PSO positions [n, d] at which earlier designs ended, to seed a new swarm with.
+
+    Parameters
+    ----------
+    profiles : sequence of Profile or path
+        Designed profiles; each must record ``design.pso_result.x`` (profiles designed by
+        this version do) and have been designed with the same channels (names, bounds,
+        segments, holds, encoding) as ``problem``. The robustness, criterion and sample
+        counts may differ: seeding the nominal ("optimal") problem with the robust design
+        makes the optimal design at least as good at nominal, as it is by definition.
+    """
+    from .profiles import Profile, load_profile
+
+    want = [dataclasses.asdict(c) for c in problem.channels]
+    d = _bounds(problem)[0].size
+    rows = []
+    for item in profiles:
+        prof = item if isinstance(item, Profile) else load_profile(item)
+        where = getattr(prof, "name", None) or str(item)
+        block = prof.design or {}
+        x = (block.get("pso_result") or {}).get("x")
+        if x is None:
+            raise DesignError(
+                f"warm start {where}: the profile records no design.pso_result.x (only "
+                "profiles designed by auv-excite >= this version do)"
+            )
+        got = (block.get("problem") or {}).get("channels")
+        if prof.model != problem.model or got != want or len(x) != d:
+            raise DesignError(
+                f"warm start {where}: designed for model {prof.model!r} with channels {got}, "
+                f"not for this problem ({problem.model!r}, channels {want})"
+            )
+        rows.append(np.asarray(x, dtype=float))
+    return np.stack(rows) if rows else np.empty((0, d))
+
+
+def channels_from_arguments(
+    model: str,
+    names: str | None,
+    segments: int | None,
+    min_hold: float | None,
+    fin_bound_deg: float = 10.0,
+    vehicle: str = "hydrolab300",
+) -> tuple[ChannelSpec, ...] | None:
+    """Designed channels from the CLI: comma-separated names, fins ± ``fin_bound_deg``
+    [deg] and the thrust within the vehicle's ``X_prop_band`` [N]; ``None`` (the paper's
+    default channels) when nothing is given."""
+    if names is None and segments is None and min_hold is None and fin_bound_deg == 10.0:
+        return None
+    defaults = _default_channels(model)
+    seg = defaults[0].segments if segments is None else segments
+    hold = defaults[0].min_hold if min_hold is None else min_hold
+    chosen = [c.name for c in defaults] if names is None else [n.strip() for n in names.split(",")]
+    from .models import build_model
+
+    allowed = build_model(model, vehicle).all_channels
+    bad = [n for n in chosen if n not in allowed]
+    if bad or not chosen:
+        raise DesignError(f"--channels: unknown {bad} for model {model!r}; allowed {list(allowed)}")
+    out = []
+    for n in chosen:
+        if n == "X_prop":
+            from .vehicle import load_vehicle
+
+            bound = load_vehicle(vehicle).value("X_prop_band")
+        else:
+            bound = math.radians(fin_bound_deg)
+        out.append(ChannelSpec(n, bound, segments=seg, min_hold=hold))
+    return tuple(out)
+
+
 def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``auv-excite design`` (degrees only here, at the edge)."""
     parser.add_argument("--model", choices=("sway", "6dof"), default="sway")
@@ -947,7 +1054,36 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--iterations", type=int, default=None, help="PSO moves (default 200 sway, 100 6-DOF)"
     )
+    parser.add_argument(
+        "--channels",
+        default=None,
+        help="designed channels, comma-separated (default sway: delta_r; 6-DOF: the four "
+        "fins; add X_prop to design the thrust within the vehicle's band)",
+    )
+    parser.add_argument(
+        "--segments", type=int, default=None, help="APRBS levels per channel (15 sway, 12 6-DOF)"
+    )
+    parser.add_argument(
+        "--min-hold", type=float, default=None, help="minimum hold [s] (1 sway, 2 6-DOF)"
+    )
+    parser.add_argument(
+        "--fin-bound", type=float, default=10.0, help="fin bound about neutral [deg] (10)"
+    )
+    parser.add_argument(
+        "--warm-start",
+        nargs="+",
+        default=(),
+        metavar="PROFILE",
+        help="seed the swarm with where these designs ended (same channels)",
+    )
     parser.add_argument("--criterion", choices=_CRITERIA, default="trace")
+    parser.add_argument(
+        "--noise",
+        choices=_NOISE,
+        default="reference",
+        help="σ of the information: known, from a reference input (default), or each "
+        "candidate's own RMS / SNR",
+    )
     parser.add_argument("--sampling", choices=_SAMPLING, default="lhs")
     parser.add_argument("--resample", action="store_true", help="redraw samples every iteration")
     parser.add_argument(
@@ -960,14 +1096,28 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="profile JSON to write")
 
 
+def _warm_start_swarm(paths, problem: DesignProblem, particles: int):
+    if not paths:
+        return None
+    x = warm_start_positions(paths, problem)
+    if x.shape[0] > particles:
+        raise DesignError(f"--warm-start: {x.shape[0]} profiles for a swarm of {particles}")
+    return x
+
+
 def run_design_cli(args: argparse.Namespace) -> int:
     """Run ``auv-excite design``; returns the exit status."""
     sway = args.model == "sway"
     try:
+        channels = channels_from_arguments(
+            args.model, args.channels, args.segments, args.min_hold, args.fin_bound, args.vehicle
+        )
         problem = DesignProblem(
             model=args.model,
             vehicle=args.vehicle,
+            channels=channels,
             criterion=args.criterion,
+            noise=args.noise,
             robustness=args.robust,
             samples=args.samples if args.samples is not None else (20 if sway else 8),
             sampling=args.sampling,
@@ -986,6 +1136,7 @@ def run_design_cli(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             checkpoint=args.checkpoint,
             resume=args.resume,
+            x_init=_warm_start_swarm(args.warm_start, problem, pso.particles),
         )
         out = save_design_profile(result, args.out)
     except (ValueError, OSError) as exc:

@@ -278,6 +278,7 @@ def _matches(profile, problem) -> bool:
         and got.get("channels") == want
         and got.get("robustness") == problem.robustness
         and got.get("criterion", "trace") == problem.criterion
+        and got.get("noise", "own") == problem.noise
     )
 
 
@@ -291,9 +292,14 @@ def _x_init(problem, n: int, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate(cols, axis=1)
 
 
-def _obtain_design(key: str, opts: ReproduceOptions, log: _Log):
-    """The profile for ``key`` and where it came from (reused or designed now)."""
-    from .design import design, save_design_profile
+def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
+    """The profile for ``key`` and where it came from (reused or designed now).
+
+    ``seeds``: profiles whose final PSO positions join the initial swarm when ``key`` is
+    designed now (the optimal design starts from the robust ones: any design feasible at
+    nominal is a candidate of the nominal problem, so the optimal one can only be better
+    there, as it must be by definition)."""
+    from .design import DesignError, design, save_design_profile, warm_start_positions
     from .profiles import load_profile
     from .pso import PenaltySchedule, PSOOptions
 
@@ -336,6 +342,12 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log):
     )
     seed = opts.seed + {"sway-optimal": 0, "sway-robust": 1, "sway-minimax": 2}.get(key, 3)
     x0 = _x_init(problem, max(1, pso.particles // 4), np.random.default_rng([opts.seed, 99]))
+    for prof in seeds:
+        try:
+            x0 = np.concatenate([warm_start_positions([prof], problem), x0])[: pso.particles]
+            log(f"{key}: swarm seeded with where {prof.name} ended")
+        except DesignError as exc:
+            log(f"{key}: not seeded with {prof.name}: {exc}")
     log(
         f"{key}: designing ({pso.particles} particles x {pso.iterations} iterations, "
         f"robustness {problem.robustness}, k = {problem.samples})"
@@ -419,8 +431,11 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     names = list(model.parameter_names)
     t = time_grid(_T, _DT)
     profs = {}
-    for key in ("sway-optimal", "sway-robust", "sway-minimax"):
-        profs[key.split("-")[1]], res["designs"][key] = _obtain_design(key, opts, log)
+    for key in ("sway-robust", "sway-minimax", "sway-optimal"):
+        seeds = [profs[k] for k in ("robust", "minimax")] if key == "sway-optimal" else ()
+        profs[key.split("-")[1]], res["designs"][key] = _obtain_design(key, opts, log, seeds)
+    order = ("sway-optimal", "sway-robust", "sway-minimax")  # the report's order
+    res["designs"] = {k: res["designs"][k] for k in order} | res["designs"]
     u = {k: p.u for k, p in profs.items()}
     F.plot_inputs(
         t,

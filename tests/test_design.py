@@ -7,6 +7,7 @@ optimal designs are behind ``@pytest.mark.slow``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
 import numpy as np
@@ -26,6 +27,7 @@ from auv_excite.design import (
     add_design_arguments,
     aprbs_input,
     design,
+    reference_input,
 )
 from auv_excite.information import criterion, fisher_information
 from auv_excite.noise import NoiseModel
@@ -75,6 +77,7 @@ def test_defaults_reproduce_the_paper_cases():
         ({"criterion": "trace2"}, "criterion"),
         ({"robustness": "worst"}, "robustness"),
         ({"sampling": "halton"}, "sampling"),
+        ({"noise": "loud"}, "noise must be one of \\('reference', 'own'\\)"),
         ({"samples": 0}, "samples"),
         ({"horizon": -1.0}, "horizon"),
         ({"prior_fraction": 1.5}, "prior_fraction"),
@@ -195,8 +198,21 @@ def test_fused_fim_equals_core_sensitivities(kind):
     M_core = fisher_information(S, sigma)
     M_fused = np.einsum("bc,bcpq->bpq", 1 / sigma**2, G)
     np.testing.assert_allclose(M_fused, M_core, rtol=1e-10, atol=1e-12 * np.abs(M_core).max())
+    # The known R (noise="reference", the default): σ from the reference input's outputs
+    # at nominal, simulated independently, the same for every candidate.
+    y_ref = simulate(s.model, reference_input(s), pr.sample_period).y
+    sig_known = NoiseModel(snr=pr.snr).sigma(y_ref)
+    np.testing.assert_allclose(s.sigma_known, sig_known, rtol=1e-12)
     np.testing.assert_allclose(
-        s.criteria(G, ss, th), criterion(M_core, th, kind=pr.criterion), rtol=1e-8
+        s.criteria(G, ss, th),
+        criterion(fisher_information(S, sig_known), th, kind=pr.criterion),
+        rtol=1e-8,
+    )
+    # σ from each candidate's own outputs (noise="own").
+    s_own = _Setup(dataclasses.replace(pr, noise="own"), 2)
+    assert s_own.sigma_known is None
+    np.testing.assert_allclose(
+        s_own.criteria(G, ss, th), criterion(M_core, th, kind=pr.criterion), rtol=1e-8
     )
     ref_dev = np.max(np.abs(y[..., s.cidx] - s.y0[s.cidx]), axis=1)
     np.testing.assert_allclose(dev, ref_dev, rtol=1e-12, atol=1e-15)
@@ -267,6 +283,41 @@ def test_design_resumes_from_checkpoint(tmp_path):
     )
     assert np.array_equal(resumed.x, full.x)
     assert np.array_equal(resumed.pso.history.best_fun, full.pso.history.best_fun)
+
+
+def test_warm_start_from_a_robust_design_makes_the_optimal_one_no_worse_at_nominal(tmp_path):
+    from auv_excite.design import save_design_profile, warm_start_positions
+    from auv_excite.profiles import load_profile
+
+    opt = PSOOptions(particles=6, iterations=4, penalty=PenaltySchedule(scale=10.0))
+    robust = design(_short_sway(), pso=opt, rng=5)
+    path = save_design_profile(robust, tmp_path / "robust.json")
+    x = warm_start_positions([path], _short_sway(robustness="none"))
+    np.testing.assert_array_equal(x[0], robust.x)  # recorded exactly in the profile
+    nominal = _short_sway(robustness="none")
+    seeded = design(nominal, pso=opt, rng=6, x_init=x)
+    # The robust design is feasible at nominal, so the seeded swarm's best can only be
+    # better there (both re-scored by the same nominal criterion).
+    assert seeded.pso.maxcv == 0.0
+    assert seeded.criterion_nominal <= robust.criterion_nominal * (1 + 1e-12)
+    # Different channels are refused, naming both.
+    other = DesignProblem(
+        model="sway", horizon=6.0, channels=(ChannelSpec("delta_r", D10, segments=5, min_hold=0.5),)
+    )
+    with pytest.raises(DesignError, match="designed for model 'sway' with channels"):
+        warm_start_positions([load_profile(path)], other)
+
+
+def test_cli_channel_arguments_build_the_channels():
+    from auv_excite.design import channels_from_arguments
+
+    assert channels_from_arguments("6dof", None, None, None) is None  # the paper's default
+    ch = channels_from_arguments("6dof", "delta_sR,delta_sL,X_prop", 20, 1.5, 8.0)
+    assert [c.name for c in ch] == ["delta_sR", "delta_sL", "X_prop"]
+    assert ch[0].bound == pytest.approx(math.radians(8.0)) and ch[2].bound == 50.0
+    assert all(c.segments == 20 and c.min_hold == 1.5 for c in ch)
+    with pytest.raises(DesignError, match="unknown \\['delta_q'\\].*allowed"):
+        channels_from_arguments("6dof", "delta_q", None, None)
 
 
 def test_reference_cost_is_finite_and_positive():
