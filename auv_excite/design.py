@@ -428,7 +428,7 @@ class _Evaluator:
     """
 
     def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
-        from ._jax import jax, jnp
+        from ._jax import fenced, jax, jnp
         from .simulation import rk4_step
 
         self.workers = max(1, int(workers))
@@ -470,17 +470,21 @@ class _Evaluator:
             const = split(model.prepare(theta))[1]
 
             def body(carry, ui):
-                x, dx, G, ss, dev = carry
+                x, dx, G, ss, dev, i = carry
 
                 def tangent(dxj, dvarj):
                     return jax.jvp(
                         lambda xx, vv: step(xx, ui, merge(vv, const)), (x, var), (dxj, dvarj)
                     )
 
-                (xn, y), (dxn, dy) = jax.vmap(tangent, out_axes=((None, None), (0, 0)))(dx, dvar)
+                with fenced(i >= 0):  # the models' fusion boundaries (see _jax.fence)
+                    (xn, y), (dxn, dy) = jax.vmap(tangent, out_axes=((None, None), (0, 0)))(
+                        dx, dvar
+                    )
                 dyt = dy.T  # [ny, p]
                 G = G + dyt[:, :, None] * dyt[:, None, :]
-                return (xn, dxn, G, ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c))), None
+                dev = jnp.maximum(dev, jnp.abs(y[cidx] - y0c))
+                return (xn, dxn, G, ss + y * y, dev, i + 1), None
 
             init = (
                 x0,
@@ -488,8 +492,9 @@ class _Evaluator:
                 jnp.zeros((ny, p, p)),
                 jnp.zeros(ny),
                 jnp.zeros(cidx.size),
+                jnp.int32(0),
             )
-            (_, _, G, ss, dev), _ = jax.lax.scan(body, init, u)
+            (_, _, G, ss, dev, _), _ = jax.lax.scan(body, init, u)
             return G, ss, dev
 
         def sim_one(theta, u):

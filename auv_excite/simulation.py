@@ -16,10 +16,12 @@ anything was batched, else [N, ·].
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from ._jax import fenced as _fenced
 from ._jax import jax, jnp
 from .errors import ModelError
 from .models import Model
@@ -39,11 +41,12 @@ def rk4_step(rhs, x, u, dt, substeps: int = 1):
     return x
 
 
-def trajectory_function(model: Model, dt: float, substeps: int = 1):
+def trajectory_function(model: Model, dt: float, substeps: int = 1, *, fenced: bool = False):
     """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory.
 
     The trajectory starts from ``model.x0``; an optional third argument ``x0`` [n]
-    starts it elsewhere.
+    starts it elsewhere. ``fenced=True`` traces the step with :func:`auv_excite._jax.fenced`
+    (the models' fusion boundaries on; for the forward-mode sensitivities).
     """
     default_x0 = jnp.asarray(model.x0, dtype=float)
 
@@ -54,11 +57,14 @@ def trajectory_function(model: Model, dt: float, substeps: int = 1):
         def rhs(x, ui):
             return model.rhs(x, ui, aux)
 
-        def step(x, ui):
-            y = model.observe(x, ui, aux)
-            return rk4_step(rhs, x, ui, dt, substeps), (x, y)
+        def step(carry, ui):
+            x, i = carry
+            with _fenced(i >= 0) if fenced else contextlib.nullcontext():
+                y = model.observe(x, ui, aux)
+                xn = rk4_step(rhs, x, ui, dt, substeps)
+            return (xn, i + 1), (x, y)
 
-        _, (xs, ys) = jax.lax.scan(step, x0, u)
+        _, (xs, ys) = jax.lax.scan(step, (x0, jnp.int32(0)), u)
         return xs, ys
 
     return trajectory

@@ -137,7 +137,9 @@ def test_sway_fim_is_symmetric_psd(sway, seed, scale):
     y, S = output_sensitivities(sway, u, DT, sway.theta_nominal * scale)
     M = fisher_information(S, _sigma(y))
     raw = np.einsum("nip,i,niq->pq", S, 1.0 / _sigma(y) ** 2, S)
-    np.testing.assert_allclose(raw, raw.T, rtol=1e-12)
+    # Symmetric to round-off on the matrix's scale (an off-diagonal entry 1e-6 of the
+    # diagonal carries the diagonal's absolute rounding error, not its own).
+    np.testing.assert_allclose(raw, raw.T, rtol=1e-12, atol=1e-14 * np.abs(raw).max())
     np.testing.assert_allclose(M, raw, rtol=1e-12)
     d = np.sqrt(np.diag(M))
     lam = np.linalg.eigvalsh(M / np.outer(d, d))  # equilibrated: units do not matter
@@ -205,7 +207,9 @@ def test_output_gram_matches_sensitivities(sixdof, sixdof_case):
     yg, G = output_gram(sixdof, u, DT, theta)
     np.testing.assert_allclose(yg, y, rtol=0, atol=1e-15)
     assert G.shape == (9, 30, 30)
-    np.testing.assert_allclose(G, np.einsum("nip,niq->ipq", S, S), rtol=1e-12, atol=0)
+    G_ref = np.einsum("nip,niq->ipq", S, S)
+    for c in range(G.shape[0]):  # to round-off on each channel's own scale
+        np.testing.assert_allclose(G[c], G_ref[c], rtol=1e-12, atol=1e-14 * np.abs(G_ref[c]).max())
     sigma = np.maximum(_sigma(y), 1e-6)
     M = np.einsum("ipq,i->pq", G, 1.0 / sigma**2)
     np.testing.assert_allclose(M, fisher_information(S, sigma), rtol=1e-10)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._jax import jnp
+from .._jax import fence, jnp
 from .base import Model
 
 __all__ = ["SixDofModel", "mass_matrices", "mass_matrices_rows", "skew"]
@@ -344,6 +344,7 @@ class SixDofModel(Model):
             restoring_forces(trig, P),
         )
         tau = tuple(_sub(_add(c, d), _add(crb, ca, g)) for c, d, crb, ca, g in terms)
+        tau = fence(tau)  # computed once, not once per row of M⁻¹ τ (see _jax.fence)
         rates = (*euler_rates(trig, nu[3:]), *_matvec(Minv, tau))
         if self.position:
             rates = (*position_rates(trig, psi, nu[:3]), *rates)
