@@ -431,8 +431,13 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     names = list(model.parameter_names)
     t = time_grid(_T, _DT)
     profs = {}
-    for key in ("sway-robust", "sway-minimax", "sway-optimal"):
-        seeds = [profs[k] for k in ("robust", "minimax")] if key == "sway-optimal" else ()
+    # Continuation from the strictest problem to the most relaxed: every minimax-feasible
+    # design is a candidate of the Bayesian problem, and every design that keeps the
+    # envelope under the prior is one of the nominal problem, so each swarm starts from
+    # where the stricter ones ended (and can only do better on its own criterion).
+    warm = {"sway-robust": ("minimax",), "sway-optimal": ("robust", "minimax")}
+    for key in ("sway-minimax", "sway-robust", "sway-optimal"):
+        seeds = [profs[k] for k in warm.get(key, ())]
         profs[key.split("-")[1]], res["designs"][key] = _obtain_design(key, opts, log, seeds)
     order = ("sway-optimal", "sway-robust", "sway-minimax")  # the report's order
     res["designs"] = {k: res["designs"][k] for k in order} | res["designs"]
