@@ -12,8 +12,11 @@ import pytest
 
 from auv_excite import contract as c
 from auv_excite.models import build_model
+from auv_excite.nodes_impl.common import SUMMARY_PREFIX
 from auv_excite.profiles import profile_from_input, save_profile
 from auv_excite.recording import read_log
+from auv_excite.signals import time_grid
+from auv_excite.signals.standard import standard_input
 from auv_excite.trial import TrialSpec, launch_trial
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -22,6 +25,80 @@ KEYS = c.Keys("hydrolab300")
 
 def _rerun() -> str:
     return shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+
+
+def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``auv-excite {trial,replay} ...`` in a fresh interpreter."""
+    return subprocess.run(
+        [sys.executable, "-m", "auv_excite.middleware_cli", *map(str, args)],
+        capture_output=True, text=True, timeout=timeout, cwd=ROOT,
+    )  # fmt: skip
+
+
+def check_trial_log(mcap, rrd, ident: dict, profile_name: str, n_commands: int):
+    """The checks every trial's log must pass, with independent tools where there are any:
+    the MCAP reads with its CRCs validated and passes ``rerun mcap check``; every channel has
+    a JSON Schema; every publisher's sequence numbers have no gaps and their counts are what
+    the profile implies (each command and the neutral end; start and end; the rolling
+    estimates and the final one; one measurement per sample of the trial window, k = 0..N-1);
+    the .rrd passes ``rerun rrd verify``. ``ident`` is the identifier's summary. Returns the
+    log."""
+    log = read_log(mcap, validate_crcs=True)
+    assert log.finished
+    assert log.schemas and set(log.schemas.values()) == {"jsonschema"}, log.schemas
+    counts = log.counts()
+    assert {KEYS.cmd, KEYS.meas, KEYS.truth, KEYS.trial, KEYS.estimate} <= set(counts)
+    seqs = log.sequence_gaps()
+    assert set(seqs) == set(counts) - {KEYS.errors}
+    for topic, s in seqs.items():
+        assert s["missing"] == 0 and s["backwards"] == 0, (topic, s)
+        assert s["received"] == counts[topic], (topic, s, counts[topic])
+    for topic in (KEYS.cmd, KEYS.trial, KEYS.estimate):
+        assert seqs[topic]["first"] == 0, (topic, seqs[topic])
+    assert counts[KEYS.cmd] == n_commands + 1  # every command and the neutral end
+    assert counts[KEYS.trial] == 2  # start and end
+    assert counts[KEYS.estimate] == ident["rolling_estimates"] + 1  # and the final one
+    assert ident["recorded"] == counts
+    meta = log.metadata["trial"]
+    assert meta["profile_name"] == profile_name and len(meta["profile_hash"]) == 64
+    assert int(meta["n_commands"]) == n_commands
+    n_window = round(float(meta["duration_s"]) / float(meta["sample_period_s"]))
+    ks = sorted(
+        m.k
+        for m in log.decoded("meas")
+        if m.trial_id == meta["trial_id"] and m.t < float(meta["duration_s"]) - 1e-9
+    )
+    assert ks == list(range(n_window))
+    assert ident["final"]["n_samples"] == n_window
+    for cmd in (["mcap", "check", str(mcap)], ["rrd", "verify", str(rrd)]):
+        res = subprocess.run([_rerun(), *cmd], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stdout + res.stderr
+    return log
+
+
+def replay_matches_live(mcap, live: dict, rrd=None) -> dict:
+    """``auv-excite replay LOG --json`` (and ``--rrd``, verified, when given) gives the live
+    final estimate ``live`` to 1e-9 relative, in the estimate message's shape. Returns the
+    replay document."""
+    res = _cli("replay", mcap, "--json", *(["--rrd", rrd] if rrd else []))
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["final"] is True and doc["source"] == "replay"
+    assert doc["live_final"] == live  # the recorded estimate is the one the identifier reported
+    for a, b in zip(doc["parameters"], live["parameters"], strict=True):
+        assert a["name"] == b["name"]
+        assert a["estimate"] == pytest.approx(b["estimate"], rel=1e-9, abs=0)
+        assert a["crlb_std"] == pytest.approx(b["crlb_std"], rel=1e-9, abs=0)
+    assert doc["max_relative_difference"] <= 1e-9
+    assert doc["n_samples"] == live["n_samples"]
+    # the estimate message and replay --json share one shape
+    assert set(live) <= set(doc)
+    if rrd:
+        check = subprocess.run(
+            [_rerun(), "rrd", "verify", str(rrd)], capture_output=True, timeout=120
+        )
+        assert check.returncode == 0
+    return doc
 
 
 @pytest.fixture(scope="module")
@@ -63,45 +140,16 @@ def test_trial_completes_and_estimates_within_three_crlb(sway_trial):
 @pytest.mark.realtime
 def test_trial_log_passes_independent_checks_and_has_no_gaps(sway_trial):
     outcome, _ = sway_trial
-    log = read_log(outcome.mcap, validate_crcs=True)
-    assert log.finished
-    assert set(log.schemas.values()) == {"jsonschema"}
-    counts = log.counts()
-    assert {KEYS.cmd, KEYS.meas, KEYS.truth, KEYS.trial, KEYS.estimate} <= set(counts)
-    for topic, s in log.sequence_gaps().items():
-        assert s["missing"] == 0 and s["backwards"] == 0, (topic, s)
-    assert counts[KEYS.cmd] == 240 + 1  # every command and the neutral end
-    assert log.sequence_gaps()[KEYS.cmd]["first"] == 0
-    meta = log.metadata["trial"]
-    assert meta["profile_name"] == "sway-aprbs" and len(meta["profile_hash"]) == 64
-    for cmd in (["mcap", "check", outcome.mcap], ["rrd", "verify", outcome.rrd]):
-        res = subprocess.run([_rerun(), *cmd], capture_output=True, text=True, timeout=120)
-        assert res.returncode == 0, res.stdout + res.stderr
+    ident = outcome.summaries["identify"]
+    check_trial_log(outcome.mcap, outcome.rrd, ident, "sway-aprbs", n_commands=240)
 
 
 @pytest.mark.realtime
 def test_replay_cli_reproduces_the_live_final_estimate(sway_trial, tmp_path):
     outcome, _ = sway_trial
-    rrd = tmp_path / "replay.rrd"
-    res = subprocess.run(
-        [sys.executable, "-m", "auv_excite.middleware_cli", "replay", outcome.mcap, "--json",
-         "--rrd", str(rrd)],
-        capture_output=True, text=True, timeout=300, cwd=ROOT,
-    )  # fmt: skip
-    assert res.returncode == 0, res.stderr
-    doc = json.loads(res.stdout)
-    assert doc["final"] is True and doc["source"] == "replay"
-    assert [p["name"] for p in doc["parameters"]] == ["Yvdot", "Yv", "Yvv"]
     live = outcome.summaries["identify"]["final"]
-    for a, b in zip(doc["parameters"], live["parameters"], strict=True):
-        assert a["estimate"] == pytest.approx(b["estimate"], rel=1e-9, abs=0)
-        assert a["crlb_std"] == pytest.approx(b["crlb_std"], rel=1e-9, abs=0)
-    assert doc["max_relative_difference"] <= 1e-9
-    assert doc["n_samples"] == live["n_samples"]
-    # the estimate message and replay --json share one shape
-    assert set(live) <= set(doc)
-    check = subprocess.run([_rerun(), "rrd", "verify", str(rrd)], capture_output=True, timeout=120)
-    assert check.returncode == 0
+    doc = replay_matches_live(outcome.mcap, live, rrd=tmp_path / "replay.rrd")
+    assert [p["name"] for p in doc["parameters"]] == ["Yvdot", "Yv", "Yvv"]
 
 
 @pytest.mark.realtime
@@ -117,3 +165,80 @@ def test_envelope_override_aborts_the_trial_with_a_nonzero_exit(sway_profile, tm
     events = [m.decode().event for m in log.messages if m.kind == "trial"]
     assert events == ["start", "aborted"]
     assert log.metadata["trial_aborted"]["reason"].startswith("envelope breached")
+
+
+# --------------------------------------------------------------------------------------
+# 6-DOF: one trial of a 60 s four-fin APRBS at 4x real time with prior-drawn true
+# parameters, run once by the command a user types and reused by the tests below
+
+
+@pytest.fixture(scope="module")
+def sixdof_trial(tmp_path_factory):
+    """``auv-excite trial --profile P6.json --rate-factor 4 --true-params prior --seed 3``
+    (the README's 6-DOF result) in a fresh interpreter; returns the completed process, the
+    nodes' summaries, the output folder and the profile's number of commands."""
+    m = build_model("6dof")
+    t = time_grid(60.0, 0.05)
+    u = standard_input("aprbs", m, t, rng=0)  # as `auv-excite signal aprbs --model 6dof --seed 0`
+    out = tmp_path_factory.mktemp("sixdof")
+    profile = out / "6dof-aprbs.json"
+    save_profile(
+        profile_from_input(m, u, 0.05, name="6dof-aprbs", design={"kind": "aprbs"}), profile
+    )
+    res = _cli(
+        "trial", "--profile", profile, "--rate-factor", "4", "--true-params", "prior",
+        "--seed", "3", "--out", out, "--trial-id", "sixdof-t", timeout=900,
+    )  # fmt: skip
+    summaries = {}
+    for name in ("identify", "sim", "player"):
+        path = out / f"sixdof-t.{name}.out"
+        lines = path.read_text().splitlines() if path.is_file() else []
+        found = [ln[len(SUMMARY_PREFIX) :] for ln in lines if ln.startswith(SUMMARY_PREFIX)]
+        summaries[name] = json.loads(found[-1]) if found else None
+    return res, summaries, out, len(t)
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_sixdof_trial_completes_and_estimates_within_three_crlb(sixdof_trial):
+    res, summaries, out, _ = sixdof_trial
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "trial sixdof-t: trial completed" in res.stdout
+    assert {n: s and s["exit_code"] for n, s in summaries.items()} == dict.fromkeys(
+        ("identify", "sim", "player"), 0
+    )
+    assert summaries["player"]["event"] == "end"
+    # the final estimate and the truth as the log records them, not the printed table
+    log = read_log(out / "sixdof-t.mcap")
+    finals = [e for e in log.decoded("estimate") if e.final and e.source == "live"]
+    assert len(finals) == 1
+    theta = [x.theta for x in log.decoded("truth") if x.trial_id == "sixdof-t" and x.theta]
+    assert theta and all(th == theta[0] for th in theta)
+    truth = theta[0]
+    assert truth == summaries["sim"]["theta_true"] == summaries["identify"]["theta_true"]
+    params = finals[0].parameters
+    assert sorted(p.name for p in params) == sorted(truth) and len(params) == 30
+    z = {p.name: (p.estimate - truth[p.name]) / p.crlb_std for p in params}
+    within = [name for name, v in z.items() if abs(v) <= 3.0]
+    assert len(within) >= 0.9 * len(params), {n: round(v, 2) for n, v in z.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_sixdof_trial_log_passes_independent_checks_and_has_no_gaps(sixdof_trial):
+    res, summaries, out, n_commands = sixdof_trial
+    assert res.returncode == 0, res.stdout + res.stderr
+    ident = summaries["identify"]
+    assert Path(ident["mcap"]) == out / "sixdof-t.mcap" and Path(ident["rrd"]).is_file()
+    log = check_trial_log(ident["mcap"], ident["rrd"], ident, "6dof-aprbs", n_commands)
+    assert log.metadata["trial"]["model"] == "6dof"
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_sixdof_replay_cli_reproduces_the_live_final_estimate(sixdof_trial):
+    res, summaries, _, _ = sixdof_trial
+    assert res.returncode == 0, res.stdout + res.stderr
+    live = summaries["identify"]["final"]
+    doc = replay_matches_live(summaries["identify"]["mcap"], live)
+    assert len(doc["parameters"]) == 30
