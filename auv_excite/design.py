@@ -501,11 +501,13 @@ class _Evaluator:
             aux = model.prepare(theta)
 
             def body(carry, ui):
-                x, ss, dev = carry
-                xn, y = step(x, ui, aux)
-                return (xn, ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c))), None
+                x, ss, dev, i = carry
+                with fenced(i >= 0):
+                    xn, y = step(x, ui, aux)
+                return (xn, ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c)), i + 1), None
 
-            (_, ss, dev), _ = jax.lax.scan(body, (x0, jnp.zeros(ny), jnp.zeros(cidx.size)), u)
+            init = (x0, jnp.zeros(ny), jnp.zeros(cidx.size), jnp.int32(0))
+            (_, ss, dev, _), _ = jax.lax.scan(body, init, u)
             return ss, dev
 
         self._sens = jax.jit(jax.vmap(sens_one))

@@ -57,7 +57,7 @@ def _exact(model: Model, u, dt, theta, substeps: int, name: str, contract):
     ub, thb, batched = broadcast_batch(model, u, theta)
 
     def build():
-        traj = trajectory_function(model, dt, substeps, fenced=True)
+        traj = trajectory_function(model, dt, substeps)
 
         def one(theta, u):
             def f(th):

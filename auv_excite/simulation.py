@@ -41,12 +41,13 @@ def rk4_step(rhs, x, u, dt, substeps: int = 1):
     return x
 
 
-def trajectory_function(model: Model, dt: float, substeps: int = 1, *, fenced: bool = False):
+def trajectory_function(model: Model, dt: float, substeps: int = 1, *, fenced: bool = True):
     """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory.
 
     The trajectory starts from ``model.x0``; an optional third argument ``x0`` [n]
-    starts it elsewhere. ``fenced=True`` traces the step with :func:`auv_excite._jax.fenced`
-    (the models' fusion boundaries on; for the forward-mode sensitivities).
+    starts it elsewhere. ``fenced`` traces the step with :func:`auv_excite._jax.fenced`
+    (the models' fusion boundaries on: 20 % faster for the 6-DOF primal, 2× for its
+    forward-mode sensitivities; the same numbers).
     """
     default_x0 = jnp.asarray(model.x0, dtype=float)
 
