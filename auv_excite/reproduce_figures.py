@@ -270,14 +270,19 @@ def render_report(res: dict) -> str:
         "",
         "## Designs used",
         "",
-        "| design | source | PSO | seed | expected tr(M_rel⁻¹) | constraint kept (design check) |",
-        "|---|---|---|---|---|---|",
+        "| design | source | PSO | seed | criterion, noise R | expected criterion "
+        "| constraint kept (design check) |",
+        "|---|---|---|---|---|---|---|",
     ]
+    crit_names = {"trace": "tr(M_rel⁻¹)", "det": "log det(M_rel⁻¹)", "maxeig": "λmax(M_rel⁻¹)"}
+    r_names = {"reference": "known R (reference input)", "own": "R from own RMS"}
     for key, d in res["designs"].items():
         pso = d.get("pso") or {}
+        crit = crit_names.get(d.get("criterion", "trace"), d.get("criterion"))
         L.append(
             f"| {key} | {d['source']} (`{d['path']}`) | "
             f"{pso.get('particles', '?')} × {pso.get('iterations', '?')} | {d.get('seed')} | "
+            f"{crit}, {r_names.get(d.get('noise', 'own'), d.get('noise'))} | "
             f"{_fmt(d.get('criterion_expected'))} | "
             f"{_fmt(d.get('constraint_satisfaction'), '.3f')} |"
         )

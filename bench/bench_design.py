@@ -47,17 +47,21 @@ def population_ratio(problem: DesignProblem, particles: int) -> dict:
         G, ss, _ = s.ev.sens(th, u)
         return s.criteria(G, ss, th)
 
+    def noise_sigma(y):  # the design's R: known (reference input) or each run's own RMS
+        if s.sigma_known is not None:
+            return np.broadcast_to(s.sigma_known, y.shape[:-2] + y.shape[-1:])
+        return NoiseModel(snr=problem.snr).sigma(y)
+
     def core():
         y, S = output_sensitivities(s.model, u, problem.sample_period, th)
-        M = fisher_information(S, NoiseModel(snr=problem.snr).sigma(y))
+        M = fisher_information(S, noise_sigma(y))
         return criterion(M, th, kind=problem.criterion)
 
     def gram():
         from auv_excite.sensitivity import output_gram
 
         y, G = output_gram(s.model, u, problem.sample_period, th)
-        sig = NoiseModel(snr=problem.snr).sigma(y)
-        M = np.einsum("bc,bcpq->bpq", 1.0 / sig**2, G)
+        M = np.einsum("bc,bcpq->bpq", 1.0 / noise_sigma(y) ** 2, G)
         return criterion(M, th, kind=problem.criterion)
 
     out = {}

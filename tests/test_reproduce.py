@@ -42,6 +42,7 @@ CLAIMS = (
     "scatter_matches_crlb_6dof",
     "table3_robust_lower_ru",
     "fig6_robust_keeps_constraint",
+    "design_criteria_sway",
     "table5_robust_beats_zigzag",
 )
 
@@ -66,6 +67,10 @@ def _results():
     rel_r = {n: 1.0 for n in PAPER_TABLE5}
     rel_z = {n: 10.0 for n in PAPER_TABLE5}
     return {
+        "designs": {
+            "sway-optimal": {"criterion_nominal": 0.0110, "criterion_expected": 0.0160},
+            "sway-robust": {"criterion_nominal": 0.0112, "criterion_expected": 0.0150},
+        },
         "sway": {
             "table2": {"optimal": _table((4.0, 3.0, 150.0)), "robust": _table((3.5, 3.2, 157))},
             "table3": {
@@ -95,10 +100,12 @@ def test_claims_follow_the_numbers():
     worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std_over_crlb"] = 1.6
     worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std"] = 400.0
     worse["sixdof"]["table4"]["robust"]["parameters"]["Yv"]["std_over_crlb"] = None
+    worse["designs"]["sway-optimal"]["criterion_expected"] = 0.0140
     verdict = {c["id"]: c for c in _claims(worse)}
     assert not any(c["reproduced"] for c in verdict.values())
     assert "robust 980/1000 (98.0 %)" in verdict["fig6_robust_keeps_constraint"]["sentence"]
     assert "not on Yrr" in verdict["table5_robust_beats_zigzag"]["sentence"]
+    assert "robust 0.015 vs optimal 0.014;" in verdict["design_criteria_sway"]["sentence"]
 
 
 def test_options_and_budgets_are_validated():
