@@ -154,7 +154,7 @@ class Budget:
                 raise ReproduceError(f"Budget.{k} must be an int >= 1, got {v!r}")
 
 
-FULL = Budget(40, 200, 20, 30, 100, 8, 64, 1000, 1000, 1000, 50, 40)
+FULL = Budget(40, 200, 20, 30, 100, 8, 64, 1000, 1000, 1000, 200, 40)
 QUICK = Budget(16, 40, 6, 8, 3, 2, 8, 100, 200, 40, 6, 6)
 
 

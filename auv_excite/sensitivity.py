@@ -20,12 +20,21 @@ import numpy as np
 
 from ._jax import jax, jnp
 from .models import Model
-from .simulation import _check_dt, _compiled, broadcast_batch, simulate, trajectory_function
+from .simulation import (
+    _check_dt,
+    _compiled,
+    broadcast_batch,
+    call_split,
+    simulate,
+    trajectory_function,
+)
 
 __all__ = ["output_gram", "output_sensitivities", "output_sensitivities_fd"]
 
 
-def output_sensitivities(model: Model, u, dt: float, theta=None, *, substeps: int = 1):
+def output_sensitivities(
+    model: Model, u, dt: float, theta=None, *, substeps: int = 1, workers: int | None = None
+):
     """Exact output sensitivities by forward-mode autodiff.
 
     Parameters
@@ -39,6 +48,9 @@ def output_sensitivities(model: Model, u, dt: float, theta=None, *, substeps: in
         Where to differentiate [SI]; default nominal.
     substeps : int
         RK4 steps per sample period.
+    workers : int, optional
+        CPU threads the batch is split over (default min(4, CPU count); see
+        :func:`auv_excite.simulation.call_split`).
 
     Returns
     -------
@@ -47,10 +59,10 @@ def output_sensitivities(model: Model, u, dt: float, theta=None, *, substeps: in
     S : ndarray [..., N, ny, p]
         ∂y/∂θ [output unit / parameter unit].
     """
-    return _exact(model, u, dt, theta, substeps, "sens", lambda S: S)
+    return _exact(model, u, dt, theta, substeps, "sens", lambda S: S, workers)
 
 
-def _exact(model: Model, u, dt, theta, substeps: int, name: str, contract):
+def _exact(model: Model, u, dt, theta, substeps: int, name: str, contract, workers=None):
     """Run jacfwd through the RK4 scan, batched; ``contract(S [N, ny, p])`` is applied
     inside the compiled call (the identity, or a reduction such as the Gram matrices)."""
     dt = _check_dt(dt)
@@ -70,12 +82,15 @@ def _exact(model: Model, u, dt, theta, substeps: int, name: str, contract):
         return jax.jit(jax.vmap(one))
 
     fn = _compiled(model, (name, dt, substeps), build)
-    y, out = fn(jnp.asarray(thb), jnp.asarray(ub))
-    y, out = np.asarray(y), np.asarray(out)
+    y, out = call_split(
+        fn, np.asarray(thb, dtype=float), np.asarray(ub, dtype=float), workers=workers
+    )
     return (y, out) if batched else (y[0], out[0])
 
 
-def output_gram(model: Model, u, dt: float, theta=None, *, substeps: int = 1):
+def output_gram(
+    model: Model, u, dt: float, theta=None, *, substeps: int = 1, workers: int | None = None
+):
     """Outputs and the per-channel Gram matrices of the exact sensitivities.
 
     G_c = Σ_i (∂y_ic/∂θ)ᵀ (∂y_ic/∂θ), contracted inside the same compiled call as the
@@ -92,7 +107,7 @@ def output_gram(model: Model, u, dt: float, theta=None, *, substeps: int = 1):
     G : ndarray [..., ny, p, p]
         Per-channel Gram matrices [output unit² / (parameter unit × parameter unit)].
     """
-    return _exact(model, u, dt, theta, substeps, "gram", _gram)
+    return _exact(model, u, dt, theta, substeps, "gram", _gram, workers)
 
 
 def _gram(S):

@@ -17,6 +17,8 @@ anything was batched, else [N, ·].
 from __future__ import annotations
 
 import contextlib
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,6 +132,39 @@ def broadcast_batch(model: Model, u, theta):
     u = np.broadcast_to(u if u.ndim == 3 else u[None], (B, *u.shape[-2:]))
     theta = np.broadcast_to(theta if theta.ndim == 2 else theta[None], (B, theta.shape[-1]))
     return u, theta, batched
+
+
+_POOL: dict[int, ThreadPoolExecutor] = {}
+
+
+def call_split(fn, *arrays, workers: int | None = None):
+    """``fn(*arrays)`` for a jitted, vmapped ``fn``, the batch split over CPU threads.
+
+    One call of the RK4 scan keeps about one core busy (XLA's CPU backend parallelises
+    little inside it); calls on ``workers`` chunks in threads (JAX releases the GIL) use
+    them all. Chunks are padded to a multiple of 8 rows so that few shapes are compiled.
+    On an accelerator, or for a small batch, ``fn`` is called once. Returns numpy arrays.
+    """
+    import jax as _jax
+
+    b = arrays[0].shape[0]
+    if workers is None:
+        workers = min(4, os.cpu_count() or 1)
+    if _jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
+        return tuple(np.asarray(o) for o in _jax.block_until_ready(fn(*arrays)))
+    chunk = -(-b // workers)
+    chunk = 8 * -(-chunk // 8) if chunk > 8 else chunk
+    pad = chunk * workers - b
+    if pad:
+        arrays = tuple(np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in arrays)
+    pool = _POOL.setdefault(workers, ThreadPoolExecutor(workers))
+
+    def part(i):
+        out = fn(*(a[i * chunk : (i + 1) * chunk] for a in arrays))
+        return [np.asarray(o) for o in _jax.block_until_ready(out)]
+
+    parts = list(pool.map(part, range(workers)))
+    return tuple(np.concatenate(z, axis=0)[:b] for z in zip(*parts, strict=True))
 
 
 def _compiled(model: Model, key, build):

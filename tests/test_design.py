@@ -203,16 +203,19 @@ def test_fused_fim_equals_core_sensitivities(kind):
     y_ref = simulate(s.model, reference_input(s), pr.sample_period).y
     sig_known = NoiseModel(snr=pr.snr).sigma(y_ref)
     np.testing.assert_allclose(s.sigma_known, sig_known, rtol=1e-12)
+    # tr(M⁻¹) of a 3 s 6-DOF record (~1e7: nearly singular) amplifies the round-off of M
+    # (1e-12 relative) by its condition number, hence 1e-6 here against 1e-10 on M itself.
+    crit_rtol = 1e-8 if kind == "sway" else 1e-6
     np.testing.assert_allclose(
         s.criteria(G, ss, th),
         criterion(fisher_information(S, sig_known), th, kind=pr.criterion),
-        rtol=1e-8,
+        rtol=crit_rtol,
     )
     # σ from each candidate's own outputs (noise="own").
     s_own = _Setup(dataclasses.replace(pr, noise="own"), 2)
     assert s_own.sigma_known is None
     np.testing.assert_allclose(
-        s_own.criteria(G, ss, th), criterion(M_core, th, kind=pr.criterion), rtol=1e-8
+        s_own.criteria(G, ss, th), criterion(M_core, th, kind=pr.criterion), rtol=crit_rtol
     )
     ref_dev = np.max(np.abs(y[..., s.cidx] - s.y0[s.cidx]), axis=1)
     np.testing.assert_allclose(dev, ref_dev, rtol=1e-12, atol=1e-15)
