@@ -5,10 +5,10 @@
 The problem is ``auv_excite.reproduce._problem("6dof-robust", FULL)`` (one definition for
 the shipped profile and the reproduction): 20 levels held >= 1 s per channel, D-optimal,
 Bayesian over k = 8 prior samples (64 more for the envelope), noise at each input's own
-SNR 30; 30 particles, seed 1. 100 iterations gave the shipped
-``auv_excite/profiles_data/6dof-robust.json`` (622 s on the shared 2-core machine while a
-test ran beside it). Fins alone barely excite surge (MODEL.md §7), so the thrust is designed
-too, within ±50 N of trim.
+SNR 30; 30 particles, seed 1. 100 iterations give the shipped
+``auv_excite/profiles_data/6dof-robust.json`` bit for bit (390 s on the quiet 2-core machine).
+Fins alone barely excite surge (MODEL.md §7), so the thrust is designed too, within ±50 N
+of trim.
 """
 
 import sys
