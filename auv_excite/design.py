@@ -45,11 +45,15 @@ Cost of a candidate Ξ over parameter samples θ_1 … θ_k of the prior box:
   unless ``resample``; the final design is re-scored on an independent sample.
 
 Population evaluation is batched: every iteration evaluates P × k sensitivity
-trajectories through :func:`auv_excite.sensitivity.output_gram` (the core's exact
-sensitivities, contracted to per-channel Gram matrices in the compiled call, split across
-CPU threads), and the envelope samples through a primal scan that reduces as it goes.
-``tests/test_design.py`` checks the population FIM against ``output_sensitivities`` →
-``fisher_information`` to 1e-10.
+trajectories in one jitted, vmapped forward-mode pass (exact sensitivities, the same RK4
+discretisation as :func:`auv_excite.sensitivity.output_sensitivities`, with the FIM
+accumulated inside the scan instead of materialising S [B, N, ny, p]; leaves of
+``model.prepare(θ)`` that do not depend on θ carry no tangent), split across CPU threads.
+``tests/test_design.py`` checks the fused FIM against ``output_sensitivities`` →
+``fisher_information`` to 1e-10. (Why not :func:`auv_excite.sensitivity.output_gram`: on a
+sway population, 800 trajectories of 3 parameters, the Gram contraction after the scan is
+a batch of tiny matrix products and the design takes 26 s instead of 10; on a 6-DOF
+population output_gram is 12 % faster, ``bench/bench_design.py`` prints both.)
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -403,58 +408,138 @@ def _bounds(problem: DesignProblem) -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- kernels
 
 
+def _theta_dependent_leaves(model) -> list[bool]:
+    """Which leaves of ``model.prepare(θ)`` vary with θ (exact-zero tangent test at 2 points)."""
+    from ._jax import jax, jnp
+
+    lo, hi = model.prior_bounds()
+    flags = None
+    for frac in (0.3, 0.8):
+        th = jnp.asarray(lo + frac * (hi - lo))
+        _, tan = jax.jvp(model.prepare, (th,), (jnp.ones_like(th) + jnp.arange(th.size),))
+        nz = [bool(np.any(np.asarray(t) != 0)) for t in jax.tree_util.tree_leaves(tan)]
+        flags = nz if flags is None else [a or b for a, b in zip(flags, nz)]
+    return flags
+
+
 class _Evaluator:
-    """Batched trajectory statistics of a population, for one model, grid and envelope.
+    """Jitted, vmapped trajectory statistics, split over worker threads.
 
     ``sens(theta [B, p], u [B, N, m]) -> (G [B, ny, p, p], ss [B, ny], dev [B, nc])`` with
-    G_c = Σ_i (∂y_ic/∂θ)(∂y_ic/∂θ)ᵀ from :func:`auv_excite.sensitivity.output_gram` (the
-    core's exact sensitivities, split over CPU threads), ss_c = Σ_i y_ic² and
-    dev = max_i |y_i − y0| on the constrained outputs; ``sim`` returns (ss, dev) from a
-    primal scan that reduces as it goes (the envelope samples need no sensitivities and
-    no stored trajectories).
+    G_c = Σ_i (∂y_ic/∂θ)(∂y_ic/∂θ)ᵀ, ss_c = Σ_i y_ic², dev = max_i |y_i − y0| on the
+    constrained outputs; ``sim`` returns (ss, dev) without sensitivities.
     """
 
     def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
         from ._jax import fenced, jax, jnp
         from .simulation import rk4_step
 
-        self.model, self.dt = model, dt
         self.workers = max(1, int(workers))
+        self._pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
         x0 = jnp.asarray(model.x0, dtype=float)
-        self.cidx = cidx = np.asarray(cidx, dtype=int)
-        self.y0c = np.asarray(y0, dtype=float)[cidx]
-        y0c = jnp.asarray(self.y0c)
+        cidx = np.asarray(cidx, dtype=int)
+        y0c = jnp.asarray(np.asarray(y0, dtype=float)[cidx])
         ny = model.n_outputs
+
+        def step(x, ui, aux):
+            y = model.observe(x, ui, aux)
+            return rk4_step(lambda s, v: model.rhs(s, v, aux), x, ui, dt), y
+
+        # Leaves of model.prepare(θ) that do not depend on θ (the vehicle's known
+        # constants) get no tangent: found once, numerically, at two points of the box.
+        varying = _theta_dependent_leaves(model)
+        treedef = jax.tree_util.tree_structure(model.prepare(jnp.asarray(model.theta_nominal)))
+
+        def split(aux):
+            leaves = jax.tree_util.tree_leaves(aux)
+            return [lf for lf, v in zip(leaves, varying) if v], [
+                lf for lf, v in zip(leaves, varying) if not v
+            ]
+
+        def merge(var, const):
+            it_v, it_c = iter(var), iter(const)
+            leaves = [next(it_v) if v else next(it_c) for v in varying]
+            return jax.tree_util.tree_unflatten(treedef, leaves)
+
+        def sens_one(theta, u):
+            p = theta.shape[0]
+
+            def prep_var(th):
+                return split(model.prepare(th))[0]
+
+            var, dvar = jax.vmap(lambda e: jax.jvp(prep_var, (theta,), (e,)), out_axes=(None, 0))(
+                jnp.eye(p, dtype=theta.dtype)
+            )
+            const = split(model.prepare(theta))[1]
+
+            def body(carry, ui):
+                x, dx, G, ss, dev, i = carry
+
+                def tangent(dxj, dvarj):
+                    return jax.jvp(
+                        lambda xx, vv: step(xx, ui, merge(vv, const)), (x, var), (dxj, dvarj)
+                    )
+
+                with fenced(i >= 0):  # the models' fusion boundaries (see _jax.fence)
+                    (xn, y), (dxn, dy) = jax.vmap(tangent, out_axes=((None, None), (0, 0)))(
+                        dx, dvar
+                    )
+                dyt = dy.T  # [ny, p]
+                G = G + dyt[:, :, None] * dyt[:, None, :]
+                dev = jnp.maximum(dev, jnp.abs(y[cidx] - y0c))
+                return (xn, dxn, G, ss + y * y, dev, i + 1), None
+
+            init = (
+                x0,
+                jnp.zeros((p, x0.size)),
+                jnp.zeros((ny, p, p)),
+                jnp.zeros(ny),
+                jnp.zeros(cidx.size),
+                jnp.int32(0),
+            )
+            (_, _, G, ss, dev, _), _ = jax.lax.scan(body, init, u)
+            return G, ss, dev
 
         def sim_one(theta, u):
             aux = model.prepare(theta)
 
             def body(carry, ui):
                 x, ss, dev, i = carry
-                with fenced(i >= 0):  # the models' fusion boundaries (see _jax.fence)
-                    y = model.observe(x, ui, aux)
-                    xn = rk4_step(lambda s, v: model.rhs(s, v, aux), x, ui, dt)
+                with fenced(i >= 0):
+                    xn, y = step(x, ui, aux)
                 return (xn, ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c)), i + 1), None
 
             init = (x0, jnp.zeros(ny), jnp.zeros(cidx.size), jnp.int32(0))
             (_, ss, dev, _), _ = jax.lax.scan(body, init, u)
             return ss, dev
 
+        self._sens = jax.jit(jax.vmap(sens_one))
         self._sim = jax.jit(jax.vmap(sim_one))
+        self._jax = jax
+
+    def _run(self, fn, theta: np.ndarray, u: np.ndarray):
+        b = theta.shape[0]
+        w = self.workers if b >= 2 * self.workers else 1
+        chunk = -(-b // w)
+        if chunk > 8:  # fewer distinct shapes, fewer compilations
+            chunk = 8 * -(-chunk // 8)
+        pad = chunk * w - b
+        if pad:
+            theta = np.concatenate([theta, np.repeat(theta[-1:], pad, 0)])
+            u = np.concatenate([u, np.repeat(u[-1:], pad, 0)])
+
+        def part(i):
+            out = fn(theta[i * chunk : (i + 1) * chunk], u[i * chunk : (i + 1) * chunk])
+            return [np.asarray(o) for o in self._jax.block_until_ready(out)]
+
+        parts = list(self._pool.map(part, range(w))) if (w > 1 and self._pool) else [part(0)]
+        return tuple(np.concatenate(z, axis=0)[:b] for z in zip(*parts, strict=True))
 
     def sens(self, theta, u):
-        from .sensitivity import output_gram
-
-        y, G = output_gram(
-            self.model, np.asarray(u), self.dt, np.asarray(theta), workers=self.workers
-        )
-        dev = np.max(np.abs(y[..., self.cidx] - self.y0c), axis=-2)
-        return G, np.sum(y * y, axis=-2), dev
+        return self._run(self._sens, theta, u)
 
     def sim(self, theta, u):
-        from .simulation import call_split
-
-        return call_split(self._sim, np.asarray(theta), np.asarray(u), workers=self.workers)
+        return self._run(self._sim, theta, u)
 
 
 # ----------------------------------------------------------------------------- problem setup
