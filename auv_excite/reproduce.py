@@ -783,10 +783,9 @@ def _claims(res: dict) -> list[dict]:
                 "the lower expected tr(M_rel⁻¹) under ±25 % (the two designs' objectives).",
                 "implied by the two problems (Eq. 8 vs Eq. 12)",
                 nominal_ok and prior_ok,
-                f"At nominal {'reproduced' if nominal_ok else 'not reproduced'}: optimal "
-                f"{on:.4g} vs robust {rn:.4g}. Under the prior "
-                f"{'reproduced' if prior_ok else 'not reproduced'}: robust {re_:.4g} vs optimal "
-                f"{oe:.4g}"
+                f"{'Reproduced' if nominal_ok and prior_ok else 'Not reproduced'}: at nominal "
+                f"{'yes' if nominal_ok else 'no'} (optimal {on:.5f} vs robust {rn:.5f}); under "
+                f"the prior {'yes' if prior_ok else 'no'} (robust {re_:.5f} vs optimal {oe:.5f})"
                 + (
                     "; the optimal design buys its lower expected criterion by exciting beyond "
                     "what the envelope allows on part of the box (see Fig. 6)."

@@ -105,7 +105,10 @@ def test_claims_follow_the_numbers():
     assert not any(c["reproduced"] for c in verdict.values())
     assert "robust 980/1000 (98.0 %)" in verdict["fig6_robust_keeps_constraint"]["sentence"]
     assert "not on Yrr" in verdict["table5_robust_beats_zigzag"]["sentence"]
-    assert "robust 0.015 vs optimal 0.014;" in verdict["design_criteria_sway"]["sentence"]
+    assert verdict["design_criteria_sway"]["sentence"].startswith(
+        "Not reproduced: at nominal yes (optimal 0.01100 vs robust 0.01120); under the prior no "
+        "(robust 0.01500 vs optimal 0.01400);"
+    )
 
 
 def test_options_and_budgets_are_validated():
