@@ -67,7 +67,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -435,7 +434,6 @@ class _Evaluator:
         from .simulation import rk4_step
 
         self.workers = max(1, int(workers))
-        self._pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
         x0 = jnp.asarray(model.x0, dtype=float)
         cidx = np.asarray(cidx, dtype=int)
         y0c = jnp.asarray(np.asarray(y0, dtype=float)[cidx])
@@ -515,31 +513,16 @@ class _Evaluator:
 
         self._sens = jax.jit(jax.vmap(sens_one))
         self._sim = jax.jit(jax.vmap(sim_one))
-        self._jax = jax
-
-    def _run(self, fn, theta: np.ndarray, u: np.ndarray):
-        b = theta.shape[0]
-        w = self.workers if b >= 2 * self.workers else 1
-        chunk = -(-b // w)
-        if chunk > 8:  # fewer distinct shapes, fewer compilations
-            chunk = 8 * -(-chunk // 8)
-        pad = chunk * w - b
-        if pad:
-            theta = np.concatenate([theta, np.repeat(theta[-1:], pad, 0)])
-            u = np.concatenate([u, np.repeat(u[-1:], pad, 0)])
-
-        def part(i):
-            out = fn(theta[i * chunk : (i + 1) * chunk], u[i * chunk : (i + 1) * chunk])
-            return [np.asarray(o) for o in self._jax.block_until_ready(out)]
-
-        parts = list(self._pool.map(part, range(w))) if (w > 1 and self._pool) else [part(0)]
-        return tuple(np.concatenate(z, axis=0)[:b] for z in zip(*parts, strict=True))
 
     def sens(self, theta, u):
-        return self._run(self._sens, theta, u)
+        from .simulation import call_split
+
+        return call_split(self._sens, theta, u, workers=self.workers)
 
     def sim(self, theta, u):
-        return self._run(self._sim, theta, u)
+        from .simulation import call_split
+
+        return call_split(self._sim, theta, u, workers=self.workers)
 
 
 # ----------------------------------------------------------------------------- problem setup
@@ -1034,19 +1017,16 @@ def channels_from_arguments(
     chosen = [c.name for c in defaults] if names is None else [n.strip() for n in names.split(",")]
     from .models import build_model
 
-    allowed = build_model(model, vehicle).all_channels
+    built = build_model(model, vehicle)
+    allowed = built.all_channels
     bad = [n for n in chosen if n not in allowed]
     if bad or not chosen:
         raise DesignError(f"--channels: unknown {bad} for model {model!r}; allowed {list(allowed)}")
-    out = []
-    for n in chosen:
-        if n == "X_prop":
-            from .vehicle import load_vehicle
-
-            bound = load_vehicle(vehicle).value("X_prop_band")
-        else:
-            bound = math.radians(fin_bound_deg)
-        out.append(ChannelSpec(n, bound, segments=seg, min_hold=hold))
+    fin = math.radians(fin_bound_deg)
+    band = built.vehicle.value("X_prop_band") if "X_prop" in chosen else None
+    out = [
+        ChannelSpec(n, band if n == "X_prop" else fin, segments=seg, min_hold=hold) for n in chosen
+    ]
     return tuple(out)
 
 

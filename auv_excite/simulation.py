@@ -16,15 +16,13 @@ anything was batched, else [N, ·].
 
 from __future__ import annotations
 
-import contextlib
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
-from ._jax import fenced as _fenced
-from ._jax import jax, jnp
+from ._jax import fenced, jax, jnp
 from .errors import ModelError
 from .models import Model
 
@@ -43,12 +41,12 @@ def rk4_step(rhs, x, u, dt, substeps: int = 1):
     return x
 
 
-def trajectory_function(model: Model, dt: float, substeps: int = 1, *, fenced: bool = True):
+def trajectory_function(model: Model, dt: float, substeps: int = 1):
     """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory.
 
     The trajectory starts from ``model.x0``; an optional third argument ``x0`` [n]
-    starts it elsewhere. ``fenced`` traces the step with :func:`auv_excite._jax.fenced`
-    (the models' fusion boundaries on: 20 % faster for the 6-DOF primal, 2× for its
+    starts it elsewhere. The step is traced with :func:`auv_excite._jax.fenced` (the
+    models' fusion boundaries on: 20 % faster for the 6-DOF primal, 2× for its
     forward-mode sensitivities; the same numbers).
     """
     default_x0 = jnp.asarray(model.x0, dtype=float)
@@ -62,7 +60,7 @@ def trajectory_function(model: Model, dt: float, substeps: int = 1, *, fenced: b
 
         def step(carry, ui):
             x, i = carry
-            with _fenced(i >= 0) if fenced else contextlib.nullcontext():
+            with fenced(i >= 0):
                 y = model.observe(x, ui, aux)
                 xn = rk4_step(rhs, x, ui, dt, substeps)
             return (xn, i + 1), (x, y)
@@ -145,23 +143,23 @@ def call_split(fn, *arrays, workers: int | None = None):
     them all. Chunks are padded to a multiple of 8 rows so that few shapes are compiled.
     On an accelerator, or for a small batch, ``fn`` is called once. Returns numpy arrays.
     """
-    import jax as _jax
-
     b = arrays[0].shape[0]
     if workers is None:
         workers = min(4, os.cpu_count() or 1)
-    if _jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
-        return tuple(np.asarray(o) for o in _jax.block_until_ready(fn(*arrays)))
+    if jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
+        return tuple(np.asarray(o) for o in jax.block_until_ready(fn(*arrays)))
     chunk = -(-b // workers)
     chunk = 8 * -(-chunk // 8) if chunk > 8 else chunk
     pad = chunk * workers - b
     if pad:
         arrays = tuple(np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in arrays)
-    pool = _POOL.setdefault(workers, ThreadPoolExecutor(workers))
+    if workers not in _POOL:
+        _POOL[workers] = ThreadPoolExecutor(workers)
+    pool = _POOL[workers]
 
     def part(i):
         out = fn(*(a[i * chunk : (i + 1) * chunk] for a in arrays))
-        return [np.asarray(o) for o in _jax.block_until_ready(out)]
+        return [np.asarray(o) for o in jax.block_until_ready(out)]
 
     parts = list(pool.map(part, range(workers)))
     return tuple(np.concatenate(z, axis=0)[:b] for z in zip(*parts, strict=True))
