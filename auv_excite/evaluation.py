@@ -339,6 +339,29 @@ class RunRecord:
     nfev: int
     message: str
 
+    @classmethod
+    def failed(
+        cls,
+        run: int,
+        message: str,
+        theta_true=(),
+        constraint_checked: bool = False,
+        constraint_kept: bool | None = None,
+    ) -> RunRecord:
+        """A run that produced no estimate (an exception in the run or in its worker)."""
+        return cls(
+            run=run,
+            theta_true=list(theta_true),
+            theta_hat=None,
+            crlb_std_hat=None,
+            crlb_std_true=None,
+            converged=False,
+            constraint_checked=constraint_checked,
+            constraint_kept=constraint_kept,
+            nfev=0,
+            message=message,
+        )
+
 
 @dataclass(frozen=True)
 class ParameterSummary:
@@ -505,17 +528,8 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             message=res.message,
         )
     except Exception as exc:  # one failed run never stops the campaign
-        return RunRecord(
-            run=index,
-            theta_true=theta_true.tolist(),
-            theta_hat=None,
-            crlb_std_hat=None,
-            crlb_std_true=None,
-            converged=False,
-            constraint_checked=checked,
-            constraint_kept=kept,
-            nfev=0,
-            message=f"{type(exc).__name__}: {exc}",
+        return RunRecord.failed(
+            index, f"{type(exc).__name__}: {exc}", theta_true.tolist(), checked, kept
         )
 
 
@@ -703,21 +717,8 @@ def monte_carlo(
             try:
                 got = fut.result()
             except Exception as exc:  # a lost worker loses its chunk, not the campaign
-                got = [
-                    RunRecord(
-                        run=i,
-                        theta_true=[],
-                        theta_hat=None,
-                        crlb_std_hat=None,
-                        crlb_std_true=None,
-                        converged=False,
-                        constraint_checked=False,
-                        constraint_kept=None,
-                        nfev=0,
-                        message=f"worker failed: {type(exc).__name__}: {exc}",
-                    )
-                    for i in idx
-                ]
+                msg = f"worker failed: {type(exc).__name__}: {exc}"
+                got = [RunRecord.failed(i, msg) for i in idx]
             records.extend(got)
             bar.update(len(got))
     finally:
