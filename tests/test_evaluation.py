@@ -230,20 +230,25 @@ def test_six_dof_most_parameters_are_efficient_small_run():
     assert len(inside) >= 27, [(p.name, p.std_over_crlb) for p in res.parameters]
 
 
-def test_evaluate_cli_writes_the_json_of_issue_3(tmp_path, sway, capsys):
-    profiles = pytest.importorskip("auv_excite.profiles")
-    prof = tmp_path / "sway.json"
-    profiles.save_profile(
-        profiles.Profile(
-            model="sway",
-            vehicle="hydrolab300",
-            sample_period=DT,
-            channels=["delta_r"],
-            t=time_grid(60.0, DT),
-            u=sway.u,
-        ),
-        prof,
+def _save_sway_profile(path, sway, **extra):
+    """The sway experiment's input as a 60 s profile file (``extra``: e.g. ``design``)."""
+    from auv_excite.profiles import Profile, save_profile
+
+    profile = Profile(
+        model="sway",
+        vehicle="hydrolab300",
+        sample_period=DT,
+        channels=["delta_r"],
+        t=time_grid(60.0, DT),
+        u=sway.u,
+        **extra,
     )
+    save_profile(profile, path)
+    return path
+
+
+def test_evaluate_cli_writes_the_json_of_issue_3(tmp_path, sway, capsys):
+    prof = _save_sway_profile(tmp_path / "sway.json", sway)
     parser = argparse.ArgumentParser()
     add_evaluate_arguments(parser)
     out = tmp_path / "mc.json"
@@ -294,22 +299,8 @@ def test_evaluate_cli_writes_the_json_of_issue_3(tmp_path, sway, capsys):
 
 
 def test_a_designed_profile_brings_its_output_constraints(tmp_path, sway):
-    from auv_excite.profiles import Profile, save_profile
-
     design = {"problem": {"constraints": [{"output": "vdot", "bound": 0.3}]}}
-    prof = tmp_path / "designed.json"
-    save_profile(
-        Profile(
-            model="sway",
-            vehicle="hydrolab300",
-            sample_period=DT,
-            channels=["delta_r"],
-            t=time_grid(60.0, DT),
-            u=sway.u,
-            design=design,
-        ),
-        prof,
-    )
+    prof = _save_sway_profile(tmp_path / "designed.json", sway, design=design)
     exp = Experiment.from_profile(prof)
     assert dict(exp.output_bounds) == {"vdot": (-0.3, 0.3)}  # y0 = vdot at rest = 0
     with _threads() as ex:

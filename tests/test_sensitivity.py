@@ -13,7 +13,6 @@ from hypothesis.extra.numpy import arrays
 
 from auv_excite._jax import jax, jnp
 from auv_excite.information import fisher_information
-from auv_excite.models import build_model
 from auv_excite.sensitivity import output_gram, output_sensitivities, output_sensitivities_fd
 from auv_excite.simulation import simulate, trajectory_function
 
@@ -32,16 +31,6 @@ def _steps(rng, N, m, hold, amp):
 def _column_error(S, S_ref):
     """max |S − S_ref| per parameter column, relative to that column's max |S_ref|."""
     return np.max(np.abs(S - S_ref), axis=(-3, -2)) / np.max(np.abs(S_ref), axis=(-3, -2))
-
-
-@pytest.fixture(scope="module")
-def sway():
-    return build_model("sway")
-
-
-@pytest.fixture(scope="module")
-def sixdof():
-    return build_model("6dof")
 
 
 @pytest.fixture(scope="module")

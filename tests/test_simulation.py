@@ -7,20 +7,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from auv_excite.errors import ModelError
-from auv_excite.models import build_model
 from auv_excite.simulation import broadcast_batch, make_stepper, simulate
 
 DT = 0.05  # [s]
-
-
-@pytest.fixture(scope="module")
-def sway():
-    return build_model("sway")
-
-
-@pytest.fixture(scope="module")
-def sixdof():
-    return build_model("6dof")
 
 
 def _steps(rng, N, m, hold, amp):

@@ -10,11 +10,6 @@ from auv_excite.simulation import simulate
 DEG = np.pi / 180
 
 
-@pytest.fixture(scope="module")
-def sixdof():
-    return build_model("6dof")
-
-
 def test_horizontal_zigzag_switches_when_heading_passes_target(sixdof):
     t = time_grid(60.0, 0.05)
     u = zigzag(sixdof, t, plane="horizontal")
