@@ -45,15 +45,12 @@ Cost of a candidate Ξ over parameter samples θ_1 … θ_k of the prior box:
   unless ``resample``; the final design is re-scored on an independent sample.
 
 Population evaluation is batched: every iteration evaluates P × k sensitivity
-trajectories in one jitted, vmapped forward-mode pass (exact sensitivities, the same RK4
-discretisation as :func:`auv_excite.sensitivity.output_sensitivities`, with the FIM
-accumulated inside the scan instead of materialising S [B, N, ny, p]; leaves of
-``model.prepare(θ)`` that do not depend on θ carry no tangent), split across CPU threads.
-``tests/test_design.py`` checks the fused FIM against ``output_sensitivities`` →
-``fisher_information`` to 1e-10. (Why not :func:`auv_excite.sensitivity.output_gram`: on a
-sway population, 800 trajectories of 3 parameters, the Gram contraction after the scan is
-a batch of tiny matrix products and the design takes 26 s instead of 10; on a 6-DOF
-population output_gram is 12 % faster, ``bench/bench_design.py`` prints both.)
+trajectories in one jitted, vmapped forward-mode pass through
+:func:`auv_excite.sensitivity.gram_function` (exact sensitivities, the same RK4
+discretisation as :func:`auv_excite.sensitivity.output_sensitivities`, the Gram matrices
+accumulated inside the scan and the output statistics folded into it, so neither S
+[B, N, ny, p] nor y is stored), split across CPU threads. ``tests/test_design.py`` checks
+the fused FIM against ``output_sensitivities`` → ``fisher_information`` to 1e-10.
 """
 
 from __future__ import annotations
@@ -407,20 +404,6 @@ def _bounds(problem: DesignProblem) -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- kernels
 
 
-def _theta_dependent_leaves(model) -> list[bool]:
-    """Which leaves of ``model.prepare(θ)`` vary with θ (exact-zero tangent test at 2 points)."""
-    from ._jax import jax, jnp
-
-    lo, hi = model.prior_bounds()
-    flags = None
-    for frac in (0.3, 0.8):
-        th = jnp.asarray(lo + frac * (hi - lo))
-        _, tan = jax.jvp(model.prepare, (th,), (jnp.ones_like(th) + jnp.arange(th.size),))
-        nz = [bool(np.any(np.asarray(t) != 0)) for t in jax.tree_util.tree_leaves(tan)]
-        flags = nz if flags is None else [a or b for a, b in zip(flags, nz)]
-    return flags
-
-
 class _Evaluator:
     """Jitted, vmapped trajectory statistics, split over worker threads.
 
@@ -431,6 +414,7 @@ class _Evaluator:
 
     def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
         from ._jax import fenced, jax, jnp
+        from .sensitivity import gram_function
         from .simulation import rk4_step
 
         self.workers = max(1, int(workers))
@@ -439,77 +423,29 @@ class _Evaluator:
         y0c = jnp.asarray(np.asarray(y0, dtype=float)[cidx])
         ny = model.n_outputs
 
-        def step(x, ui, aux):
-            y = model.observe(x, ui, aux)
-            return rk4_step(lambda s, v: model.rhs(s, v, aux), x, ui, dt), y
+        def statistics(acc, y):
+            ss, dev = acc
+            return ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c))
 
-        # Leaves of model.prepare(θ) that do not depend on θ (the vehicle's known
-        # constants) get no tangent: found once, numerically, at two points of the box.
-        varying = _theta_dependent_leaves(model)
-        treedef = jax.tree_util.tree_structure(model.prepare(jnp.asarray(model.theta_nominal)))
-
-        def split(aux):
-            leaves = jax.tree_util.tree_leaves(aux)
-            return [lf for lf, v in zip(leaves, varying) if v], [
-                lf for lf, v in zip(leaves, varying) if not v
-            ]
-
-        def merge(var, const):
-            it_v, it_c = iter(var), iter(const)
-            leaves = [next(it_v) if v else next(it_c) for v in varying]
-            return jax.tree_util.tree_unflatten(treedef, leaves)
+        init = (jnp.zeros(ny), jnp.zeros(cidx.size))
+        gram = gram_function(model, dt, reduce=(init, statistics))
 
         def sens_one(theta, u):
-            p = theta.shape[0]
-
-            def prep_var(th):
-                return split(model.prepare(th))[0]
-
-            var, dvar = jax.vmap(lambda e: jax.jvp(prep_var, (theta,), (e,)), out_axes=(None, 0))(
-                jnp.eye(p, dtype=theta.dtype)
-            )
-            const = split(model.prepare(theta))[1]
-
-            def body(carry, ui):
-                x, dx, G, ss, dev, i = carry
-
-                def tangent(dxj, dvarj):
-                    return jax.jvp(
-                        lambda xx, vv: step(xx, ui, merge(vv, const)), (x, var), (dxj, dvarj)
-                    )
-
-                with fenced(i >= 0):  # the models' fusion boundaries (see _jax.fence)
-                    (xn, y), (dxn, dy) = jax.vmap(tangent, out_axes=((None, None), (0, 0)))(
-                        dx, dvar
-                    )
-                dyt = dy.T  # [ny, p]
-                G = G + dyt[:, :, None] * dyt[:, None, :]
-                dev = jnp.maximum(dev, jnp.abs(y[cidx] - y0c))
-                return (xn, dxn, G, ss + y * y, dev, i + 1), None
-
-            init = (
-                x0,
-                jnp.zeros((p, x0.size)),
-                jnp.zeros((ny, p, p)),
-                jnp.zeros(ny),
-                jnp.zeros(cidx.size),
-                jnp.int32(0),
-            )
-            (_, _, G, ss, dev, _), _ = jax.lax.scan(body, init, u)
+            (ss, dev), G = gram(theta, u)
             return G, ss, dev
 
         def sim_one(theta, u):
             aux = model.prepare(theta)
 
             def body(carry, ui):
-                x, ss, dev, i = carry
+                x, acc, i = carry
                 with fenced(i >= 0):
-                    xn, y = step(x, ui, aux)
-                return (xn, ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c)), i + 1), None
+                    y = model.observe(x, ui, aux)
+                    xn = rk4_step(lambda s, v: model.rhs(s, v, aux), x, ui, dt)
+                return (xn, statistics(acc, y), i + 1), None
 
-            init = (x0, jnp.zeros(ny), jnp.zeros(cidx.size), jnp.int32(0))
-            (_, ss, dev, _), _ = jax.lax.scan(body, init, u)
-            return ss, dev
+            (_, acc, _), _ = jax.lax.scan(body, (x0, init, jnp.int32(0)), u)
+            return acc
 
         self._sens = jax.jit(jax.vmap(sens_one))
         self._sim = jax.jit(jax.vmap(sim_one))
@@ -519,10 +455,10 @@ class _Evaluator:
 
         return call_split(self._sens, theta, u, workers=self.workers)
 
-    def sim(self, theta, u):
+    def sim(self, theta, u, chunk: int | None = None):
         from .simulation import call_split
 
-        return call_split(self._sim, theta, u, workers=self.workers)
+        return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
 
 
 # ----------------------------------------------------------------------------- problem setup
@@ -632,6 +568,10 @@ class _Objective:
         self.ref = ref
         pr = setup.problem
         self.fixed = None if pr.resample else self._samples(0)
+        # Trajectories per call of the constraint simulations: a few particles' worth
+        # (kc samples each: two), at least 64 rows, padded up to a multiple of 8.
+        kc = self._samples(0)[1].shape[0]
+        self.sim_chunk = 8 * -(-max(64, 2 * kc) // 8) if kc else None
 
     def _samples(self, iteration: int) -> tuple[np.ndarray, np.ndarray]:
         pr, s = self.s.problem, self.s
@@ -642,20 +582,45 @@ class _Objective:
         extra = s.draw(pr.constraint_samples, "random", rng) if pr.constraint_samples else crit[:0]
         return crit, np.concatenate([s.corners(), extra])
 
-    def raw(self, U: np.ndarray, crit_th: np.ndarray, con_th: np.ndarray):
-        """Per-particle aggregated criterion and violation (raw, unnormalised)."""
+    def raw(self, U: np.ndarray, crit_th: np.ndarray, con_th: np.ndarray, lazy: bool = False):
+        """Per-particle aggregated criterion and violation (raw, unnormalised).
+
+        With ``lazy`` the violation is a :class:`~auv_excite.pso.LazyViolation`: bounded
+        from below by the criterion samples (whose trajectories the sensitivity pass has
+        already run), the extra constraint samples simulated only for the particles the
+        swarm asks about. Completed, it is the eager value bit for bit.
+        """
+        from .pso import LazyViolation
+
         s, pr = self.s, self.s.problem
         P, k = U.shape[0], crit_th.shape[0]
         th = np.tile(crit_th, (P, 1))
         G, ss, dev = s.ev.sens(th, np.repeat(U, k, axis=0))
         F = s.criteria(G, ss, th).reshape(P, k)
         V = s.violation(ss, dev).reshape(P, k)
-        if con_th.shape[0]:
-            kc = con_th.shape[0]
-            ss2, dev2 = s.ev.sim(np.tile(con_th, (P, 1)), np.repeat(U, kc, axis=0))
-            V = np.concatenate([V, s.violation(ss2, dev2).reshape(P, kc)], axis=1)
-        agg = np.max if pr.robustness == "minimax" else np.mean
-        return agg(F, axis=1), agg(V, axis=1)
+        minimax = pr.robustness == "minimax"
+        agg = np.max if minimax else np.mean
+        kc = con_th.shape[0]
+        if not kc:
+            return agg(F, axis=1), agg(V, axis=1)
+
+        def complete(mask: np.ndarray) -> np.ndarray:
+            n = int(mask.sum())
+            if not n:
+                return np.empty(0)
+            # fixed-size calls (one compiled shape whatever the number of particles asked)
+            ss2, dev2 = s.ev.sim(
+                np.tile(con_th, (n, 1)), np.repeat(U[mask], kc, axis=0), chunk=self.sim_chunk
+            )
+            Vc = np.concatenate([V[mask], s.violation(ss2, dev2).reshape(n, kc)], axis=1)
+            return agg(Vc, axis=1)
+
+        if not lazy:
+            return agg(F, axis=1), complete(np.ones(P, dtype=bool))
+        # max over more samples >= max over these; mean >= their sum / all (1e-12 below,
+        # so that round-off in the mean cannot put the exact value under the bound).
+        lower = V.max(axis=1) if minimax else V.sum(axis=1) / (k + kc) * (1.0 - 1e-12)
+        return agg(F, axis=1), LazyViolation(lower, complete)
 
     def normalise(self, F: np.ndarray) -> np.ndarray:
         if self.s.problem.criterion == "det":
@@ -664,7 +629,7 @@ class _Objective:
 
     def __call__(self, X: np.ndarray, iteration: int):
         crit_th, con_th = self.fixed if self.fixed is not None else self._samples(iteration)
-        F, V = self.raw(aprbs_input(self.s.problem, X, self.s.u0), crit_th, con_th)
+        F, V = self.raw(aprbs_input(self.s.problem, X, self.s.u0), crit_th, con_th, lazy=True)
         return self.normalise(F), V
 
 

@@ -34,6 +34,16 @@ algorithms", the feasibility rules)
     a feasible point beats an infeasible one; of two feasible points the lower F wins; of
     two infeasible points the lower V wins. No weight to tune.
 
+Lazy violations: an objective whose violation is expensive where it rarely matters (the
+designer checks the envelope on many extra prior samples by simulation) may return
+``(cost, LazyViolation(lower, complete))``: ``lower`` [P] bounds each particle's
+violation from below, and ``complete(mask)`` returns the exact violation of the masked
+particles. Both rules are monotone in V (a larger violation never makes a point better), so
+a particle whose (cost, lower bound) already fails to beat its personal best cannot beat it
+with the exact value: only the others are completed. Bests, moves and results are those of
+the eager evaluation, bit for bit; the swarm statistics of the history (feasible fraction,
+mean violation) are then over the completed particles.
+
 A point is feasible when ``V <= feasibility_tol``. A non-finite cost or violation (for
 example a diverged simulation) is treated as +inf.
 
@@ -63,6 +73,7 @@ import numpy as np
 
 __all__ = [
     "CheckpointError",
+    "LazyViolation",
     "PSOHistory",
     "PSOOptions",
     "PSOResult",
@@ -80,6 +91,23 @@ _TOPOLOGY = ("global", "ring")
 
 class CheckpointError(ValueError):
     """A checkpoint file cannot be read or does not belong to the problem being resumed."""
+
+
+@dataclass(frozen=True)
+class LazyViolation:
+    """A swarm's constraint violation known from below, completed on request.
+
+    Attributes
+    ----------
+    lower : array_like [P]
+        Lower bound of each particle's violation [violation units], ``>= 0``.
+    complete : callable
+        ``complete(mask [P] bool) -> violation [mask.sum()]``: the exact violation of the
+        masked particles (each ``>= lower``).
+    """
+
+    lower: Any
+    complete: Callable[[np.ndarray], Any]
 
 
 def constriction_coefficient(phi1: float = 2.05, phi2: float = 2.05) -> float:
@@ -246,9 +274,11 @@ class PSOHistory:
     best_violation : ndarray [nit + 1]
         Violation V of the best point [violation units].
     feasible_fraction : ndarray [nit + 1]
-        Fraction of the current swarm that is feasible [-].
+        Fraction of the current swarm that is feasible [-] (of its completed particles
+        when the objective returns a :class:`LazyViolation`; nan when none was).
     mean_violation : ndarray [nit + 1]
-        Mean violation of the current swarm (non-finite values excluded) [violation units].
+        Mean violation of the current swarm (non-finite values excluded; completed
+        particles only under a :class:`LazyViolation`) [violation units].
     penalty_weight : ndarray [nit + 1]
         h(t) [cost units / violation units] (nan under "feasibility").
     nfev : ndarray [nit + 1]
@@ -400,7 +430,13 @@ class ParticleSwarm:
 
     # ---------------------------------------------------------------- evaluation
 
-    def _evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _evaluate(self, x: np.ndarray, rival=None) -> tuple[np.ndarray, np.ndarray]:
+        """(cost [P], violation [P]) of the positions ``x``.
+
+        ``rival = (f0, v0)``: the points to beat (personal bests). A :class:`LazyViolation`
+        is completed only where its lower bound still beats them (everywhere without a
+        rival); ``self.checked`` records where.
+        """
         out = self.fun(x, self.iteration) if self.pass_iteration else self.fun(x)
         if isinstance(out, tuple):
             if len(out) != 2:
@@ -412,16 +448,29 @@ class ParticleSwarm:
         cost = np.asarray(cost, dtype=float).reshape(-1)
         if cost.shape != (p,):
             raise ValueError(f"fun returned cost of shape {cost.shape}, expected ({p},)")
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        lazy = isinstance(viol, LazyViolation)
         if viol is None:
             viol = np.zeros(p)
         else:
-            viol = np.asarray(viol, dtype=float).reshape(-1)
-            if viol.shape != (p,):
-                raise ValueError(f"fun returned violation of shape {viol.shape}, expected ({p},)")
-        cost = np.where(np.isfinite(cost), cost, np.inf)
-        viol = np.where(np.isnan(viol), np.inf, np.maximum(viol, 0.0))
+            viol = self._violation(viol.lower if lazy else viol, (p,), "violation")
+        self.checked = np.ones(p, dtype=bool)
+        if lazy:
+            mask = np.ones(p, dtype=bool) if rival is None else self._better(cost, viol, *rival)
+            exact = self._violation(out[1].complete(mask.copy()), (int(mask.sum()),), "complete")
+            if np.any(exact < viol[mask] * (1.0 - 1e-9)):
+                raise ValueError("LazyViolation.complete returned less than its lower bound")
+            viol[mask] = exact
+            self.checked = mask
         self.nfev += p
         return cost, viol
+
+    @staticmethod
+    def _violation(v, shape, what) -> np.ndarray:
+        v = np.asarray(v, dtype=float).reshape(-1)
+        if v.shape != shape:
+            raise ValueError(f"fun returned {what} of shape {v.shape}, expected {shape}")
+        return np.where(np.isnan(v), np.inf, np.maximum(v, 0.0))
 
     # ---------------------------------------------------------------- ranking
 
@@ -530,7 +579,7 @@ class ParticleSwarm:
         self.x = self.x + self.v
         self._keep_in_bounds()
         self.iteration += 1
-        f, v = self._evaluate(self.x)
+        f, v = self._evaluate(self.x, (self.pbest_f, self.pbest_v))
         self.f, self.cv = f, v
         better = self._better(f, v, self.pbest_f, self.pbest_v)
         self.pbest_x[better] = self.x[better]
@@ -551,8 +600,10 @@ class ParticleSwarm:
         h["best_fun"].append(float(rank[0]))
         h["best_criterion"].append(float(fb[0]))
         h["best_violation"].append(float(vb[0]))
-        h["feasible_fraction"].append(float(np.mean(self.cv <= self.options.feasibility_tol)))
-        finite = self.cv[np.isfinite(self.cv)]
+        cv = self.cv[getattr(self, "checked", slice(None))]
+        feasible = cv <= self.options.feasibility_tol
+        h["feasible_fraction"].append(float(feasible.mean()) if cv.size else float("nan"))
+        finite = cv[np.isfinite(cv)]
         h["mean_violation"].append(float(finite.mean()) if finite.size else float("inf"))
         h["penalty_weight"].append(self._weight())
         h["nfev"].append(float(self.nfev))

@@ -135,22 +135,26 @@ def broadcast_batch(model: Model, u, theta):
 _POOL: dict[int, ThreadPoolExecutor] = {}
 
 
-def call_split(fn, *arrays, workers: int | None = None):
+def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None):
     """``fn(*arrays)`` for a jitted, vmapped ``fn``, the batch split over CPU threads.
 
     One call of the RK4 scan keeps about one core busy (XLA's CPU backend parallelises
     little inside it); calls on ``workers`` chunks in threads (JAX releases the GIL) use
-    them all. Chunks are padded to a multiple of 8 rows so that few shapes are compiled.
+    them all. Chunks are padded to a multiple of 8 rows so that few shapes are compiled;
+    with ``chunk`` every call gets exactly that many rows (the last one padded), for
+    callers whose batch size changes from call to call and should not compile each one.
     On an accelerator, or for a small batch, ``fn`` is called once. Returns numpy arrays.
     """
     b = arrays[0].shape[0]
     if workers is None:
         workers = min(4, os.cpu_count() or 1)
-    if jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
-        return tuple(np.asarray(o) for o in jax.block_until_ready(fn(*arrays)))
-    chunk = -(-b // workers)
-    chunk = 8 * -(-chunk // 8) if chunk > 8 else chunk
-    pad = chunk * workers - b
+    if chunk is None:
+        if jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
+            return tuple(np.asarray(o) for o in jax.block_until_ready(fn(*arrays)))
+        chunk = -(-b // workers)
+        chunk = 8 * -(-chunk // 8) if chunk > 8 else chunk
+    n = -(-b // chunk)
+    pad = chunk * n - b
     if pad:
         arrays = tuple(np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in arrays)
     if workers not in _POOL:
@@ -161,7 +165,7 @@ def call_split(fn, *arrays, workers: int | None = None):
         out = fn(*(a[i * chunk : (i + 1) * chunk] for a in arrays))
         return [np.asarray(o) for o in jax.block_until_ready(out)]
 
-    parts = list(pool.map(part, range(workers)))
+    parts = list(pool.map(part, range(n))) if n > 1 else [part(0)]
     return tuple(np.concatenate(z, axis=0)[:b] for z in zip(*parts, strict=True))
 
 

@@ -6,10 +6,11 @@ For each model (sway: 3 parameters; 6-DOF: 30 parameters, four fins), 60 s at 20
 (N = 1200 samples), inputs random piecewise-constant ±10° (holds 0.5–2 s), parameters
 drawn from the ±25 % prior box:
 
-- exact: ``output_gram`` on a batch (one compiled call: jacfwd through the scan, the
-  per-channel Gram matrices contracted inside), then M = Σ_c G_c / σ_c² with
-  σ = RMS(y)/30; also, for comparison, ``output_sensitivities`` then
-  ``information.fisher_information`` (S handed to numpy);
+- exact: ``output_gram`` on a batch (one compiled call: forward-mode tangents carried
+  step by step through the RK4 scan, the per-channel Gram matrices accumulated inside it
+  in 30-step blocks), then M = Σ_c G_c / σ_c² with σ = RMS(y)/30; also, for comparison,
+  ``output_sensitivities`` (jacfwd through the whole scan) then
+  ``information.fisher_information`` (S handed to numpy), the path before the Gram kernel;
 - paper's way (Eq. 7): ``output_sensitivities_fd(..., integrator="solve_ivp")`` — scipy
   RK45 (rtol 1e-8) per trajectory, 2p + 1 trajectories, one parameter set at a time.
   For 6-DOF (61 trajectories of ~seconds each) only ``--ivp-trajectories`` are run and

@@ -6,7 +6,9 @@ The problem is ``auv_excite.reproduce._problem("6dof-robust", FULL)`` (one defin
 the shipped profile and the reproduction): 20 levels held >= 1 s per channel, D-optimal,
 Bayesian over k = 8 prior samples (64 more for the envelope), noise at each input's own
 SNR 30; 30 particles, seed 1. 100 iterations give the shipped
-``auv_excite/profiles_data/6dof-robust.json`` bit for bit (390 s on the quiet 2-core machine).
+``auv_excite/profiles_data/6dof-robust.json`` bit for bit (261 s on the 2-core machine;
+the input and the PSO position were the same before the Gram kernel of 2026-12-13, the
+recorded criteria differed from it in the 13th digit).
 Fins alone barely excite surge (MODEL.md §7), so the thrust is designed too, within ±50 N
 of trim.
 """

@@ -241,8 +241,17 @@ def test_objective_aggregates_bayesian_minimax_and_nominal():
         s = _Setup(_short_sway(robustness=rob), 1)
         ob = _Objective(s, seed=3, ref=1.0)
         x = s.lb + np.random.default_rng(2).random((4, s.lb.size)) * (s.ub - s.lb)
-        out[rob] = ob(x, 0)
+        cost, lazy = ob(x, 0)
+        # The violation comes lazily: a lower bound, completed (exactly the eager value,
+        # and never below the bound) for the particles the swarm asks about.
+        mask = np.array([True, False, True, True])
+        exact = lazy.complete(mask)
         crit_th, con_th = ob.fixed
+        F, V = ob.raw(aprbs_input(s.problem, x, s.u0), crit_th, con_th)
+        np.testing.assert_array_equal(exact, V[mask])
+        assert np.all(lazy.lower <= V) and np.all(lazy.lower >= 0)
+        np.testing.assert_array_equal(cost, ob.normalise(F))
+        out[rob] = (cost, V)
         if rob == "none":
             assert crit_th.shape == (1, 3) and np.array_equal(crit_th[0], s.theta_nominal)
         else:

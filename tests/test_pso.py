@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from auv_excite.pso import (
     CheckpointError,
+    LazyViolation,
     ParticleSwarm,
     PenaltySchedule,
     PSOOptions,
@@ -320,6 +321,45 @@ def test_same_seed_reproduces_run_bit_for_bit():
     assert np.array_equal(r1.history.best_fun, r2.history.best_fun)
     assert np.array_equal(r1.population, r2.population)
     assert not np.array_equal(r1.x, r3.x)
+
+
+@pytest.mark.parametrize("handling", ["penalty", "feasibility"])
+def test_lazy_violation_gives_the_eager_run_and_completes_few_particles(handling):
+    # g06 with its violation split as the designer splits it: one part known with the
+    # cost (the lower bound), the other expensive and completed only where asked.
+    asked = []
+
+    def eager(x):
+        f, v = g06(x)
+        return f, v
+
+    def lazy(x):
+        f, v = g06(x)
+
+        def complete(mask):
+            asked.append(int(mask.sum()))
+            return v[mask]
+
+        return f, LazyViolation(0.5 * v, complete)
+
+    opt = PSOOptions(particles=20, iterations=60, constraint_handling=handling)
+    r_eager = minimize_pso(eager, G06_BOUNDS, options=opt, rng=7)
+    r_lazy = minimize_pso(lazy, G06_BOUNDS, options=opt, rng=7)
+    assert np.array_equal(r_lazy.x, r_eager.x)
+    assert np.array_equal(r_lazy.population, r_eager.population)
+    for k in ("best_fun", "best_criterion", "best_violation", "nfev"):
+        assert np.array_equal(getattr(r_lazy.history, k), getattr(r_eager.history, k))
+    assert asked[0] == 20  # the initial swarm has no bests to beat: all completed
+    assert sum(asked[1:]) < 20 * 60  # moves that cannot beat their best are not completed
+
+
+def test_lazy_violation_below_its_own_bound_is_refused():
+    def fun(x):
+        v = np.ones(x.shape[0])
+        return x[:, 0], LazyViolation(v, lambda mask: 0.5 * v[mask])
+
+    with pytest.raises(ValueError, match="lower bound"):
+        minimize_pso(fun, [(0, 1)], options=PSOOptions(particles=4, iterations=2), rng=0)
 
 
 def _noisy_objective(seed):
