@@ -17,19 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import AuvExciteError
+from .rng import as_generator
 
 __all__ = ["NoiseModel", "add_noise", "as_generator"]
-
-
-def as_generator(rng) -> np.random.Generator:
-    """Normalise ``rng`` (None, int seed, SeedSequence or Generator) to a Generator."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or isinstance(rng, (int, np.integer, np.random.SeedSequence)):
-        return np.random.default_rng(rng)
-    raise AuvExciteError(
-        f"rng must be None, an int seed, a SeedSequence or a numpy Generator, got {type(rng)}"
-    )
 
 
 @dataclass(frozen=True)

@@ -71,6 +71,8 @@ from typing import Any
 
 import numpy as np
 
+from .rng import as_generator
+
 __all__ = [
     "CheckpointError",
     "LazyViolation",
@@ -339,14 +341,6 @@ class PSOResult:
     population: np.ndarray
 
 
-def _normalise_rng(rng: int | np.random.Generator | None) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or isinstance(rng, int | np.integer):
-        return np.random.default_rng(rng)
-    raise TypeError(f"rng must be an int, a numpy Generator or None, got {type(rng).__name__}")
-
-
 def _normalise_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
     """Accept ``[(lo, hi), ...]`` (scipy style) or ``(lb_array, ub_array)`` with len(lb) != 2."""
     if isinstance(bounds, tuple) and len(bounds) == 2 and np.ndim(bounds[0]) == 1:
@@ -413,7 +407,7 @@ class ParticleSwarm:
         self.options = PSOOptions() if options is None else options
         if not isinstance(self.options, PSOOptions):
             raise TypeError(f"options must be a PSOOptions, got {type(self.options).__name__}")
-        self.rng = _normalise_rng(rng)
+        self.rng = as_generator(rng)
         self.pass_iteration = bool(pass_iteration)
         self.chi = self.options.chi
         self.dim = self.lb.size

@@ -41,17 +41,14 @@ def time_grid(duration: float, sample_period: float) -> np.ndarray:
 
 
 def _as_rng(rng) -> np.random.Generator:
-    """Normalise ``rng`` (None, int, SeedSequence or Generator) once, as scipy does."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or isinstance(rng, (int, np.integer, np.random.SeedSequence)):
-        if isinstance(rng, (int, np.integer)) and rng < 0:
-            raise SignalError(f"rng: a seed must be a non-negative integer, got {rng}")
-        return np.random.default_rng(rng)
-    raise SignalError(
-        f"rng: expected None, a non-negative int, a numpy SeedSequence or a numpy "
-        f"Generator, got {type(rng).__name__}"
-    )
+    """Normalise ``rng`` once (the package's one rule: :func:`auv_excite.rng.as_generator`),
+    refusing a bad one with this module's :class:`SignalError`."""
+    from ..rng import RandomStateError, as_generator
+
+    try:
+        return as_generator(rng)
+    except RandomStateError as e:
+        raise SignalError(str(e)) from None
 
 
 def _time_grid(t) -> tuple[np.ndarray, float]:
