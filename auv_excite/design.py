@@ -366,14 +366,17 @@ def aprbs_input(problem: DesignProblem, x: np.ndarray, u0: np.ndarray) -> np.nda
     x = np.atleast_2d(x)
     n_total, dt = problem.n_samples, problem.sample_period
     u = np.empty((x.shape[0], n_total, len(problem.channels)))
-    grid = np.arange(n_total)
     off = 0
     for c, spec in enumerate(problem.channels):
         n = spec.segments
         a, w = _levels(spec, x[:, off : off + n]), x[:, off + n : off + 2 * n]
         off += 2 * n
         k = _switch_samples(w, n_total, _hold_samples(spec, dt))
-        idx = np.sum(k[:, None, :] <= grid[None, :, None], axis=2) - 1
+        # segment index of every sample: the number of switches k_1 … k_{n-1} at or
+        # before it (k_0 = 0 < k_1 < … < N), by a running count of the switch marks
+        marks = np.zeros((x.shape[0], n_total + 1), dtype=np.int64)
+        np.add.at(marks, (np.arange(x.shape[0])[:, None], k[:, 1:]), 1)
+        idx = np.cumsum(marks[:, :n_total], axis=1)
         u[:, :, c] = u0[c] + np.take_along_axis(a, idx, axis=1)
     return u[0] if single else u
 
