@@ -523,12 +523,13 @@ class _Setup:
             self.sigma_known = self.sigma(ss)[0]
 
     def draw(self, k: int, method: str, rng: np.random.Generator) -> np.ndarray:
-        from scipy.stats import qmc
-
         p = self.theta_nominal.size
         if method == "random":
             unit = rng.random((k, p))
-        elif method == "lhs":
+            return self.prior_lo + unit * (self.prior_hi - self.prior_lo)
+        from scipy.stats import qmc  # ~2 s to import: only when asked for
+
+        if method == "lhs":
             unit = qmc.LatinHypercube(d=p, rng=rng).random(k)
         else:
             m = max(0, math.ceil(math.log2(k)))
