@@ -453,10 +453,10 @@ class _Evaluator:
         self._sens = jax.jit(jax.vmap(sens_one))
         self._sim = jax.jit(jax.vmap(sim_one))
 
-    def sens(self, theta, u):
+    def sens(self, theta, u, chunk: int | None = None):
         from .simulation import call_split
 
-        return call_split(self._sens, theta, u, workers=self.workers)
+        return call_split(self._sens, theta, u, workers=self.workers, chunk=chunk)
 
     def sim(self, theta, u, chunk: int | None = None):
         from .simulation import call_split
@@ -700,12 +700,18 @@ def _software_version() -> str:
 
 
 def rescore(setup: _Setup, u: np.ndarray, k: int, rng: np.random.Generator, chunk: int = 240):
-    """Criterion of input ``u`` [N, m] on k fresh prior draws and at θN -> (mean, nominal)."""
+    """Criterion of input ``u`` [N, m] on k fresh prior draws and at θN -> (mean, nominal).
+
+    ``chunk`` trajectories per compiled call (``design`` passes the population's, so that
+    re-scoring compiles nothing new).
+    """
     th = setup.draw(k, "random", rng)
     vals = []
-    for i in range(0, k, chunk):
-        part = th[i : i + chunk]
-        G, ss, _ = setup.ev.sens(part, np.broadcast_to(u, (part.shape[0], *u.shape)))
+    step = max(chunk, 1) * setup.ev.workers
+    for i in range(0, k, step):
+        part = th[i : i + step]
+        u_b = np.broadcast_to(u, (part.shape[0], *u.shape))
+        G, ss, _ = setup.ev.sens(part, u_b, chunk=chunk)
         vals.append(setup.criteria(G, ss, part))
     G, ss, _ = setup.ev.sens(setup.theta_nominal[None], u[None])
     return float(np.mean(np.concatenate(vals))), float(
@@ -846,7 +852,16 @@ def design(
     wall = time.perf_counter() - t0
     u = aprbs_input(problem, res.x, setup.u0)
     schedule = _schedule(problem, res.x, setup.u0)
-    expected, nominal = rescore(setup, u, problem.rescore_samples, np.random.default_rng([seed, 2]))
+    from .simulation import split_chunk
+
+    rows = pso.particles * (1 if problem.robustness == "none" else problem.samples)
+    expected, nominal = rescore(
+        setup,
+        u,
+        problem.rescore_samples,
+        np.random.default_rng([seed, 2]),
+        chunk=split_chunk(rows, setup.ev.workers),
+    )
     sat = constraint_satisfaction(setup, u, problem.check_samples, np.random.default_rng([seed, 3]))
     block = {
         "method": "constraint-robust PSO (Nouri & Valadi 2017, Table 1)",

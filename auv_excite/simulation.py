@@ -135,6 +135,12 @@ def broadcast_batch(model: Model, u, theta):
 _POOL: dict[int, ThreadPoolExecutor] = {}
 
 
+def split_chunk(b: int, workers: int) -> int:
+    """Rows per call that :func:`call_split` gives a batch of ``b`` over ``workers`` threads."""
+    chunk = -(-b // workers)
+    return 8 * -(-chunk // 8) if chunk > 8 else chunk
+
+
 def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None):
     """``fn(*arrays)`` for a jitted, vmapped ``fn``, the batch split over CPU threads.
 
@@ -151,8 +157,7 @@ def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None
     if chunk is None:
         if jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
             return tuple(np.asarray(o) for o in jax.block_until_ready(fn(*arrays)))
-        chunk = -(-b // workers)
-        chunk = 8 * -(-chunk // 8) if chunk > 8 else chunk
+        chunk = split_chunk(b, workers)
     n = -(-b // chunk)
     pad = chunk * n - b
     if pad:
