@@ -13,7 +13,12 @@ from hypothesis.extra.numpy import arrays
 
 from auv_excite._jax import jax, jnp
 from auv_excite.information import fisher_information
-from auv_excite.sensitivity import output_gram, output_sensitivities, output_sensitivities_fd
+from auv_excite.sensitivity import (
+    gram_function,
+    output_gram,
+    output_sensitivities,
+    output_sensitivities_fd,
+)
 from auv_excite.simulation import simulate, trajectory_function
 
 DT = 0.05  # [s]
@@ -202,3 +207,36 @@ def test_output_gram_matches_sensitivities(sixdof, sixdof_case):
     sigma = np.maximum(_sigma(y), 1e-6)
     M = np.einsum("ipq,i->pq", G, 1.0 / sigma**2)
     np.testing.assert_allclose(M, fisher_information(S, sigma), rtol=1e-10)
+
+
+@pytest.mark.parametrize("block", [1, 7, 30])
+@pytest.mark.parametrize("kind", ["sway", "6dof"])
+def test_gram_blocks_and_statistics_fold_agree_with_sensitivities(kind, block, sway, sixdof):
+    """Every block size (N = 47 is a multiple of none but 1) gives the Gram matrices of
+    S-then-contract to round-off, for a batch; ``reduce`` folds y into the scan exactly
+    (checked at block 7)."""
+    model = sway if kind == "sway" else sixdof
+    rng = np.random.default_rng(4)
+    lo, hi = model.prior_bounds()
+    theta = lo + rng.random((3, model.n_parameters)) * (hi - lo)
+    u = np.stack([_steps(rng, 47, model.n_inputs, 9, 0.15) for _ in range(3)])
+    y, S = output_sensitivities(model, u, DT, theta)
+    yg, G = output_gram(model, u, DT, theta, block=block)
+    np.testing.assert_array_equal(yg, y)
+    G_ref = np.einsum("bnip,bniq->bipq", S, S)
+    scale = np.abs(G_ref).max(axis=(-1, -2), keepdims=True)
+    np.testing.assert_allclose(G / scale, G_ref / scale, rtol=0, atol=1e-13)
+    if block != 7:
+        return  # one block size is enough for the fold (each is a 6-DOF compile)
+    init = (jnp.zeros(model.n_outputs), jnp.zeros(model.n_outputs))
+    fold = (init, lambda acc, yi: (acc[0] + yi * yi, jnp.maximum(acc[1], jnp.abs(yi))))
+    fn = jax.jit(jax.vmap(gram_function(model, DT, block=block, reduce=fold)))
+    (ss, peak), G2 = fn(jnp.asarray(theta), jnp.asarray(u))
+    np.testing.assert_allclose(np.asarray(ss), np.sum(y**2, axis=1), rtol=1e-13)
+    np.testing.assert_array_equal(np.asarray(peak), np.abs(y).max(axis=1))
+    np.testing.assert_allclose(np.asarray(G2) / scale, G_ref / scale, rtol=0, atol=1e-13)
+
+
+def test_gram_block_must_be_a_positive_int(sway):
+    with pytest.raises(ValueError, match="block must be an int >= 1"):
+        gram_function(sway, DT, block=0)
