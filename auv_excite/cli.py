@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _register_optional(sub) -> None:
     """Sub-commands implemented next to their modules (design, evaluation, middleware,
     reproduction)."""
-    from .design import add_design_arguments, run_design_cli
+    from .design_cli import add_design_arguments, run_design_cli
     from .estimation import add_estimate_arguments, run_estimate_cli
     from .evaluation import add_evaluate_arguments, run_evaluate_cli
     from .middleware_cli import register_cli

@@ -55,10 +55,8 @@ the fused FIM against ``output_sensitivities`` → ``fisher_information`` to 1e-
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import itertools
-import json
 import math
 import os
 import sys
@@ -80,11 +78,8 @@ __all__ = [
     "DesignProblem",
     "DesignResult",
     "OutputConstraint",
-    "add_design_arguments",
     "aprbs_input",
-    "channels_from_arguments",
     "design",
-    "run_design_cli",
     "warm_start_positions",
 ]
 
@@ -771,10 +766,14 @@ def _progress_printer(stream, total: int) -> Callable[[PSOResult], None]:
             return
         frac = r.nit / max(total, 1)
         bar = "#" * int(30 * frac)
+        # feasible share of the particles whose envelope was checked this move (all of
+        # them at start; later only those that could still beat their best)
+        ff = r.history.feasible_fraction[-1]
+        feas = "    –" if np.isnan(ff) else f"{100 * ff:5.1f}%"
         line = (
             f"[{bar:<30}] it {r.nit:4d}/{total}  best cost {r.fun:.5g}  criterion "
-            f"{r.criterion:.5g}  violation {r.maxcv:.3g}  feasible "
-            f"{100 * r.history.feasible_fraction[-1]:5.1f}%  {time.perf_counter() - t0:6.1f} s"
+            f"{r.criterion:.5g}  violation {r.maxcv:.3g}  feasible (checked) "
+            f"{feas}  {time.perf_counter() - t0:6.1f} s"
         )
         stream.write(("\r" + line) if tty else (line + "\n"))
         if tty and r.nit == total:
@@ -942,7 +941,7 @@ def save_design_profile(result: DesignResult, path: str | os.PathLike[str]) -> P
     return save_profile(prof, path)
 
 
-# ----------------------------------------------------------------------------- CLI
+# ----------------------------------------------------------------------------- warm starts
 
 
 def warm_start_positions(profiles, problem: DesignProblem) -> np.ndarray:
@@ -980,153 +979,3 @@ def warm_start_positions(profiles, problem: DesignProblem) -> np.ndarray:
             )
         rows.append(np.asarray(x, dtype=float))
     return np.stack(rows) if rows else np.empty((0, d))
-
-
-def channels_from_arguments(
-    model: str,
-    names: str | None,
-    segments: int | None,
-    min_hold: float | None,
-    fin_bound_deg: float = 10.0,
-    vehicle: str = "hydrolab300",
-) -> tuple[ChannelSpec, ...] | None:
-    """Designed channels from the CLI: comma-separated names, fins ± ``fin_bound_deg``
-    [deg] and the thrust within the vehicle's ``X_prop_band`` [N]; ``None`` (the paper's
-    default channels) when nothing is given."""
-    if names is None and segments is None and min_hold is None and fin_bound_deg == 10.0:
-        return None
-    defaults = _default_channels(model)
-    seg = defaults[0].segments if segments is None else segments
-    hold = defaults[0].min_hold if min_hold is None else min_hold
-    chosen = [c.name for c in defaults] if names is None else [n.strip() for n in names.split(",")]
-    from .models import build_model
-
-    built = build_model(model, vehicle)
-    allowed = built.all_channels
-    bad = [n for n in chosen if n not in allowed]
-    if bad or not chosen:
-        raise DesignError(f"--channels: unknown {bad} for model {model!r}; allowed {list(allowed)}")
-    fin = math.radians(fin_bound_deg)
-    band = built.vehicle.value("X_prop_band") if "X_prop" in chosen else None
-    out = [
-        ChannelSpec(n, band if n == "X_prop" else fin, segments=seg, min_hold=hold) for n in chosen
-    ]
-    return tuple(out)
-
-
-def add_design_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``auv-excite design`` (degrees only here, at the edge)."""
-    parser.add_argument("--model", choices=("sway", "6dof"), default="sway")
-    parser.add_argument("--vehicle", default="hydrolab300", help="vehicle name or TOML path")
-    parser.add_argument("--robust", choices=_ROBUST, default="bayesian")
-    parser.add_argument(
-        "--samples", type=int, default=None, help="k prior samples (default 20 sway, 8 6-DOF)"
-    )
-    parser.add_argument(
-        "--particles", type=int, default=None, help="swarm size (default 40 sway, 30 6-DOF)"
-    )
-    parser.add_argument(
-        "--iterations", type=int, default=None, help="PSO moves (default 200 sway, 100 6-DOF)"
-    )
-    parser.add_argument(
-        "--channels",
-        default=None,
-        help="designed channels, comma-separated (default sway: delta_r; 6-DOF: the four "
-        "fins; add X_prop to design the thrust within the vehicle's band)",
-    )
-    parser.add_argument(
-        "--segments", type=int, default=None, help="APRBS levels per channel (15 sway, 12 6-DOF)"
-    )
-    parser.add_argument(
-        "--min-hold", type=float, default=None, help="minimum hold [s] (1 sway, 2 6-DOF)"
-    )
-    parser.add_argument(
-        "--fin-bound", type=float, default=10.0, help="fin bound about neutral [deg] (10)"
-    )
-    parser.add_argument(
-        "--warm-start",
-        nargs="+",
-        default=(),
-        metavar="PROFILE",
-        help="seed the swarm with where these designs ended (same channels)",
-    )
-    parser.add_argument("--criterion", choices=_CRITERIA, default="trace")
-    parser.add_argument(
-        "--noise",
-        choices=_NOISE,
-        default="reference",
-        help="σ of the information: known, from a reference input (default), or each "
-        "candidate's own RMS / SNR",
-    )
-    parser.add_argument("--sampling", choices=_SAMPLING, default="lhs")
-    parser.add_argument("--resample", action="store_true", help="redraw samples every iteration")
-    parser.add_argument(
-        "--constraint-handling", choices=("penalty", "feasibility"), default="penalty"
-    )
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--checkpoint", default=None, help="PSO checkpoint file (.npz)")
-    parser.add_argument("--resume", action="store_true", help="continue from --checkpoint")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("--out", required=True, help="profile JSON to write")
-
-
-def _warm_start_swarm(paths, problem: DesignProblem, particles: int):
-    if not paths:
-        return None
-    x = warm_start_positions(paths, problem)
-    if x.shape[0] > particles:
-        raise DesignError(f"--warm-start: {x.shape[0]} profiles for a swarm of {particles}")
-    return x
-
-
-def run_design_cli(args: argparse.Namespace) -> int:
-    """Run ``auv-excite design``; returns the exit status."""
-    sway = args.model == "sway"
-    try:
-        channels = channels_from_arguments(
-            args.model, args.channels, args.segments, args.min_hold, args.fin_bound, args.vehicle
-        )
-        problem = DesignProblem(
-            model=args.model,
-            vehicle=args.vehicle,
-            channels=channels,
-            criterion=args.criterion,
-            noise=args.noise,
-            robustness=args.robust,
-            samples=args.samples if args.samples is not None else (20 if sway else 8),
-            sampling=args.sampling,
-            resample=args.resample,
-        )
-        pso = PSOOptions(
-            particles=args.particles if args.particles is not None else (40 if sway else 30),
-            iterations=args.iterations if args.iterations is not None else (200 if sway else 100),
-            constraint_handling=args.constraint_handling,
-            penalty=PenaltySchedule(scale=10.0),
-        )
-        result = design(
-            problem,
-            pso=pso,
-            rng=args.seed,
-            progress=not args.quiet,
-            checkpoint=args.checkpoint,
-            resume=args.resume,
-            x_init=_warm_start_swarm(args.warm_start, problem, pso.particles),
-        )
-        out = save_design_profile(result, args.out)
-    except (ValueError, OSError) as exc:
-        print(f"auv-excite design: error: {exc}", file=sys.stderr)
-        return 2
-    print(
-        json.dumps(
-            {
-                "profile": str(out),
-                "criterion_expected": result.criterion_expected,
-                "criterion_nominal": result.criterion_nominal,
-                "constraint_satisfaction": result.constraint_satisfaction,
-                "maxcv": result.pso.maxcv,
-                "success": result.pso.success,
-                "wall_time_s": round(result.wall_time, 2),
-            }
-        )
-    )
-    return 0 if result.pso.success else 1

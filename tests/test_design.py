@@ -24,11 +24,11 @@ from auv_excite.design import (
     _reference_cost,
     _Setup,
     _switch_samples,
-    add_design_arguments,
     aprbs_input,
     design,
     reference_input,
 )
+from auv_excite.design_cli import add_design_arguments
 from auv_excite.information import criterion, fisher_information
 from auv_excite.noise import NoiseModel
 from auv_excite.pso import PenaltySchedule, PSOOptions
@@ -321,7 +321,7 @@ def test_warm_start_from_a_robust_design_makes_the_optimal_one_no_worse_at_nomin
 
 
 def test_cli_channel_arguments_build_the_channels():
-    from auv_excite.design import channels_from_arguments
+    from auv_excite.design_cli import channels_from_arguments
 
     assert channels_from_arguments("6dof", None, None, None) is None  # the paper's default
     ch = channels_from_arguments("6dof", "delta_sR,delta_sL,X_prop", 20, 1.5, 8.0)
@@ -375,7 +375,7 @@ def test_sway_robust_design_keeps_the_measured_constraint_under_the_prior():
 
 @pytest.mark.slow
 def test_cli_writes_a_loadable_profile_with_the_design_block(tmp_path):
-    from auv_excite.design import run_design_cli
+    from auv_excite.design_cli import run_design_cli
     from auv_excite.profiles import load_profile
 
     p = argparse.ArgumentParser()
