@@ -1,0 +1,58 @@
+"""Expected relative CRLB of the shipped sway designs under the ±25 % prior, both noise conventions.
+
+    .venv/bin/python bench/sway_expected_ru.py [--draws 1000] [--seed 0]
+
+The question behind issue 4's "under the prior the robust design's expected tr(M⁻¹) is lower
+than the optimal's" and issue 6's Table 3 (mean RU): for prior draws θ, the mean over draws
+of the relative CRLB 100·sqrt(diag M⁻¹)/|θ| [%] of (Yv̇, Yv, Yv|v|) for the shipped optimal,
+robust (Bayesian) and minimax designs, with
+
+- R known: σ fixed per channel (the design block's σ, from the reference input at nominal);
+- own RMS: σ = RMS of each run's own noise-free outputs / 30 (the Monte Carlo's noise);
+
+and the fraction of draws whose noise-free |v̇| stays within 0.05 m/s². Not a timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from auv_excite.information import crlb_std
+from auv_excite.models import build_model
+from auv_excite.profiles import load_profile
+from auv_excite.sensitivity import output_gram
+
+DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--draws", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    m = build_model("sway")
+    lo, hi = m.prior_bounds()
+    th = lo + np.random.default_rng(a.seed).random((a.draws, m.n_parameters)) * (hi - lo)
+    names = ", ".join(m.parameter_names)
+    print(f"mean relative CRLB [%] of ({names}) over {a.draws} prior draws (seed {a.seed})")
+    for name in ("optimal", "robust", "minimax"):
+        path = DATA / f"sway-{name}.json"
+        p = load_profile(path)
+        u = np.asarray(p.u)
+        sigma_known = np.array(json.loads(path.read_text())["design"]["criterion"]["sigma"])
+        y, G = output_gram(m, np.broadcast_to(u, (a.draws, *u.shape)), p.sample_period, th)
+        own = np.sqrt(np.mean(y**2, axis=1)) / 30.0
+        kept = np.mean(np.abs(y[:, :, m.output_names.index("vdot")]).max(axis=1) <= 0.05)
+        for label, sig in (("R known", np.broadcast_to(sigma_known, own.shape)), ("own RMS", own)):
+            M = np.einsum("bc,bcpq->bpq", 1.0 / sig**2, G)
+            ru = (100.0 * crlb_std(M) / np.abs(th)).mean(axis=0)
+            print(f"  {name:8s} {label}: " + "  ".join(f"{v:7.3f}" for v in ru))
+        print(f"  {name:8s} |vdot| <= 0.05 (noise-free) on {100 * kept:.1f} % of the draws")
+
+
+if __name__ == "__main__":
+    main()
