@@ -566,10 +566,11 @@ class _Objective:
         self.seed = seed
         self.ref = ref
         pr = setup.problem
-        self.fixed = None if pr.resample else self._samples(0)
+        first = self._samples(0)
+        self.fixed = None if pr.resample else first
         # Trajectories per call of the constraint simulations: a few particles' worth
         # (kc samples each: two), at least 64 rows, padded up to a multiple of 8.
-        kc = self._samples(0)[1].shape[0]
+        kc = first[1].shape[0]
         self.sim_chunk = 8 * -(-max(64, 2 * kc) // 8) if kc else None
 
     def _samples(self, iteration: int) -> tuple[np.ndarray, np.ndarray]:

@@ -443,15 +443,15 @@ class ParticleSwarm:
         if cost.shape != (p,):
             raise ValueError(f"fun returned cost of shape {cost.shape}, expected ({p},)")
         cost = np.where(np.isfinite(cost), cost, np.inf)
-        lazy = isinstance(viol, LazyViolation)
+        lazy = viol if isinstance(viol, LazyViolation) else None
         if viol is None:
             viol = np.zeros(p)
         else:
-            viol = self._violation(viol.lower if lazy else viol, (p,), "violation")
+            viol = self._violation(viol if lazy is None else lazy.lower, (p,), "violation")
         self.checked = np.ones(p, dtype=bool)
-        if lazy:
+        if lazy is not None:
             mask = np.ones(p, dtype=bool) if rival is None else self._better(cost, viol, *rival)
-            exact = self._violation(out[1].complete(mask.copy()), (int(mask.sum()),), "complete")
+            exact = self._violation(lazy.complete(mask.copy()), (int(mask.sum()),), "complete")
             if np.any(exact < viol[mask] * (1.0 - 1e-9)):
                 raise ValueError("LazyViolation.complete returned less than its lower bound")
             viol[mask] = exact
