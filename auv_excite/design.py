@@ -411,12 +411,11 @@ class _Evaluator:
     """
 
     def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
-        from ._jax import fenced, jax, jnp
+        from ._jax import jax, jnp
         from .sensitivity import gram_function
-        from .simulation import rk4_step
+        from .simulation import trajectory_function
 
         self.workers = max(1, int(workers))
-        x0 = jnp.asarray(model.x0, dtype=float)
         cidx = np.asarray(cidx, dtype=int)
         y0c = jnp.asarray(np.asarray(y0, dtype=float)[cidx])
         ny = model.n_outputs
@@ -432,21 +431,8 @@ class _Evaluator:
             (ss, dev), G = gram(theta, u)
             return G, ss, dev
 
-        def sim_one(theta, u):
-            aux = model.prepare(theta)
-
-            def body(carry, ui):
-                x, acc, i = carry
-                with fenced(i >= 0):
-                    y = model.observe(x, ui, aux)
-                    xn = rk4_step(lambda s, v: model.rhs(s, v, aux), x, ui, dt)
-                return (xn, statistics(acc, y), i + 1), None
-
-            (_, acc, _), _ = jax.lax.scan(body, (x0, init, jnp.int32(0)), u)
-            return acc
-
         self._sens = jax.jit(jax.vmap(sens_one))
-        self._sim = jax.jit(jax.vmap(sim_one))
+        self._sim = jax.jit(jax.vmap(trajectory_function(model, dt, reduce=(init, statistics))))
 
     def sens(self, theta, u, chunk: int | None = None):
         from .simulation import call_split

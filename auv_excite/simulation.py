@@ -41,13 +41,19 @@ def rk4_step(rhs, x, u, dt, substeps: int = 1):
     return x
 
 
-def trajectory_function(model: Model, dt: float, substeps: int = 1):
+def trajectory_function(model: Model, dt: float, substeps: int = 1, *, reduce=None):
     """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory.
 
     The trajectory starts from ``model.x0``; an optional third argument ``x0`` [n]
     starts it elsewhere. The step is traced with :func:`auv_excite._jax.fenced` (the
     models' fusion boundaries on: 20 % faster for the 6-DOF primal, 2× for its
     forward-mode sensitivities; the same numbers).
+
+    ``reduce=(init, update)`` folds the outputs into an accumulator inside the scan,
+    ``acc ← update(acc, y_i)`` from ``init``, and the map returns ``acc`` instead of
+    (x, y): statistics of long batches of trajectories without storing them (the
+    designer's constraint checks), as :func:`auv_excite.sensitivity.gram_function`'s
+    ``reduce`` does for its sensitivity pass.
     """
     default_x0 = jnp.asarray(model.x0, dtype=float)
 
@@ -58,11 +64,26 @@ def trajectory_function(model: Model, dt: float, substeps: int = 1):
         def rhs(x, ui):
             return model.rhs(x, ui, aux)
 
-        def step(carry, ui):
-            x, i = carry
+        def advance(x, ui, i):
             with fenced(i >= 0):
                 y = model.observe(x, ui, aux)
                 xn = rk4_step(rhs, x, ui, dt, substeps)
+            return y, xn
+
+        if reduce is not None:
+            init, update = reduce
+
+            def fold(carry, ui):
+                x, acc, i = carry
+                y, xn = advance(x, ui, i)
+                return (xn, update(acc, y), i + 1), None
+
+            (_, acc, _), _ = jax.lax.scan(fold, (x0, init, jnp.int32(0)), u)
+            return acc
+
+        def step(carry, ui):
+            x, i = carry
+            y, xn = advance(x, ui, i)
             return (xn, i + 1), (x, y)
 
         _, (xs, ys) = jax.lax.scan(step, (x0, jnp.int32(0)), u)

@@ -98,3 +98,28 @@ def test_stepper_matches_scan(sixdof):
         np.testing.assert_allclose(y, ref.y[i], rtol=1e-12, atol=1e-14)
         x = x_next
     assert np.max(np.abs(ref.y[:, 1])) > 1e-3  # the fins did something
+
+
+def test_reduce_folds_the_outputs_the_scan_would_stack(sixdof):
+    # The designer's constraint check folds Σy² and max|y| into the scan instead of
+    # stacking y; the fold must see exactly the outputs simulate() returns.
+    from auv_excite._jax import jax, jnp
+    from auv_excite.simulation import trajectory_function
+
+    rng = np.random.default_rng(11)
+    u = _steps(rng, 80, 4, 10, np.deg2rad(10))
+    theta = sixdof.theta_nominal * rng.uniform(0.8, 1.2, sixdof.n_parameters)
+    ny = sixdof.n_outputs
+
+    def update(acc, y):
+        ss, peak, n = acc
+        return ss + y * y, jnp.maximum(peak, jnp.abs(y)), n + 1
+
+    fold = jax.jit(
+        trajectory_function(sixdof, DT, reduce=((jnp.zeros(ny), jnp.zeros(ny), 0), update))
+    )
+    ss, peak, n = fold(jnp.asarray(theta), jnp.asarray(u))
+    y = simulate(sixdof, u, DT, theta).y
+    assert int(n) == u.shape[0]
+    np.testing.assert_allclose(ss, np.sum(y**2, axis=0), rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(peak, np.max(np.abs(y), axis=0))
