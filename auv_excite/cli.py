@@ -128,7 +128,7 @@ def _register_optional(sub) -> None:
     reproduction)."""
     from .design_cli import add_design_arguments, run_design_cli
     from .estimation import add_estimate_arguments, run_estimate_cli
-    from .evaluation import add_evaluate_arguments, run_evaluate_cli
+    from .evaluation_cli import add_evaluate_arguments, run_evaluate_cli
     from .middleware_cli import register_cli
 
     p = sub.add_parser("design", help="robust APRBS design by constraint-robust PSO")

@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .errors import AuvExciteError
-from .estimation import add_estimate_arguments, estimate, run_estimate_cli
+from .estimation import estimate
 
 __all__ = [
     "DEFAULT_OUTPUT_BOUNDS",
@@ -47,12 +47,8 @@ __all__ = [
     "MonteCarloResult",
     "ParameterSummary",
     "RunRecord",
-    "add_estimate_arguments",
-    "add_evaluate_arguments",
     "format_result",
     "monte_carlo",
-    "run_estimate_cli",
-    "run_evaluate_cli",
 ]
 
 _DEG = math.pi / 180.0
@@ -728,40 +724,7 @@ def monte_carlo(
     return _summarise(model, config, records, bounds)
 
 
-# --- the ``auv-excite evaluate`` command ----------------------------------------------------
-
-
-def add_evaluate_arguments(parser) -> None:
-    """Add the arguments of ``auv-excite evaluate PROFILE --runs N ...`` to ``parser``."""
-    parser.add_argument("profile", help="profile JSON (model, vehicle, inputs, time grid)")
-    parser.add_argument("--runs", type=int, required=True, help="number of Monte Carlo runs")
-    parser.add_argument(
-        "--uncertainty",
-        type=float,
-        default=0.25,
-        help="draw the true parameters from nominal +/- this fraction of |nominal| "
-        "(0.25, the default, is Table 3 and the paper's prior; 0 runs at nominal, Table 2)",
-    )
-    parser.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio (30)")
-    parser.add_argument(
-        "--snr-db", action="store_true", help="--snr is in dB (20 log10 of the amplitude ratio)"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
-    parser.add_argument(
-        "--start",
-        choices=_STARTS,
-        default="nominal",
-        help="estimator start: nominal, the true values, or random in the prior box",
-    )
-    parser.add_argument(
-        "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
-    )
-    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    parser.add_argument("--json", metavar="OUT", help="write the result as JSON ('-': stdout)")
-    parser.add_argument(
-        "--include-runs", action="store_true", help="add every run's record to the JSON"
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+# --- the campaign's table -----------------------------------------------------------------
 
 
 def format_result(result: MonteCarloResult) -> str:
@@ -800,37 +763,3 @@ def format_result(result: MonteCarloResult) -> str:
             f"{failures[0].message}"
         )
     return "\n".join(lines)
-
-
-def run_evaluate_cli(args) -> int:
-    """Run ``auv-excite evaluate``; returns 0 on success, 2 on bad input."""
-    import json
-
-    try:
-        config = MonteCarloConfig(
-            runs=args.runs,
-            uncertainty=args.uncertainty,
-            snr=args.snr,
-            snr_unit="db" if args.snr_db else "amplitude",
-            seed=args.seed,
-            start=args.start,
-            estimate_noise=args.estimate_noise,
-        )
-        if args.workers is not None and args.workers < 1:
-            raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
-        experiment = Experiment.from_profile(args.profile)
-        result = monte_carlo(
-            experiment, config, workers=args.workers, progress=not args.no_progress
-        )
-    except (ValueError, OSError) as exc:
-        print(f"auv-excite evaluate: {exc}", file=sys.stderr)
-        return 2
-    print(format_result(result))
-    if args.json:
-        text = json.dumps(result.to_dict(include_runs=args.include_runs), indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            with open(args.json, "w", encoding="utf-8") as fh:
-                fh.write(text + "\n")
-    return 0

@@ -14,10 +14,9 @@ from auv_excite.evaluation import (
     EvaluationError,
     Experiment,
     MonteCarloConfig,
-    add_evaluate_arguments,
     monte_carlo,
-    run_evaluate_cli,
 )
+from auv_excite.evaluation_cli import add_evaluate_arguments, run_evaluate_cli
 from auv_excite.models import build_model
 from auv_excite.signals import random_aprbs, time_grid
 

@@ -1,0 +1,87 @@
+"""``auv-excite evaluate``: the command line of :mod:`auv_excite.evaluation`.
+
+``auv-excite evaluate PROFILE --runs N [--uncertainty F] [--snr S] ...`` runs the Monte Carlo
+protocol of MODEL.md §8 on a profile and prints :func:`~auv_excite.evaluation.format_result`'s
+table (and the result as JSON with ``--json``); the campaign itself is the library's.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from .evaluation import (
+    _STARTS,
+    EvaluationError,
+    Experiment,
+    MonteCarloConfig,
+    format_result,
+    monte_carlo,
+)
+
+__all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
+
+
+def add_evaluate_arguments(parser) -> None:
+    """Add the arguments of ``auv-excite evaluate PROFILE --runs N ...`` to ``parser``."""
+    parser.add_argument("profile", help="profile JSON (model, vehicle, inputs, time grid)")
+    parser.add_argument("--runs", type=int, required=True, help="number of Monte Carlo runs")
+    parser.add_argument(
+        "--uncertainty",
+        type=float,
+        default=0.25,
+        help="draw the true parameters from nominal +/- this fraction of |nominal| "
+        "(0.25, the default, is Table 3 and the paper's prior; 0 runs at nominal, Table 2)",
+    )
+    parser.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio (30)")
+    parser.add_argument(
+        "--snr-db", action="store_true", help="--snr is in dB (20 log10 of the amplitude ratio)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
+    parser.add_argument(
+        "--start",
+        choices=_STARTS,
+        default="nominal",
+        help="estimator start: nominal, the true values, or random in the prior box",
+    )
+    parser.add_argument(
+        "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
+    )
+    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    parser.add_argument("--json", metavar="OUT", help="write the result as JSON ('-': stdout)")
+    parser.add_argument(
+        "--include-runs", action="store_true", help="add every run's record to the JSON"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def run_evaluate_cli(args) -> int:
+    """Run ``auv-excite evaluate``; returns 0 on success, 2 on bad input."""
+    try:
+        config = MonteCarloConfig(
+            runs=args.runs,
+            uncertainty=args.uncertainty,
+            snr=args.snr,
+            snr_unit="db" if args.snr_db else "amplitude",
+            seed=args.seed,
+            start=args.start,
+            estimate_noise=args.estimate_noise,
+        )
+        if args.workers is not None and args.workers < 1:
+            raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
+        experiment = Experiment.from_profile(args.profile)
+        result = monte_carlo(
+            experiment, config, workers=args.workers, progress=not args.no_progress
+        )
+    except (ValueError, OSError) as exc:
+        print(f"auv-excite evaluate: {exc}", file=sys.stderr)
+        return 2
+    print(format_result(result))
+    if args.json:
+        text = json.dumps(result.to_dict(include_runs=args.include_runs), indent=2)
+        if args.json == "-":
+            print(text)
+        else:
+            with open(args.json, "w", encoding="utf-8") as fh:
+                fh.write(text + "\n")
+    return 0
