@@ -401,6 +401,34 @@ def _expected_criterion(model, u, thetas, noise) -> tuple[float, float]:
     return float(np.mean(v)), float(np.max(v))
 
 
+def _paired(a, b) -> dict:
+    """Means of two per-draw arrays [K] over the draws where both are finite, and the mean
+    of the paired difference b − a with its standard error (the draws are common, so the
+    difference is far better resolved than either mean)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    d = b[ok] - a[ok]
+    n = int(ok.sum())
+    return {
+        "a": float(np.mean(a[ok])) if n else None,
+        "b": float(np.mean(b[ok])) if n else None,
+        "diff": float(np.mean(d)) if n else None,
+        "diff_se": float(np.std(d, ddof=1) / math.sqrt(n)) if n > 1 else None,
+        "n": n,
+    }
+
+
+def _trace_known_noise(model, u, thetas, sigma) -> np.ndarray:
+    """tr(M_rel⁻¹) [-] at each draw of ``thetas`` [K, p] for the input u [N, m], with the
+    noise σ [ny] known and fixed (the design's R), as the designer scores a candidate."""
+    from .information import criterion
+    from .sensitivity import output_gram
+
+    _, G = output_gram(model, np.broadcast_to(u, (thetas.shape[0], *u.shape)), _DT, thetas)
+    M = np.einsum("c,kcpq->kpq", 1.0 / np.asarray(sigma, dtype=float) ** 2, G)
+    return np.array([criterion(M[j], thetas[j], "trace") for j in range(thetas.shape[0])])
+
+
 def _prior_draws(model, k: int, rng) -> np.ndarray:
     lo, hi = model.prior_bounds()
     return rng.uniform(lo, hi, (k, lo.size))
@@ -493,6 +521,31 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         out / "fig6_sway_constraint.png",
     )
     F.plot_ru(ru, names, out / "fig7_sway_ru.png")
+    # Both campaigns draw run i's θ and noise from the same seed, so the runs pair up: the
+    # difference of RU, run by run, says whether the designs differ at all.
+    same_theta = np.array_equal(t3["optimal"].array("theta_true"), t3["robust"].array("theta_true"))
+    conv = {k: np.array([rec.converged for rec in r.records]) for k, r in t3.items()}
+    both = conv["optimal"] & conv["robust"]
+    res["sway"]["table3_paired_ru"] = {
+        "paired": bool(same_theta),
+        "parameters": {
+            n: _paired(
+                np.where(both, ru["optimal"][:, j], np.nan),
+                np.where(both, ru["robust"][:, j], np.nan),
+            )
+            for j, n in enumerate(names)
+        },
+    }
+    # The designs' own objective, expected tr(M_rel⁻¹) with their known R, on common draws.
+    sig = [
+        ((profs[k].design or {}).get("criterion") or {}).get("sigma") for k in ("optimal", "robust")
+    ]
+    if all(v is not None for v in sig) and np.allclose(sig[0], sig[1], rtol=1e-12):
+        common = _prior_draws(model, b.rescore, np.random.default_rng([opts.seed, 22]))
+        res["sway"]["expected_criterion_common"] = _paired(
+            _trace_known_noise(model, u["optimal"], common, sig[0]),
+            _trace_known_noise(model, u["robust"], common, sig[0]),
+        )
     res["sway"]["table3_peak_vdot_quantiles"] = {
         k: [float(q) for q in np.percentile(v, [50, 90, 99, 100])] for k, v in peaks.items()
     }
@@ -743,6 +796,24 @@ def _claims(res: dict) -> list[dict]:
         f"{t3['robust']['parameters'][n]['ru_mean']:.3g} %"
         for n in names
     )
+    paired = sw.get("table3_paired_ru") or {}
+    diffs = [
+        (n, d)
+        for n, d in (paired.get("parameters") or {}).items()
+        if d.get("diff") is not None and d.get("diff_se") is not None
+    ]
+    extra = ""
+    if diffs:
+        extra = (
+            f" Run by run ({'same' if paired.get('paired') else 'different'} θ and noise draws, "
+            f"{diffs[0][1]['n']} runs), robust − optimal in % of the optimal's mean RU: "
+            + ", ".join(
+                f"{n} {100 * d['diff'] / d['a']:+.2f} ± {200 * d['diff_se'] / d['a']:.2f}"
+                + (" (significant)" if abs(d["diff"]) > 2 * d["diff_se"] else "")
+                for n, d in diffs
+            )
+            + " (± two standard errors)."
+        )
     claims.append(
         _claim(
             "table3_robust_lower_ru",
@@ -750,7 +821,7 @@ def _claims(res: dict) -> list[dict]:
             "lower on 3 of 3",
             ok,
             f"{'Reproduced' if ok else 'Not reproduced'}: robust lower on {len(lower)} of 3 "
-            f"(optimal vs robust: {vals}).",
+            f"(optimal vs robust: {vals}).{extra}",
         )
     )
     # Fig. 6: constraint kept.
@@ -773,6 +844,9 @@ def _claims(res: dict) -> list[dict]:
     opt_d, rob_d = ds.get("sway-optimal", {}), ds.get("sway-robust", {})
     vals = [opt_d.get(k) for k in ("criterion_nominal", "criterion_expected")]
     vals += [rob_d.get(k) for k in ("criterion_nominal", "criterion_expected")]
+    common = sw.get("expected_criterion_common")
+    if common and common.get("n"):
+        vals[1], vals[3] = common["a"], common["b"]  # the same draws for both designs
     if all(v is not None for v in vals):
         on, oe, rn, re_ = vals
         nominal_ok, prior_ok = on <= rn, re_ < oe
@@ -785,7 +859,15 @@ def _claims(res: dict) -> list[dict]:
                 nominal_ok and prior_ok,
                 f"{'Reproduced' if nominal_ok and prior_ok else 'Not reproduced'}: at nominal "
                 f"{'yes' if nominal_ok else 'no'} (optimal {on:.5f} vs robust {rn:.5f}); under "
-                f"the prior {'yes' if prior_ok else 'no'} (robust {re_:.5f} vs optimal {oe:.5f})"
+                f"the prior {'yes' if prior_ok else 'no'} (robust {re_:.5f} vs optimal {oe:.5f}"
+                + (
+                    f" on {common['n']} common draws with the designs' known R; robust − optimal "
+                    f"{100 * common['diff'] / common['a']:+.1f} ± "
+                    f"{200 * common['diff_se'] / common['a']:.1f} %"
+                    if common and common.get("diff_se") is not None
+                    else ""
+                )
+                + ")"
                 + (
                     "; the optimal design buys its lower expected criterion by exciting beyond "
                     "what the envelope allows on part of the box (see Fig. 6)."

@@ -111,6 +111,35 @@ def test_claims_follow_the_numbers():
     )
 
 
+def test_paired_comparisons_decide_and_are_reported():
+    import numpy as np
+
+    from auv_excite.reproduce import _paired
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(1.0, 2.0, 400)
+    b = a + 0.01 + 1e-3 * rng.standard_normal(400)  # b is worse by 0.01 on every draw
+    b[3] = np.nan  # a failed run is left out of both means
+    d = _paired(a, b)
+    assert d["n"] == 399 and abs(d["diff"] - 0.01) < 3e-4 and d["diff_se"] < 1e-4
+    assert d["a"] == np.mean(np.delete(a, 3))
+
+    res = _results()  # the design blocks say robust is lower under the prior ...
+    res["sway"]["expected_criterion_common"] = {"a": 0.0146, "b": 0.0149, "diff": 0.0003,
+                                                "diff_se": 0.00002, "n": 1000}  # fmt: skip
+    res["sway"]["table3_paired_ru"] = {
+        "paired": True,
+        "parameters": {"Yvv": {"a": 8.0, "b": 8.1, "diff": 0.1, "diff_se": 0.01, "n": 1000}},
+    }
+    verdict = {c["id"]: c for c in _claims(res)}
+    # ... but on common draws it is not: the common draws decide.
+    assert not verdict["design_criteria_sway"]["reproduced"]
+    assert "on 1000 common draws" in verdict["design_criteria_sway"]["sentence"]
+    assert "robust − optimal +2.1 ± 0.3 %" in verdict["design_criteria_sway"]["sentence"]
+    line = verdict["table3_robust_lower_ru"]["sentence"]
+    assert "same θ and noise draws, 1000 runs" in line and "Yvv +1.25 ± 0.25 (significant)" in line
+
+
 def test_options_and_budgets_are_validated():
     assert QUICK.sway_runs < FULL.sway_runs and QUICK.sway_iterations < FULL.sway_iterations
     assert FULL.sway_runs == 1000  # the paper's Monte Carlo size (Tables 2-3)
