@@ -1,0 +1,91 @@
+"""Does a bigger PSO budget let the robust sway design beat the optimal one under the prior?
+
+    .venv/bin/python bench/sway_design_budget.py [--particles 100] [--iterations 600]
+                                                 [--seeds 1,2,3] [--draws 1000]
+
+Issue 4 asks that, under the ±25 % prior, the robust (Bayesian) design's expected tr(M_rel⁻¹)
+be lower than the optimal (nominal) design's. With the shipped designs (40 × 200) it is 2 %
+higher. This runs, per seed, the reproduction's continuation at the given budget — minimax,
+then Bayesian seeded with it, then optimal seeded with both — and scores the three designs on
+one common set of prior draws with the designs' known R, printing the expected criterion,
+the paired difference robust − optimal with two standard errors, the criterion at nominal
+and the share of draws whose noise-free |v̇| stays within 0.05 m/s². The shipped designs are
+scored on the same draws first, as the baseline. Not a timing (wall times are printed only
+to size the run: ~4 min per seed at 100 × 600 on the 2-core machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from auv_excite.design import DesignProblem, design, save_design_profile, warm_start_positions
+from auv_excite.models import build_model
+from auv_excite.profiles import load_profile
+from auv_excite.pso import PenaltySchedule, PSOOptions
+from auv_excite.reproduce import _paired, _trace_known_noise, _x_init
+from auv_excite.simulation import simulate
+
+SEED_OFFSET = {"optimal": 0, "robust": 1, "minimax": 2}  # as reproduce seeds them
+DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
+KEYS = (("minimax", "minimax", ()), ("robust", "bayesian", ("minimax",)),
+        ("optimal", "none", ("robust", "minimax")))  # fmt: skip
+
+
+def _score(model, u, draws, sigma):
+    tr = _trace_known_noise(model, u, draws, sigma)
+    nominal = float(_trace_known_noise(model, u, model.theta_nominal[None, :], sigma)[0])
+    peak = np.max(np.abs(simulate(model, u, 0.05, draws).y[..., 1]), axis=1)
+    return tr, nominal, float(np.mean(peak <= 0.05))
+
+
+def _report(label, scored):
+    for key in ("optimal", "robust", "minimax"):
+        tr, nominal, kept = scored[key]
+        print(f"  {label:10s} {key:8s} E[tr] {tr.mean():.5f}  nominal {nominal:.5f}  "
+              f"|vdot| <= 0.05 on {100 * kept:5.1f} %")  # fmt: skip
+    d = _paired(scored["optimal"][0], scored["robust"][0])
+    print(f"  {label:10s} robust - optimal: {100 * d['diff'] / d['a']:+.2f} "
+          f"± {200 * d['diff_se'] / d['a']:.2f} % of the optimal's E[tr]", flush=True)  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--particles", type=int, default=100)
+    ap.add_argument("--iterations", type=int, default=600)
+    ap.add_argument("--seeds", default="1,2,3")
+    ap.add_argument("--draws", type=int, default=1000)
+    a = ap.parse_args()
+    model = build_model("sway")
+    lo, hi = model.prior_bounds()
+    draws = np.random.default_rng(2017).uniform(lo, hi, (a.draws, lo.size))
+    sigma = json.loads((DATA / "sway-robust.json").read_text())["design"]["criterion"]["sigma"]
+    shipped = {k: _score(model, np.asarray(load_profile(DATA / f"sway-{k}.json").u), draws, sigma)
+               for k in ("optimal", "robust", "minimax")}  # fmt: skip
+    print(f"{a.draws} common prior draws (seed 2017), R known (the designs' sigma {sigma})")
+    _report("shipped", shipped)
+    tmp = tempfile.mkdtemp(prefix="sway-design-budget-")
+    for seed in [int(s) for s in a.seeds.split(",")]:
+        opts = PSOOptions(particles=a.particles, iterations=a.iterations,
+                          penalty=PenaltySchedule(scale=10.0))  # fmt: skip
+        found, scored, t0 = {}, {}, time.perf_counter()
+        for key, robustness, seeded_with in KEYS:
+            problem = DesignProblem(robustness=robustness)
+            x0 = _x_init(problem, max(1, a.particles // 4), np.random.default_rng([seed, 99]))
+            for k in seeded_with:
+                x0 = np.concatenate([warm_start_positions([found[k]], problem), x0])
+            x0 = x0[: a.particles]
+            res = design(problem, pso=opts, rng=seed + SEED_OFFSET[key], x_init=x0)
+            found[key] = load_profile(save_design_profile(res, Path(tmp) / f"{seed}-{key}.json"))
+            scored[key] = _score(model, res.u, draws, sigma)
+        _report(f"seed {seed}", scored)
+        print(f"  ({a.particles} x {a.iterations}, {time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
