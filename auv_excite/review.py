@@ -235,7 +235,7 @@ class ReviewLog:
             self._add(path, msg.t, value)
         if msg.theta:
             self._truth_theta = dict(msg.theta)
-        if any(s in msg.x for s in _POSE_STATES):
+        if all(s in msg.x for s in _POSE_STATES):  # a 6-DOF truth with position
             self._pose_from(msg.t, msg.x, None, state=True)
         self.maybe_flush()
 
@@ -269,7 +269,9 @@ class ReviewLog:
         otherwise dead-reckoned from measured body velocities (u, else the assumed 1.5 m/s
         cruise; v; w) rotated by the measured Euler angles, once no truth pose is seen."""
         if state:
-            self._have_true_pose = True
+            if not self._have_true_pose:  # the true pose replaces what was dead-reckoned
+                self._have_true_pose = True
+                self._pose, self._path_points = [], []
             pos = [values.get(n, 0.0) for n in ("x", "y", "z")]
             ang = [values.get(n, 0.0) for n in ("phi", "theta", "psi")]
             self._pose.append((t, pos, ang))

@@ -327,3 +327,28 @@ def test_replay_publish_republishes_the_log_on_its_timing_faster(tmp_path):
         probe.close()
     assert n == 40 and [m.k for m in got] == list(range(40))
     assert 1.95 / 4 <= elapsed < 1.95 / 4 + 1.0  # the original spacing, four times faster
+
+
+@pytest.mark.realtime
+def test_six_dof_sim_truth_carries_the_ned_position_for_the_review():
+    # The review's 3-D pose comes from the truth state; without x, y, z it was pinned at the
+    # origin. At trim the vehicle runs at 1.5 m/s along its heading (ψ = 0: north, +x).
+    z_sim, z_probe = mesh(free_tcp_ports(2))
+    sim = Node(run_sim, SimConfig(model="6dof", rate_factor=10.0, zenoh=z_sim))
+    sim.start()
+    probe = Probe(z_probe, [KEYS.truth])
+    try:
+        deadline = time.monotonic() + 60
+        truth = []
+        while len(truth) < 40 and time.monotonic() < deadline:
+            time.sleep(0.1)
+            truth += probe.messages(KEYS.truth, "truth")
+    finally:
+        probe.close()
+        sim.finish()
+    assert len(truth) >= 40, "too few truth messages"
+    first, last = truth[0], truth[-1]
+    assert {"x", "y", "z", "phi", "theta", "psi"} <= set(last.x)
+    speed = (last.x["x"] - first.x["x"]) / (last.t - first.t)
+    assert speed == pytest.approx(1.5, rel=1e-3)
+    assert abs(last.x["y"]) < 1e-6 and abs(last.x["z"]) < 1e-6

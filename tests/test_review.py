@@ -73,3 +73,30 @@ def test_review_file_has_the_blueprint_and_the_entities(tmp_path):
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     res = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, timeout=120)
     assert res.returncode == 0, res.stderr
+
+
+def _six_dof_messages(k, with_position):
+    t = 0.05 * k
+    x = {"phi": 0.0, "theta": 0.0, "psi": np.pi / 2, "u": 1.5, "v": 0.0, "w": 0.0}
+    if with_position:
+        x |= {"x": 0.0, "y": 1.5 * t, "z": 2.0}
+    meas = c.Measurement(k, 1, "tr", k, t, 0.05, {n: x[n] for n in ("phi", "theta", "psi", "u")},
+                         {"delta_rT": 0.0})  # fmt: skip
+    return meas, c.Truth(k, 1, "tr", k, t, x, {"u": 1.5}, None)
+
+
+@pytest.mark.parametrize("with_position", [True, False])
+def test_review_pose_is_the_true_one_when_the_truth_has_it_else_dead_reckoned(
+    tmp_path, with_position
+):
+    # Heading east (ψ = 90°) at 1.5 m/s: the path runs along +y, from the truth's NED
+    # position when the state carries x, y, z, else dead-reckoned from the measured u, ψ.
+    with ReviewLog(tmp_path / "p.rrd", recording_id="pose") as r:
+        for k in range(41):
+            meas, truth = _six_dof_messages(k, with_position)
+            r.measurement(meas)
+            r.truth(truth)
+    path = np.array(r._path_points)
+    assert path.shape[1] == 3 and np.ptp(path[:, 1]) == pytest.approx(1.5 * 2.0, rel=1e-9)
+    np.testing.assert_allclose(path[:, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(path[:, 2], 2.0 if with_position else 0.0, atol=1e-12)

@@ -163,7 +163,11 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     from ..models import build_model
     from ..simulation import make_stepper
 
-    model = build_model(config.model, config.vehicle, channels=config.channels)
+    # The 6-DOF truth carries the NED position too, for the review's 3-D pose and path
+    # (it feeds back into nothing: outputs and estimates are the same without it).
+    model = build_model(
+        config.model, config.vehicle, channels=config.channels, position=config.model == "6dof"
+    )
     keys = Keys(config.key_vehicle or model.vehicle.name)
     theta = true_parameters(model, config.true_params, config.seed)
     noise_rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
