@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -90,6 +91,28 @@ class TrialSpec:
     rrd: bool = True
     timeout: float = 600.0
     stop_timeout: float = 10.0
+
+    def __post_init__(self) -> None:
+        def positive(name, allow_zero=False):
+            v = getattr(self, name)
+            ok = (
+                isinstance(v, (int, float))
+                and math.isfinite(v)
+                and (v >= 0 if allow_zero else v > 0)
+            )
+            if not ok:
+                want = ">= 0" if allow_zero else "> 0"
+                raise AuvExciteError(f"trial {name}: expected a finite number {want}, got {v!r}")
+
+        for name in ("rate_factor", "snr", "silence_timeout", "timeout", "stop_timeout"):
+            positive(name)
+        positive("rolling_period", allow_zero=True)
+        if self.true_params not in ("nominal", "prior"):
+            raise AuvExciteError(
+                f"trial true_params: expected 'nominal' or 'prior', got {self.true_params!r}"
+            )
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise AuvExciteError(f"trial seed: expected an integer >= 0, got {self.seed!r}")
 
 
 @dataclass
@@ -268,10 +291,12 @@ def _terminate(proc, timeout: float) -> None:
 
 def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``auv-excite trial``."""
-    parser.add_argument("--profile", default=None, help="profile JSON (default: shipped one)")
+    parser.add_argument(
+        "--profile", default=None, help="profile JSON (default: the shipped robust design)"
+    )
     parser.add_argument(
         "--model", choices=["sway", "6dof"], default=None,
-        help="pick the shipped profile of this model when --profile is not given",
+        help="the shipped robust design of this model when no --profile (default sway)",
     )  # fmt: skip
     parser.add_argument("--rate-factor", type=float, default=1.0, help="speed (x real time)")
     parser.add_argument("--true-params", choices=["nominal", "prior"], default="nominal")
@@ -291,15 +316,17 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _shipped_profile(model: str | None) -> Path:
-    folder = Path(__file__).resolve().parent / "profiles_data"
-    found = sorted(folder.glob("*.json")) if folder.is_dir() else []
-    if model is not None:
-        found = [p for p in found if p.stem.lower().startswith(model.lower())]
-    if not found:
+    """The shipped robust design of ``model`` (sway when not given)."""
+    from .quickstart import shipped_profile
+
+    name = "sway" if model is None else model.lower()
+    path = shipped_profile(name)
+    if path is None:
         raise AuvExciteError(
-            f"no shipped profile for model {model!r} in {folder}; pass --profile FILE.json"
+            f"no shipped robust profile for model {name!r} (shipped: sway, 6dof); "
+            "pass --profile FILE.json"
         )
-    return found[0]
+    return path
 
 
 def run_trial(args: argparse.Namespace) -> int:

@@ -242,3 +242,35 @@ def test_sixdof_replay_cli_reproduces_the_live_final_estimate(sixdof_trial):
     live = summaries["identify"]["final"]
     doc = replay_matches_live(summaries["identify"]["mcap"], live)
     assert len(doc["parameters"]) == 30
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("rate_factor", 0.0, "rate_factor: expected a finite number > 0"),
+        ("rate_factor", float("nan"), "rate_factor"),
+        ("snr", -1.0, "snr"),
+        ("rolling_period", -1.0, "rolling_period: expected a finite number >= 0"),
+        ("true_params", "truth", "'nominal' or 'prior'"),
+        ("seed", -2, "seed: expected an integer >= 0"),
+    ],
+)
+def test_trial_spec_refuses_bad_settings_before_any_node_starts(field, value, message):
+    from auv_excite.errors import AuvExciteError
+
+    with pytest.raises(AuvExciteError, match=message):
+        TrialSpec(profile="p.json", **{field: value})
+
+
+def test_default_profile_is_the_shipped_robust_design_of_the_model():
+    from auv_excite.trial import _shipped_profile
+
+    assert _shipped_profile(None).name == "sway-robust.json"
+    assert _shipped_profile("sway").name == "sway-robust.json"
+    assert _shipped_profile("6dof").name == "6dof-robust.json"
+
+
+def test_missing_profile_is_exit_2_with_its_name(tmp_path):
+    res = _cli("trial", "--profile", str(tmp_path / "nope.json"), timeout=120)
+    assert res.returncode == 2
+    assert "nope.json" in res.stderr and "cannot be read" in res.stderr

@@ -114,8 +114,8 @@ def plan_from_profile(path: str | Path) -> PlayPlan:
     from ..profiles import load_profile
 
     path = Path(path)
-    text = path.read_text()
-    p = load_profile(path)
+    p = load_profile(path)  # a missing or malformed file is refused here, with its name
+    text = path.read_text(encoding="utf-8")
     model = p.build_model()
     design = {str(k): v for k, v in p.design.items() if isinstance(v, (str, int, float, bool))}
     return PlayPlan(
