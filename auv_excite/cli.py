@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=60.0, help="length [s]")
     p.add_argument("--dt", type=float, default=0.05, help="sample period [s]")
     p.add_argument("--amplitude-deg", type=float, default=10.0, help="fin amplitude [deg]")
-    p.add_argument("--seed", type=int, default=None, help="seed (aprbs)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random kinds [default 0]")
     p.set_defaults(func=_cmd_signal)
 
     _register_optional(sub)
@@ -154,6 +154,9 @@ def main(argv=None) -> int:
     try:
         return int(args.func(args))
     except AuvExciteError as exc:
+        print(f"auv-excite {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file that cannot be read or written: the user's to fix
         print(f"auv-excite {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -52,3 +52,19 @@ def test_main_job_comparison_uses_the_shipped_design():
     assert set(rows) == {"Yvdot", "Yv", "Yvv"}
     assert all(v > 0 for r in rows.values() for v in r)
     assert "robust vs zigzag: better on" in table
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--duration", "-1"], "duration: expected a positive finite duration"),
+        (["--dt", "0"], "sample_period: expected a positive finite time"),
+        (["--amplitude-deg", "20"], "10.0 deg"),
+        (["--seed", "-3"], "non-negative integer"),
+    ],
+)
+def test_signal_with_bad_arguments_is_exit_2_with_what_is_allowed(tmp_path, capsys, args, message):
+    out = tmp_path / "p.json"
+    assert main(["signal", "aprbs", "--model", "sway", *args, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

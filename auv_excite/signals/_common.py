@@ -14,12 +14,14 @@ import math
 
 import numpy as np
 
+from ..errors import AuvExciteError
+
 __all__ = ["SignalError", "time_grid"]
 
 _GRID_RTOL = 1e-9
 
 
-class SignalError(ValueError):
+class SignalError(AuvExciteError):
     """An argument of a signal generator is outside what the generator allows."""
 
 
