@@ -461,6 +461,15 @@ class _Setup:
         names = [c.name for c in problem.channels]
         self.model = m = build_model(problem.model, problem.vehicle, channels=names)
         self.u0 = m.u0
+        for j, spec in enumerate(problem.channels):
+            room = min(m.input_upper[j] - m.u0[j], m.u0[j] - m.input_lower[j])
+            if spec.bound > room * (1 + 1e-12):
+                raise DesignError(
+                    f"channel {spec.name!r}: bound {spec.bound:.6g} around the neutral "
+                    f"{m.u0[j]:.6g} exceeds the actuator limits [{m.input_lower[j]:.6g}, "
+                    f"{m.input_upper[j]:.6g}] of vehicle {m.vehicle.name!r}; allowed up to "
+                    f"{room:.6g} (SI: rad for fins, N for X_prop)"
+                )
         self.theta_nominal = m.theta_nominal
         v = m.vehicle
         frac = v.prior_fraction if problem.prior_fraction is None else problem.prior_fraction

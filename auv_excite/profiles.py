@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ProfileError
+from .errors import AuvExciteError, ProfileError
 from .models import MODEL_KINDS, Model, build_model
 
 __all__ = ["FORMAT", "Profile", "load_profile", "save_profile", "profile_from_input"]
@@ -255,16 +255,55 @@ def save_profile(profile: Profile, path) -> Path:
     return path
 
 
+def _vehicle_reference(vehicle) -> str:
+    """What a profile writes for ``vehicle``: the shipped name or the TOML path, refused
+    unless loading it gives this very vehicle back (a profile names its vehicle by file, so
+    one modified in code — ``Vehicle.replace`` — or built in code would come back as
+    something else, or not at all)."""
+    from .vehicle import load_vehicle
+
+    path = vehicle.source_path
+    if not path:
+        raise ProfileError(
+            f"vehicle {vehicle.name!r} was built in code and has no file; a profile names its "
+            "vehicle by file: write it as a vehicle TOML file and build the model from that"
+        )
+    ref = vehicle.name if path.startswith("shipped") else path
+    try:
+        fresh = load_vehicle(ref)
+    except AuvExciteError as exc:
+        raise ProfileError(f"vehicle file {ref!r} of the model no longer loads: {exc}") from None
+    changed = [n for n, p in vehicle.parameters.items() if fresh.parameters[n].value != p.value]
+    other = [
+        what
+        for what, a, b in (
+            ("identified", dict(vehicle.identified), dict(fresh.identified)),
+            ("prior fraction", vehicle.prior_fraction, fresh.prior_fraction),
+            ("prior overrides", dict(vehicle.prior_overrides), dict(fresh.prior_overrides)),
+        )
+        if a != b
+    ]
+    if changed or other:
+        raise ProfileError(
+            f"the model's vehicle differs from its file {ref!r} in "
+            f"{', '.join(changed + other)} (changed in code?); a profile names its vehicle by "
+            "file, so write the changed vehicle as a TOML file and build the model from that"
+        )
+    return ref
+
+
 def profile_from_input(
     model: Model, u, dt: float, *, name: str, aprbs=None, design=None
 ) -> Profile:
-    """A profile for ``model`` from a sampled input ``u`` [N, m] with period ``dt`` [s]."""
+    """A profile for ``model`` from a sampled input ``u`` [N, m] with period ``dt`` [s].
+
+    Refused (:class:`ProfileError`) when it could not be used again: inputs outside the
+    model's actuator limits, or a vehicle that its file does not reproduce.
+    """
     u = np.asarray(u, dtype=float)
-    return Profile(
+    prof = Profile(
         model=model.kind,
-        vehicle=model.vehicle.source_path
-        if not model.vehicle.source_path.startswith("shipped")
-        else model.vehicle.name,
+        vehicle=_vehicle_reference(model.vehicle),
         sample_period=float(dt),
         channels=model.input_names,
         t=dt * np.arange(u.shape[0]),
@@ -273,3 +312,5 @@ def profile_from_input(
         aprbs=dict(aprbs or {}),
         design=dict(design or {}),
     )
+    prof.check_bounds(model)
+    return prof

@@ -104,6 +104,11 @@ def test_channel_and_constraint_validation():
         _Setup(_short_sway(constraints=(OutputConstraint("w", 1.0),)), 1)
     with pytest.raises(DesignError, match="unknown parameters"):
         _Setup(_short_sway(prior_overrides={"Nrr": 0.1}), 1)
+    # A bound beyond the fins' travel would design an input no profile can hold.
+    with pytest.raises(DesignError, match=r"exceeds the actuator limits .* allowed up to 0.1745"):
+        _Setup(
+            _short_sway(channels=(ChannelSpec("delta_r", 2 * D10, segments=6, min_hold=0.5),)), 1
+        )
 
 
 def test_prior_box_and_overrides():

@@ -88,3 +88,34 @@ def test_thrust_channel_bounds(tmp_path):
     doc["u"][2][4] = 0.0
     with pytest.raises(ProfileError, match="X_prop"):
         load_profile(_write(tmp_path, doc))
+
+
+def test_a_profile_is_refused_when_it_could_not_be_used_again(tmp_path):
+    from auv_excite.vehicle import Vehicle, load_vehicle
+
+    u = np.zeros((20, 1))
+    v = load_vehicle("hydrolab300")
+    # A vehicle changed in code would come back from its file unchanged.
+    with pytest.raises(ProfileError, match="differs from its file 'hydrolab300' in m, delta_max"):
+        profile_from_input(
+            build_model("sway", v.replace(delta_max=0.5, m=200.0)), u, 0.05, name="x"
+        )
+    # One built in code has no file to come back from.
+    bare = Vehicle("bare", dict(v.parameters), dict(v.identified))
+    with pytest.raises(ProfileError, match="built in code and has no file"):
+        profile_from_input(build_model("sway", bare), u, 0.05, name="x")
+    # Inputs beyond the actuator limits would be refused by every later load.
+    with pytest.raises(ProfileError, match="outside the actuator limits"):
+        profile_from_input(build_model("sway"), np.full((20, 1), 0.3), 0.05, name="x")
+    # A vehicle file that reproduces the vehicle is named by its path and loads back.
+    path = tmp_path / "copy.toml"
+    path.write_text(_shipped_toml(), encoding="utf-8")
+    prof = profile_from_input(build_model("sway", str(path)), u, 0.05, name="x")
+    assert prof.vehicle == str(path)
+    assert save_profile(prof, tmp_path / "p.json") and load_profile(tmp_path / "p.json").vehicle
+
+
+def _shipped_toml() -> str:
+    from auv_excite.vehicles import shipped_path
+
+    return shipped_path("hydrolab300").read_text(encoding="utf-8")
