@@ -843,6 +843,7 @@ def design(
         callback=callback,
         checkpoint=checkpoint,
         resume=resume,
+        checkpoint_tag=_fingerprint(problem, seed),
     )
     wall = time.perf_counter() - t0
     u = aprbs_input(problem, res.x, setup.u0)
@@ -917,6 +918,16 @@ def design(
         wall_time=wall,
         design_block=block,
     )
+
+
+def _fingerprint(problem: DesignProblem, seed: int) -> str:
+    """The objective a checkpoint belongs to: the problem's settings and the seed its
+    prior samples derive from (a resume under any other is refused)."""
+    import hashlib
+    import json
+
+    text = json.dumps({"problem": problem.to_dict(), "seed": int(seed)}, sort_keys=True)
+    return "design:" + hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def save_design_profile(result: DesignResult, path: str | os.PathLike[str]) -> Path:

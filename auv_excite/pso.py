@@ -409,6 +409,7 @@ class ParticleSwarm:
             raise TypeError(f"options must be a PSOOptions, got {type(self.options).__name__}")
         self.rng = as_generator(rng)
         self.pass_iteration = bool(pass_iteration)
+        self.tag: str | None = None  # what the objective is; checked on resume
         self.chi = self.options.chi
         self.dim = self.lb.size
         span = self.ub - self.lb
@@ -673,6 +674,7 @@ class ParticleSwarm:
             "stall": int(self._stall),
             "best_prev": int(self._best_prev),
             "pass_iteration": self.pass_iteration,
+            "tag": self.tag,
         }
         buf = io.BytesIO()
         np.savez(
@@ -702,11 +704,13 @@ class ParticleSwarm:
         *,
         options: PSOOptions | None = None,
         pass_iteration: bool = False,
+        tag: str | None = None,
     ) -> ParticleSwarm:
         """Rebuild a solver from a checkpoint written by :meth:`save`.
 
         ``bounds`` and ``options`` must equal those of the saved run, except ``iterations``,
-        which may be raised to extend the run. Raises :class:`CheckpointError` otherwise.
+        which may be raised to extend the run, and ``tag`` (what the objective is, as the
+        caller names it) must equal the saved one. Raises :class:`CheckpointError` otherwise.
         """
         try:
             with np.load(Path(path), allow_pickle=False) as z:
@@ -736,6 +740,12 @@ class ParticleSwarm:
             )
         if bool(meta["pass_iteration"]) != bool(pass_iteration):
             raise CheckpointError("checkpoint was written with a different pass_iteration")
+        if meta.get("tag") != tag:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} was written for a different objective (tag "
+                f"{meta.get('tag')!r}, resuming {tag!r}): its personal bests were scored by "
+                "another problem; start a new checkpoint"
+            )
         self = cls.__new__(cls)
         self.fun = fun
         self.lb, self.ub = lb, ub
@@ -743,6 +753,7 @@ class ParticleSwarm:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = meta["rng"]
         self.pass_iteration = bool(pass_iteration)
+        self.tag = tag
         self.chi = options.chi
         self.dim = lb.size
         span = ub - lb
@@ -793,6 +804,7 @@ def minimize_pso(
     checkpoint: str | os.PathLike[str] | None = None,
     checkpoint_every: int = 1,
     resume: bool = False,
+    checkpoint_tag: str | None = None,
 ) -> PSOResult:
     """Minimise a batched, constrained objective by constriction PSO (Table 1).
 
@@ -822,6 +834,10 @@ def minimize_pso(
     resume : bool
         If True and ``checkpoint`` exists, continue that run (``rng`` and ``x_init`` are then
         ignored; the saved generator state is used) up to ``options.iterations`` moves.
+    checkpoint_tag : str, optional
+        What the objective is (a fingerprint of the problem, say): stored in the checkpoint,
+        and a resume whose tag differs is refused, so that personal bests scored by one
+        objective are never continued under another.
 
     Returns
     -------
@@ -833,12 +849,18 @@ def minimize_pso(
         raise ValueError("resume=True needs a checkpoint path")
     if resume and Path(checkpoint).exists():  # type: ignore[arg-type]
         swarm = ParticleSwarm.load(
-            checkpoint, fun, bounds, options=options, pass_iteration=pass_iteration
+            checkpoint,
+            fun,
+            bounds,
+            options=options,
+            pass_iteration=pass_iteration,
+            tag=checkpoint_tag,
         )
     else:
         swarm = ParticleSwarm(
             fun, bounds, options=options, rng=rng, x_init=x_init, pass_iteration=pass_iteration
         )
+        swarm.tag = checkpoint_tag
         if checkpoint is not None:
             swarm.save(checkpoint)
     stopped = None

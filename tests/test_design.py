@@ -300,6 +300,13 @@ def test_design_resumes_from_checkpoint(tmp_path):
     )
     assert np.array_equal(resumed.x, full.x)
     assert np.array_equal(resumed.pso.history.best_fun, full.pso.history.best_fun)
+    # A resume under another problem or seed would continue bests scored by the old one.
+    from auv_excite.pso import CheckpointError
+
+    for other, seed in ((_short_sway(resample=True, robustness="minimax"), 2), (pr, 3)):
+        with pytest.raises(CheckpointError, match="different objective"):
+            design(other, pso=PSOOptions(particles=5, iterations=8), rng=seed, checkpoint=ck,
+                   resume=True)  # fmt: skip
 
 
 def test_warm_start_from_a_robust_design_makes_the_optimal_one_no_worse_at_nominal(tmp_path):
