@@ -352,3 +352,34 @@ def test_six_dof_sim_truth_carries_the_ned_position_for_the_review():
     speed = (last.x["x"] - first.x["x"]) / (last.t - first.t)
     assert speed == pytest.approx(1.5, rel=1e-3)
     assert abs(last.x["y"]) < 1e-6 and abs(last.x["z"]) < 1e-6
+
+
+def test_an_unexpected_estimator_error_fails_the_final_estimate_and_keeps_the_worker(monkeypatch):
+    # A bug in the estimator must not leave the identifier waiting for an estimate that
+    # will never come (it waited until the launcher's deadline).
+    import auv_excite.nodes_impl.identifier as ident
+
+    class Session:
+        def declare_publisher(self, *args, **kwargs):
+            return type("Pub", (), {"put": lambda self, payload: None})()
+
+    calls = []
+
+    def broken(model, data):
+        calls.append(data)
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(ident, "identify", broken)
+    worker = ident._Estimator(Session(), KEYS, ident.Inbox(maxsize=10))
+    worker.start()
+    try:
+        assert worker.submit(None, None, "rolling data", final=False)
+        assert worker.submit(None, None, "final data", final=True)
+        assert worker.final_failed.wait(10)
+        assert calls == ["rolling data", "final data"] and worker.is_alive()
+        assert worker.failures == [
+            "rolling estimate failed: internal error RuntimeError: boom",
+            "final estimate failed: internal error RuntimeError: boom",
+        ]
+    finally:
+        worker.close()

@@ -148,13 +148,19 @@ class _Estimator(threading.Thread):
                 self.pub.put(payload)
                 self.inbox.put_local(self.keys.estimate, payload)
             except (AuvExciteError, ContractError, ArithmeticError, ValueError) as exc:
-                text = f"{'final' if final else 'rolling'} estimate failed: {exc}"
-                log.error("identifier: %s", text)
-                self.failures.append(text)
-                if final:
-                    self.final_failed.set()
+                self._failed(final, f"{exc}")
+            except Exception as exc:  # a bug: say so, keep the worker (and the node) alive
+                log.exception("identifier: internal error in the estimator")
+                self._failed(final, f"internal error {type(exc).__name__}: {exc}")
             finally:
                 self.busy.clear()
+
+    def _failed(self, final: bool, why: str) -> None:
+        text = f"{'final' if final else 'rolling'} estimate failed: {why}"
+        log.error("identifier: %s", text)
+        self.failures.append(text)
+        if final:  # the node stops waiting for an estimate that will not come
+            self.final_failed.set()
 
     def close(self) -> None:
         self.jobs.put(None)
