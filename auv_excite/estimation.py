@@ -209,7 +209,13 @@ def _check_data(model, u, z, dt, theta0, sigma):
             f"got {theta0.tolist() if theta0.size < 50 else theta0.shape}"
         )
     if sigma is not None:
-        sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (ny,)).copy()
+        sigma = np.asarray(sigma, dtype=float)
+        if sigma.shape not in ((), (1,), (ny,)):
+            raise EstimationError(
+                f"sigma: expected one noise std for every output or one per output "
+                f"({ny}: {list(model.output_names)}), got {sigma.size} value(s)"
+            )
+        sigma = np.broadcast_to(sigma, (ny,)).copy()
         if not np.all(np.isfinite(sigma) & (sigma > 0)):
             raise EstimationError(
                 f"sigma: expected a positive finite noise std per output "
@@ -374,10 +380,12 @@ def estimate(
         sigma = new_sigma
         if change < noise_rtol:
             settled = True
-            prob.inv_sigma = 1.0 / sigma
             break
         if iterations >= max_noise_iterations:
             break
+    # Cost, CRLB and the reported σ all use the last σ (also when the noise loop stopped
+    # at max_noise_iterations before settling).
+    prob.inv_sigma = 1.0 / sigma
     theta = x * scale
     y, _ = prob.evaluate(theta)
     r = prob.residuals(x)

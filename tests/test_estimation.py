@@ -111,6 +111,19 @@ def test_noise_is_estimated_from_the_residuals(sway):
     assert np.all(np.abs(res.theta - known.theta) < 0.05 * known.crlb_std)
 
 
+def test_an_unsettled_noise_estimate_reports_the_sigma_its_crlb_used(sway):
+    # Stopped at max_noise_iterations before σ settled: the FIM and CRLB must be those of
+    # the σ reported, not of the one before the last update.
+    model, _, u, y, sigma = sway
+    z = y + sigma * np.random.default_rng(3).standard_normal(y.shape)
+    res = estimate(model, u, z, DT, theta0=0.8 * model.theta_nominal, max_noise_iterations=1)
+    assert res.noise_estimated and not res.converged and "not settled" in res.message
+    _, S = output_sensitivities(model, u, DT, res.theta)
+    s = np.asarray(res.sigma)
+    M = np.einsum("nci,ncj->ij", S / s[None, :, None], S / s[None, :, None])
+    np.testing.assert_allclose(res.fim, M, rtol=1e-9)
+
+
 def test_a_seeded_fit_is_bit_for_bit_repeatable(sway):
     model, _, u, y, sigma = sway
     z = y + sigma * np.random.default_rng(3).standard_normal(y.shape)
@@ -154,6 +167,7 @@ def test_bad_data_are_refused_with_a_clear_message(sway, change, message):
     ("kwargs", "message"),
     [
         ({"sigma": [0.0, 1.0]}, "sigma"),
+        ({"sigma": [1.0, 2.0, 3.0]}, r"one per output \(2: \[.v., .vdot.\]\), got 3 value"),
         ({"sigma": [1.0, 1.0], "theta0": [1.0, 2.0]}, "theta0"),
         ({"sigma": [1.0, 1.0], "theta0": [np.nan, 1.0, 1.0]}, "theta0"),
     ],
