@@ -256,7 +256,8 @@ class MonteCarloConfig:
     seed : int
         Base seed; run i uses ``SeedSequence(seed).spawn(runs)[i]``.
     start : {"nominal", "truth", "random"}
-        Estimator start: nominal θN, the run's true θ, or uniform in the prior box.
+        Estimator start: nominal θN, the run's true θ, or uniform in the box the truth is
+        drawn from (θN ± uncertainty · |θN|; the vehicle's prior box when uncertainty is 0).
     estimate_noise : bool
         Estimate σ from the residuals instead of giving the true σ to the estimator.
     max_nfev : int, optional
@@ -481,6 +482,8 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         theta0 = nominal
     elif config.start == "truth":
         theta0 = theta_true
+    elif config.uncertainty > 0:  # the same box as the truth's
+        theta0 = rng.uniform(nominal - half, nominal + half)
     else:
         lo, hi = model.prior_bounds()
         theta0 = rng.uniform(lo, hi)

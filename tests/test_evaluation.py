@@ -124,6 +124,30 @@ def test_fits_that_do_not_converge_are_reported(sway):
     json.dumps(res.to_dict())  # still JSON-able
 
 
+_starts: list = []
+
+
+def _fit_recording_the_start(*args, theta0=None, **kwargs):
+    with _lock:
+        _starts.append(np.array(theta0))
+    return estimate(*args, theta0=theta0, **kwargs)
+
+
+@pytest.mark.parametrize("uncertainty", [0.1, 0.0])
+def test_random_starts_come_from_the_box_the_truth_is_drawn_from(sway, uncertainty):
+    # --uncertainty 0.1 --start random started from the vehicle's ±25 % box, outside the
+    # truth's ±10 %; at nominal (no truth box) the vehicle's prior box is the one.
+    _starts.clear()
+    with _threads() as ex:
+        monte_carlo(sway, MonteCarloConfig(runs=12, uncertainty=uncertainty, start="random",
+                    seed=4), executor=ex, fit=_fit_recording_the_start, progress=False)  # fmt: skip
+    model = sway.build_model()
+    nominal = model.theta_nominal
+    rel = np.abs(np.array(_starts) - nominal) / np.abs(nominal)
+    box = uncertainty if uncertainty > 0 else model.vehicle.prior_fraction
+    assert len(_starts) == 12 and np.all(rel <= box) and np.max(rel) > 0.5 * box
+
+
 def test_constraint_count_is_on_the_measured_outputs(sway):
     gentle = _sway_experiment(amplitude=1.0 * DEG)
     with _threads() as ex:
