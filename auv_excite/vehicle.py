@@ -91,6 +91,11 @@ EXPECTED_UNITS: Mapping[str, str] = MappingProxyType(
     {**_ADDED_MASS, **_LINEAR, **_QUADRATIC, **_KNOWN}
 )
 
+# Physical ranges: a mass, inertia, gravity, buoyancy or fin travel must be positive, the
+# cruise speed and the thrust band may be zero (a vehicle at rest, thrust held).
+_POSITIVE = ("m", "Ix", "Iy", "Iz", "g", "B", "delta_max")
+_NON_NEGATIVE = ("U", "X_prop_band")
+
 #: The 30 hydrodynamic derivatives of the 6-DOF model (MODEL.md §7), in table order.
 HYDRODYNAMIC_DERIVATIVES: tuple[str, ...] = (*_ADDED_MASS, *_LINEAR, *_QUADRATIC)
 
@@ -179,6 +184,18 @@ class Vehicle:
                 f"vehicle {self.name!r}: unknown parameter(s) {', '.join(unknown)}; "
                 f"allowed names are {', '.join(EXPECTED_UNITS)}"
             )
+        for n in _POSITIVE:
+            if not self.parameters[n].value > 0:
+                raise VehicleFileError(
+                    f"vehicle {self.name!r}: {n} must be > 0 [{EXPECTED_UNITS[n]}], "
+                    f"got {self.parameters[n].value!r}"
+                )
+        for n in _NON_NEGATIVE:
+            if not self.parameters[n].value >= 0:
+                raise VehicleFileError(
+                    f"vehicle {self.name!r}: {n} must be >= 0 [{EXPECTED_UNITS[n]}], "
+                    f"got {self.parameters[n].value!r}"
+                )
         if not (0.0 <= self.prior_fraction < 1.0):
             raise VehicleFileError(
                 f"vehicle {self.name!r}: prior fraction must be in [0, 1), "
@@ -273,20 +290,50 @@ def _parse(doc: dict, where: str) -> Vehicle:
         except VehicleFileError as exc:
             raise VehicleFileError(f"{where}: {exc}") from None
     prior = doc.get("prior", {})
+    if not isinstance(prior, dict):
+        raise VehicleFileError(f"{where}: [prior] must be a table, got {prior!r}")
+    fraction = prior.get("fraction", 0.25)
+    if not _is_number(fraction):
+        raise VehicleFileError(
+            f"{where}: [prior] fraction must be a number in [0, 1), got {fraction!r}"
+        )
+    overrides = prior.get("overrides", {})
+    if not isinstance(overrides, dict) or not all(_is_number(v) for v in overrides.values()):
+        raise VehicleFileError(
+            f"{where}: [prior] overrides must be a table of name = fraction in [0, 1), "
+            f"got {overrides!r}"
+        )
     models = doc.get("models", {})
-    identified = {k: tuple(v.get("identified", ())) for k, v in models.items()}
+    if not isinstance(models, dict) or not all(isinstance(v, dict) for v in models.values()):
+        raise VehicleFileError(
+            f"{where}: [models] must hold one table per model ([models.sway], "
+            f"[models.6dof]), got {models!r}"
+        )
+    identified = {}
+    for kind, table in models.items():
+        names = table.get("identified", ())
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise VehicleFileError(
+                f"{where}: [models.{kind}] identified must be a list of parameter names, "
+                f"got {names!r}"
+            )
+        identified[kind] = tuple(names)
     try:
         return Vehicle(
             name=str(name),
             parameters=params,
             identified=identified,
-            prior_fraction=float(prior.get("fraction", 0.25)),
-            prior_overrides=dict(prior.get("overrides", {})),
+            prior_fraction=float(fraction),
+            prior_overrides=dict(overrides),
             description=str(doc.get("description", "")),
             source_path=where,
         )
     except VehicleFileError as exc:
         raise VehicleFileError(f"{where}: {exc}") from None
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:
@@ -320,7 +367,10 @@ def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:
                 f"({', '.join(shipped_vehicles())}) nor an existing file"
             )
         where = str(path)
-        data = path.read_text(encoding="utf-8")
+        try:
+            data = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise VehicleFileError(f"{where}: cannot be read as UTF-8 text: {exc}") from None
     try:
         doc = tomllib.loads(data)
     except tomllib.TOMLDecodeError as exc:

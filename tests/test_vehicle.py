@@ -135,6 +135,42 @@ def test_identified_list_with_unknown_name_is_refused(tmp_path):
         load_vehicle(_write(tmp_path, text))
 
 
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("fraction = 0.25", 'fraction = "a quarter"', r"\[prior\] fraction must be a number"),
+        ("overrides = {}", 'overrides = { Yv = "x" }', r"\[prior\] overrides must be a table"),
+        ('identified = ["Yvdot", "Yv", "Yvv"]', 'identified = "Yv"',
+         r"\[models.sway\] identified must be a list of parameter names"),
+    ],
+)  # fmt: skip
+def test_tables_of_the_wrong_type_are_named(tmp_path, old, new, message):
+    assert old in SHIPPED
+    with pytest.raises(VehicleFileError, match=message):
+        load_vehicle(_write(tmp_path, SHIPPED.replace(old, new, 1)))
+
+
+def test_a_prior_that_is_not_a_table_is_named(tmp_path):
+    start = SHIPPED.index("[prior]")
+    end = SHIPPED.index("[models.sway]")
+    text = "prior = 0.25\n" + SHIPPED[:start] + SHIPPED[end:]  # a value, not a table
+    with pytest.raises(VehicleFileError, match=r"\[prior\] must be a table, got 0.25"):
+        load_vehicle(_write(tmp_path, text))
+
+
+@pytest.mark.parametrize("name, value", [("delta_max", -0.17), ("m", 0.0), ("Iz", -1.0)])
+def test_physical_ranges_are_checked(name, value):
+    with pytest.raises(VehicleFileError, match=rf"{name} must be > 0"):
+        load_vehicle().replace(**{name: value})
+
+
+def test_a_file_that_is_not_utf8_is_named(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(b"name = '\xe4'\n" + SHIPPED.encode())
+    with pytest.raises(VehicleFileError, match="cannot be read as UTF-8"):
+        load_vehicle(path)
+
+
 def test_replace_keeps_units_and_validates():
     v = load_vehicle()
     w = v.replace(Yv=-1000.0, zG=0.0)
