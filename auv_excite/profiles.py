@@ -199,6 +199,16 @@ def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = 
     for key in ("model", "vehicle", "sample_period", "channels", "t", "u"):
         if key not in doc:
             raise ProfileError(f"{where}: missing key {key!r}")
+    for key, kind, what in (
+        ("model", str, f"a model name ({', '.join(MODEL_KINDS)})"),
+        ("vehicle", str, "a shipped vehicle name or a vehicle TOML path"),
+        ("name", str, "a name"),
+        ("aprbs", dict, "an object (the APRBS levels and switch times) or null"),
+        ("design", dict, "an object (how the input was made) or null"),
+    ):
+        value = doc.get(key)
+        if value is not None and not isinstance(value, kind):
+            raise ProfileError(f"{where}: {key!r} must be {what}, got {value!r}")
     channels = doc["channels"]
     if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
         raise ProfileError(f"{where}: 'channels' must be a list of names")

@@ -61,6 +61,11 @@ def test_round_trip(tmp_path):
         (lambda d: d.update(extra=1), "unknown key"),
         (lambda d: d["u"].__setitem__(0, ["x"]), "must be a number"),
         (lambda d: d.update(sample_period=-1), "sample_period"),
+        (lambda d: d.update(model=["sway"]), "'model' must be a model name"),
+        (lambda d: d.update(vehicle=3), "'vehicle' must be a shipped vehicle name"),
+        (lambda d: d.update(aprbs=5), "'aprbs' must be an object"),
+        (lambda d: d.update(aprbs="x"), "'aprbs' must be an object"),
+        (lambda d: d.update(design=[1]), "'design' must be an object"),
     ],
 )
 def test_malformed_profile_is_refused_with_where(tmp_path, mutate, message):
