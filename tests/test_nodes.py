@@ -2,6 +2,7 @@
 own loopback port (multicast scouting off): a whole trial, clipping, envelope abort,
 and a flood of malformed payloads."""
 
+import dataclasses
 import json
 import queue
 import threading
@@ -383,3 +384,26 @@ def test_an_unexpected_estimator_error_fails_the_final_estimate_and_keeps_the_wo
         ]
     finally:
         worker.close()
+
+
+def test_a_misspelt_output_in_sigma_or_envelope_is_refused():
+    # Silently skipped, a typo left an output noise-free or the run without envelope.
+    from auv_excite.errors import AuvExciteError
+
+    with pytest.raises(AuvExciteError, match=r"unknown output\(s\) \['vdt'\].*\['v', 'vdot'\]"):
+        SimConfig(sigma={"vdt": 1e-3})
+    with pytest.raises(AuvExciteError, match=r"unknown output\(s\) \['vdt'\]"):
+        PlayerConfig(plan=sway_plan(), trial_id="t", envelope={"vdt": 0.1})
+    with pytest.raises(AuvExciteError, match="finite limit > 0"):
+        PlayerConfig(plan=sway_plan(), trial_id="t", envelope={"vdot": -0.1})
+    assert PlayerConfig(plan=sway_plan(), trial_id="t", envelope={"vdot": 0.1}).envelope
+
+
+def test_default_envelope_leaves_out_outputs_the_plan_does_not_move():
+    from auv_excite.nodes_impl.player import default_envelope
+
+    plan = sway_plan()
+    quiet = dataclasses.replace(plan, u=np.zeros_like(plan.u))  # at rest nothing moves:
+    # no limit of 0 to abort on the first noisy sample
+    assert set(default_envelope(plan)) == {"v", "vdot"}
+    assert default_envelope(quiet) == {}

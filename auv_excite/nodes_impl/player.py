@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -167,7 +168,13 @@ def default_envelope(
     excursion = np.max(np.abs(y - y0), axis=(0, 1))
     rms = np.sqrt(np.mean(y[0] ** 2, axis=0))
     lam = factor * excursion + 6.0 * rms / snr
-    return {n: float(v) for n, v in zip(model.output_names, lam, strict=True) if np.isfinite(v)}
+    # An output the plan does not move at all (by symmetry, say) has nothing to scale a limit
+    # from, and a limit of 0 would abort on the first noisy sample: it gets none.
+    return {
+        n: float(v)
+        for n, v in zip(model.output_names, lam, strict=True)
+        if np.isfinite(v) and v > 0
+    }
 
 
 @dataclass(frozen=True)
@@ -224,6 +231,22 @@ class PlayerConfig:
             raise AuvExciteError(f"envelope_samples must be >= 1, got {self.envelope_samples}")
         if not self.lead >= 0:
             raise AuvExciteError(f"lead must be >= 0 s, got {self.lead}")
+        if self.envelope:
+            from ..models import MODEL_KINDS
+
+            outputs = MODEL_KINDS[self.plan.model].output_names
+            unknown = sorted(set(self.envelope) - set(outputs))
+            if unknown:  # a typo would silently leave the run without envelope protection
+                raise AuvExciteError(
+                    f"envelope names unknown output(s) {unknown} of model "
+                    f"{self.plan.model!r}; outputs are {list(outputs)}"
+                )
+            for name, lam in self.envelope.items():
+                if not (isinstance(lam, (int, float)) and math.isfinite(lam) and lam > 0):
+                    raise AuvExciteError(
+                        f"envelope of {name!r} must be a finite limit > 0 [output units], "
+                        f"got {lam!r}"
+                    )
 
 
 @dataclass

@@ -89,6 +89,17 @@ class SimConfig:
             )
         if self.rate_limit is not None and not self.rate_limit > 0:
             raise AuvExciteError(f"rate_limit must be > 0 [rad/s] or None, got {self.rate_limit}")
+        from ..models import MODEL_KINDS
+
+        if self.model not in MODEL_KINDS:
+            raise AuvExciteError(f"model must be one of {sorted(MODEL_KINDS)}, got {self.model!r}")
+        outputs = MODEL_KINDS[self.model].output_names
+        unknown = sorted(set(self.sigma) - set(outputs))
+        if unknown:  # a typo would silently leave that output noise-free
+            raise AuvExciteError(
+                f"noise sigma names unknown output(s) {unknown} of model {self.model!r}; "
+                f"outputs are {list(outputs)}"
+            )
         for name, s in self.sigma.items():
             if not (np.isfinite(s) and s >= 0):
                 raise AuvExciteError(f"noise sigma of {name!r} must be finite and >= 0, got {s}")
