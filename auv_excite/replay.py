@@ -231,9 +231,9 @@ def run_replay(args: argparse.Namespace) -> int:
             install_stop_handlers(stop)
             n = publish_log(log, settings_from_args(args), rate_factor=args.rate_factor, stop=stop)
             print(f"republished {n} messages", file=sys.stderr)
-    except AuvExciteError as exc:
+    except AuvExciteError as exc:  # a missing or unreadable log, a bad option: usage
         print(f"auv-excite replay: {exc}", file=sys.stderr)
-        return 1
+        return 2
     if result is not None:
         if args.json:
             print(json.dumps(result.as_dict(), indent=2))

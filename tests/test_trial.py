@@ -274,3 +274,12 @@ def test_missing_profile_is_exit_2_with_its_name(tmp_path):
     res = _cli("trial", "--profile", str(tmp_path / "nope.json"), timeout=120)
     assert res.returncode == 2
     assert "nope.json" in res.stderr and "cannot be read" in res.stderr
+
+
+def test_replay_of_a_missing_or_foreign_file_is_exit_2(tmp_path):
+    other = tmp_path / "notes.mcap"
+    other.write_text("not an MCAP file")
+    for path in (tmp_path / "nope.mcap", other):
+        res = _cli("replay", str(path), timeout=120)
+        assert res.returncode == 2, res.stderr
+        assert path.name in res.stderr
