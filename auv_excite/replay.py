@@ -127,13 +127,18 @@ def write_review(log: LogContents, rrd_path: str | Path) -> Path:
     from .nodes_impl.estimating import model_for_trial
     from .review import ReviewLog
 
+    messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind != "errors"]
+    # The log's (first) trial, as the identifier took it; a log whose recorder missed the
+    # start: the first trial its samples belong to.
+    starts = [msg.trial_id for kind, msg in messages if kind == "trial" and msg.event == "start"]
+    named = [msg.trial_id for _, msg in messages if msg.trial_id]
+    trial_id = (starts or named or [""])[0]
     lead, outputs = 0.0, ()
     with ReviewLog(rrd_path) as review:
-        for m in log.messages:
-            if m.kind == "errors":
+        for kind, msg in messages:
+            if msg.trial_id != trial_id:
                 continue
-            msg = decode(m.kind, m.data)
-            if m.kind == "trial":
+            if kind == "trial":
                 if msg.event == "start":
                     lead = msg.lead
                     try:
@@ -141,13 +146,13 @@ def write_review(log: LogContents, rrd_path: str | Path) -> Path:
                     except AuvExciteError:
                         outputs = ()
                 review.trial(msg, outputs)
-            elif m.kind == "meas":
+            elif kind == "meas":
                 review.measurement(msg)
-            elif m.kind == "truth":
+            elif kind == "truth":
                 review.truth(msg)
-            elif m.kind == "estimate":
+            elif kind == "estimate":
                 review.estimate(msg)
-            elif m.kind == "cmd":
+            elif kind == "cmd":
                 review.command(msg, msg.t + lead)
     return Path(rrd_path)
 

@@ -203,11 +203,19 @@ class ReviewLog:
             ),
         )
 
+    def _in_trial(self, trial_id: str) -> bool:
+        """Whether a message belongs on the trial's timeline: samples between trials
+        (``trial_id`` "") run on the vehicle's power-on clock and those of another trial on
+        theirs, so either would overlay the trial's plots and send the path back in time."""
+        return bool(trial_id) and (not self._trial_id or trial_id == self._trial_id)
+
     def _outputs(self) -> list[str]:
         return sorted({p.split("/")[1] for p in self._styled if p.startswith("outputs/")})
 
     def command(self, msg: Command, t: float) -> None:
         """Buffer a command at vehicle time ``t`` [s]."""
+        if not self._in_trial(msg.trial_id):
+            return
         for i, (name, value) in enumerate(sorted(msg.u.items())):
             path = f"inputs/commanded/{name}"
             self._style(path, f"{name} commanded", _COLORS[i % 6], 1.0)
@@ -216,6 +224,8 @@ class ReviewLog:
 
     def measurement(self, msg: Measurement) -> None:
         """Buffer a measurement (outputs and applied inputs)."""
+        if not self._in_trial(msg.trial_id):
+            return
         for i, (name, value) in enumerate(sorted(msg.u_applied.items())):
             path = f"inputs/applied/{name}"
             self._style(path, f"{name} applied", _COLORS[i % 6], 2.0)
@@ -229,6 +239,8 @@ class ReviewLog:
 
     def truth(self, msg: Truth) -> None:
         """Buffer the true outputs and state (pose), and keep the true parameters."""
+        if not self._in_trial(msg.trial_id):
+            return
         for name, value in msg.y.items():
             path = f"outputs/{name}/true"
             self._style(path, f"{name} true", (214, 39, 40), 2.0)
@@ -241,6 +253,8 @@ class ReviewLog:
 
     def estimate(self, msg: Estimate) -> None:
         """Log an estimate with its ±2σ band (and the truth line once it is known)."""
+        if not self._in_trial(msg.trial_id):
+            return
         t = msg.t_end
         for p in msg.parameters:
             base = f"estimates/{p.name}"

@@ -92,6 +92,7 @@ def test_review_pose_is_the_true_one_when_the_truth_has_it_else_dead_reckoned(
     # Heading east (ψ = 90°) at 1.5 m/s: the path runs along +y, from the truth's NED
     # position when the state carries x, y, z, else dead-reckoned from the measured u, ψ.
     with ReviewLog(tmp_path / "p.rrd", recording_id="pose") as r:
+        r.trial(c.Trial(0, 1, "tr", "start", model="6dof", channels=["delta_rT"]), ["u"])
         for k in range(41):
             meas, truth = _six_dof_messages(k, with_position)
             r.measurement(meas)
@@ -100,3 +101,23 @@ def test_review_pose_is_the_true_one_when_the_truth_has_it_else_dead_reckoned(
     assert path.shape[1] == 3 and np.ptp(path[:, 1]) == pytest.approx(1.5 * 2.0, rel=1e-9)
     np.testing.assert_allclose(path[:, 0], 0.0, atol=1e-12)
     np.testing.assert_allclose(path[:, 2], 2.0 if with_position else 0.0, atol=1e-12)
+
+
+def test_review_keeps_only_the_trials_samples_on_its_timeline(tmp_path):
+    # Samples between trials run on the power-on clock, another trial's on its own: on the
+    # trial's timeline they would overlay its plots and send time backwards.
+    r = ReviewLog(tmp_path / "t.rrd", recording_id="t", flush_period=1e9)
+    try:
+        idle = c.Measurement(0, 1, "", 0, 500.0, 0.05, {"v": 9.0}, {"delta_r": 0.0})
+        r.measurement(idle)  # before any trial: not part of one
+        r.trial(c.Trial(1, 1, "tr", "start", channels=["delta_r"], identified=["Yv"]), ["v"])
+        for k in range(3):
+            r.measurement(c.Measurement(k + 1, 1, "tr", k, 0.05 * k, 0.05, {"v": 0.01},
+                                        {"delta_r": 0.1}))  # fmt: skip
+            r.measurement(c.Measurement(k + 9, 1, "other", k, 7.0 + k, 0.05, {"v": 5.0},
+                                        {"delta_r": 0.1}))  # fmt: skip
+            r.measurement(idle)
+        ts, vs = r._buf["outputs/v/measured"]
+        assert ts == [0.0, 0.05, 0.1] and vs == [0.01] * 3
+    finally:
+        r.close()

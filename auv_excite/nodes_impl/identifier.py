@@ -366,7 +366,8 @@ def _submit(estimator, model, trial, measurements, *, final: bool, block: int = 
 
 
 def _log_review(review, msg, model, trial, kind) -> None:
-    if review is None:
+    # Only the trial this node identifies: its start, its samples, its estimates.
+    if review is None or trial is None or msg.trial_id != trial.trial_id:
         return
     if kind == "trial":
         review.trial(msg, model.output_names if model is not None else ())
