@@ -405,3 +405,23 @@ def test_cli_writes_a_loadable_profile_with_the_design_block(tmp_path):
     assert d["seed"] == 3 and d["pso"]["particles"] == 4 and d["problem"]["samples"] == 2
     assert d["criterion"]["expected_samples"] == 1000
     assert d["prior"]["parameters"] == ["Yvdot", "Yv", "Yvv"]
+
+
+def test_population_statistics_do_not_depend_on_how_the_batch_is_split():
+    # The designer splits each population over min(4, cores) threads; a seed must give
+    # the same design on a 2-core CI runner and a 16-core workstation, so the rows' numbers
+    # must not depend on the chunk shape (batch 80 in 1, 2 or 4 calls of 80, 40, 24 rows).
+    from auv_excite.design import aprbs_input
+
+    pr = DesignProblem()
+    out = {}
+    for workers in (1, 2, 4):
+        s = _Setup(pr, workers)
+        rng = np.random.default_rng(0)
+        th = s.prior_lo + rng.random((80, s.prior_lo.size)) * (s.prior_hi - s.prior_lo)
+        x = s.lb + rng.random((80, s.lb.size)) * (s.ub - s.lb)
+        u = np.stack([aprbs_input(pr, xi, s.u0) for xi in x])
+        out[workers] = s.ev.sens(th, u) + s.ev.sim(th, u)
+    for workers in (2, 4):
+        for a, b in zip(out[1], out[workers], strict=True):
+            np.testing.assert_array_equal(a, b)
