@@ -464,11 +464,18 @@ class _Setup:
         for j, spec in enumerate(problem.channels):
             room = min(m.input_upper[j] - m.u0[j], m.u0[j] - m.input_lower[j])
             if spec.bound > room * (1 + 1e-12):
+                unit = m.channel_units[spec.name]
+
+                def say(v, unit=unit):
+                    return f"{v:.6g} {unit}" + (
+                        f" ({math.degrees(v):.4g}°)" if unit == "rad" else ""
+                    )
+
                 raise DesignError(
-                    f"channel {spec.name!r}: bound {spec.bound:.6g} around the neutral "
-                    f"{m.u0[j]:.6g} exceeds the actuator limits [{m.input_lower[j]:.6g}, "
-                    f"{m.input_upper[j]:.6g}] of vehicle {m.vehicle.name!r}; allowed up to "
-                    f"{room:.6g} (SI: rad for fins, N for X_prop)"
+                    f"channel {spec.name!r}: bound {say(spec.bound)} around the neutral "
+                    f"{m.u0[j]:.6g} {unit} exceeds the actuator limits [{m.input_lower[j]:.6g}, "
+                    f"{m.input_upper[j]:.6g}] {unit} of vehicle {m.vehicle.name!r}; allowed up "
+                    f"to {say(room)}"
                 )
         self.theta_nominal = m.theta_nominal
         v = m.vehicle

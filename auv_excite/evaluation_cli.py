@@ -42,7 +42,8 @@ def add_evaluate_arguments(parser) -> None:
         "--start",
         choices=_STARTS,
         default="nominal",
-        help="estimator start: nominal, the true values, or random in the prior box",
+        help="estimator start: nominal, the true values, or random in the box the truth is "
+        "drawn from (the vehicle's prior box at --uncertainty 0)",
     )
     parser.add_argument(
         "--estimate-noise", action="store_true", help="estimate sigma from the residuals"

@@ -278,7 +278,7 @@ def _vehicle_reference(vehicle) -> str:
             f"vehicle {vehicle.name!r} was built in code and has no file; a profile names its "
             "vehicle by file: write it as a vehicle TOML file and build the model from that"
         )
-    ref = vehicle.name if path.startswith("shipped") else path
+    ref = vehicle.name if path == f"shipped vehicle {vehicle.name!r}" else path
     try:
         fresh = load_vehicle(ref)
     except AuvExciteError as exc:
@@ -296,8 +296,9 @@ def _vehicle_reference(vehicle) -> str:
     if changed or other:
         raise ProfileError(
             f"the model's vehicle differs from its file {ref!r} in "
-            f"{', '.join(changed + other)} (changed in code?); a profile names its vehicle by "
-            "file, so write the changed vehicle as a TOML file and build the model from that"
+            f"{', '.join(changed + other)} (changed in code, or the file changed since it was "
+            "loaded); a profile names its vehicle by file, so write the vehicle as a TOML file "
+            "and build the model from that"
         )
     return ref
 

@@ -87,17 +87,18 @@ def _relative_difference(a: Estimate, b: Estimate) -> float:
     return worst
 
 
-def replay_log(path: str | Path) -> ReplayResult:
+def replay_log(path: str | Path | LogContents) -> ReplayResult:
     """Re-estimate a trial from its log.
 
     Parameters
     ----------
-    path : str or Path
-        An MCAP log written by the identifier (finished or not).
+    path : str, Path or LogContents
+        An MCAP log written by the identifier (finished or not), or what
+        :func:`~auv_excite.recording.read_log` read of one.
     """
     from .nodes_impl.estimating import assemble, estimate_message, identify, model_for_trial
 
-    log = read_log(path)
+    log = path if isinstance(path, LogContents) else read_log(path)
     trial = None
     measurements, live_final, truth = [], None, {}
     for m in log.messages:
@@ -219,12 +220,12 @@ def run_replay(args: argparse.Namespace) -> int:
     from .zenoh_config import settings_from_args
 
     try:
-        if args.no_estimate:
-            log = read_log(args.log)
-            result = None
-        else:
-            result = replay_log(args.log)
-            log = result.log
+        log = read_log(args.log)
+    except AuvExciteError as exc:  # missing, unreadable or not an MCAP log: usage
+        print(f"auv-excite replay: {exc}", file=sys.stderr)
+        return 2
+    try:
+        result = None if args.no_estimate else replay_log(log)
         if not log.finished:
             print(log.report(), file=sys.stderr)
         if args.rrd:
@@ -236,9 +237,9 @@ def run_replay(args: argparse.Namespace) -> int:
             install_stop_handlers(stop)
             n = publish_log(log, settings_from_args(args), rate_factor=args.rate_factor, stop=stop)
             print(f"republished {n} messages", file=sys.stderr)
-    except AuvExciteError as exc:  # a missing or unreadable log, a bad option: usage
+    except AuvExciteError as exc:  # a log with nothing to estimate, a failed fit: failed
         print(f"auv-excite replay: {exc}", file=sys.stderr)
-        return 2
+        return 1
     if result is not None:
         if args.json:
             print(json.dumps(result.as_dict(), indent=2))

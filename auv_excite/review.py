@@ -251,6 +251,10 @@ class ReviewLog:
             self._pose_from(msg.t, msg.x, None, state=True)
         self.maybe_flush()
 
+    def true_parameters(self, theta: dict) -> None:
+        """Set the true parameter values [SI] the estimates' truth lines show."""
+        self._truth_theta = dict(theta)
+
     def estimate(self, msg: Estimate) -> None:
         """Log an estimate with its ±2σ band (and the truth line once it is known)."""
         if not self._in_trial(msg.trial_id):

@@ -164,6 +164,16 @@ def _summary(path: Path) -> dict | None:
     return found
 
 
+def _check_envelope(items, plan) -> None:
+    """Refuse an ``OUT=LIMIT`` override the player would refuse, before the nodes start."""
+    from .middleware_cli import parse_assignments
+    from .nodes_impl.player import PlayerConfig
+
+    if not items or any(str(e).strip().lower() == "none" for e in items):
+        return
+    PlayerConfig(plan=plan, trial_id="check", envelope=parse_assignments(items, "--envelope"))
+
+
 def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialOutcome:
     """Run one trial as three processes; see the module docstring.
 
@@ -180,6 +190,7 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
 
     stop = stop or threading.Event()
     plan = plan_from_profile(spec.profile)
+    _check_envelope(spec.envelope, plan)  # before any node starts
     trial_id = spec.trial_id or time.strftime("trial-%Y%m%dT%H%M%SZ", time.gmtime())
     out = Path(spec.out_dir)
     out.mkdir(parents=True, exist_ok=True)

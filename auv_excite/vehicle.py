@@ -311,7 +311,7 @@ def _parse(doc: dict, where: str) -> Vehicle:
         )
     identified = {}
     for kind, table in models.items():
-        names = table.get("identified", ())
+        names = table.get("identified", [])  # absent: build_model says what is missing
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise VehicleFileError(
                 f"{where}: [models.{kind}] identified must be a list of parameter names, "

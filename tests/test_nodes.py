@@ -407,3 +407,23 @@ def test_default_envelope_leaves_out_outputs_the_plan_does_not_move():
     # no limit of 0 to abort on the first noisy sample
     assert set(default_envelope(plan)) == {"v", "vdot"}
     assert default_envelope(quiet) == {}
+
+
+def test_identifier_reviews_only_its_trial_and_survives_error_reports():
+    # An error report carries no trial_id; reading one crashed the identifier's loop.
+    from auv_excite.nodes_impl.identifier import _log_review
+
+    seen = []
+
+    class Review:
+        def __getattr__(self, name):
+            return lambda msg, *args: seen.append((name, msg.trial_id))
+
+    trial = c.Trial(0, 1, "tr", "start", channels=["delta_r"], identified=["Yv"])
+    report = c.ErrorReport(0, 1, "sim", "auv/hydrolab300/cmd", "schema", "bad", "AAA=", 3)
+    mine = c.Measurement(0, 1, "tr", 0, 0.0, 0.05, {"v": 0.0}, {"delta_r": 0.0})
+    other = c.Measurement(1, 1, "", 0, 50.0, 0.05, {"v": 0.0}, {"delta_r": 0.0})
+    for msg, kind in ((report, "errors"), (mine, "meas"), (other, "meas"), (trial, "trial")):
+        _log_review(Review(), msg, None, trial, kind)
+        _log_review(Review(), msg, None, None, kind)  # before its trial: nothing
+    assert seen == [("measurement", "tr"), ("trial", "tr")]

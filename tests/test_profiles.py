@@ -124,3 +124,20 @@ def _shipped_toml() -> str:
     from auv_excite.vehicles import shipped_path
 
     return shipped_path("hydrolab300").read_text(encoding="utf-8")
+
+
+def test_a_vehicle_file_in_a_folder_named_shipped_is_named_by_its_path(tmp_path):
+    folder = tmp_path / "shipped_vehicles"
+    folder.mkdir()
+    path = folder / "mine.toml"
+    path.write_text(_shipped_toml(), encoding="utf-8")
+    import os
+
+    here = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        prof = profile_from_input(build_model("sway", "shipped_vehicles/mine.toml"),
+                                  np.zeros((20, 1)), 0.05, name="x")  # fmt: skip
+    finally:
+        os.chdir(here)
+    assert prof.vehicle == "shipped_vehicles/mine.toml"

@@ -121,3 +121,42 @@ def test_review_keeps_only_the_trials_samples_on_its_timeline(tmp_path):
         assert ts == [0.0, 0.05, 0.1] and vs == [0.01] * 3
     finally:
         r.close()
+
+
+def test_replay_review_follows_the_logs_first_trial(monkeypatch):
+    # write_review sends the first trial's messages (start, samples, estimates) and nothing
+    # recorded between trials or of a later one.
+    from types import SimpleNamespace
+
+    import auv_excite.review as review_module
+    from auv_excite.replay import write_review
+
+    sent = []
+
+    class Recorder:
+        def __init__(self, path):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def __getattr__(self, name):
+            return lambda msg, *args: sent.append((name, msg.trial_id))
+
+    monkeypatch.setattr(review_module, "ReviewLog", Recorder)
+    start = c.Trial(1, 1, "A", "start", model="sway", vehicle="hydrolab300",
+                    channels=["delta_r"], identified=["Yvdot", "Yv", "Yvv"])  # fmt: skip
+    msgs = [
+        c.Measurement(0, 1, "", 0, 40.0, 0.05, {"v": 0.0}, {"delta_r": 0.0}),
+        start,
+        c.Measurement(1, 1, "A", 0, 0.0, 0.05, {"v": 0.0}, {"delta_r": 0.0}),
+        c.ErrorReport(0, 1, "sim", "auv/hydrolab300/cmd", "schema", "bad", "AAA=", 3),
+        c.Trial(2, 1, "B", "start", model="sway", channels=["delta_r"]),
+        c.Measurement(2, 1, "B", 0, 0.0, 0.05, {"v": 1.0}, {"delta_r": 0.0}),
+    ]
+    log = SimpleNamespace(messages=[SimpleNamespace(kind=m.kind, data=c.encode(m)) for m in msgs])
+    write_review(log, "unused.rrd")
+    assert sent == [("trial", "A"), ("measurement", "A")]

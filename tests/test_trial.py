@@ -283,3 +283,13 @@ def test_replay_of_a_missing_or_foreign_file_is_exit_2(tmp_path):
         res = _cli("replay", str(path), timeout=120)
         assert res.returncode == 2, res.stderr
         assert path.name in res.stderr
+
+
+def test_a_misspelt_envelope_is_refused_before_any_node_starts(tmp_path):
+    from auv_excite.errors import AuvExciteError
+    from auv_excite.trial import _shipped_profile
+
+    spec = TrialSpec(profile=_shipped_profile("sway"), out_dir=tmp_path, envelope=("vdt=0.1",))
+    with pytest.raises(AuvExciteError, match=r"unknown output\(s\) \['vdt'\]"):
+        launch_trial(spec)
+    assert not any(tmp_path.iterdir())  # no node ran, no log was started

@@ -186,3 +186,16 @@ def test_replace_keeps_units_and_validates():
 def test_every_expected_unit_is_in_the_shipped_file():
     v = load_vehicle()
     assert set(v.parameters) == set(EXPECTED_UNITS)
+
+
+def test_a_models_table_without_an_identified_list_still_loads(tmp_path):
+    # Only the model without a list is refused, when it is built.
+    from auv_excite.errors import AuvExciteError
+    from auv_excite.models import build_model
+
+    start = SHIPPED.index("identified = [\n")
+    end = SHIPPED.index("]\n", start) + 2
+    v = load_vehicle(_write(tmp_path, SHIPPED[:start] + SHIPPED[end:]))
+    assert v.identified["6dof"] == () and build_model("sway", v)
+    with pytest.raises(AuvExciteError, match="identified"):
+        build_model("6dof", v)

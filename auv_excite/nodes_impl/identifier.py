@@ -298,6 +298,10 @@ def _work(config, keys, inbox, recorder, review, refusals, seqs, estimator, summ
                             trial = msg
                             summary.trial_id = msg.trial_id
                             recorder.add_metadata("trial", _trial_metadata(msg))
+                            if review is not None and summary.theta_true:
+                                # θ may have come (at power-on, or just ahead of the
+                                # start) before there was a trial to review
+                                review.true_parameters(summary.theta_true)
                             log.info("identifier: trial %s started", msg.trial_id)
                     elif trial is not None and msg.trial_id == trial.trial_id and msg.event in (
                         "end", "aborted",
@@ -366,8 +370,9 @@ def _submit(estimator, model, trial, measurements, *, final: bool, block: int = 
 
 
 def _log_review(review, msg, model, trial, kind) -> None:
-    # Only the trial this node identifies: its start, its samples, its estimates.
-    if review is None or trial is None or msg.trial_id != trial.trial_id:
+    # Only the trial this node identifies: its start, its samples, its estimates (error
+    # reports carry no trial and are in the MCAP, not the review).
+    if review is None or trial is None or getattr(msg, "trial_id", None) != trial.trial_id:
         return
     if kind == "trial":
         review.trial(msg, model.output_names if model is not None else ())
