@@ -397,6 +397,9 @@ class LogContents:
         )
 
 
+_MCAP_MAGIC = b"\x89MCAP0\r\n"  # the MCAP specification's file magic
+
+
 def read_log(path: str | Path, *, validate_crcs: bool = True) -> LogContents:
     """Read every recoverable message of an MCAP log, finished or not.
 
@@ -421,6 +424,16 @@ def read_log(path: str | Path, *, validate_crcs: bool = True) -> LogContents:
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"log {str(path)!r} does not exist")
+    with open(path, "rb") as f:
+        head = f.read(len(_MCAP_MAGIC))
+    # A killed recorder may leave a file cut inside the magic; any other start is not MCAP.
+    if not head:
+        raise RecordingError(f"log {str(path)!r} is empty (its recorder wrote nothing)")
+    if not _MCAP_MAGIC.startswith(head):
+        raise RecordingError(
+            f"log {str(path)!r} is not an MCAP file (it starts with {head[:8]!r}, an MCAP "
+            f"file with {_MCAP_MAGIC!r})"
+        )
     out = LogContents(path=path, finished=False, size_bytes=path.stat().st_size)
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}

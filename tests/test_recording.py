@@ -151,3 +151,16 @@ def test_sigkilled_recorder_loses_at_most_the_flush_period(tmp_path):
     assert seqs == list(range(len(seqs))) and len(seqs) > 100
     lost_s = (killed_at - log.messages[-1].log_time_ns) / 1e9
     assert lost_s < 0.5  # flush period 0.1 s plus scheduling slack on a busy machine
+
+
+def test_a_file_that_is_not_mcap_is_refused_but_one_cut_in_its_magic_is_read(tmp_path):
+    other, empty, cut = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
+    other.write_text("not an MCAP file")
+    empty.write_bytes(b"")
+    cut.write_bytes(b"\x89MCA")  # a recorder killed while writing the magic
+    with pytest.raises(RecordingError, match="is not an MCAP file"):
+        read_log(other)
+    with pytest.raises(RecordingError, match="is empty"):
+        read_log(empty)
+    log = read_log(cut)
+    assert not log.finished and log.messages == [] and log.problem
