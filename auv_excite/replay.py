@@ -99,12 +99,13 @@ def replay_log(path: str | Path | LogContents) -> ReplayResult:
     from .nodes_impl.estimating import assemble, estimate_message, identify, model_for_trial
 
     log = path if isinstance(path, LogContents) else read_log(path)
+    messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind != "errors"]
+    wanted = _identified_trial(log, messages)
     trial = None
     measurements, live_final, truth = [], None, {}
-    for m in log.messages:
-        if m.kind not in ("trial", "meas", "estimate", "truth"):
+    for _, msg in messages:
+        if msg.trial_id != wanted:
             continue
-        msg = decode(m.kind, m.data)
         if isinstance(msg, Trial) and msg.event == "start" and trial is None:
             trial = msg
         elif isinstance(msg, Measurement):
@@ -123,17 +124,26 @@ def replay_log(path: str | Path | LogContents) -> ReplayResult:
     return ReplayResult(est, live_final, diff, truth, log)
 
 
+def _identified_trial(log: LogContents, messages) -> str:
+    """The trial a log is about: the one its identifier recorded in the MCAP ``trial``
+    metadata (it may have been told ``--trial-id`` and recorded others' messages too), else
+    the first trial started in the log, else the first trial its samples belong to (a
+    recorder that missed the start)."""
+    recorded = (log.metadata.get("trial") or {}).get("trial_id")
+    if recorded:
+        return recorded
+    starts = [msg.trial_id for kind, msg in messages if kind == "trial" and msg.event == "start"]
+    named = [msg.trial_id for _, msg in messages if msg.trial_id]
+    return (starts or named or [""])[0]
+
+
 def write_review(log: LogContents, rrd_path: str | Path) -> Path:
     """Write the rerun review of a log's messages to ``rrd_path``."""
     from .nodes_impl.estimating import model_for_trial
     from .review import ReviewLog
 
     messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind != "errors"]
-    # The log's (first) trial, as the identifier took it; a log whose recorder missed the
-    # start: the first trial its samples belong to.
-    starts = [msg.trial_id for kind, msg in messages if kind == "trial" and msg.event == "start"]
-    named = [msg.trial_id for _, msg in messages if msg.trial_id]
-    trial_id = (starts or named or [""])[0]
+    trial_id = _identified_trial(log, messages)
     lead, outputs = 0.0, ()
     with ReviewLog(rrd_path) as review:
         for kind, msg in messages:

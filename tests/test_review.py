@@ -157,6 +157,10 @@ def test_replay_review_follows_the_logs_first_trial(monkeypatch):
         c.Trial(2, 1, "B", "start", model="sway", channels=["delta_r"]),
         c.Measurement(2, 1, "B", 0, 0.0, 0.05, {"v": 1.0}, {"delta_r": 0.0}),
     ]
-    log = SimpleNamespace(messages=[SimpleNamespace(kind=m.kind, data=c.encode(m)) for m in msgs])
-    write_review(log, "unused.rrd")
+    records = [SimpleNamespace(kind=m.kind, data=c.encode(m)) for m in msgs]
+    write_review(SimpleNamespace(messages=records, metadata={}), "unused.rrd")
     assert sent == [("trial", "A"), ("measurement", "A")]
+    # An identifier told --trial-id B records A's messages too, and says which it identified.
+    sent.clear()
+    write_review(SimpleNamespace(messages=records, metadata={"trial": {"trial_id": "B"}}), "x")
+    assert sent == [("trial", "B"), ("measurement", "B")]
