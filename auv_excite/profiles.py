@@ -252,15 +252,49 @@ def load_profile(path, *, check_bounds: bool = True) -> Profile:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ProfileError(f"profile {str(path)!r} is not valid JSON: {exc}") from None
+    if isinstance(doc, dict) and isinstance(doc.get("vehicle"), str):
+        doc["vehicle"] = _vehicle_from_file(doc["vehicle"], path.parent)
     return profile_from_json(doc, name=path.stem, check_bounds=check_bounds)
+
+
+def _vehicle_for_file(vehicle: str, folder: Path) -> str:
+    """A vehicle file in the profile's folder (or below it) is written relative to it, so
+    that the two can be moved or copied together; any other file stays absolute."""
+    if _is_shipped(vehicle) or not Path(vehicle).is_absolute():
+        return vehicle
+    try:
+        return Path(vehicle).relative_to(folder.resolve()).as_posix()
+    except ValueError:
+        return vehicle
+
+
+def _vehicle_from_file(vehicle: str, folder: Path) -> str:
+    """The vehicle a loaded profile names: a shipped name as is, a relative path looked up
+    next to the profile first (as :func:`save_profile` writes it), then in the working
+    folder (older profiles), and made absolute so that every node resolves it alike."""
+    if _is_shipped(vehicle) or Path(vehicle).is_absolute():
+        return vehicle
+    for base in (folder, Path.cwd()):
+        candidate = base / vehicle
+        if candidate.is_file():
+            return str(candidate.resolve())
+    return vehicle  # build_model says that it is neither shipped nor a file
+
+
+def _is_shipped(vehicle: str) -> bool:
+    from .vehicles import shipped_vehicles
+
+    return vehicle in shipped_vehicles()
 
 
 def save_profile(profile: Profile, path) -> Path:
     """Write ``profile`` as JSON (atomically: a temporary file, then a rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    doc = profile.to_json()
+    doc["vehicle"] = _vehicle_for_file(profile.vehicle, path.parent)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(profile.to_json(), indent=1) + "\n", encoding="utf-8")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     tmp.replace(path)
     return path
 
@@ -278,7 +312,8 @@ def _vehicle_reference(vehicle) -> str:
             f"vehicle {vehicle.name!r} was built in code and has no file; a profile names its "
             "vehicle by file: write it as a vehicle TOML file and build the model from that"
         )
-    ref = vehicle.name if path == f"shipped vehicle {vehicle.name!r}" else path
+    shipped = path == f"shipped vehicle {vehicle.name!r}"
+    ref = vehicle.name if shipped else str(Path(path).resolve())
     try:
         fresh = load_vehicle(ref)
     except AuvExciteError as exc:

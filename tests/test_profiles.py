@@ -140,4 +140,32 @@ def test_a_vehicle_file_in_a_folder_named_shipped_is_named_by_its_path(tmp_path)
                                   np.zeros((20, 1)), 0.05, name="x")  # fmt: skip
     finally:
         os.chdir(here)
-    assert prof.vehicle == "shipped_vehicles/mine.toml"
+    assert prof.vehicle == str(path.resolve())
+
+
+def test_a_profile_and_its_vehicle_file_move_together(tmp_path, monkeypatch):
+    # Written next to the profile, the vehicle file is named relative to it, so the folder
+    # can be copied elsewhere (another machine, say) and loaded from any working folder.
+    import shutil
+
+    bundle = tmp_path / "trial1"
+    bundle.mkdir()
+    (bundle / "boat.toml").write_text(_shipped_toml(), encoding="utf-8")
+    model = build_model("sway", str(bundle / "boat.toml"))
+    save_profile(profile_from_input(model, np.zeros((20, 1)), 0.05, name="x"), bundle / "p.json")
+    assert json.loads((bundle / "p.json").read_text())["vehicle"] == "boat.toml"
+    moved = shutil.copytree(bundle, tmp_path / "elsewhere" / "trial1")
+    shutil.rmtree(bundle)
+    monkeypatch.chdir(tmp_path)
+    prof = load_profile(moved / "p.json")
+    assert prof.vehicle == str((moved / "boat.toml").resolve())
+    assert prof.build_model().vehicle.value("m") == model.vehicle.value("m")
+    # A vehicle file elsewhere stays absolute.
+    other = tmp_path / "vehicles"
+    other.mkdir()
+    (other / "v.toml").write_text(_shipped_toml(), encoding="utf-8")
+    m2 = build_model("sway", str(other / "v.toml"))
+    save_profile(profile_from_input(m2, np.zeros((20, 1)), 0.05, name="y"), moved / "q.json")
+    assert json.loads((moved / "q.json").read_text())["vehicle"] == str(
+        (other / "v.toml").resolve()
+    )
