@@ -139,5 +139,5 @@ def _check_fin_angle(model, value: float, name: str) -> None:
     if not (0 < value <= limit + 1e-12):
         raise SignalError(
             f"{name}: expected a fin angle in (0, {limit:.4f}] rad "
-            f"({math.degrees(limit):.1f} deg), got {value}"
+            f"({math.degrees(limit):.1f} deg), got {value:.6g} rad ({math.degrees(value):.4g} deg)"
         )
