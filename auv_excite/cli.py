@@ -153,10 +153,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except AuvExciteError as exc:
-        print(f"auv-excite {args.command}: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:  # a file that cannot be read or written: the user's to fix
+    except (AuvExciteError, OSError) as exc:  # bad input, or a file the user must fix
         print(f"auv-excite {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
