@@ -99,7 +99,8 @@ def replay_log(path: str | Path | LogContents) -> ReplayResult:
     from .nodes_impl.estimating import assemble, estimate_message, identify, model_for_trial
 
     log = path if isinstance(path, LogContents) else read_log(path)
-    messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind != "errors"]
+    used = ("trial", "meas", "estimate", "truth")  # no commands or error reports needed
+    messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind in used]
     wanted = _identified_trial(log, messages)
     trial = None
     measurements, live_final, truth = [], None, {}
