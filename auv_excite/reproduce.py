@@ -388,16 +388,7 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
 def _expected_criterion(model, u, thetas, noise) -> tuple[float, float]:
     """Mean and max of tr(M_rel⁻¹) over parameter draws ``thetas`` [K, p] (relative to
     each draw) for the input u [N, m]."""
-    from .information import criterion, fisher_information
-    from .sensitivity import output_sensitivities
-
-    vals = []
-    for i in range(0, thetas.shape[0], 50):
-        th = thetas[i : i + 50]
-        y, S = output_sensitivities(model, np.broadcast_to(u, (th.shape[0], *u.shape)), _DT, th)
-        M = fisher_information(S, noise.sigma(y))
-        vals.append(np.array([criterion(M[j], th[j], "trace") for j in range(th.shape[0])]))
-    v = np.concatenate(vals)
+    v = _traces(model, u, thetas, noise)
     return float(np.mean(v)), float(np.max(v))
 
 
@@ -418,14 +409,20 @@ def _paired(a, b) -> dict:
     }
 
 
-def _trace_known_noise(model, u, thetas, sigma) -> np.ndarray:
-    """tr(M_rel⁻¹) [-] at each draw of ``thetas`` [K, p] for the input u [N, m], with the
-    noise σ [ny] known and fixed (the design's R), as the designer scores a candidate."""
+def _traces(model, u, thetas, noise) -> np.ndarray:
+    """tr(M_rel⁻¹) [-] at each draw of ``thetas`` [K, p] for the input u [N, m]; ``noise``
+    is a :class:`~auv_excite.noise.NoiseModel` (σ from each draw's own outputs, as the Monte
+    Carlo adds it) or a fixed σ [ny] (the design's known R, as the designer scores)."""
     from .information import criterion
+    from .noise import NoiseModel
     from .sensitivity import output_gram
 
-    _, G = output_gram(model, np.broadcast_to(u, (thetas.shape[0], *u.shape)), _DT, thetas)
-    M = np.einsum("c,kcpq->kpq", 1.0 / np.asarray(sigma, dtype=float) ** 2, G)
+    y, G = output_gram(model, np.broadcast_to(u, (thetas.shape[0], *u.shape)), _DT, thetas)
+    if isinstance(noise, NoiseModel):
+        sigma = noise.sigma(y)
+    else:
+        sigma = np.broadcast_to(np.asarray(noise, dtype=float), (thetas.shape[0], G.shape[1]))
+    M = np.einsum("kc,kcpq->kpq", 1.0 / sigma**2, G)
     return np.array([criterion(M[j], thetas[j], "trace") for j in range(thetas.shape[0])])
 
 
@@ -543,8 +540,8 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     if all(v is not None for v in sig) and np.allclose(sig[0], sig[1], rtol=1e-12):
         common = _prior_draws(model, b.rescore, np.random.default_rng([opts.seed, 22]))
         res["sway"]["expected_criterion_common"] = _paired(
-            _trace_known_noise(model, u["optimal"], common, sig[0]),
-            _trace_known_noise(model, u["robust"], common, sig[0]),
+            _traces(model, u["optimal"], common, sig[0]),
+            _traces(model, u["robust"], common, sig[0]),
         )
     res["sway"]["table3_peak_vdot_quantiles"] = {
         k: [float(q) for q in np.percentile(v, [50, 90, 99, 100])] for k, v in peaks.items()

@@ -28,7 +28,7 @@ from auv_excite.design import DesignProblem, design, save_design_profile, warm_s
 from auv_excite.models import build_model
 from auv_excite.profiles import load_profile
 from auv_excite.pso import PenaltySchedule, PSOOptions
-from auv_excite.reproduce import _paired, _trace_known_noise, _x_init
+from auv_excite.reproduce import _paired, _traces, _x_init
 from auv_excite.simulation import simulate
 
 SEED_OFFSET = {"optimal": 0, "robust": 1, "minimax": 2}  # as reproduce seeds them
@@ -38,8 +38,8 @@ KEYS = (("minimax", "minimax", ()), ("robust", "bayesian", ("minimax",)),
 
 
 def _score(model, u, draws, sigma):
-    tr = _trace_known_noise(model, u, draws, sigma)
-    nominal = float(_trace_known_noise(model, u, model.theta_nominal[None, :], sigma)[0])
+    tr = _traces(model, u, draws, sigma)
+    nominal = float(_traces(model, u, model.theta_nominal[None, :], sigma)[0])
     peak = np.max(np.abs(simulate(model, u, 0.05, draws).y[..., 1]), axis=1)
     return tr, nominal, float(np.mean(peak <= 0.05))
 
