@@ -126,7 +126,7 @@ class Parameter:
     source: str
 
     def __post_init__(self):
-        if not isinstance(self.value, (int, float)) or isinstance(self.value, bool):
+        if not _is_number(self.value):
             raise VehicleFileError(
                 f"parameter {self.name!r}: value must be a number, got {self.value!r}"
             )
@@ -184,18 +184,14 @@ class Vehicle:
                 f"vehicle {self.name!r}: unknown parameter(s) {', '.join(unknown)}; "
                 f"allowed names are {', '.join(EXPECTED_UNITS)}"
             )
-        for n in _POSITIVE:
-            if not self.parameters[n].value > 0:
-                raise VehicleFileError(
-                    f"vehicle {self.name!r}: {n} must be > 0 [{EXPECTED_UNITS[n]}], "
-                    f"got {self.parameters[n].value!r}"
-                )
-        for n in _NON_NEGATIVE:
-            if not self.parameters[n].value >= 0:
-                raise VehicleFileError(
-                    f"vehicle {self.name!r}: {n} must be >= 0 [{EXPECTED_UNITS[n]}], "
-                    f"got {self.parameters[n].value!r}"
-                )
+        for names, zero_ok in ((_POSITIVE, False), (_NON_NEGATIVE, True)):
+            for n in names:
+                v = self.parameters[n].value
+                if not (v >= 0 if zero_ok else v > 0):
+                    raise VehicleFileError(
+                        f"vehicle {self.name!r}: {n} must be {'>=' if zero_ok else '>'} 0 "
+                        f"[{EXPECTED_UNITS[n]}], got {v!r}"
+                    )
         if not (0.0 <= self.prior_fraction < 1.0):
             raise VehicleFileError(
                 f"vehicle {self.name!r}: prior fraction must be in [0, 1), "
@@ -204,7 +200,7 @@ class Vehicle:
         for n, f in self.prior_overrides.items():
             if n not in self.parameters:
                 raise VehicleFileError(f"vehicle {self.name!r}: prior override for unknown {n!r}")
-            if not (isinstance(f, (int, float)) and 0.0 <= f < 1.0):
+            if not (_is_number(f) and 0.0 <= f < 1.0):
                 raise VehicleFileError(
                     f"vehicle {self.name!r}: prior override {n} = {f!r} must be in [0, 1)"
                 )
