@@ -139,33 +139,13 @@ def _identified_trial(log: LogContents, messages) -> str:
 
 
 def write_review(log: LogContents, rrd_path: str | Path) -> Path:
-    """Write the rerun review of a log's messages to ``rrd_path``."""
-    from .nodes_impl.estimating import model_for_trial
+    """Write the rerun review of a log's trial (see :func:`_identified_trial`) to ``rrd_path``."""
     from .review import ReviewLog
 
     messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind != "errors"]
-    trial_id = _identified_trial(log, messages)
-    lead, outputs = 0.0, ()
-    with ReviewLog(rrd_path) as review:
+    with ReviewLog(rrd_path, trial_id=_identified_trial(log, messages)) as review:
         for kind, msg in messages:
-            if msg.trial_id != trial_id:
-                continue
-            if kind == "trial":
-                if msg.event == "start":
-                    lead = msg.lead
-                    try:
-                        outputs = model_for_trial(msg).output_names
-                    except AuvExciteError:
-                        outputs = ()
-                review.trial(msg, outputs)
-            elif kind == "meas":
-                review.measurement(msg)
-            elif kind == "truth":
-                review.truth(msg)
-            elif kind == "estimate":
-                review.estimate(msg)
-            elif kind == "cmd":
-                review.command(msg, msg.t + lead)
+            review.message(kind, msg)
     return Path(rrd_path)
 
 

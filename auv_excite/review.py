@@ -122,6 +122,10 @@ class ReviewLog:
         Rerun recording id (a fresh UUID if None).
     flush_period : float
         How long samples are buffered before being sent [s].
+    trial_id : str or None
+        The trial to review; None: the first one started. Only that trial's messages go on
+        the timeline (between trials the vehicle's samples run on its power-on clock, and
+        another trial's on theirs).
     """
 
     def __init__(
@@ -132,6 +136,7 @@ class ReviewLog:
         application_id: str = "auv_excite",
         recording_id: str | None = None,
         flush_period: float = 0.5,
+        trial_id: str | None = None,
     ):
         import rerun as rr
 
@@ -160,7 +165,8 @@ class ReviewLog:
         self._period = flush_period
         self._last_flush = time.monotonic()
         self._truth_theta: dict[str, float] = {}
-        self._trial_id = ""
+        self._trial_id = trial_id or ""
+        self._lead = 0.0  # [s] the reviewed trial's command lead
         self._closed = False
         self.rec.log(
             "world", self._rr.ViewCoordinates.FRD, static=True
@@ -188,12 +194,31 @@ class ReviewLog:
 
     # -- inputs from the contract
 
+    def message(self, kind: str, msg) -> None:
+        """Review one message of the wire contract by its ``kind`` (commands at their
+        vehicle time plus the trial's lead); error reports are not reviewed."""
+        if kind == "trial":
+            self.trial(msg)
+        elif kind == "meas":
+            self.measurement(msg)
+        elif kind == "truth":
+            self.truth(msg)
+        elif kind == "estimate":
+            self.estimate(msg)
+        elif kind == "cmd":
+            self.command(msg, msg.t + self._lead)
+
     def trial(self, msg: Trial, outputs: Sequence[str] = ()) -> None:
-        """Send the blueprint for the trial's channels, ``outputs`` and parameters, and note
-        the event."""
+        """Send the blueprint for the trial's channels, ``outputs`` (default: its model's)
+        and parameters, and note the event; another trial's events are not reviewed."""
+        if self._trial_id and msg.trial_id != self._trial_id:
+            return
         if msg.event == "start":
-            self._trial_id = msg.trial_id
-            outs = list(outputs) or self._outputs()
+            from .models import MODEL_KINDS  # (not at import: it brings JAX)
+
+            self._trial_id, self._lead = msg.trial_id, msg.lead
+            model = MODEL_KINDS.get(msg.model)
+            outs = list(outputs) or (list(model.output_names) if model else self._outputs())
             self.rec.send_blueprint(build_blueprint(msg.channels, outs, msg.identified))
         self.rec.log(
             "events",
@@ -204,9 +229,8 @@ class ReviewLog:
         )
 
     def _in_trial(self, trial_id: str) -> bool:
-        """Whether a message belongs on the trial's timeline: samples between trials
-        (``trial_id`` "") run on the vehicle's power-on clock and those of another trial on
-        theirs, so either would overlay the trial's plots and send the path back in time."""
+        """Whether a message belongs on the reviewed trial's timeline (before its start is
+        seen: any trial's, for a log whose recorder missed the start)."""
         return bool(trial_id) and (not self._trial_id or trial_id == self._trial_id)
 
     def _outputs(self) -> list[str]:

@@ -17,3 +17,38 @@ def sway():
 @pytest.fixture(scope="module")
 def sixdof():
     return build_model("6dof")
+
+
+@pytest.fixture
+def review_spy(tmp_path, monkeypatch):
+    """A real :class:`auv_excite.review.ReviewLog` (also where code imports it from
+    ``auv_excite.review``) that keeps what it accepted: ``events`` (the text of trial and
+    estimate events) and ``samples`` (entity path -> [(t, value)]). ``review_spy.made``
+    lists the instances."""
+    import auv_excite.review as review_module
+
+    base = review_module.ReviewLog
+
+    class Spy(base):
+        made: list = []
+
+        def __init__(self, rrd_path=None, **kwargs):
+            kwargs.setdefault("flush_period", 1e9)
+            super().__init__(tmp_path / f"spy{len(Spy.made)}.rrd", **kwargs)
+            self.events, self.samples = [], {}
+            log = self.rec.log
+
+            def spy_log(path, entity, *args, **kw):
+                if path == "events":
+                    self.events.append(str(entity.text.as_arrow_array()[0]))
+                return log(path, entity, *args, **kw)
+
+            self.rec.log = spy_log
+            Spy.made.append(self)
+
+        def _add(self, path, t, value):
+            self.samples.setdefault(path, []).append((t, value))
+            super()._add(path, t, value)
+
+    monkeypatch.setattr(review_module, "ReviewLog", Spy)
+    return Spy

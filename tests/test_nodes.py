@@ -409,21 +409,18 @@ def test_default_envelope_leaves_out_outputs_the_plan_does_not_move():
     assert default_envelope(quiet) == {}
 
 
-def test_identifier_reviews_only_its_trial_and_survives_error_reports():
+def test_identifier_reviews_only_its_trial_and_survives_error_reports(review_spy):
     # An error report carries no trial_id; reading one crashed the identifier's loop.
     from auv_excite.nodes_impl.identifier import _log_review
 
-    seen = []
-
-    class Review:
-        def __getattr__(self, name):
-            return lambda msg, *args: seen.append((name, msg.trial_id))
-
+    review = review_spy()
     trial = c.Trial(0, 1, "tr", "start", channels=["delta_r"], identified=["Yv"])
     report = c.ErrorReport(0, 1, "sim", "auv/hydrolab300/cmd", "schema", "bad", "AAA=", 3)
     mine = c.Measurement(0, 1, "tr", 0, 0.0, 0.05, {"v": 0.0}, {"delta_r": 0.0})
     other = c.Measurement(1, 1, "", 0, 50.0, 0.05, {"v": 0.0}, {"delta_r": 0.0})
     for msg, kind in ((report, "errors"), (mine, "meas"), (other, "meas"), (trial, "trial")):
-        _log_review(Review(), msg, None, trial, kind)
-        _log_review(Review(), msg, None, None, kind)  # before its trial: nothing
-    assert seen == [("measurement", "tr"), ("trial", "tr")]
+        _log_review(review, msg, None, kind)  # before its trial: nothing
+        _log_review(review, msg, trial, kind)
+    assert review.samples["outputs/v/measured"] == [(0.0, 0.0)]  # its measurement only
+    assert review.events == ["trial tr start"]
+    review.close()

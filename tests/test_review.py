@@ -123,30 +123,13 @@ def test_review_keeps_only_the_trials_samples_on_its_timeline(tmp_path):
         r.close()
 
 
-def test_replay_review_follows_the_logs_first_trial(monkeypatch):
+def test_replay_review_follows_the_logs_first_trial(review_spy):
     # write_review sends the first trial's messages (start, samples, estimates) and nothing
     # recorded between trials or of a later one.
     from types import SimpleNamespace
 
-    import auv_excite.review as review_module
     from auv_excite.replay import write_review
 
-    sent = []
-
-    class Recorder:
-        def __init__(self, path):
-            pass
-
-        def __enter__(self):
-            return self
-
-        def __exit__(self, *exc):
-            return False
-
-        def __getattr__(self, name):
-            return lambda msg, *args: sent.append((name, msg.trial_id))
-
-    monkeypatch.setattr(review_module, "ReviewLog", Recorder)
     start = c.Trial(1, 1, "A", "start", model="sway", vehicle="hydrolab300",
                     channels=["delta_r"], identified=["Yvdot", "Yv", "Yvv"])  # fmt: skip
     msgs = [
@@ -159,8 +142,9 @@ def test_replay_review_follows_the_logs_first_trial(monkeypatch):
     ]
     records = [SimpleNamespace(kind=m.kind, data=c.encode(m)) for m in msgs]
     write_review(SimpleNamespace(messages=records, metadata={}), "unused.rrd")
-    assert sent == [("trial", "A"), ("measurement", "A")]
+    a = review_spy.made[-1]
+    assert a.events == ["trial A start"] and a.samples["outputs/v/measured"] == [(0.0, 0.0)]
     # An identifier told --trial-id B records A's messages too, and says which it identified.
-    sent.clear()
     write_review(SimpleNamespace(messages=records, metadata={"trial": {"trial_id": "B"}}), "x")
-    assert sent == [("trial", "B"), ("measurement", "B")]
+    b = review_spy.made[-1]
+    assert b.events == ["trial B start"] and b.samples["outputs/v/measured"] == [(0.0, 1.0)]

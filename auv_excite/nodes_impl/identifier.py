@@ -214,6 +214,7 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                 out / f"{stem}.rrd" if config.rrd else None,
                 connect=config.rerun_connect,
                 recording_id=stem,
+                trial_id=config.trial_id,
             )
             summary.rrd = str(review.rrd_path) if review.rrd_path else ""
         with open_session(config.zenoh) as session:
@@ -321,11 +322,11 @@ def _work(config, keys, inbox, recorder, review, refusals, seqs, estimator, summ
                         summary.final = msg.as_dict()
                         print(format_table(msg, summary.theta_true), flush=True)
                         if config.exit_after_trial:
-                            _log_review(review, msg, model, trial, kind)
+                            _log_review(review, msg, trial, kind)
                             return
                 elif isinstance(msg, Estimate):
                     summary.rolling_estimates += 1
-                _log_review(review, msg, model, trial, kind)
+                _log_review(review, msg, trial, kind)
         # -- estimation schedule
         if drain_until is not None:
             continue
@@ -369,21 +370,10 @@ def _submit(estimator, model, trial, measurements, *, final: bool, block: int = 
     return estimator.submit(model, trial, data, final) or not final
 
 
-def _log_review(review, msg, model, trial, kind) -> None:
-    # Only the trial this node identifies: its start, its samples, its estimates (error
-    # reports carry no trial and are in the MCAP, not the review).
-    if review is None or trial is None or getattr(msg, "trial_id", None) != trial.trial_id:
-        return
-    if kind == "trial":
-        review.trial(msg, model.output_names if model is not None else ())
-    elif kind == "meas":
-        review.measurement(msg)
-    elif kind == "truth":
-        review.truth(msg)
-    elif kind == "estimate":
-        review.estimate(msg)
-    elif kind == "cmd":
-        review.command(msg, msg.t + (trial.lead if trial is not None else 0.0))
+def _log_review(review, msg, trial, kind) -> None:
+    # Nothing before this node's trial started (the review then follows that trial alone).
+    if review is not None and trial is not None:
+        review.message(kind, msg)
 
 
 def _trial_metadata(msg: Trial) -> dict:
