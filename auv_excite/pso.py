@@ -421,6 +421,8 @@ class ParticleSwarm:
         self._stall = 0
         self._stop_message: str | None = None
         self._hist: dict[str, list[float]] = {k: [] for k in _HIST_KEYS}
+        # where the last evaluation completed the violation (see _evaluate)
+        self.checked = np.ones(self.options.particles, dtype=bool)
         self._initialise(x_init)
 
     # ---------------------------------------------------------------- evaluation
@@ -595,7 +597,7 @@ class ParticleSwarm:
         h["best_fun"].append(float(rank[0]))
         h["best_criterion"].append(float(fb[0]))
         h["best_violation"].append(float(vb[0]))
-        cv = self.cv[getattr(self, "checked", slice(None))]
+        cv = self.cv[self.checked]
         feasible = cv <= self.options.feasibility_tol
         h["feasible_fraction"].append(float(feasible.mean()) if cv.size else float("nan"))
         finite = cv[np.isfinite(cv)]
@@ -689,6 +691,7 @@ class ParticleSwarm:
             pbest_x=self.pbest_x,
             pbest_f=self.pbest_f,
             pbest_v=self.pbest_v,
+            checked=self.checked,
             **{f"hist_{k}": np.asarray(self._hist[k], dtype=float) for k in _HIST_KEYS},
         )
         tmp = path.with_name(path.name + ".tmp")
@@ -773,6 +776,12 @@ class ParticleSwarm:
             setattr(self, k, np.array(data[k], dtype=float))
         if self.x.shape != (options.particles, self.dim):
             raise CheckpointError("checkpoint swarm shape does not match the options")
+        # checkpoints written before the mask was saved had every violation completed
+        self.checked = (
+            np.array(data["checked"], dtype=bool)
+            if "checked" in data
+            else np.ones(options.particles, dtype=bool)
+        )
         self._hist = {k: [float(a) for a in data[f"hist_{k}"]] for k in _HIST_KEYS}
         return self
 
