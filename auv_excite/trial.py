@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import AuvExciteError
-from .nodes_impl.common import SUMMARY_PREFIX, NodeExit
+from .nodes_impl.common import SUMMARY_PREFIX, NodeExit, check_rate_factor
 
 __all__ = [
     "TrialSpec",
@@ -104,7 +104,8 @@ class TrialSpec:
                 want = ">= 0" if allow_zero else "> 0"
                 raise AuvExciteError(f"trial {name}: expected a finite number {want}, got {v!r}")
 
-        for name in ("rate_factor", "snr", "silence_timeout", "timeout", "stop_timeout"):
+        check_rate_factor(self.rate_factor, "trial rate_factor")
+        for name in ("snr", "silence_timeout", "timeout", "stop_timeout"):
             positive(name)
         positive("rolling_period", allow_zero=True)
         if self.true_params not in ("nominal", "prior"):

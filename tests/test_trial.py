@@ -247,8 +247,10 @@ def test_sixdof_replay_cli_reproduces_the_live_final_estimate(sixdof_trial):
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("rate_factor", 0.0, "rate_factor: expected a finite number > 0"),
+        ("rate_factor", 0.0, r"rate_factor must be a number in \[0.001, 1000\]"),
         ("rate_factor", float("nan"), "rate_factor"),
+        # the nodes' own limit: refused here, not once the simulator process starts
+        ("rate_factor", 5000.0, r"\[0.001, 1000\] \[x real time\], got 5000"),
         ("snr", -1.0, "snr"),
         ("rolling_period", -1.0, "rolling_period: expected a finite number >= 0"),
         ("true_params", "truth", "'nominal' or 'prior'"),

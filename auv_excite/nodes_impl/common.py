@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import numbers
 import queue
 import signal
 import sys
@@ -24,6 +25,7 @@ from ..contract import ContractError, Keys, decode, encode
 
 __all__ = [
     "SUMMARY_PREFIX",
+    "check_rate_factor",
     "NodeExit",
     "install_stop_handlers",
     "Inbox",
@@ -39,6 +41,27 @@ log = logging.getLogger("auv_excite.nodes")
 
 #: Prefix of the one-line JSON summary every node prints on exit (read by the launcher).
 SUMMARY_PREFIX = "AUV_EXCITE_SUMMARY "
+
+
+#: Speeds the player and the simulator clock a trial at [x real time].
+RATE_FACTOR_RANGE = (1e-3, 1e3)
+
+
+def check_rate_factor(rate_factor, what: str = "rate_factor") -> None:
+    """Refuse a speed outside :data:`RATE_FACTOR_RANGE` (every node and the trial launcher
+    use this one check, so a trial is refused before its processes start)."""
+    from ..errors import AuvExciteError
+
+    lo, hi = RATE_FACTOR_RANGE
+    ok = (
+        isinstance(rate_factor, numbers.Real)
+        and not isinstance(rate_factor, bool)
+        and lo <= rate_factor <= hi  # False for NaN
+    )
+    if not ok:
+        raise AuvExciteError(
+            f"{what} must be a number in [{lo:g}, {hi:g}] [x real time], got {rate_factor!r}"
+        )
 
 
 class NodeExit:

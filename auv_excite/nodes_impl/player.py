@@ -27,7 +27,16 @@ from ..contract import Command, Keys, Measurement, Trial
 from ..errors import AuvExciteError
 from ..recording import SequenceTracker
 from ..zenoh_config import ZenohSettings, open_session
-from .common import Inbox, Item, NodeExit, Refusals, SeqPublisher, sleep_until, wait_for_nodes
+from .common import (
+    Inbox,
+    Item,
+    NodeExit,
+    Refusals,
+    SeqPublisher,
+    check_rate_factor,
+    sleep_until,
+    wait_for_nodes,
+)
 
 __all__ = [
     "PlayPlan",
@@ -223,8 +232,7 @@ class PlayerConfig:
     spin: float = 0.002
 
     def __post_init__(self):
-        if not (np.isfinite(self.rate_factor) and 1e-3 <= self.rate_factor <= 1e3):
-            raise AuvExciteError(f"rate_factor must be in [0.001, 1000], got {self.rate_factor}")
+        check_rate_factor(self.rate_factor)
         if not self.silence_timeout > 0 or not self.wait_timeout > 0:
             raise AuvExciteError("silence_timeout and wait_timeout must be > 0 s")
         if self.envelope_samples < 1:

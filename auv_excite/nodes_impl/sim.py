@@ -25,7 +25,7 @@ import numpy as np
 from ..contract import Command, Keys, Measurement, Trial, Truth
 from ..errors import AuvExciteError
 from ..zenoh_config import ZenohSettings, open_session
-from .common import Inbox, NodeExit, Refusals, SeqPublisher, sleep_until
+from .common import Inbox, NodeExit, Refusals, SeqPublisher, check_rate_factor, sleep_until
 
 __all__ = ["SimConfig", "SimSummary", "run_sim", "true_parameters", "noise_sigma_for_profile"]
 
@@ -81,8 +81,7 @@ class SimConfig:
     def __post_init__(self):
         if not (np.isfinite(self.dt) and 1e-4 <= self.dt <= 10):
             raise AuvExciteError(f"sim dt must be in [1e-4, 10] s, got {self.dt}")
-        if not (np.isfinite(self.rate_factor) and 1e-3 <= self.rate_factor <= 1e3):
-            raise AuvExciteError(f"rate_factor must be in [0.001, 1000], got {self.rate_factor}")
+        check_rate_factor(self.rate_factor)
         if self.true_params not in ("nominal", "prior"):
             raise AuvExciteError(
                 f"true_params must be 'nominal' or 'prior', got {self.true_params!r}"
