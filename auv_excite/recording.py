@@ -384,6 +384,12 @@ class LogContents:
         """Every message of ``kind`` decoded, in file order."""
         return [m.decode() for m in self.messages if m.kind == kind]
 
+    def decoded_messages(self, kinds=None) -> list[tuple[str, Any]]:
+        """``(kind, message)`` in file order for the messages of ``kinds`` (default every kind
+        but the error reports, which no reader of a log replays)."""
+        keep = (lambda k: k != "errors") if kinds is None else (lambda k: k in kinds)
+        return [(m.kind, m.decode()) for m in self.messages if keep(m.kind)]
+
     def report(self) -> str:
         """A one-paragraph account of completeness, for people."""
         if self.finished:

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .contract import Estimate, Measurement, Trial, Truth, decode
+from .contract import Estimate, Measurement, Trial, Truth
 from .errors import AuvExciteError
 from .recording import LogContents, read_log
 
@@ -87,7 +87,10 @@ def _relative_difference(a: Estimate, b: Estimate) -> float:
     return worst
 
 
-def replay_log(path: str | Path | LogContents) -> ReplayResult:
+_REPLAY_KINDS = ("trial", "meas", "estimate", "truth")  # no commands or error reports needed
+
+
+def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult:
     """Re-estimate a trial from its log.
 
     Parameters
@@ -95,12 +98,18 @@ def replay_log(path: str | Path | LogContents) -> ReplayResult:
     path : str, Path or LogContents
         An MCAP log written by the identifier (finished or not), or what
         :func:`~auv_excite.recording.read_log` read of one.
+    messages : list of (kind, message), optional
+        The log already decoded (:meth:`LogContents.decoded_messages`, with at least the
+        trial, measurement, estimate and truth kinds), so a caller that also reviews it
+        decodes it once.
     """
     from .nodes_impl.estimating import assemble, estimate_message, identify, model_for_trial
 
     log = path if isinstance(path, LogContents) else read_log(path)
-    used = ("trial", "meas", "estimate", "truth")  # no commands or error reports needed
-    messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind in used]
+    if messages is None:
+        messages = log.decoded_messages(_REPLAY_KINDS)
+    else:
+        messages = [(k, m) for k, m in messages if k in _REPLAY_KINDS]
     wanted = _identified_trial(log, messages)
     trial = None
     measurements, live_final, truth = [], None, {}
@@ -138,11 +147,14 @@ def _identified_trial(log: LogContents, messages) -> str:
     return (starts or named or [""])[0]
 
 
-def write_review(log: LogContents, rrd_path: str | Path) -> Path:
-    """Write the rerun review of a log's trial (see :func:`_identified_trial`) to ``rrd_path``."""
+def write_review(log: LogContents, rrd_path: str | Path, *, messages=None) -> Path:
+    """Write the rerun review of a log's trial (see :func:`_identified_trial`) to ``rrd_path``
+    (``messages``: the log as :meth:`LogContents.decoded_messages` gives it, if already
+    decoded)."""
     from .review import ReviewLog
 
-    messages = [(m.kind, decode(m.kind, m.data)) for m in log.messages if m.kind != "errors"]
+    if messages is None:
+        messages = log.decoded_messages()
     with ReviewLog(rrd_path, trial_id=_identified_trial(log, messages)) as review:
         for kind, msg in messages:
             review.message(kind, msg)
@@ -216,11 +228,14 @@ def run_replay(args: argparse.Namespace) -> int:
         print(f"auv-excite replay: {exc}", file=sys.stderr)
         return 2
     try:
-        result = None if args.no_estimate else replay_log(log)
+        # decoded once for both the estimate and the review
+        messages = log.decoded_messages() if args.rrd else None
+        result = None if args.no_estimate else replay_log(log, messages=messages)
         if not log.finished:
             print(log.report(), file=sys.stderr)
         if args.rrd:
-            print(f"review written to {write_review(log, args.rrd)}", file=sys.stderr)
+            review = write_review(log, args.rrd, messages=messages)
+            print(f"review written to {review}", file=sys.stderr)
         if args.publish:
             stop = threading.Event()
             from .nodes_impl.common import install_stop_handlers

@@ -126,8 +126,7 @@ def test_review_keeps_only_the_trials_samples_on_its_timeline(tmp_path):
 def test_replay_review_follows_the_logs_first_trial(review_spy):
     # write_review sends the first trial's messages (start, samples, estimates) and nothing
     # recorded between trials or of a later one.
-    from types import SimpleNamespace
-
+    from auv_excite.recording import LogContents, LogMessage
     from auv_excite.replay import write_review
 
     start = c.Trial(1, 1, "A", "start", model="sway", vehicle="hydrolab300",
@@ -140,11 +139,49 @@ def test_replay_review_follows_the_logs_first_trial(review_spy):
         c.Trial(2, 1, "B", "start", model="sway", channels=["delta_r"]),
         c.Measurement(2, 1, "B", 0, 0.0, 0.05, {"v": 1.0}, {"delta_r": 0.0}),
     ]
-    records = [SimpleNamespace(kind=m.kind, data=c.encode(m)) for m in msgs]
-    write_review(SimpleNamespace(messages=records, metadata={}), "unused.rrd")
+    records = [LogMessage(m.kind, m.kind, i, i, i, c.encode(m)) for i, m in enumerate(msgs)]
+    write_review(LogContents(Path("a.mcap"), True, records), "unused.rrd")
     a = review_spy.made[-1]
     assert a.events == ["trial A start"] and a.samples["outputs/v/measured"] == [(0.0, 0.0)]
     # An identifier told --trial-id B records A's messages too, and says which it identified.
-    write_review(SimpleNamespace(messages=records, metadata={"trial": {"trial_id": "B"}}), "x")
+    write_review(LogContents(Path("a.mcap"), True, records, {"trial": {"trial_id": "B"}}), "x")
     b = review_spy.made[-1]
     assert b.events == ["trial B start"] and b.samples["outputs/v/measured"] == [(0.0, 1.0)]
+
+
+def test_replay_with_review_decodes_the_log_once(tmp_path, monkeypatch, capsys):
+    # `replay LOG --rrd R` estimates and reviews from one decoding of the log. A synthetic
+    # sway trial: 10 s of the nominal vehicle under a rudder doublet, lightly noisy.
+    import json
+
+    from auv_excite.cli import main
+    from auv_excite.models import build_model
+    from auv_excite.recording import LogMessage, McapRecorder
+    from auv_excite.simulation import simulate
+
+    KEYS = c.Keys("hydrolab300")
+    model = build_model("sway")
+    dt, n = 0.05, 200
+    u = np.zeros((n, 1))
+    u[20:80], u[80:140] = np.deg2rad(5), -np.deg2rad(5)
+    y = simulate(model, u, dt).y + np.random.default_rng(0).normal(0, [2e-5, 4e-5], (n, 2))
+    start = c.Trial(0, 1, "syn", "start", model="sway", vehicle="hydrolab300",
+                    channels=["delta_r"], identified=list(model.parameter_names),
+                    sample_period=dt, duration=n * dt)  # fmt: skip
+    path = tmp_path / "syn.mcap"
+    with McapRecorder(path, KEYS) as rec:
+        rec.write(KEYS.trial, c.encode(start), log_time_ns=1, publish_time_ns=1, seq=0)
+        for k in range(n):
+            m = c.Measurement(k, 2 + k, "syn", k, k * dt, dt, {"v": y[k, 0], "vdot": y[k, 1]},
+                              {"delta_r": u[k, 0]})  # fmt: skip
+            rec.write(KEYS.meas, c.encode(m), log_time_ns=2 + k, publish_time_ns=2 + k, seq=k)
+    calls = []
+    real = LogMessage.decode
+    monkeypatch.setattr(LogMessage, "decode", lambda self: calls.append(self.kind) or real(self))
+    assert main(["replay", str(path), "--json", "--rrd", str(tmp_path / "syn.rrd")]) == 0
+    assert sorted(calls) == ["meas"] * n + ["trial"]  # each message decoded once
+    doc = json.loads(capsys.readouterr().out)
+    est = {p["name"]: p for p in doc["parameters"]}
+    for name, truth in zip(model.parameter_names, model.theta_nominal, strict=True):
+        assert abs(est[name]["estimate"] - truth) < 4 * est[name]["crlb_std"], name
+    assert (tmp_path / "syn.rrd").stat().st_size > 0
