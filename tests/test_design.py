@@ -30,6 +30,7 @@ from auv_excite.design import (
 )
 from auv_excite.design_cli import add_design_arguments
 from auv_excite.information import criterion, fisher_information
+from auv_excite.models import build_model
 from auv_excite.noise import NoiseModel
 from auv_excite.pso import PenaltySchedule, PSOOptions
 from auv_excite.sensitivity import output_sensitivities
@@ -256,6 +257,29 @@ def test_objective_aggregates_bayesian_minimax_and_nominal():
         np.testing.assert_array_equal(exact, V[mask])
         assert np.all(lazy.lower <= V) and np.all(lazy.lower >= 0)
         np.testing.assert_array_equal(cost, ob.normalise(F))
+        # ... and the cost is, independently of the objective's batched Gram kernel, the
+        # mean (Bayesian, Eq. 12) or the worst (minimax) of tr(M_rel⁻¹) over the criterion
+        # samples, M from the exact sensitivities with the design's known σ (Eq. 5)
+        U = aprbs_input(s.problem, x, s.u0)
+        model = build_model("sway")
+        per = np.array(
+            [
+                [
+                    criterion(
+                        fisher_information(
+                            output_sensitivities(model, U[i], s.problem.sample_period, th)[1],
+                            s.sigma_known,
+                        ),
+                        th,
+                        "trace",
+                    )
+                    for th in crit_th
+                ]
+                for i in range(x.shape[0])
+            ]
+        )
+        agg = {"none": per[:, 0], "bayesian": per.mean(axis=1), "minimax": per.max(axis=1)}
+        np.testing.assert_allclose(cost, agg[rob] / ob.ref, rtol=1e-9)
         out[rob] = (cost, V)
         if rob == "none":
             assert crit_th.shape == (1, 3) and np.array_equal(crit_th[0], s.theta_nominal)

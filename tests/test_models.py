@@ -229,15 +229,83 @@ def test_kinetic_energy_is_conserved(conservative):
     assert drifts[1] < drifts[0] / 8
 
 
+def test_free_body_with_offset_centres_keeps_kirchhoffs_invariants(vehicle):
+    """Centres of gravity and buoyancy off the origin (at one point, B = W: no restoring
+    moment), no damping, no thrust: Kirchhoff's equations of a body in ideal fluid keep the
+    energy T = ½ νᵀ M ν and, of the body-frame impulse (P, L) = M ν, |P|² and P·L. The
+    energy cannot tell the order of a cross product in C_RB or C_A (each such term does no
+    work whatever its sign); P·L can, and the offsets bring in the r_G terms of C_RB."""
+    r = dict(xG=0.1, yG=-0.05, zG=0.03, xB=0.1, yB=-0.05, zB=0.03)
+    m = build_model("6dof", vehicle.replace(**{n: 0.0 for n in DAMPING}, **r))
+    assert m.trim_thrust == 0.0
+    W, B = m.vehicle.value("m") * m.vehicle.value("g"), m.vehicle.value("B")
+    assert B == pytest.approx(W, rel=1e-12)
+    x0 = np.zeros(m.n_states)
+    x0[_idx(m, "u", "v", "w", "p", "q", "r")] = [1.2, 0.3, -0.2, 0.8, 0.15, -0.1]
+    x0[_idx(m, "phi", "theta")] = 0.1, -0.05
+    M = _mass(m)
+    nu = _nu(m, simulate(m, np.zeros((2000, 4)), 0.01, x0=x0).x)
+    h = nu @ M.T
+    P, L = h[:, :3], h[:, 3:]
+    invariants = {
+        "T": 0.5 * np.einsum("ni,ni->n", nu, h),
+        "|P|²": np.einsum("ni,ni->n", P, P),
+        "P·L": np.einsum("ni,ni->n", P, L),
+    }
+    for name, q in invariants.items():
+        assert np.max(np.abs(q / q[0] - 1)) < 1e-7, name  # RK4 at 0.01 s: ~2e-9
+    assert np.all(np.ptp(nu, axis=0) > 0.5)  # with the offsets every axis moves, roll too
+
+
+def _rotation(phi, theta, psi):
+    """Body-to-NED rotation from scipy (zyx: yaw, then pitch, then roll), independent of
+    the model's own expressions."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("ZYX", [psi, theta, phi]).as_matrix()
+
+
+def test_position_rates_rotate_body_velocity_to_ned():
+    from auv_excite.models.sixdof import position_rates
+
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        phi, theta, psi = rng.uniform(-1.2, 1.2, 3) * (1.0, 1.0, 2.5)
+        uvw = rng.normal(size=3)
+        trig = (np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta))
+        got = np.asarray(position_rates(trig, psi, tuple(uvw)), dtype=float)
+        np.testing.assert_allclose(got, _rotation(phi, theta, psi) @ uvw, atol=1e-12)
+
+
+def test_euler_rates_turn_the_body_at_its_angular_velocity():
+    """Θ̇ = T(Θ) ω is right when moving the angles along it turns R(Θ) at the body rate:
+    Rᵀ dR/dt = S(ω) (central differences of scipy's rotation, away from θ = ±90°)."""
+    from auv_excite.models.sixdof import euler_rates
+
+    def S(w):
+        return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+
+    rng = np.random.default_rng(5)
+    eps = 1e-6
+    for _ in range(20):
+        ang = rng.uniform(-1.2, 1.2, 3) * (1.0, 1.0, 2.5)
+        w = rng.normal(size=3)
+        trig = (np.sin(ang[0]), np.cos(ang[0]), np.sin(ang[1]), np.cos(ang[1]))
+        rate = np.asarray(euler_rates(trig, tuple(w)), dtype=float)
+        dR = (_rotation(*(ang + eps * rate)) - _rotation(*(ang - eps * rate))) / (2 * eps)
+        np.testing.assert_allclose(_rotation(*ang).T @ dR, S(w), atol=1e-7)
+
+
 def test_damping_dissipates_energy(sixdof):
     """With damping on and no thrust or fins, kinetic energy decreases monotonically."""
-    m = build_model("6dof", sixdof.vehicle.replace(zG=0.0, Xu=-176.8))
+    m = build_model("6dof", sixdof.vehicle.replace(zG=0.0))
     x0 = np.zeros(m.n_states)
     x0[_idx(m, "u", "v", "w", "p", "q", "r")] = [1.2, 0.3, -0.2, 0.8, 0.15, -0.1]
     u = np.tile(m.u0, (400, 1))
     nu = _nu(m, simulate(build_model("6dof", m.vehicle, channels=m.channels), u, DT, x0=x0).x)
     # ... with the trim thrust held on, surge settles at U instead: check v, w, p, q, r only
     T = 0.5 * np.einsum("ni,ij,nj->n", nu[:, 1:], _mass(m)[1:, 1:], nu[:, 1:])
+    assert np.all(np.diff(T) <= 1e-12 * T[0])  # monotone, down to round-off (T → 1e-30)
     assert T[-1] < 1e-3 * T[0]
 
 
