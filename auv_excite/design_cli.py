@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 from .design import (
     _CRITERIA,
@@ -127,10 +128,40 @@ def _warm_start_swarm(paths, problem: DesignProblem, particles: int):
     return x
 
 
+def _check_files(args: argparse.Namespace) -> None:
+    """Refuse, before designing, an output or checkpoint the run could not write, a
+    checkpoint it would overwrite, and a resume from a checkpoint that is not there."""
+    from .files import check_output_path
+
+    check_output_path(args.out, "--out profile")
+    if args.checkpoint is None:
+        if args.resume:
+            raise DesignError("--resume needs --checkpoint FILE (the run to continue)")
+        return
+    ck = check_output_path(args.checkpoint, "--checkpoint")
+    if args.resume and not ck.is_file():
+        raise DesignError(
+            f"--resume: checkpoint {str(ck)!r} does not exist; give the file an earlier "
+            "`design --checkpoint` wrote, or leave out --resume to start a new run"
+        )
+    if not args.resume and ck.exists():
+        raise DesignError(
+            f"--checkpoint {str(ck)!r} exists (an earlier run's state); add --resume to "
+            "continue it, or give another file (or remove it) to start a new run"
+        )
+
+
+def _failed_design_path(out: Path) -> Path:
+    """Where a design that failed its constraints goes when ``out`` already holds a file:
+    beside it, so that a good profile is not replaced by a failed one."""
+    return out.with_name(f"{out.stem}.failed{out.suffix or '.json'}")
+
+
 def run_design_cli(args: argparse.Namespace) -> int:
     """Run ``auv-excite design``; returns the exit status."""
     sway = args.model == "sway"
     try:
+        _check_files(args)
         channels = channels_from_arguments(
             args.model, args.channels, args.segments, args.min_hold, args.fin_bound, args.vehicle
         )
@@ -160,7 +191,15 @@ def run_design_cli(args: argparse.Namespace) -> int:
             resume=args.resume,
             x_init=_warm_start_swarm(args.warm_start, problem, pso.particles),
         )
-        out = save_design_profile(result, args.out)
+        out = Path(args.out)
+        if not result.pso.success and out.exists():
+            out = _failed_design_path(out)
+            print(
+                f"auv-excite design: the design failed (max violation {result.pso.maxcv:.3g}); "
+                f"{args.out} is left as it was and the design is written to {out}",
+                file=sys.stderr,
+            )
+        out = save_design_profile(result, out)
     except (ValueError, OSError) as exc:
         print(f"auv-excite design: error: {exc}", file=sys.stderr)
         return 2

@@ -288,15 +288,14 @@ def _is_shipped(vehicle: str) -> bool:
 
 
 def save_profile(profile: Profile, path) -> Path:
-    """Write ``profile`` as JSON (atomically: a temporary file, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``profile`` as JSON (atomically: a temporary file, then a rename; see
+    :func:`auv_excite.files.write_atomic`)."""
+    from .files import check_output_path, write_atomic
+
+    path = check_output_path(path, "profile")
     doc = profile.to_json()
     doc["vehicle"] = _vehicle_for_file(profile.vehicle, path.parent)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return write_atomic(path, json.dumps(doc, indent=1) + "\n", "profile")
 
 
 def _vehicle_reference(vehicle) -> str:

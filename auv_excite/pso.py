@@ -666,7 +666,8 @@ class ParticleSwarm:
         The file is a NumPy ``.npz`` written atomically (temporary file, then rename), so an
         interrupted write never destroys the previous checkpoint.
         """
-        path = Path(path)
+        from .files import write_atomic
+
         meta = {
             "format": _CHECKPOINT_FORMAT,
             "options": self.options.to_dict(),
@@ -694,9 +695,7 @@ class ParticleSwarm:
             checked=self.checked,
             **{f"hist_{k}": np.asarray(self._hist[k], dtype=float) for k in _HIST_KEYS},
         )
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_bytes(buf.getvalue())
-        os.replace(tmp, path)
+        write_atomic(path, buf.getvalue(), "PSO checkpoint")
 
     @classmethod
     def load(

@@ -429,6 +429,39 @@ def test_cli_writes_a_loadable_profile_with_the_design_block(tmp_path):
     assert d["seed"] == 3 and d["pso"]["particles"] == 4 and d["problem"]["samples"] == 2
     assert d["criterion"]["expected_samples"] == 1000
     assert d["prior"]["parameters"] == ["Yvdot", "Yv", "Yvv"]
+    if rc == 1:
+        # A design that failed its constraints does not replace the profile already there.
+        before = out.read_bytes()
+        assert run_design_cli(args) == 1
+        assert out.read_bytes() == before
+        assert load_profile(tmp_path / "sway.failed.json").u.shape == (1200, 1)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--out", "{tmp}"], "is a directory"),
+        (["--out", "/dev/null"], "not a regular file"),
+        (["--out", "{tmp}/no/such/../x.json"], None),  # a folder made when written: fine
+        (["--out", "{tmp}/p.json", "--resume"], "--resume needs --checkpoint"),
+        (["--out", "{tmp}/p.json", "--resume", "--checkpoint", "{tmp}/none.npz"], "does not exist"),
+        (["--out", "{tmp}/p.json", "--checkpoint", "{tmp}/old.npz"], "add --resume to continue"),
+        (["--out", "{tmp}/p.json", "--checkpoint", "{tmp}/old.npz", "--resume"], None),
+    ],
+)
+def test_cli_refuses_files_it_would_lose_work_on_before_designing(tmp_path, argv, message):
+    from auv_excite.design_cli import _check_files
+    from auv_excite.errors import AuvExciteError
+
+    (tmp_path / "old.npz").write_bytes(b"an earlier run")
+    p = argparse.ArgumentParser()
+    add_design_arguments(p)
+    args = p.parse_args([a.replace("{tmp}", str(tmp_path)) for a in argv])
+    if message is None:
+        _check_files(args)
+    else:
+        with pytest.raises(AuvExciteError, match=message):
+            _check_files(args)
 
 
 def test_population_statistics_do_not_depend_on_how_the_batch_is_split():

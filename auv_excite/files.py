@@ -1,0 +1,92 @@
+"""Writing result files without losing data.
+
+Every file the package writes for a user (profiles, PSO checkpoints, JSON results) goes
+through :func:`write_atomic`: the bytes go to a temporary file beside the target, which is
+then renamed over it, so an interrupted or failed write leaves the old file whole and no
+temporary file behind. :func:`check_output_path` says up front (before a long design or
+Monte Carlo campaign) whether a path can be written at all.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from .errors import AuvExciteError
+
+__all__ = ["OutputPathError", "check_output_path", "write_atomic"]
+
+
+class OutputPathError(AuvExciteError):
+    """An output path that cannot be written (directory, device, missing or read-only folder)."""
+
+
+def check_output_path(path, what: str = "output file", *, create_parent: bool = True) -> Path:
+    """Refuse a path the package could not write a result file to, before any work.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The file to be written.
+    what : str
+        What the file is, for the message ("profile", "checkpoint", ...).
+    create_parent : bool
+        Whether a missing parent folder will be created (it must then be creatable).
+
+    Returns
+    -------
+    Path
+        ``path`` as a Path.
+
+    Raises
+    ------
+    OutputPathError
+        Empty path; an existing directory, device or other non-regular file (renaming over
+        it would replace ``/dev/null`` with a regular file); a parent that is not a folder
+        or that the user cannot write to.
+    """
+    if path is None or str(path) == "":
+        raise OutputPathError(f"{what}: empty path; give a file name such as out.json")
+    path = Path(path)
+    if path.exists() and not path.is_file():
+        kind = "a directory" if path.is_dir() else "not a regular file (a device or a pipe)"
+        raise OutputPathError(f"{what} {str(path)!r} is {kind}; give the path of a file to write")
+    parent = path.parent
+    while not parent.exists() and create_parent and parent != parent.parent:
+        parent = parent.parent  # the first existing ancestor is where folders get made
+    if not parent.is_dir():
+        raise OutputPathError(
+            f"{what} {str(path)!r}: {str(parent)!r} is not a folder"
+            if parent.exists()
+            else f"{what} {str(path)!r}: folder {str(path.parent)!r} does not exist"
+        )
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{what} {str(path)!r}: folder {str(parent)!r} is not writable")
+    return path
+
+
+def write_atomic(path, data: bytes | str, what: str = "output file") -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
+
+    The parent folder is created if missing. On any failure the temporary file is removed
+    and an existing ``path`` is left as it was. Text is written as UTF-8.
+    """
+    path = check_output_path(path, what)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(raw)
+        if path.exists():  # keep the permissions the user gave the file
+            os.chmod(tmp, path.stat().st_mode & 0o7777)
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
