@@ -125,7 +125,7 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
         elif isinstance(msg, Truth) and msg.theta:
             truth = dict(msg.theta)
     if trial is None:
-        raise AuvExciteError(f"{path}: no trial start message in the log; nothing to estimate")
+        raise AuvExciteError(f"{log.path}: no trial start message in the log; nothing to estimate")
     model = model_for_trial(trial)
     data = assemble(trial, measurements, model, final=True)
     result = identify(model, data)
@@ -173,11 +173,10 @@ def publish_log(log: LogContents, settings, *, rate_factor: float = 1.0, stop=No
         Speed-up [-], > 0.
     stop : threading.Event, optional
     """
-    from .nodes_impl.common import sleep_until
+    from .nodes_impl.common import check_rate_factor, sleep_until
     from .zenoh_config import open_session
 
-    if not (math.isfinite(rate_factor) and rate_factor > 0):
-        raise AuvExciteError(f"rate_factor must be > 0, got {rate_factor}")
+    check_rate_factor(rate_factor)
     stop = stop or threading.Event()
     msgs = [m for m in log.messages if m.kind != "errors"]
     if not msgs:
@@ -218,21 +217,46 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    """Run ``auv-excite replay``; returns the exit code."""
+    """Run ``auv-excite replay``; returns the exit code.
+
+    Options are checked before the log is read; the estimate is printed before the review
+    is written and the log republished, so that neither can lose it.
+    """
+    from .files import check_output_path
+    from .nodes_impl.common import check_rate_factor
     from .nodes_impl.identifier import format_table
     from .zenoh_config import settings_from_args
 
     try:
+        if args.publish:
+            check_rate_factor(args.rate_factor, "--rate-factor")
+        if args.rrd:
+            check_output_path(args.rrd, "--rrd review")
         log = read_log(args.log)
-    except AuvExciteError as exc:  # missing, unreadable or not an MCAP log: usage
+    except AuvExciteError as exc:  # bad options; missing, unreadable or not an MCAP log
         print(f"auv-excite replay: {exc}", file=sys.stderr)
         return 2
     try:
         # decoded once for both the estimate and the review
         messages = log.decoded_messages() if args.rrd else None
         result = None if args.no_estimate else replay_log(log, messages=messages)
-        if not log.finished:
-            print(log.report(), file=sys.stderr)
+    except AuvExciteError as exc:  # a log with nothing to estimate, a failed fit: failed
+        print(f"auv-excite replay: {exc}", file=sys.stderr)
+        return 1
+    if not log.finished:
+        print(log.report(), file=sys.stderr)
+    if result is not None:
+        if args.json:
+            print(json.dumps(result.as_dict(), indent=2), flush=True)
+        else:
+            print(format_table(result.estimate, result.truth))
+            if result.max_relative_difference is not None:
+                print(
+                    "largest relative difference to the live final estimate: "
+                    f"{result.max_relative_difference:.3g}"
+                )
+            sys.stdout.flush()
+    try:
         if args.rrd:
             review = write_review(log, args.rrd, messages=messages)
             print(f"review written to {review}", file=sys.stderr)
@@ -243,17 +267,7 @@ def run_replay(args: argparse.Namespace) -> int:
             install_stop_handlers(stop)
             n = publish_log(log, settings_from_args(args), rate_factor=args.rate_factor, stop=stop)
             print(f"republished {n} messages", file=sys.stderr)
-    except AuvExciteError as exc:  # a log with nothing to estimate, a failed fit: failed
+    except (AuvExciteError, OSError, RuntimeError) as exc:  # rerun raises RuntimeError
         print(f"auv-excite replay: {exc}", file=sys.stderr)
         return 1
-    if result is not None:
-        if args.json:
-            print(json.dumps(result.as_dict(), indent=2))
-        else:
-            print(format_table(result.estimate, result.truth))
-            if result.max_relative_difference is not None:
-                print(
-                    "largest relative difference to the live final estimate: "
-                    f"{result.max_relative_difference:.3g}"
-                )
     return 0

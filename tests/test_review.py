@@ -1,5 +1,6 @@
 """rerun review: entity layout, blueprint, file validity, quaternion convention."""
 
+import re
 import shutil
 import subprocess
 import sys
@@ -149,39 +150,96 @@ def test_replay_review_follows_the_logs_first_trial(review_spy):
     assert b.events == ["trial B start"] and b.samples["outputs/v/measured"] == [(0.0, 1.0)]
 
 
-def test_replay_with_review_decodes_the_log_once(tmp_path, monkeypatch, capsys):
-    # `replay LOG --rrd R` estimates and reviews from one decoding of the log. A synthetic
-    # sway trial: 10 s of the nominal vehicle under a rudder doublet, lightly noisy.
-    import json
-
-    from auv_excite.cli import main
+def _synthetic_sway_log(path, n=200, dt=0.05):
+    """A recorded sway trial without the nodes: 10 s of the nominal vehicle under a rudder
+    doublet, lightly noisy. Returns the model."""
     from auv_excite.models import build_model
-    from auv_excite.recording import LogMessage, McapRecorder
+    from auv_excite.recording import McapRecorder
     from auv_excite.simulation import simulate
 
-    KEYS = c.Keys("hydrolab300")
+    keys = c.Keys("hydrolab300")
     model = build_model("sway")
-    dt, n = 0.05, 200
     u = np.zeros((n, 1))
     u[20:80], u[80:140] = np.deg2rad(5), -np.deg2rad(5)
     y = simulate(model, u, dt).y + np.random.default_rng(0).normal(0, [2e-5, 4e-5], (n, 2))
     start = c.Trial(0, 1, "syn", "start", model="sway", vehicle="hydrolab300",
                     channels=["delta_r"], identified=list(model.parameter_names),
                     sample_period=dt, duration=n * dt)  # fmt: skip
-    path = tmp_path / "syn.mcap"
-    with McapRecorder(path, KEYS) as rec:
-        rec.write(KEYS.trial, c.encode(start), log_time_ns=1, publish_time_ns=1, seq=0)
+    with McapRecorder(path, keys) as rec:
+        rec.write(keys.trial, c.encode(start), log_time_ns=1, publish_time_ns=1, seq=0)
         for k in range(n):
             m = c.Measurement(k, 2 + k, "syn", k, k * dt, dt, {"v": y[k, 0], "vdot": y[k, 1]},
                               {"delta_r": u[k, 0]})  # fmt: skip
-            rec.write(KEYS.meas, c.encode(m), log_time_ns=2 + k, publish_time_ns=2 + k, seq=k)
+            rec.write(keys.meas, c.encode(m), log_time_ns=2 + k, publish_time_ns=2 + k, seq=k)
+    return model
+
+
+def test_replay_with_review_decodes_the_log_once(tmp_path, monkeypatch, capsys):
+    # `replay LOG --rrd R` estimates and reviews from one decoding of the log.
+    import json
+
+    from auv_excite.cli import main
+    from auv_excite.recording import LogMessage
+
+    path = tmp_path / "syn.mcap"
+    model = _synthetic_sway_log(path)
     calls = []
     real = LogMessage.decode
     monkeypatch.setattr(LogMessage, "decode", lambda self: calls.append(self.kind) or real(self))
     assert main(["replay", str(path), "--json", "--rrd", str(tmp_path / "syn.rrd")]) == 0
-    assert sorted(calls) == ["meas"] * n + ["trial"]  # each message decoded once
+    assert sorted(calls) == ["meas"] * 200 + ["trial"]  # each message decoded once
     doc = json.loads(capsys.readouterr().out)
     est = {p["name"]: p for p in doc["parameters"]}
     for name, truth in zip(model.parameter_names, model.theta_nominal, strict=True):
         assert abs(est[name]["estimate"] - truth) < 4 * est[name]["crlb_std"], name
     assert (tmp_path / "syn.rrd").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--rrd", "/dev/null"], "--rrd review '/dev/null' is not a regular file"),
+        (["--rrd", "{tmp}"], "is a directory"),
+        (["--publish", "--rate-factor", "nan"], r"--rate-factor must be a number in \[0.001"),
+    ],
+)
+def test_replay_refuses_bad_options_before_reading_the_log(tmp_path, capsys, extra, message):
+    from auv_excite.cli import main
+
+    path = tmp_path / "syn.mcap"
+    _synthetic_sway_log(path)
+    argv = ["replay", str(path)] + [a.replace("{tmp}", str(tmp_path)) for a in extra]
+    assert main(argv) == 2
+    cap = capsys.readouterr()
+    assert re.search(message, cap.err), cap.err
+    assert cap.out == ""  # nothing estimated
+
+
+def test_replay_prints_the_estimate_even_if_the_review_cannot_be_written(
+    tmp_path, monkeypatch, capsys
+):
+    import auv_excite.replay as replay
+    from auv_excite.cli import main
+
+    path = tmp_path / "syn.mcap"
+    _synthetic_sway_log(path)
+
+    def fail(*a, **kw):
+        raise RuntimeError("Failed to create file")  # what rerun raises
+
+    monkeypatch.setattr(replay, "write_review", fail)
+    assert main(["replay", str(path), "--rrd", str(tmp_path / "r.rrd")]) == 1
+    cap = capsys.readouterr()
+    assert "Yvdot" in cap.out and "Failed to create file" in cap.err
+
+
+def test_replay_of_a_log_without_a_trial_names_the_file(tmp_path, capsys):
+    from auv_excite.cli import main
+    from auv_excite.recording import McapRecorder
+
+    path = tmp_path / "empty.mcap"
+    with McapRecorder(path, c.Keys("hydrolab300")):
+        pass
+    assert main(["replay", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert f"{path}: no trial start message" in err and "LogContents(" not in err
