@@ -511,6 +511,13 @@ def load_measurement(path, output_names) -> tuple[np.ndarray | None, np.ndarray]
             doc = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
             raise EstimationError(f"{path}: not valid JSON: {exc}") from None
+        except UnicodeDecodeError:
+            raise EstimationError(f"{path}: not UTF-8 text; measurement files are") from None
+        if not isinstance(doc, dict):
+            raise EstimationError(
+                f"{path}: a JSON {type(doc).__name__}, expected an object "
+                f'{{"format": "{MEASUREMENT_FORMAT}", "outputs": [...], "t": [...], "z": [...]}}'
+            )
         if doc.get("format") != MEASUREMENT_FORMAT:
             raise EstimationError(
                 f"{path}: format tag {doc.get('format')!r} is not {MEASUREMENT_FORMAT!r}"
@@ -526,10 +533,12 @@ def load_measurement(path, output_names) -> tuple[np.ndarray | None, np.ndarray]
             )
         t = np.array(doc["t"], dtype=float) if "t" in doc else None
     else:
-        with path.open(encoding="utf-8") as fh:
-            cols = [c.strip() for c in fh.readline().strip().split(",")]
         try:
+            with path.open(encoding="utf-8") as fh:
+                cols = [c.strip() for c in fh.readline().strip().split(",")]
             data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        except UnicodeDecodeError:
+            raise EstimationError(f"{path}: not UTF-8 text; measurement files are") from None
         except ValueError as exc:
             raise EstimationError(f"{path}: not a numeric CSV after the header: {exc}") from None
         if data.shape[1] != len(cols):
@@ -574,7 +583,11 @@ def add_estimate_arguments(parser) -> None:
         metavar="THETA",
         help="start values of the identified parameters [SI]; default nominal",
     )
-    parser.add_argument("--json", metavar="OUT", help="write the result as JSON ('-': stdout)")
+    parser.add_argument(
+        "--json",
+        metavar="OUT",
+        help="write the result as JSON ('-': stdout, the table then on stderr)",
+    )
 
 
 def _format_estimate(res: EstimationResult, nominal) -> str:
@@ -605,12 +618,15 @@ def _format_estimate(res: EstimationResult, nominal) -> str:
 
 def run_estimate_cli(args) -> int:
     """Run ``auv-excite estimate``; returns 0 if the fit converged, 1 if not, 2 on bad input."""
-    import json
     import sys
+
+    from .files import check_output_path, table_stream, write_json_result
 
     try:
         from .profiles import load_profile
 
+        if args.json not in (None, "-"):
+            check_output_path(args.json, "--json")  # before the fit, not after it
         profile = load_profile(args.profile)
         model = profile.build_model()
         u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
@@ -636,12 +652,8 @@ def run_estimate_cli(args) -> int:
     except (ValueError, OSError) as exc:
         print(f"auv-excite estimate: {exc}", file=sys.stderr)
         return 2
-    print(_format_estimate(res, model.theta_nominal))
+    # with the JSON on stdout the table goes to stderr, so that stdout parses
+    print(_format_estimate(res, model.theta_nominal), file=table_stream(args.json))
     if args.json:
-        text = json.dumps(res.to_dict(), indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            with open(args.json, "w", encoding="utf-8") as fh:
-                fh.write(text + "\n")
+        write_json_result(args.json, res.to_dict(), "--json")
     return 0 if res.converged else 1

@@ -7,7 +7,6 @@ table (and the result as JSON with ``--json``); the campaign itself is the libra
 
 from __future__ import annotations
 
-import json
 import sys
 
 from .evaluation import (
@@ -18,6 +17,7 @@ from .evaluation import (
     format_result,
     monte_carlo,
 )
+from .files import check_output_path, table_stream, write_json_result
 
 __all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
 
@@ -49,7 +49,11 @@ def add_evaluate_arguments(parser) -> None:
         "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
     )
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    parser.add_argument("--json", metavar="OUT", help="write the result as JSON ('-': stdout)")
+    parser.add_argument(
+        "--json",
+        metavar="OUT",
+        help="write the result as JSON ('-': stdout, the table then on stderr)",
+    )
     parser.add_argument(
         "--include-runs", action="store_true", help="add every run's record to the JSON"
     )
@@ -70,6 +74,8 @@ def run_evaluate_cli(args) -> int:
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
+        if args.json not in (None, "-"):
+            check_output_path(args.json, "--json")  # before the campaign, not after it
         experiment = Experiment.from_profile(args.profile)
         result = monte_carlo(
             experiment, config, workers=args.workers, progress=not args.no_progress
@@ -77,12 +83,8 @@ def run_evaluate_cli(args) -> int:
     except (ValueError, OSError) as exc:
         print(f"auv-excite evaluate: {exc}", file=sys.stderr)
         return 2
-    print(format_result(result))
+    # with the JSON on stdout the table goes to stderr, so that stdout parses
+    print(format_result(result), file=table_stream(args.json))
     if args.json:
-        text = json.dumps(result.to_dict(include_runs=args.include_runs), indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            with open(args.json, "w", encoding="utf-8") as fh:
-                fh.write(text + "\n")
+        write_json_result(args.json, result.to_dict(include_runs=args.include_runs), "--json")
     return 0

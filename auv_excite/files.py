@@ -9,13 +9,21 @@ Monte Carlo campaign) whether a path can be written at all.
 
 from __future__ import annotations
 
+import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 
 from .errors import AuvExciteError
 
-__all__ = ["OutputPathError", "check_output_path", "write_atomic"]
+__all__ = [
+    "OutputPathError",
+    "check_output_path",
+    "table_stream",
+    "write_atomic",
+    "write_json_result",
+]
 
 
 class OutputPathError(AuvExciteError):
@@ -90,3 +98,20 @@ def write_atomic(path, data: bytes | str, what: str = "output file") -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def table_stream(json_dest):
+    """Where a command prints its human table: stderr when ``--json -`` puts the JSON on
+    stdout (so that stdout parses as JSON), stdout otherwise."""
+    return sys.stderr if json_dest == "-" else sys.stdout
+
+
+def write_json_result(dest, doc, what: str = "JSON result") -> None:
+    """``doc`` as indented JSON to stdout (``dest == "-"``) or atomically to the file
+    ``dest``."""
+    text = json.dumps(doc, indent=2) + "\n"
+    if dest == "-":
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    else:
+        write_atomic(dest, text, what)

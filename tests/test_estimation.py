@@ -224,6 +224,24 @@ def test_estimate_cli_fits_a_profile_and_a_measurement(tmp_path, sway, capsys):
     np.testing.assert_allclose([p["estimate"] for p in doc["parameters"]], direct.theta)
     # Both a file and --synthetic, or neither, is refused (exit status 2).
     assert run_estimate_cli(parser.parse_args([str(prof_path)])) == 2
+    # --json -: stdout is the JSON alone (the table goes to stderr), so it parses
+    assert run_estimate_cli(parser.parse_args([str(prof_path), str(meas), "--json", "-"])) == 0
+    cap = capsys.readouterr()
+    assert json.loads(cap.out) == doc and "converged" in cap.err
+    # an output that cannot be written is refused before the fit
+    res = run_estimate_cli(parser.parse_args([str(prof_path), str(meas), "--json", str(tmp_path)]))
+    assert res == 2 and "is a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [("[1, 2]", "a JSON list, expected an object"), (b"\xff\xfe{", "not UTF-8 text")],
+)
+def test_measurement_file_that_is_not_a_measurement_object_is_refused(tmp_path, content, message):
+    path = tmp_path / "m.json"
+    path.write_bytes(content.encode() if isinstance(content, str) else content)
+    with pytest.raises(EstimationError, match=message):
+        load_measurement(path, ("v", "vdot"))
 
 
 @pytest.mark.slow
