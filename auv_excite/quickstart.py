@@ -71,29 +71,31 @@ def compare_inputs(kind: str, *, seed: int = 1) -> str:
 
 
 def run_quickstart(args) -> int:
-    for kind in ("sway", "6dof"):
-        print(compare_inputs(kind, seed=args.seed))
-        print()
-    if args.no_trial:
-        return 0
     import threading
 
     from .nodes_impl.common import install_stop_handlers
     from .trial import TrialSpec, launch_trial, report_outcome
 
-    profile = shipped_profile("sway")
-    if profile is None:
-        print("no shipped sway profile; skipping the trial", file=sys.stderr)
-        return 1
-    print(f"trial: {profile.name} at {args.rate_factor}x real time, true parameters drawn "
-          f"from the prior (seed {args.seed}) ...", file=sys.stderr)  # fmt: skip
+    spec = None
+    if not args.no_trial:
+        profile = shipped_profile("sway")
+        if profile is None:
+            print("no shipped sway profile; skipping the trial", file=sys.stderr)
+            return 1
+        spec = TrialSpec(  # the trial's options are checked before the comparison runs
+            profile=profile,
+            out_dir=args.out,
+            rate_factor=args.rate_factor,
+            true_params="prior",
+            seed=args.seed,
+        )
+    for kind in ("sway", "6dof"):
+        print(compare_inputs(kind, seed=args.seed))
+        print()
+    if spec is None:
+        return 0
+    print(f"trial: {spec.profile.name} at {args.rate_factor}x real time, true parameters "
+          f"drawn from the prior (seed {args.seed}) ...", file=sys.stderr)  # fmt: skip
     stop = threading.Event()  # SIGINT/SIGTERM stop the nodes cleanly, as `auv-excite trial`
     install_stop_handlers(stop)
-    spec = TrialSpec(
-        profile=profile,
-        out_dir=args.out,
-        rate_factor=args.rate_factor,
-        true_params="prior",
-        seed=args.seed,
-    )
     return report_outcome(launch_trial(spec, stop))

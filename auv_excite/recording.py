@@ -96,7 +96,7 @@ class McapRecorder:
     Parameters
     ----------
     path : str or Path
-        Output file (its folder is created).
+        Output file (its folder is created); refused if it exists.
     keys : Keys
         The vehicle's key expressions; a key of kind ``k`` gets ``k``'s schema.
     chunk_size : int
@@ -128,7 +128,15 @@ class McapRecorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.keys = keys
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        try:  # "x": a recorder never overwrites a log (a trial id used twice, say)
+            self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close()
+        except FileExistsError:
+            raise RecordingError(
+                f"log {str(self.path)!r} exists; a recorder never overwrites a trial's log: "
+                "give another trial id (or output folder), or move the old log away"
+            ) from None
+        except IsADirectoryError:
+            raise RecordingError(f"log {str(self.path)!r} is a directory") from None
         self._writer = Writer(
             self._file,
             chunk_size=chunk_size,

@@ -175,6 +175,16 @@ def _check_envelope(items, plan) -> None:
     PlayerConfig(plan=plan, trial_id="check", envelope=parse_assignments(items, "--envelope"))
 
 
+def _new_trial_id(out: Path) -> str:
+    """``trial-<UTC time>``, with a suffix if a log of that second is already in ``out``."""
+    base = time.strftime("trial-%Y%m%dT%H%M%SZ", time.gmtime())
+    trial_id, n = base, 1
+    while (out / f"{trial_id}.mcap").exists():
+        n += 1
+        trial_id = f"{base}-{n}"
+    return trial_id
+
+
 def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialOutcome:
     """Run one trial as three processes; see the module docstring.
 
@@ -192,9 +202,14 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     stop = stop or threading.Event()
     plan = plan_from_profile(spec.profile)
     _check_envelope(spec.envelope, plan)  # before any node starts
-    trial_id = spec.trial_id or time.strftime("trial-%Y%m%dT%H%M%SZ", time.gmtime())
     out = Path(spec.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    trial_id = spec.trial_id or _new_trial_id(out)
+    if (out / f"{trial_id}.mcap").exists():  # the recorder would refuse it, nodes up
+        raise AuvExciteError(
+            f"trial id {trial_id!r}: {out / f'{trial_id}.mcap'} exists and a trial never "
+            "overwrites a log; give another --trial-id (or --out folder), or move the old log"
+        )
     model = build_model(plan.model, plan.vehicle, channels=plan.channels)
     theta = true_parameters(model, spec.true_params, spec.seed)
     sigma = noise_sigma_for_profile(model, plan.u, plan.sample_period, theta, spec.snr)

@@ -164,3 +164,12 @@ def test_a_file_that_is_not_mcap_is_refused_but_one_cut_in_its_magic_is_read(tmp
         read_log(empty)
     log = read_log(cut)
     assert not log.finished and log.messages == [] and log.problem
+
+
+def test_recorder_never_overwrites_a_log(tmp_path):
+    path = tmp_path / "t.mcap"
+    _write(path, n=5)
+    before = path.read_bytes()
+    with pytest.raises(RecordingError, match="exists; a recorder never overwrites"):
+        McapRecorder(path, KEYS)
+    assert path.read_bytes() == before

@@ -295,3 +295,33 @@ def test_a_misspelt_envelope_is_refused_before_any_node_starts(tmp_path):
     with pytest.raises(AuvExciteError, match=r"unknown output\(s\) \['vdt'\]"):
         launch_trial(spec)
     assert not any(tmp_path.iterdir())  # no node ran, no log was started
+
+
+def test_a_trial_id_whose_log_exists_is_refused_before_any_node_starts(sway_profile, tmp_path):
+    from auv_excite.errors import AuvExciteError
+
+    old = tmp_path / "t1.mcap"
+    old.write_bytes(b"the first trial's log")
+    with pytest.raises(AuvExciteError, match="t1.mcap exists and a trial never overwrites"):
+        launch_trial(TrialSpec(profile=sway_profile, out_dir=tmp_path, trial_id="t1"))
+    assert old.read_bytes() == b"the first trial's log"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t1.mcap"]  # no node output either
+
+
+def test_default_trial_ids_of_one_second_do_not_collide(tmp_path, monkeypatch):
+    import time
+
+    from auv_excite.trial import _new_trial_id
+
+    monkeypatch.setattr(time, "gmtime", lambda *a: time.struct_time((2026, 1, 2, 3, 4, 5, 0, 2, 0)))
+    assert _new_trial_id(tmp_path) == "trial-20260102T030405Z"
+    (tmp_path / "trial-20260102T030405Z.mcap").write_bytes(b"")
+    assert _new_trial_id(tmp_path) == "trial-20260102T030405Z-2"
+
+
+def test_main_job_checks_the_trial_options_before_the_crlb_comparison(capsys):
+    from auv_excite.cli import main
+
+    assert main(["run", "--rate-factor", "0"]) == 2
+    cap = capsys.readouterr()
+    assert "rate_factor must be a number" in cap.err and cap.out == ""  # no comparison ran
