@@ -32,7 +32,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -43,6 +43,7 @@ __all__ = [
     "DEFAULT_OUTPUT_BOUNDS",
     "EvaluationError",
     "Experiment",
+    "CampaignInterrupted",
     "MonteCarloConfig",
     "MonteCarloResult",
     "ParameterSummary",
@@ -395,6 +396,16 @@ class ParameterSummary:
     ru_std: float | None
 
 
+class CampaignInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGINT) during :func:`monte_carlo`: a ``KeyboardInterrupt`` that carries
+    the runs finished so far as ``partial`` (a :class:`MonteCarloResult` whose ``runs`` is
+    how many finished and ``runs_requested`` how many were asked for)."""
+
+    def __init__(self, partial: MonteCarloResult):
+        super().__init__(f"interrupted after {partial.runs} of {partial.runs_requested} runs")
+        self.partial = partial
+
+
 @dataclass(frozen=True)
 class MonteCarloResult:
     """Outcome of a campaign; :meth:`to_dict` gives the JSON of ``auv-excite evaluate``."""
@@ -413,12 +424,14 @@ class MonteCarloResult:
     model: str
     output_bounds: dict
     records: list[RunRecord] = field(repr=False)
+    runs_requested: int | None = None  # the configured runs, when fewer were completed
 
     def to_dict(self, *, include_runs: bool = False) -> dict:
         """JSON-able form; ``include_runs`` adds every run's record under ``"run_records"``."""
         out = {
             "parameters": [asdict(p) for p in self.parameters],
             "runs": self.runs,
+            "runs_requested": self.runs if self.runs_requested is None else self.runs_requested,
             "converged": self.converged,
             "constraint_kept": self.constraint_kept,
             "constraint_checked": self.constraint_checked,
@@ -707,6 +720,8 @@ def monte_carlo(
     ]
     bar = _Progress(config.runs, progress)
     records: list[RunRecord] = []
+    interrupted = False
+    futures: dict = {}
     try:
         futures = {
             executor.submit(_run_chunk, experiment, config, idx, ss, fit): idx for idx, ss in chunks
@@ -720,11 +735,18 @@ def monte_carlo(
                 got = [RunRecord.failed(i, msg) for i in idx]
             records.extend(got)
             bar.update(len(got))
+    except KeyboardInterrupt:  # Ctrl-C reaches the workers too; keep what has finished
+        interrupted = True
+        for fut in futures:  # also on an executor that is not ours
+            fut.cancel()
     finally:
         if own:
             executor.shutdown(wait=True, cancel_futures=True)
     records.sort(key=lambda r: r.run)
-    return _summarise(model, config, records, bounds)
+    result = _summarise(model, config, records, bounds)
+    if interrupted:
+        raise CampaignInterrupted(replace(result, runs_requested=config.runs))
+    return result
 
 
 # --- the campaign's table -----------------------------------------------------------------
@@ -754,7 +776,13 @@ def format_result(result: MonteCarloResult) -> str:
     where = "nominal" if result.uncertainty == 0 else f"+/-{100 * result.uncertainty:g} % box"
     lines.append("")
     lines.append(
-        f"{result.model} model, {result.runs} runs at {where}, SNR {result.snr:g}"
+        f"{result.model} model, {result.runs} runs"
+        + (
+            f" (interrupted: of {result.runs_requested} asked for)"
+            if result.runs_requested is not None and result.runs_requested != result.runs
+            else ""
+        )
+        + f" at {where}, SNR {result.snr:g}"
         f"{' dB' if result.snr_unit == 'db' else ''}, seed {result.seed}: "
         f"{result.converged} converged; constraint kept in {result.constraint_kept} of "
         f"{result.constraint_checked} runs checked"

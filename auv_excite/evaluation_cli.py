@@ -11,6 +11,7 @@ import sys
 
 from .evaluation import (
     _STARTS,
+    CampaignInterrupted,
     EvaluationError,
     Experiment,
     MonteCarloConfig,
@@ -61,7 +62,8 @@ def add_evaluate_arguments(parser) -> None:
 
 
 def run_evaluate_cli(args) -> int:
-    """Run ``auv-excite evaluate``; returns 0 on success, 2 on bad input."""
+    """Run ``auv-excite evaluate``; returns 0 on success, 2 on bad input, 130 when
+    interrupted (after reporting the runs that finished)."""
     try:
         config = MonteCarloConfig(
             runs=args.runs,
@@ -77,9 +79,14 @@ def run_evaluate_cli(args) -> int:
         if args.json not in (None, "-"):
             check_output_path(args.json, "--json")  # before the campaign, not after it
         experiment = Experiment.from_profile(args.profile)
-        result = monte_carlo(
-            experiment, config, workers=args.workers, progress=not args.no_progress
-        )
+        status = 0
+        try:
+            result = monte_carlo(
+                experiment, config, workers=args.workers, progress=not args.no_progress
+            )
+        except CampaignInterrupted as stop:  # Ctrl-C: the finished runs are still reported
+            result, status = stop.partial, 130
+            print(f"auv-excite evaluate: {stop}; reporting those", file=sys.stderr)
     except (ValueError, OSError) as exc:
         print(f"auv-excite evaluate: {exc}", file=sys.stderr)
         return 2
@@ -87,4 +94,4 @@ def run_evaluate_cli(args) -> int:
     print(format_result(result), file=table_stream(args.json))
     if args.json:
         write_json_result(args.json, result.to_dict(include_runs=args.include_runs), "--json")
-    return 0
+    return status

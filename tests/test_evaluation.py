@@ -347,3 +347,54 @@ def test_a_designed_profile_brings_its_output_constraints(tmp_path, sway):
         strict = monte_carlo(exp, cfg, executor=ex, progress=False)
     # 10 deg steps give |vdot| ~ 0.2 m/s^2: inside 0.3, outside 0.05.
     assert (res.constraint_kept, strict.constraint_kept) == (3, 0)
+
+
+_CALLS = {"n": 0}
+
+
+def _fit_interrupted_at_the_fourth_run(*args, **kwargs):
+    from auv_excite.estimation import estimate
+
+    _CALLS["n"] += 1
+    if _CALLS["n"] == 4:
+        raise KeyboardInterrupt  # as Ctrl-C arrives in a worker
+    return estimate(*args, **kwargs)
+
+
+def test_an_interrupted_campaign_keeps_the_runs_that_finished(sway, tmp_path, monkeypatch):
+    from auv_excite.evaluation import CampaignInterrupted, format_result
+
+    _CALLS["n"] = 0
+    cfg = MonteCarloConfig(runs=10, uncertainty=0.0, seed=3)
+    with _threads(1) as ex, pytest.raises(CampaignInterrupted) as info:
+        monte_carlo(sway, cfg, executor=ex, chunk_size=1, progress=False,
+                    fit=_fit_interrupted_at_the_fourth_run)  # fmt: skip
+    part = info.value.partial
+    assert isinstance(info.value, KeyboardInterrupt)  # callers that only know Ctrl-C
+    assert part.runs == 3 and part.runs_requested == 10 and part.converged == 3
+    assert [r.run for r in part.records] == [0, 1, 2]
+    assert _CALLS["n"] <= 5  # the runs not started were cancelled
+    # the three runs are those of the uninterrupted campaign, bit for bit
+    with _threads(1) as ex:
+        full = monte_carlo(sway, cfg, executor=ex, chunk_size=1, progress=False)
+    for a, b in zip(part.records, full.records[:3], strict=True):
+        np.testing.assert_array_equal(a.theta_hat, b.theta_hat)
+    assert part.to_dict()["runs_requested"] == 10
+    assert "10 runs" not in format_result(part) and "of 10 asked for" in format_result(part)
+    # `auv-excite evaluate` reports and writes them, and exits 130
+    import auv_excite.evaluation_cli as cli
+    from auv_excite.profiles import profile_from_input, save_profile
+
+    def interrupted(*a, **kw):
+        raise CampaignInterrupted(part)
+
+    monkeypatch.setattr(cli, "monte_carlo", interrupted)
+    prof = tmp_path / "p.json"
+    save_profile(profile_from_input(build_model("sway"), sway.u, DT, name="p"), prof)
+    parser = argparse.ArgumentParser()
+    add_evaluate_arguments(parser)
+    out = tmp_path / "r.json"
+    args = parser.parse_args([str(prof), "--runs", "10", "--json", str(out), "--no-progress"])
+    assert run_evaluate_cli(args) == 130
+    doc = json.loads(out.read_text())
+    assert doc["runs"] == 3 and doc["runs_requested"] == 10
