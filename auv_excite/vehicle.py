@@ -263,6 +263,11 @@ def _parse(doc: dict, where: str) -> Vehicle:
         name = doc["name"]
     except KeyError:
         raise VehicleFileError(f"{where}: no top-level 'name'") from None
+    if not isinstance(name, str) or not name.strip():
+        raise VehicleFileError(
+            f"{where}: 'name' must be a non-empty string (quoted, e.g. name = \"my_auv\"), "
+            f"got {name!r}"
+        )
     raw = doc.get("parameters")
     if not isinstance(raw, dict):
         raise VehicleFileError(f"{where}: no [parameters] table")
@@ -314,9 +319,22 @@ def _parse(doc: dict, where: str) -> Vehicle:
                 f"got {names!r}"
             )
         identified[kind] = tuple(names)
+    # An identified parameter with nominal 0 has an empty prior box (a fraction of |0|) and
+    # no relative CRLB; refuse it here, where the file is known (Vehicle.replace may still
+    # zero a parameter in code, e.g. to switch damping off).
+    for kind, names in identified.items():
+        for n in names:
+            entry = params.get(n)
+            if entry is not None and entry.value == 0.0:
+                raise VehicleFileError(
+                    f"{where}: parameter {n!r} is identified in [models.{kind}] but has "
+                    "nominal value 0; the prior box (a fraction of |nominal|) would be "
+                    "empty and the relative CRLB undefined. Give it a non-zero nominal "
+                    f"value, or leave it out of [models.{kind}] identified"
+                )
     try:
         return Vehicle(
-            name=str(name),
+            name=name,
             parameters=params,
             identified=identified,
             prior_fraction=float(fraction),

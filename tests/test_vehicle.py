@@ -199,3 +199,26 @@ def test_a_models_table_without_an_identified_list_still_loads(tmp_path):
     assert v.identified["6dof"] == () and build_model("sway", v)
     with pytest.raises(AuvExciteError, match="identified"):
         build_model("6dof", v)
+
+
+def test_an_identified_parameter_with_nominal_zero_is_refused(tmp_path):
+    line = _line_of("Yvv")
+    text = SHIPPED.replace(line, line.replace("-2067.0", "0.0"))
+    path = _write(tmp_path, text)
+    with pytest.raises(VehicleFileError, match=r"vehicle\.toml.*'Yvv'.*nominal value 0.*non-zero"):
+        load_vehicle(path)
+
+
+def test_a_zero_parameter_that_is_not_identified_still_loads(tmp_path):
+    line = _line_of("Yrr")  # identified by the 6-DOF model only: drop that list
+    start = SHIPPED.index("identified = [\n")
+    end = SHIPPED.index("]\n", start) + 2
+    text = (SHIPPED[:start] + SHIPPED[end:]).replace(line, line.replace("1.70", "0.0"))
+    assert load_vehicle(_write(tmp_path, text)).value("Yrr") == 0.0
+
+
+@pytest.mark.parametrize("value", ["3", "true", '""', '["a"]'])
+def test_a_non_string_name_is_refused(tmp_path, value):
+    text = SHIPPED.replace('name = "hydrolab300"', f"name = {value}", 1)
+    with pytest.raises(VehicleFileError, match=r"vehicle\.toml.*'name' must be a non-empty string"):
+        load_vehicle(_write(tmp_path, text))
