@@ -38,6 +38,8 @@ __all__ = ["FORMAT", "Profile", "load_profile", "save_profile", "profile_from_in
 FORMAT = "auv-excite.profile/1"
 _UNITS = {"delta_r": "rad", "delta_rT": "rad", "delta_rB": "rad", "delta_sR": "rad",
           "delta_sL": "rad", "X_prop": "N"}  # fmt: skip
+#: The input channels each model accepts.
+_MODEL_CHANNELS = {"sway": ("delta_r",), "6dof": tuple(_UNITS)[1:]}
 _KEYS = {"format", "name", "model", "vehicle", "sample_period", "channels", "units", "t", "u",
          "aprbs", "design"}  # fmt: skip
 
@@ -135,7 +137,7 @@ def _validate(p: Profile) -> None:
     dt = p.sample_period
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ProfileError(f"{where}: sample_period must be a positive number [s], got {dt!r}")
-    allowed = {"sway": ("delta_r",), "6dof": tuple(_UNITS)[1:]}[p.model]
+    allowed = _MODEL_CHANNELS[p.model]
     bad = [c for c in p.channels if c not in allowed]
     if bad or not p.channels or len(set(p.channels)) != len(p.channels):
         raise ProfileError(
@@ -212,6 +214,13 @@ def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = 
     channels = doc["channels"]
     if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
         raise ProfileError(f"{where}: 'channels' must be a list of names")
+    allowed = _MODEL_CHANNELS.get(doc["model"])  # an unknown model: Profile says so
+    unknown_channels = [c for c in channels if allowed is not None and c not in allowed]
+    if unknown_channels:
+        raise ProfileError(
+            f"{where}: channel(s) {unknown_channels} are not allowed for model "
+            f"{doc['model']!r} (unknown channels of that model); allowed: {list(allowed)}"
+        )
     units = doc.get("units")
     if units is not None:
         expected = [_UNITS.get(c, "?") for c in channels]
@@ -248,6 +257,11 @@ def load_profile(path, *, check_bounds: bool = True) -> Profile:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ProfileError(f"profile {str(path)!r} cannot be read: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ProfileError(
+            f"profile {str(path)!r} is not UTF-8 text ({exc.reason} at byte {exc.start}); "
+            "profiles are UTF-8 JSON (format auv-excite.profile/1)"
+        ) from None
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:

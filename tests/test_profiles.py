@@ -169,3 +169,30 @@ def test_a_profile_and_its_vehicle_file_move_together(tmp_path, monkeypatch):
     assert json.loads((moved / "q.json").read_text())["vehicle"] == str(
         (other / "v.toml").resolve()
     )
+
+
+@pytest.mark.parametrize(
+    "channels, model, allowed",
+    [
+        (["delta_s"], "sway", "['delta_r']"),
+        (["delta_sR"], "sway", "['delta_r']"),
+        (
+            ["delta_rT", "delta_r"],
+            "6dof",
+            "'delta_rT', 'delta_rB', 'delta_sR', 'delta_sL', 'X_prop'",
+        ),
+    ],
+)
+def test_an_unknown_channel_is_named_with_the_allowed_ones(tmp_path, channels, model, allowed):
+    doc = _doc(channels=channels, model=model)
+    with pytest.raises(ProfileError, match=r"channel\(s\) \[.*\] are not allowed") as info:
+        load_profile(_write(tmp_path, doc))
+    msg = str(info.value)
+    assert repr(channels[-1]) in msg and allowed in msg and "units" not in msg
+
+
+def test_a_profile_that_is_not_utf8_is_refused_by_name(tmp_path):
+    path = tmp_path / "p_bin.json"
+    path.write_bytes(b'{"format": "\xff\xfe\x00"}')
+    with pytest.raises(ProfileError, match=r"p_bin\.json.*not UTF-8.*profiles are UTF-8 JSON"):
+        load_profile(path)
