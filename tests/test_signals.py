@@ -305,3 +305,12 @@ def test_pulse_manoeuvres_bounds_and_one_channel_at_a_time(channels, amplitude, 
 def test_pulse_manoeuvre_that_does_not_fit_is_refused():
     with pytest.raises(SignalError, match="record is"):
         three_two_one_one(time_grid(10.0, 0.05), 0.1, 1.0, channels=2)
+
+
+def test_time_grid_refuses_more_than_max_samples_with_the_limit():
+    from auv_excite.signals._common import MAX_SAMPLES
+
+    assert MAX_SAMPLES == 10_000_000
+    assert time_grid(MAX_SAMPLES * 0.05, 0.05).size == MAX_SAMPLES
+    with pytest.raises(SignalError, match=r"at most 1e\+07 samples.*duration <= 500000 s"):
+        time_grid(1e12, 0.05)

@@ -20,6 +20,10 @@ __all__ = ["SignalError", "time_grid"]
 
 _GRID_RTOL = 1e-9
 
+#: The most samples a time grid may have (10⁷: 5.8 days at dt = 0.05 s; [N, 5] inputs of
+#: 400 MB). A longer record is almost surely a typo in the duration or the sample period.
+MAX_SAMPLES = 10_000_000
+
 
 class SignalError(AuvExciteError):
     """An argument of a signal generator is outside what the generator allows."""
@@ -34,11 +38,23 @@ def time_grid(duration: float, sample_period: float) -> np.ndarray:
         Record length T [s]; the last sample is at ``T - dt`` (the input is held over it).
     sample_period : float
         Sample period dt [s].
+
+    Raises
+    ------
+    SignalError
+        If ``dt`` is not positive and finite, or ``N`` is below 2 or above
+        :data:`MAX_SAMPLES` (10⁷).
     """
     dt = float(sample_period)
     if not np.isfinite(dt) or dt <= 0:
         raise SignalError(f"sample_period: expected a positive finite time [s], got {dt}")
     n = _samples(duration, dt, "duration", minimum=2)
+    if n > MAX_SAMPLES:
+        raise SignalError(
+            f"duration = {float(duration):.6g} s at dt = {dt:.6g} s is {n:.3g} samples; at most "
+            f"{MAX_SAMPLES:.0e} samples are allowed (duration <= {MAX_SAMPLES * dt:.6g} s "
+            "at this dt)"
+        )
     return dt * np.arange(n)
 
 
