@@ -71,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import AuvExciteError
 from .rng import as_generator
 
 __all__ = [
@@ -91,7 +92,7 @@ _BOUNDARY = ("absorb", "reflect", "damping")
 _TOPOLOGY = ("global", "ring")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(AuvExciteError):
     """A checkpoint file cannot be read or does not belong to the problem being resumed."""
 
 
@@ -714,12 +715,18 @@ class ParticleSwarm:
         which may be raised to extend the run, and ``tag`` (what the objective is, as the
         caller names it) must equal the saved one. Raises :class:`CheckpointError` otherwise.
         """
+        import zipfile
+
         try:
             with np.load(Path(path), allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
             meta = json.loads(str(data["meta"]))
-        except (OSError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"cannot read PSO checkpoint {str(path)!r}: {exc}") from exc
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+            # A truncated or garbage file: BadZipFile / EOFError from the .npz reader.
+            raise CheckpointError(
+                f"cannot read PSO checkpoint {str(path)!r} (truncated, or not a checkpoint "
+                f"written by `auv-excite design --checkpoint`): {exc}"
+            ) from exc
         if meta.get("format") != _CHECKPOINT_FORMAT:
             raise CheckpointError(
                 f"{str(path)!r} is not a PSO checkpoint (format {meta.get('format')!r}, "

@@ -456,3 +456,15 @@ def test_target_and_stall_stop_rules():
         rng=0,
     )
     assert r.nit == 7 and "unchanged" in r.message
+
+
+def test_a_truncated_checkpoint_is_refused_by_name(tmp_path):
+    ck = tmp_path / "swarm.npz"
+    minimize_pso(sphere, [(-1, 1)] * 2, options=PSOOptions(particles=6, iterations=3), rng=0,
+                 checkpoint=ck)  # fmt: skip
+    raw = ck.read_bytes()
+    cut = tmp_path / "ckt.npz"
+    for size in (100, len(raw) // 2, len(raw) - 10):
+        cut.write_bytes(raw[:size])
+        with pytest.raises(CheckpointError, match=r"cannot read PSO checkpoint '.*ckt\.npz'"):
+            ParticleSwarm.load(cut, sphere, [(-1, 1)] * 2)
