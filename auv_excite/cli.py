@@ -34,6 +34,17 @@ def _crlb_table(result, title: str = "") -> str:
     return "\n".join(lines)
 
 
+def _finite_or_null(obj):
+    """``obj`` with every non-finite float (NaN, ±inf) replaced by ``None`` (JSON null)."""
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_null(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def _cmd_crlb(args) -> int:
     from .information import analyse
     from .noise import NoiseModel
@@ -44,7 +55,8 @@ def _cmd_crlb(args) -> int:
     noise = NoiseModel(snr=args.snr, snr_unit=args.snr_unit)
     result = analyse(model, profile.u, profile.sample_period, noise=noise)
     if args.json:
-        print(json.dumps(result.to_dict(), indent=1))
+        # Strict JSON: a bound that does not exist (e.g. U = 0) is null, never NaN.
+        print(json.dumps(_finite_or_null(result.to_dict()), indent=1, allow_nan=False))
     else:
         snr = f"SNR {args.snr:g}" + (" dB" if args.snr_unit == "db" else " (amplitude ratio)")
         print(_crlb_table(result, f"{profile.name}: {model.describe()}, {snr}"))
@@ -54,9 +66,11 @@ def _cmd_crlb(args) -> int:
 def _cmd_signal(args) -> int:
     from .models import build_model
     from .profiles import profile_from_input, save_profile
-    from .signals import time_grid
+    from .signals import SignalError, time_grid
     from .signals.standard import standard_input
 
+    if not args.out:
+        raise SignalError("--out: empty path; give the profile JSON file to write, e.g. p.json")
     channels = args.channels.split(",") if args.channels else None
     model = build_model(args.model, args.vehicle, channels=channels)
     t = time_grid(args.duration, args.dt)
@@ -102,7 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("profile", help="profile JSON (auv-excite.profile/1)")
     p.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio [-]")
     p.add_argument("--snr-unit", choices=("amplitude", "db"), default="amplitude")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print JSON instead of a table; a non-finite number (NaN, inf: a bound that "
+        "does not exist, e.g. at U = 0) is written as null",
+    )
     p.set_defaults(func=_cmd_crlb)
 
     from .signals.standard import SIGNAL_KINDS
@@ -113,7 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="profile JSON to write")
     p.add_argument("--vehicle", default="hydrolab300", help="shipped name or TOML path")
     p.add_argument("--channels", default=None, help="comma-separated, e.g. add X_prop")
-    p.add_argument("--duration", type=float, default=60.0, help="length [s]")
+    p.add_argument(
+        "--duration", type=float, default=60.0, help="length [s]; at most 10^7 samples of --dt"
+    )
     p.add_argument("--dt", type=float, default=0.05, help="sample period [s]")
     p.add_argument("--amplitude-deg", type=float, default=10.0, help="fin amplitude [deg]")
     p.add_argument("--seed", type=int, default=0, help="seed of the random kinds [default 0]")

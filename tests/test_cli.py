@@ -68,3 +68,36 @@ def test_signal_with_bad_arguments_is_exit_2_with_what_is_allowed(tmp_path, caps
     assert main(["signal", "aprbs", "--model", "sway", *args, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_crlb_json_writes_non_finite_numbers_as_null(tmp_path, capsys):
+    # At U = 0 the fins produce no force: no information, no bound, NaN in the result.
+    from auv_excite.vehicles import shipped_path
+
+    text = shipped_path("hydrolab300").read_text(encoding="utf-8")
+    vehicle = tmp_path / "u0.toml"
+    vehicle.write_text(text.replace("U = { value = 1.5,", "U = { value = 0.0,"), encoding="utf-8")
+    out = tmp_path / "p.json"
+    argv = ["signal", "aprbs", "--model", "sway", "--vehicle", str(vehicle), "--duration", "5"]
+    assert main([*argv, "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["crlb", str(out), "--json"]) == 0
+    text = capsys.readouterr().out
+    assert "NaN" not in text and "Infinity" not in text
+    doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON token {c}"))
+    assert [p["crlb_std"] for p in doc["parameters"]] == [None, None, None]
+    assert doc["parameters"][0]["nominal"] == -189.9
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--out", ""], "--out: empty path"),
+        (["--duration", "1e12", "--out", "x.json"], "at most 1e+07 samples"),
+    ],
+)
+def test_signal_empty_out_or_huge_duration_is_exit_2(tmp_path, capsys, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    assert main(["signal", "aprbs", "--model", "sway", *args]) == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
