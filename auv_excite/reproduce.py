@@ -190,6 +190,13 @@ class ReproduceOptions:
         object.__setattr__(self, "out", Path(self.out))
         if self.designs_dir is not None:
             object.__setattr__(self, "designs_dir", Path(self.designs_dir))
+            if not self.designs_dir.is_dir():
+                what = "is not a directory" if self.designs_dir.exists() else "does not exist"
+                raise ReproduceError(
+                    f"--designs {str(self.designs_dir)!r} {what}; give a folder of design "
+                    "profiles (sway-optimal.json, sway-robust.json, sway-minimax.json, "
+                    "6dof-robust.json), or leave out --designs to use the shipped ones"
+                )
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ReproduceError(f"seed must be a non-negative int, got {self.seed!r}")
         if not (isinstance(self.workers, int) and self.workers >= 1):
@@ -949,15 +956,49 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
     return res
 
 
+# What :func:`reproduce` always writes at the top of results.json.
+_RESULTS_KEYS = ("command", "quick", "seed", "budget", "designs", "sway", "sixdof", "timings_s")
+
+
 def rerender(out) -> dict:
-    """Recompute the claims from ``out/results.json`` and rewrite it and ``report.md``."""
+    """Recompute the claims from ``out/results.json`` and rewrite it and ``report.md``.
+
+    Raises
+    ------
+    ReproduceError
+        If ``out/results.json`` is not UTF-8 JSON, or not a results.json written by
+        ``auv-excite reproduce`` (an object missing what the report needs); nothing is
+        rewritten then.
+    """
     from .reproduce_figures import render_report
 
     out = Path(out)
-    res = json.loads((out / "results.json").read_text())
-    res["claims"] = _claims(res)
+    path = out / "results.json"
+    rerun = "rerun `auv-excite reproduce` without --report-only to write it"
+    try:
+        res = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ReproduceError(
+            f"{str(path)!r} is not a results.json written by `auv-excite reproduce` "
+            f"(not valid UTF-8 JSON: {exc}); {rerun}"
+        ) from None
+    missing = [k for k in _RESULTS_KEYS if k not in res] if isinstance(res, dict) else None
+    if missing is None or missing:
+        got = f"missing key(s) {missing}" if missing else f"a JSON {type(res).__name__}"
+        raise ReproduceError(
+            f"{str(path)!r} is not a results.json written by `auv-excite reproduce` "
+            f"({got}); {rerun}"
+        )
+    try:
+        res["claims"] = _claims(res)
+        report = render_report(res)
+    except (KeyError, IndexError, TypeError, AttributeError, ValueError) as exc:
+        raise ReproduceError(
+            f"{str(path)!r} is not a complete results.json written by `auv-excite reproduce` "
+            f"({type(exc).__name__}: {exc}); {rerun}"
+        ) from None
     (out / "results.json").write_text(json.dumps(res, indent=1, default=_num) + "\n")
-    (out / "report.md").write_text(render_report(res))
+    (out / "report.md").write_text(report)
     return res
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 
 import pytest
 
@@ -228,3 +229,46 @@ def test_quick_report_reproduces_what_a_small_budget_must(quick_report):
         for method, f in row["fd"].items():
             assert f["max_relative_difference"] < 1e-3, (kind, method)
             assert f["max_crlb_difference_percent"] < 0.1, (kind, method)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("{not json", "not valid UTF-8 JSON"),
+        ("{}", r"missing key\(s\) \['command'"),
+        ("[1, 2]", "a JSON list"),
+        (
+            json.dumps(
+                {
+                    "command": "x",
+                    "quick": True,
+                    "seed": 0,
+                    **dict.fromkeys(("budget", "designs", "sway", "sixdof", "timings_s"), {}),
+                }
+            ),
+            "not a complete results.json",
+        ),
+    ],
+)
+def test_report_only_refuses_a_results_json_it_did_not_write(tmp_path, capsys, text, message):
+    from auv_excite.cli import main
+
+    (tmp_path / "results.json").write_text(text, encoding="utf-8")
+    assert main(["reproduce", "--quick", "--report-only", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "results.json' is not a" in err and "written by `auv-excite reproduce`" in err
+    assert re.search(message, err) and "without --report-only" in err
+    assert (tmp_path / "results.json").read_text(encoding="utf-8") == text
+    assert not (tmp_path / "report.md").exists()
+
+
+def test_a_designs_folder_that_is_not_there_is_refused_before_any_work(tmp_path, capsys):
+    from auv_excite.cli import main
+
+    out = tmp_path / "rep"
+    for designs, what in ((tmp_path / "none", "does not exist"), (__file__, "is not a directory")):
+        assert main(["reproduce", "--quick", "--designs", str(designs), "--out", str(out)]) == 2
+        assert f"--designs {str(designs)!r} {what}" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(ReproduceError, match="does not exist"):
+        ReproduceOptions(out=out, designs_dir=tmp_path / "none")
