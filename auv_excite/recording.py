@@ -90,6 +90,18 @@ class SequenceTracker:
         }
 
 
+def free_log_stem(folder, stem: str) -> str:
+    """``stem``, or ``stem-2``, ``stem-3``, … : the first whose ``.mcap`` is not yet in
+    ``folder`` (a restarted identifier, or two trials started in one second, get a new log
+    instead of being refused or overwriting the old one)."""
+    folder = Path(folder)
+    name, n = stem, 1
+    while (folder / f"{name}.mcap").exists():
+        n += 1
+        name = f"{stem}-{n}"
+    return name
+
+
 class McapRecorder:
     """Writes one trial's messages to an MCAP file as they arrive.
 

@@ -177,12 +177,9 @@ def _check_envelope(items, plan) -> None:
 
 def _new_trial_id(out: Path) -> str:
     """``trial-<UTC time>``, with a suffix if a log of that second is already in ``out``."""
-    base = time.strftime("trial-%Y%m%dT%H%M%SZ", time.gmtime())
-    trial_id, n = base, 1
-    while (out / f"{trial_id}.mcap").exists():
-        n += 1
-        trial_id = f"{base}-{n}"
-    return trial_id
+    from .recording import free_log_stem
+
+    return free_log_stem(out, time.strftime("trial-%Y%m%dT%H%M%SZ", time.gmtime()))
 
 
 def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialOutcome:

@@ -424,3 +424,19 @@ def test_identifier_reviews_only_its_trial_and_survives_error_reports(review_spy
     assert review.samples["outputs/v/measured"] == [(0.0, 0.0)]  # its measurement only
     assert review.events == ["trial tr start"]
     review.close()
+
+
+def test_a_restarted_identifier_records_to_a_new_log_and_keeps_the_old(tmp_path):
+    # A supervisor restarts `node identify --trial-id t1` after a crash: the node must come
+    # up again (still identifying t1) without touching the first log.
+    (z_id,) = mesh(free_tcp_ports(1))
+    old = tmp_path / "t1.mcap"
+    old.write_bytes(b"the first run's log")
+    stop = threading.Event()
+    stop.set()  # finish at once: only the files it opens matter here
+    cfg = IdentifierConfig(trial_id="t1", out_dir=tmp_path, rolling_period=0, rrd=False,
+                           zenoh=z_id)  # fmt: skip
+    summary = run_identifier(cfg, stop)
+    assert summary.mcap == str(tmp_path / "t1-2.mcap") and summary.trial_id == "t1"
+    assert old.read_bytes() == b"the first run's log"
+    assert read_log(tmp_path / "t1-2.mcap").finished

@@ -173,3 +173,12 @@ def test_recorder_never_overwrites_a_log(tmp_path):
     with pytest.raises(RecordingError, match="exists; a recorder never overwrites"):
         McapRecorder(path, KEYS)
     assert path.read_bytes() == before
+
+
+def test_free_log_stem_counts_up_past_existing_logs(tmp_path):
+    from auv_excite.recording import free_log_stem
+
+    assert free_log_stem(tmp_path, "t1") == "t1"
+    (tmp_path / "t1.mcap").write_bytes(b"")
+    (tmp_path / "t1-2.mcap").write_bytes(b"")
+    assert free_log_stem(tmp_path, "t1") == "t1-3"

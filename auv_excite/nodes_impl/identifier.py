@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ..contract import ContractError, Estimate, Keys, Measurement, Trial, Truth, encode
 from ..errors import AuvExciteError
-from ..recording import McapRecorder, SequenceTracker
+from ..recording import McapRecorder, SequenceTracker, free_log_stem
 from ..zenoh_config import ZenohSettings, open_session
 from .common import Inbox, NodeExit, Refusals
 from .estimating import assemble, estimate_message, identify, model_for_trial
@@ -196,8 +196,11 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
         Set by a signal handler: the files are finished and the node returns.
     """
     keys = Keys(config.key_vehicle)
-    stem = config.trial_id or time.strftime("identifier-%Y%m%dT%H%M%SZ", time.gmtime())
     out = Path(config.out_dir)
+    # a restarted node records to t1-2.mcap: it still identifies trial t1, and t1.mcap stays
+    stem = free_log_stem(
+        out, config.trial_id or time.strftime("identifier-%Y%m%dT%H%M%SZ", time.gmtime())
+    )
     summary = IdentifierSummary(trial_id=config.trial_id or "", mcap=str(out / f"{stem}.mcap"))
     refusals = Refusals("identifier")
     seqs = SequenceTracker()
