@@ -626,7 +626,7 @@ def run_estimate_cli(args) -> int:
         from .profiles import load_profile
 
         if args.json not in (None, "-"):
-            check_output_path(args.json, "--json")  # before the fit, not after it
+            check_output_path(args.json, "--json", streams=True)  # before the fit, not after it
         profile = load_profile(args.profile)
         model = profile.build_model()
         u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)

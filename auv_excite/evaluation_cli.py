@@ -77,7 +77,7 @@ def run_evaluate_cli(args) -> int:
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
         if args.json not in (None, "-"):
-            check_output_path(args.json, "--json")  # before the campaign, not after it
+            check_output_path(args.json, "--json", streams=True)  # before the campaign
         experiment = Experiment.from_profile(args.profile)
         status = 0
         try:

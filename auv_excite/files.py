@@ -30,7 +30,9 @@ class OutputPathError(AuvExciteError):
     """An output path that cannot be written (directory, device, missing or read-only folder)."""
 
 
-def check_output_path(path, what: str = "output file", *, create_parent: bool = True) -> Path:
+def check_output_path(
+    path, what: str = "output file", *, create_parent: bool = True, streams: bool = False
+) -> Path:
     """Refuse a path the package could not write a result file to, before any work.
 
     Parameters
@@ -41,6 +43,9 @@ def check_output_path(path, what: str = "output file", *, create_parent: bool = 
         What the file is, for the message ("profile", "checkpoint", ...).
     create_parent : bool
         Whether a missing parent folder will be created (it must then be creatable).
+    streams : bool
+        Accept an existing device or pipe (``/dev/stdout``, a process substitution): the
+        caller writes into it instead of renaming over it (see :func:`write_json_result`).
 
     Returns
     -------
@@ -57,9 +62,15 @@ def check_output_path(path, what: str = "output file", *, create_parent: bool = 
     if path is None or str(path) == "":
         raise OutputPathError(f"{what}: empty path; give a file name such as out.json")
     path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{what} {str(path)!r} is a directory; give the path of a file")
     if path.exists() and not path.is_file():
-        kind = "a directory" if path.is_dir() else "not a regular file (a device or a pipe)"
-        raise OutputPathError(f"{what} {str(path)!r} is {kind}; give the path of a file to write")
+        if streams:
+            return path
+        raise OutputPathError(
+            f"{what} {str(path)!r} is not a regular file (a device or a pipe); give the path "
+            "of a file to write"
+        )
     parent = path.parent
     while not parent.exists() and create_parent and parent != parent.parent:
         parent = parent.parent  # the first existing ancestor is where folders get made
@@ -80,7 +91,8 @@ def write_atomic(path, data: bytes | str, what: str = "output file") -> Path:
     The parent folder is created if missing. On any failure the temporary file is removed
     and an existing ``path`` is left as it was. Text is written as UTF-8.
     """
-    path = check_output_path(path, what)
+    # through a symbolic link to the file it names (a rename would replace the link)
+    path = check_output_path(Path(os.path.realpath(check_output_path(path, what))), what)
     path.parent.mkdir(parents=True, exist_ok=True)
     raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -107,11 +119,16 @@ def table_stream(json_dest):
 
 
 def write_json_result(dest, doc, what: str = "JSON result") -> None:
-    """``doc`` as indented JSON to stdout (``dest == "-"``) or atomically to the file
-    ``dest``."""
+    """``doc`` as indented JSON to stdout (``dest == "-"``), into a device or pipe, or
+    atomically to the file ``dest``."""
     text = json.dumps(doc, indent=2) + "\n"
     if dest == "-":
         sys.stdout.write(text)
         sys.stdout.flush()
+        return
+    path = check_output_path(dest, what, streams=True)
+    if path.exists() and not path.is_file():  # a device or a pipe: written into, not replaced
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write(text)
     else:
-        write_atomic(dest, text, what)
+        write_atomic(path, text, what)

@@ -321,10 +321,10 @@ def test_evaluate_cli_writes_the_json_of_issue_3(tmp_path, sway, capsys):
     assert run_evaluate_cli(bad) == 2
     # an unwritable --json is refused before the campaign runs (it was lost after it)
     capsys.readouterr()
-    bad = parser.parse_args([str(prof), "--runs", "4", "--json", "/dev/null", "--no-progress"])
+    bad = parser.parse_args([str(prof), "--runs", "4", "--json", str(tmp_path), "--no-progress"])
     assert run_evaluate_cli(bad) == 2
     cap = capsys.readouterr()
-    assert "not a regular file" in cap.err and "Yvv" not in cap.out
+    assert "is a directory" in cap.err and "Yvv" not in cap.out
     # --json -: stdout is the JSON alone (the table on stderr)
     args = parser.parse_args(
         [str(prof), "--runs", "4", "--uncertainty", "0", "--seed", "3", "--workers", "1"]

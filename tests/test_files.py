@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from auv_excite.files import OutputPathError, check_output_path, write_atomic
+from auv_excite.files import OutputPathError, check_output_path, write_atomic, write_json_result
 
 
 def test_write_atomic_writes_and_replaces_keeping_the_files_mode(tmp_path):
@@ -54,3 +54,23 @@ def test_parent_that_is_a_file_or_read_only_is_refused(tmp_path, monkeypatch):
     with pytest.raises(OutputPathError, match="is not writable"):
         check_output_path(tmp_path / "ro" / "x.json")
     check_output_path(tmp_path / "x.json")
+
+
+def test_a_symbolic_link_is_written_through_not_replaced(tmp_path):
+    target = tmp_path / "real.json"
+    target.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    write_atomic(link, "new")
+    assert link.is_symlink() and target.read_text() == "new"
+
+
+def test_json_results_go_into_devices_and_pipes_but_not_over_directories(tmp_path, capsys):
+    write_json_result("/dev/null", {"a": 1})  # written into, not renamed over
+    assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
+    write_json_result("-", {"a": 1})
+    assert capsys.readouterr().out == '{\n  "a": 1\n}\n'
+    with pytest.raises(OutputPathError, match="is a directory"):
+        write_json_result(tmp_path, {"a": 1})
+    write_json_result(tmp_path / "r.json", {"a": 1})
+    assert (tmp_path / "r.json").read_text() == '{\n  "a": 1\n}\n'
