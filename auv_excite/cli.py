@@ -64,13 +64,13 @@ def _cmd_crlb(args) -> int:
 
 
 def _cmd_signal(args) -> int:
+    from .files import check_output_path
     from .models import build_model
     from .profiles import profile_from_input, save_profile
-    from .signals import SignalError, time_grid
+    from .signals import time_grid
     from .signals.standard import standard_input
 
-    if not args.out:
-        raise SignalError("--out: empty path; give the profile JSON file to write, e.g. p.json")
+    check_output_path(args.out, "--out profile")  # before the input is built
     channels = args.channels.split(",") if args.channels else None
     model = build_model(args.model, args.vehicle, channels=channels)
     t = time_grid(args.duration, args.dt)

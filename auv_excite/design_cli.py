@@ -129,8 +129,8 @@ def _warm_start_swarm(paths, problem: DesignProblem, particles: int):
 
 
 def _check_files(args: argparse.Namespace) -> None:
-    """Refuse, before designing, an output or checkpoint the run could not write, a
-    checkpoint it would overwrite, and a resume from a checkpoint that is not there."""
+    """Refuse, before designing, an output or checkpoint the run could not write and a
+    checkpoint it would overwrite; say so when --resume finds no checkpoint to continue."""
     from .files import check_output_path
 
     check_output_path(args.out, "--out profile")
@@ -140,9 +140,11 @@ def _check_files(args: argparse.Namespace) -> None:
         return
     ck = check_output_path(args.checkpoint, "--checkpoint")
     if args.resume and not ck.is_file():
-        raise DesignError(
-            f"--resume: checkpoint {str(ck)!r} does not exist; give the file an earlier "
-            "`design --checkpoint` wrote, or leave out --resume to start a new run"
+        # as minimize_pso: a job script may always pass --resume and simply be rerun
+        print(
+            f"auv-excite design: --resume: no checkpoint at {str(ck)!r} yet; starting a new "
+            "run (its state is saved there)",
+            file=sys.stderr,
         )
     if not args.resume and ck.exists():
         raise DesignError(

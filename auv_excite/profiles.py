@@ -139,10 +139,15 @@ def _validate(p: Profile) -> None:
         raise ProfileError(f"{where}: sample_period must be a positive number [s], got {dt!r}")
     allowed = _MODEL_CHANNELS[p.model]
     bad = [c for c in p.channels if c not in allowed]
-    if bad or not p.channels or len(set(p.channels)) != len(p.channels):
+    if bad:
         raise ProfileError(
-            f"{where}: channels {list(p.channels)} are not allowed for model {p.model!r}; "
-            f"choose distinct names from {list(allowed)}"
+            f"{where}: channel(s) {bad} are not allowed for model {p.model!r}; "
+            f"allowed: {list(allowed)}"
+        )
+    if not p.channels or len(set(p.channels)) != len(p.channels):
+        raise ProfileError(
+            f"{where}: channels {list(p.channels)}: give one or more distinct names from "
+            f"{list(allowed)}"
         )
     if p.t.ndim != 1 or p.t.size < 2:
         raise ProfileError(f"{where}: t must be a list of at least 2 times, got shape {p.t.shape}")
@@ -214,15 +219,9 @@ def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = 
     channels = doc["channels"]
     if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
         raise ProfileError(f"{where}: 'channels' must be a list of names")
-    allowed = _MODEL_CHANNELS.get(doc["model"])  # an unknown model: Profile says so
-    unknown_channels = [c for c in channels if allowed is not None and c not in allowed]
-    if unknown_channels:
-        raise ProfileError(
-            f"{where}: channel(s) {unknown_channels} are not allowed for model "
-            f"{doc['model']!r} (unknown channels of that model); allowed: {list(allowed)}"
-        )
     units = doc.get("units")
-    if units is not None:
+    # (channels of no model are left to _validate, which names the model's allowed ones)
+    if units is not None and all(c in _UNITS for c in channels):
         expected = [_UNITS.get(c, "?") for c in channels]
         if list(units) != expected:
             raise ProfileError(

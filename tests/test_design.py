@@ -444,7 +444,7 @@ def test_cli_writes_a_loadable_profile_with_the_design_block(tmp_path):
         (["--out", "/dev/null"], "not a regular file"),
         (["--out", "{tmp}/no/such/../x.json"], None),  # a folder made when written: fine
         (["--out", "{tmp}/p.json", "--resume"], "--resume needs --checkpoint"),
-        (["--out", "{tmp}/p.json", "--resume", "--checkpoint", "{tmp}/none.npz"], "does not exist"),
+        (["--out", "{tmp}/p.json", "--resume", "--checkpoint", "{tmp}/none.npz"], None),
         (["--out", "{tmp}/p.json", "--checkpoint", "{tmp}/old.npz"], "add --resume to continue"),
         (["--out", "{tmp}/p.json", "--checkpoint", "{tmp}/old.npz", "--resume"], None),
     ],
