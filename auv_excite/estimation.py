@@ -471,6 +471,8 @@ def save_measurement(path, t, z, output_names) -> None:
     import json
     from pathlib import Path
 
+    from .files import write_atomic
+
     path = Path(path)
     t = np.asarray(t, dtype=float)
     z = np.asarray(z, dtype=float)
@@ -479,7 +481,7 @@ def save_measurement(path, t, z, output_names) -> None:
         raise EstimationError(f"z: expected shape [{t.size}, {len(names)}], got {z.shape}")
     if path.suffix.lower() == ".json":
         doc = {"format": MEASUREMENT_FORMAT, "outputs": names, "t": t.tolist(), "z": z.tolist()}
-        path.write_text(json.dumps(doc), encoding="utf-8")
+        write_atomic(path, json.dumps(doc), "measurement")
     else:
         header = ",".join(["t", *names])
         np.savetxt(path, np.column_stack([t, z]), delimiter=",", header=header, comments="")

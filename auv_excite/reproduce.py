@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import AuvExciteError
+from .files import check_output_path, write_atomic
 
 __all__ = [
     "FULL",
@@ -927,6 +928,9 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
     import os
 
     log = _Log()
+    # the report's files can be written: checked now, not after the whole run
+    for name in ("results.json", "report.md"):
+        check_output_path(opts.out / name, f"--out {name}")
     (opts.out / "designs").mkdir(parents=True, exist_ok=True)
     res: dict = {
         "command": command,
@@ -947,8 +951,8 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
     from .reproduce_figures import render_report
 
     res["wall_time_s"] = log.elapsed()
-    (opts.out / "results.json").write_text(json.dumps(res, indent=1, default=_num) + "\n")
-    (opts.out / "report.md").write_text(render_report(res))
+    write_atomic(opts.out / "results.json", json.dumps(res, indent=1, default=_num) + "\n")
+    write_atomic(opts.out / "report.md", render_report(res))
     log(
         f"wrote {opts.out / 'report.md'} and results.json; "
         f"{sum(c['reproduced'] for c in res['claims'])}/{len(res['claims'])} claims reproduced"
@@ -997,8 +1001,8 @@ def rerender(out) -> dict:
             f"{str(path)!r} is not a complete results.json written by `auv-excite reproduce` "
             f"({type(exc).__name__}: {exc}); {rerun}"
         ) from None
-    (out / "results.json").write_text(json.dumps(res, indent=1, default=_num) + "\n")
-    (out / "report.md").write_text(report)
+    write_atomic(out / "results.json", json.dumps(res, indent=1, default=_num) + "\n")
+    write_atomic(out / "report.md", report)
     return res
 
 
