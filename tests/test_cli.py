@@ -92,7 +92,7 @@ def test_crlb_json_writes_non_finite_numbers_as_null(tmp_path, capsys):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--out", ""], "--out: empty path"),
+        (["--out", ""], "--out profile: empty path"),
         (["--duration", "1e12", "--out", "x.json"], "at most 1e+07 samples"),
     ],
 )
