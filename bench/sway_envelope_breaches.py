@@ -12,12 +12,11 @@ a breach of the design's constraint would stop the trial at all. Not a timing.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
+from _sway_prior import sway_prior_draws  # bench/, on sys.path when run as a script
 
-from auv_excite.models import build_model
 from auv_excite.noise import NoiseModel
 from auv_excite.profiles import load_profile
 from auv_excite.simulation import simulate
@@ -37,14 +36,7 @@ def longest_run(over: np.ndarray) -> np.ndarray:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--draws", type=int, default=1000)
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args()
-    m = build_model("sway")
-    lo, hi = m.prior_bounds()
-    rng = np.random.default_rng(a.seed)
-    th = lo + rng.random((a.draws, m.n_parameters)) * (hi - lo)
+    a, m, th = sway_prior_draws(__doc__)
     iv = m.output_names.index("vdot")
     print(f"{a.draws} prior draws (±25 %), measured v̇ at SNR 30 (own RMS), bound {BOUND} m/s²")
     print(f"{'design':<8} {'kept':>6} {'longest run outside [samples]':>30} "

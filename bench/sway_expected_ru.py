@@ -15,14 +15,13 @@ and the fraction of draws whose noise-free |v̇| stays within 0.05 m/s². Not a 
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
+from _sway_prior import sway_prior_draws  # bench/, on sys.path when run as a script
 
 from auv_excite.information import crlb_std
-from auv_excite.models import build_model
 from auv_excite.profiles import load_profile
 from auv_excite.sensitivity import output_gram
 
@@ -30,13 +29,7 @@ DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--draws", type=int, default=1000)
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args()
-    m = build_model("sway")
-    lo, hi = m.prior_bounds()
-    th = lo + np.random.default_rng(a.seed).random((a.draws, m.n_parameters)) * (hi - lo)
+    a, m, th = sway_prior_draws(__doc__)
     names = ", ".join(m.parameter_names)
     print(f"mean relative CRLB [%] of ({names}) over {a.draws} prior draws (seed {a.seed})")
     for name in ("optimal", "robust", "minimax"):
