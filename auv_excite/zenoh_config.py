@@ -35,6 +35,31 @@ _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/.+")
 _MODES = ("peer", "client", "router")
 
 
+def _check_endpoint(ep, role: str) -> None:
+    """Refuse an endpoint zenoh would take without a word and never reach: a protocol we do
+    not know, an address without ``host:port``, a port that is not 1–65535 (0, "any free
+    port", only to listen on)."""
+    usage = (
+        "use <proto>/<host>:<port>, e.g. tcp/127.0.0.1:7447 (protocols: tcp, udp, tls, quic, "
+        "ws; or unixsock-stream/<path>)"
+    )
+    if not isinstance(ep, str) or not _ENDPOINT_RE.match(ep):
+        raise ZenohConfigError(f"Zenoh {role} endpoint {ep!r} is not valid; {usage}")
+    proto, _, rest = ep.partition("/")
+    addr = re.split(r"[?#]", rest, maxsplit=1)[0]  # endpoint metadata / config follow
+    if proto == "unixsock-stream":
+        if not addr:
+            raise ZenohConfigError(f"Zenoh {role} endpoint {ep!r} names no socket path; {usage}")
+        return
+    host, sep, port = addr.rpartition(":")
+    low = 0 if role == "listen" else 1
+    if not (sep and host and port.isdigit() and low <= int(port) <= 65535):
+        raise ZenohConfigError(
+            f"Zenoh {role} endpoint {ep!r}: {addr!r} is not <host>:<port> with a port in "
+            f"{low}–65535; {usage}"
+        )
+
+
 class ZenohConfigError(AuvExciteError):
     """A Zenoh endpoint, mode or config file is not usable."""
 
@@ -69,12 +94,9 @@ class ZenohSettings:
     def __post_init__(self):
         object.__setattr__(self, "listen", tuple(self.listen))
         object.__setattr__(self, "connect", tuple(self.connect))
-        for ep in (*self.listen, *self.connect):
-            if not isinstance(ep, str) or not _ENDPOINT_RE.match(ep):
-                raise ZenohConfigError(
-                    f"Zenoh endpoint {ep!r} is not valid; use <proto>/<address>, e.g. "
-                    "tcp/127.0.0.1:7447 (protocols: tcp, udp, tls, quic, ws, unixsock-stream)"
-                )
+        for role, eps in (("listen", self.listen), ("connect", self.connect)):
+            for ep in eps:
+                _check_endpoint(ep, role)
         if self.mode not in _MODES:
             raise ZenohConfigError(f"Zenoh mode {self.mode!r} is not one of {_MODES}")
         if self.config_file is not None and not Path(self.config_file).is_file():
