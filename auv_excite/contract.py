@@ -37,6 +37,7 @@ __all__ = [
     "MAX_PAYLOAD_BYTES",
     "ContractError",
     "Keys",
+    "check_trial_id",
     "Command",
     "Measurement",
     "Truth",
@@ -282,6 +283,22 @@ _STAMP = {
 _NUMBER = {"type": "number"}
 _TIME = {"type": "number", "minimum": 0, "description": "[s]"}
 _TRIAL_ID = {"type": "string", "maxLength": 128, "description": "'' before any trial"}
+#: What a trial id given to a node may be: it is also the stem of the trial's log files, so
+#: no path separators and no leading dot (``../x`` would put the logs outside ``--out``).
+TRIAL_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+
+
+def check_trial_id(trial_id, what: str = "trial id") -> None:
+    """Refuse a trial id that cannot be a log file's stem (see :data:`TRIAL_ID_PATTERN`)."""
+    import re
+
+    if not (isinstance(trial_id, str) and re.match(TRIAL_ID_PATTERN, trial_id)):
+        raise AuvExciteError(
+            f"{what} {trial_id!r}: use 1–128 letters, digits, '.', '_' or '-', starting with a "
+            "letter or digit (it names the log files, so no '/' and no leading '.')"
+        )
+
+
 _NAME_SCHEMA = {"type": "string", "pattern": _NAME}
 
 
