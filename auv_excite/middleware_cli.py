@@ -148,6 +148,8 @@ def _sim_config(args):
         theta = true_parameters(model, args.true_params, args.seed)
         sigma = {**noise_sigma_for_profile(model, plan.u, plan.sample_period, theta, args.snr),
                  **sigma}  # fmt: skip
+    if args.rate_limit_deg is not None and not args.rate_limit_deg > 0:  # said in degrees
+        raise AuvExciteError(f"--rate-limit-deg must be > 0 [deg/s], got {args.rate_limit_deg!r}")
     rate = None if args.rate_limit_deg is None else math.radians(args.rate_limit_deg)
     return SimConfig(
         model=args.model, vehicle=args.vehicle, channels=channels, dt=args.dt,
@@ -164,6 +166,11 @@ def _player_config(args):
 
     plan = plan_from_profile(args.profile)
     if args.envelope and any(e.strip().lower() == "none" for e in args.envelope):
+        if len(args.envelope) > 1:  # limits and "none" together: which was meant?
+            raise AuvExciteError(
+                f"--envelope {' --envelope '.join(args.envelope)}: 'none' switches the "
+                "envelope off and cannot be given with limits; give either limits or none"
+            )
         envelope = {}
     elif args.envelope:
         envelope = parse_assignments(args.envelope, "--envelope")

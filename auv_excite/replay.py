@@ -227,9 +227,19 @@ def run_replay(args: argparse.Namespace) -> int:
     from .nodes_impl.identifier import format_table
     from .zenoh_config import settings_from_args
 
+    settings = None
     try:
         if args.publish:
+            from .zenoh_config import build_config
+
             check_rate_factor(args.rate_factor, "--rate-factor")
+            settings = settings_from_args(args)
+            if not (settings.listen or settings.connect or settings.config_file):
+                raise AuvExciteError(
+                    "--publish needs somewhere to publish: --connect ENDPOINT (a router or "
+                    "the nodes), --listen ENDPOINT, or --zenoh-config FILE"
+                )
+            build_config(settings)  # a config file zenoh cannot load: now, not after estimating
         if args.rrd:
             check_output_path(args.rrd, "--rrd review")
         log = read_log(args.log)
@@ -265,7 +275,7 @@ def run_replay(args: argparse.Namespace) -> int:
             from .nodes_impl.common import install_stop_handlers
 
             install_stop_handlers(stop)
-            n = publish_log(log, settings_from_args(args), rate_factor=args.rate_factor, stop=stop)
+            n = publish_log(log, settings, rate_factor=args.rate_factor, stop=stop)
             print(f"republished {n} messages", file=sys.stderr)
     except (AuvExciteError, OSError, RuntimeError) as exc:  # rerun raises RuntimeError
         print(f"auv-excite replay: {exc}", file=sys.stderr)

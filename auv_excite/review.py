@@ -149,11 +149,20 @@ class ReviewLog:
         self.rrd_path = None if rrd_path is None else Path(rrd_path)
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
         sinks = []
+        if connect is not None:  # first: a bad URL is refused before any file is made
+            try:
+                sinks.append(rr.GrpcSink(connect))
+            except RuntimeError as exc:  # what rerun raises for a URL it cannot parse
+                raise ReviewError(
+                    f"rerun viewer URL {connect!r} is not valid ({exc}); use e.g. "
+                    "rerun+http://127.0.0.1:9876/proxy"
+                ) from None
         if self.rrd_path is not None:
             self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(self.rrd_path)))
-        if connect is not None:
-            sinks.append(rr.GrpcSink(connect))
+            try:
+                sinks.insert(0, rr.FileSink(str(self.rrd_path)))
+            except RuntimeError as exc:  # rerun cannot create the file
+                raise ReviewError(f"review {str(self.rrd_path)!r}: {exc}") from None
         self.rec.set_sinks(*sinks)
         self._buf: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
         self._pose: list[tuple[float, list[float], list[float]]] = []

@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .contract import check_trial_id
 from .errors import AuvExciteError
 from .nodes_impl.common import SUMMARY_PREFIX, NodeExit, check_rate_factor
 
@@ -114,6 +115,8 @@ class TrialSpec:
             )
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise AuvExciteError(f"trial seed: expected an integer >= 0, got {self.seed!r}")
+        if self.trial_id is not None:
+            check_trial_id(self.trial_id, "trial --trial-id")
 
 
 @dataclass
@@ -293,12 +296,23 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     return outcome
 
 
+#: How long the player is given to notice that another node died (it aborts by liveliness
+#: during a trial) before the launcher stops waiting for it [s].
+_DIED_GRACE = 5.0
+
+
 def _wait(proc, deadline: float, stop: threading.Event, watch: dict) -> None:
-    """Wait for ``proc`` to exit, the deadline, ``stop``, or another watched node to fail."""
+    """Wait for ``proc`` to exit, the deadline, ``stop``, or another watched node to fail
+    (then at most :data:`_DIED_GRACE` more: a node that died before the trial, say with bad
+    settings, would otherwise keep the player waiting its whole ``wait_timeout``)."""
+    died_at = None
     while proc.poll() is None and time.monotonic() < deadline and not stop.is_set():
-        if any(p is not proc and p.poll() not in (None, 0) for p in watch.values()):
-            # another node died: the player notices by liveliness and aborts; give it time
-            stop.wait(0.1)
+        if died_at is None and any(
+            p is not proc and p.poll() not in (None, 0) for p in watch.values()
+        ):
+            died_at = time.monotonic()
+        if died_at is not None and time.monotonic() - died_at > _DIED_GRACE:
+            return
         stop.wait(0.05)
 
 
@@ -361,6 +375,15 @@ def run_trial(args: argparse.Namespace) -> int:
     install_stop_handlers(stop)
     try:
         profile = args.profile or _shipped_profile(args.model)
+        if args.profile and args.model:  # --model picks a shipped design; it cannot override
+            from .profiles import load_profile
+
+            got = load_profile(args.profile).model
+            if got != args.model:
+                raise AuvExciteError(
+                    f"--model {args.model} but {args.profile} is a {got!r} profile; --model "
+                    "only picks the shipped design when no --profile is given"
+                )
         spec = TrialSpec(
             profile=profile, out_dir=args.out, trial_id=args.trial_id,
             rate_factor=args.rate_factor, true_params=args.true_params, seed=args.seed,
@@ -378,7 +401,10 @@ def run_trial(args: argparse.Namespace) -> int:
 def report_outcome(outcome: TrialOutcome) -> int:
     """Print where the logs are and the estimate table; return the trial's exit code."""
     print(f"trial {outcome.trial_id}: {outcome.message}")
-    print(f"  MCAP:  {outcome.mcap}")
+    if outcome.mcap and Path(outcome.mcap).is_file():
+        print(f"  MCAP:  {outcome.mcap}")
+    else:
+        print(f"  MCAP:  none written (see the node outputs {outcome.trial_id}.*.err)")
     if outcome.rrd:
         print(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
     if outcome.table:

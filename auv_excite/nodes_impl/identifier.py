@@ -20,7 +20,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..contract import ContractError, Estimate, Keys, Measurement, Trial, Truth, encode
+from ..contract import (
+    ContractError,
+    Estimate,
+    Keys,
+    Measurement,
+    Trial,
+    Truth,
+    check_trial_id,
+    encode,
+)
 from ..errors import AuvExciteError
 from ..recording import McapRecorder, SequenceTracker, free_log_stem
 from ..zenoh_config import ZenohSettings, open_session
@@ -81,6 +90,8 @@ class IdentifierConfig:
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self):
+        if self.trial_id is not None:
+            check_trial_id(self.trial_id)
         if not self.rolling_period >= 0:
             raise AuvExciteError(f"rolling_period must be >= 0 s, got {self.rolling_period}")
         if not self.end_grace > 0:
@@ -205,22 +216,27 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
     refusals = Refusals("identifier")
     seqs = SequenceTracker()
     inbox = Inbox(maxsize=200_000)
-    recorder = McapRecorder(
-        out / f"{stem}.mcap", keys, chunk_size=config.chunk_size, flush_period=config.flush_period
-    )
-    review = None
+    # The session (listen endpoints) and the review (viewer URL) first: a setting that fails
+    # leaves no log behind.
+    recorder = review = None
     try:
-        if config.rrd or config.rerun_connect:
-            from ..review import ReviewLog
-
-            review = ReviewLog(
-                out / f"{stem}.rrd" if config.rrd else None,
-                connect=config.rerun_connect,
-                recording_id=stem,
-                trial_id=config.trial_id,
-            )
-            summary.rrd = str(review.rrd_path) if review.rrd_path else ""
         with open_session(config.zenoh) as session:
+            if config.rrd or config.rerun_connect:
+                from ..review import ReviewLog
+
+                review = ReviewLog(
+                    out / f"{stem}.rrd" if config.rrd else None,
+                    connect=config.rerun_connect,
+                    recording_id=stem,
+                    trial_id=config.trial_id,
+                )
+                summary.rrd = str(review.rrd_path) if review.rrd_path else ""
+            recorder = McapRecorder(
+                out / f"{stem}.mcap",
+                keys,
+                chunk_size=config.chunk_size,
+                flush_period=config.flush_period,
+            )
             sub = session.declare_subscriber(keys.all, inbox.callback)
             estimator = _Estimator(session, keys, inbox)
             estimator.start()
@@ -235,7 +251,8 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                 estimator.close()
                 summary.message = "; ".join(estimator.failures) or summary.message
     finally:
-        recorder.close()
+        if recorder is not None:
+            recorder.close()
         if review is not None:
             review.close()
     summary.recorded = dict(recorder.counts)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..contract import Command, Keys, Measurement, Trial
+from ..contract import Command, Keys, Measurement, Trial, check_trial_id
 from ..errors import AuvExciteError
 from ..recording import SequenceTracker
 from ..zenoh_config import ZenohSettings, open_session
@@ -167,6 +167,10 @@ def default_envelope(
     from ..models import build_model
     from ..simulation import simulate
 
+    for name, v in (("factor", factor), ("snr", snr)):
+        # a NaN or a limit <= 0 would leave outputs without a limit: no abort protection
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise AuvExciteError(f"envelope {name} must be a finite number > 0, got {v!r}")
     model = build_model(plan.model, plan.vehicle, channels=plan.channels)
     lo, hi = model.prior_bounds()
     rng = np.random.default_rng(seed)
@@ -233,12 +237,17 @@ class PlayerConfig:
 
     def __post_init__(self):
         check_rate_factor(self.rate_factor)
-        if not self.silence_timeout > 0 or not self.wait_timeout > 0:
-            raise AuvExciteError("silence_timeout and wait_timeout must be > 0 s")
+        check_trial_id(self.trial_id)
+        for name in ("silence_timeout", "wait_timeout"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise AuvExciteError(f"{name} must be a finite time > 0 [s], got {v!r}")
         if self.envelope_samples < 1:
             raise AuvExciteError(f"envelope_samples must be >= 1, got {self.envelope_samples}")
-        if not self.lead >= 0:
-            raise AuvExciteError(f"lead must be >= 0 s, got {self.lead}")
+        if not (
+            isinstance(self.lead, (int, float)) and math.isfinite(self.lead) and self.lead >= 0
+        ):
+            raise AuvExciteError(f"lead must be a finite time >= 0 [s], got {self.lead!r}")
         if self.envelope:
             from ..models import MODEL_KINDS
 
@@ -440,8 +449,13 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
 
         try:
             missing = wait_for_nodes(session, keys, config.require, config.wait_timeout, stop)
-            if missing or stop.is_set():
-                summary.exit_code = NodeExit.NOT_READY if missing else NodeExit.OK
+            if stop.is_set():  # SIGINT/SIGTERM while waiting: a clean stop, nothing played
+                summary.exit_code = NodeExit.OK
+                summary.reason = "stopped by signal before the trial started"
+                log.info("player: %s", summary.reason)
+                return summary
+            if missing:
+                summary.exit_code = NodeExit.NOT_READY
                 summary.reason = f"nodes not alive after {config.wait_timeout} s: {missing}"
                 log.error("player: %s", summary.reason)
                 return summary

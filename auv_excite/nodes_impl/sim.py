@@ -88,6 +88,14 @@ class SimConfig:
             )
         if self.rate_limit is not None and not self.rate_limit > 0:
             raise AuvExciteError(f"rate_limit must be > 0 [rad/s] or None, got {self.rate_limit}")
+        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
+            raise AuvExciteError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.max_ticks is not None and not (
+            isinstance(self.max_ticks, int) and self.max_ticks >= 1
+        ):
+            raise AuvExciteError(
+                f"max_ticks must be an integer >= 1 or None, got {self.max_ticks!r}"
+            )
         from ..models import MODEL_KINDS
 
         if self.model not in MODEL_KINDS:
