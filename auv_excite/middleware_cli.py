@@ -86,7 +86,11 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> None:
 
 def _add_player_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", required=True, help="profile JSON to play")
-    p.add_argument("--trial-id", default=None, help="trial name (default: from the time)")
+    p.add_argument(
+        "--trial-id",
+        default=None,
+        help="trial name, also the log files' stem: letters, digits, . _ - (default: the time)",
+    )
     p.add_argument("--rate-factor", type=float, default=1.0, help="speed (x real time)")
     p.add_argument("--require", default="sim", help="nodes to wait for, comma separated")
     p.add_argument("--wait-timeout", type=float, default=60.0, help="wait for nodes [s]")

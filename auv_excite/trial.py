@@ -341,7 +341,11 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of true parameters and noise")
     parser.add_argument("--snr", type=float, default=30.0, help="measurement SNR [-]")
     parser.add_argument("--out", default="logs", help="output folder")
-    parser.add_argument("--trial-id", default=None, help="trial name")
+    parser.add_argument(
+        "--trial-id",
+        default=None,
+        help="trial name, also the log files' stem: letters, digits, . _ - (default: the time)",
+    )
     parser.add_argument("--rolling-period", type=float, default=10.0, help="[s]; 0 = off")
     parser.add_argument(
         "--envelope", action="append", default=[], metavar="OUT=LIMIT",
