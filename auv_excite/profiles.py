@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import AuvExciteError, ProfileError
+from .errors import AuvExciteError, ProfileError, VehicleFileError
 from .models import MODEL_KINDS, Model, build_model
 
 __all__ = ["FORMAT", "Profile", "load_profile", "save_profile", "profile_from_input"]
@@ -267,7 +267,10 @@ def load_profile(path, *, check_bounds: bool = True) -> Profile:
         raise ProfileError(f"profile {str(path)!r} is not valid JSON: {exc}") from None
     if isinstance(doc, dict) and isinstance(doc.get("vehicle"), str):
         doc["vehicle"] = _vehicle_from_file(doc["vehicle"], path.parent)
-    return profile_from_json(doc, name=path.stem, check_bounds=check_bounds)
+    try:
+        return profile_from_json(doc, name=path.stem, check_bounds=check_bounds)
+    except VehicleFileError as exc:  # the vehicle it names was moved, deleted or changed
+        raise VehicleFileError(f"profile {str(path)!r}: {exc}") from None
 
 
 def _vehicle_for_file(vehicle: str, folder: Path) -> str:

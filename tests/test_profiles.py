@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from auv_excite.errors import ProfileError
+from auv_excite.errors import ProfileError, VehicleFileError
 from auv_excite.models import build_model
 from auv_excite.profiles import FORMAT, load_profile, profile_from_input, save_profile
 
@@ -195,4 +195,12 @@ def test_a_profile_that_is_not_utf8_is_refused_by_name(tmp_path):
     path = tmp_path / "p_bin.json"
     path.write_bytes(b'{"format": "\xff\xfe\x00"}')
     with pytest.raises(ProfileError, match=r"p_bin\.json.*not UTF-8.*profiles are UTF-8 JSON"):
+        load_profile(path)
+
+
+def test_a_profile_whose_vehicle_file_is_gone_is_named_in_the_error(tmp_path):
+    doc = _doc()
+    doc["vehicle"] = "myveh.toml"  # written next to it once, deleted since
+    path = _write(tmp_path, doc)
+    with pytest.raises(VehicleFileError, match=r"profile '.*p\.json': vehicle 'myveh\.toml'"):
         load_profile(path)
