@@ -34,17 +34,6 @@ def _crlb_table(result, title: str = "") -> str:
     return "\n".join(lines)
 
 
-def _finite_or_null(obj):
-    """``obj`` with every non-finite float (NaN, ±inf) replaced by ``None`` (JSON null)."""
-    if isinstance(obj, dict):
-        return {k: _finite_or_null(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite_or_null(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _cmd_crlb(args) -> int:
     from .information import analyse
     from .noise import NoiseModel
@@ -55,8 +44,8 @@ def _cmd_crlb(args) -> int:
     noise = NoiseModel(snr=args.snr, snr_unit=args.snr_unit)
     result = analyse(model, profile.u, profile.sample_period, noise=noise)
     if args.json:
-        # Strict JSON: a bound that does not exist (e.g. U = 0) is null, never NaN.
-        print(json.dumps(_finite_or_null(result.to_dict()), indent=1, allow_nan=False))
+        # strict JSON: to_dict writes a bound that does not exist (e.g. U = 0) as null
+        print(json.dumps(result.to_dict(), indent=1, allow_nan=False))
     else:
         snr = f"SNR {args.snr:g}" + (" dB" if args.snr_unit == "db" else " (amplitude ratio)")
         print(_crlb_table(result, f"{profile.name}: {model.describe()}, {snr}"))

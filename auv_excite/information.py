@@ -185,20 +185,26 @@ class InformationResult:
     y: np.ndarray
 
     def to_dict(self) -> dict:
+        """JSON-able form; a bound that does not exist (NaN or inf, e.g. at U = 0) is None."""
+
+        def num(x):
+            x = float(x)
+            return x if np.isfinite(x) else None
+
         return {
             "parameters": [
                 {
                     "name": n,
                     "nominal": float(t),
-                    "crlb_std": float(s),
-                    "relative_crlb_percent": float(r),
+                    "crlb_std": num(s),
+                    "relative_crlb_percent": num(r),
                 }
                 for n, t, s, r in zip(
                     self.parameter_names, self.theta, self.crlb_std, self.relative_crlb_percent
                 )
             ],
-            "criteria": {k: float(v) for k, v in self.criteria.items()},
-            "sigma": [float(s) for s in self.sigma],
+            "criteria": {k: num(v) for k, v in self.criteria.items()},
+            "sigma": [num(s) for s in self.sigma],
         }
 
 
