@@ -468,6 +468,7 @@ def save_measurement(path, t, z, output_names) -> None:
     output_names : sequence of str
         Output channel names (the model's ``output_names``).
     """
+    import io
     import json
     from pathlib import Path
 
@@ -481,10 +482,13 @@ def save_measurement(path, t, z, output_names) -> None:
         raise EstimationError(f"z: expected shape [{t.size}, {len(names)}], got {z.shape}")
     if path.suffix.lower() == ".json":
         doc = {"format": MEASUREMENT_FORMAT, "outputs": names, "t": t.tolist(), "z": z.tolist()}
-        write_atomic(path, json.dumps(doc), "measurement")
+        text = json.dumps(doc)
     else:
+        buf = io.StringIO()
         header = ",".join(["t", *names])
-        np.savetxt(path, np.column_stack([t, z]), delimiter=",", header=header, comments="")
+        np.savetxt(buf, np.column_stack([t, z]), delimiter=",", header=header, comments="")
+        text = buf.getvalue()
+    write_atomic(path, text, "measurement")
 
 
 def load_measurement(path, output_names) -> tuple[np.ndarray | None, np.ndarray]:
@@ -622,13 +626,12 @@ def run_estimate_cli(args) -> int:
     """Run ``auv-excite estimate``; returns 0 if the fit converged, 1 if not, 2 on bad input."""
     import sys
 
-    from .files import check_output_path, table_stream, write_json_result
+    from .files import check_json_destination, table_stream, write_json_result
 
     try:
         from .profiles import load_profile
 
-        if args.json not in (None, "-"):
-            check_output_path(args.json, "--json", streams=True)  # before the fit, not after it
+        check_json_destination(args.json)  # before the fit, not after it
         profile = load_profile(args.profile)
         model = profile.build_model()
         u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)

@@ -18,7 +18,7 @@ from .evaluation import (
     format_result,
     monte_carlo,
 )
-from .files import check_output_path, table_stream, write_json_result
+from .files import check_json_destination, table_stream, write_json_result
 
 __all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
 
@@ -76,8 +76,7 @@ def run_evaluate_cli(args) -> int:
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
-        if args.json not in (None, "-"):
-            check_output_path(args.json, "--json", streams=True)  # before the campaign
+        check_json_destination(args.json)  # before the campaign, not after it
         experiment = Experiment.from_profile(args.profile)
         status = 0
         try:

@@ -19,6 +19,7 @@ from .errors import AuvExciteError
 
 __all__ = [
     "OutputPathError",
+    "check_json_destination",
     "check_output_path",
     "table_stream",
     "write_atomic",
@@ -116,6 +117,13 @@ def table_stream(json_dest):
     """Where a command prints its human table: stderr when ``--json -`` puts the JSON on
     stdout (so that stdout parses as JSON), stdout otherwise."""
     return sys.stderr if json_dest == "-" else sys.stdout
+
+
+def check_json_destination(dest, what: str = "--json") -> None:
+    """Refuse, before the work, a ``--json`` destination :func:`write_json_result` could not
+    write (None: no JSON asked for; ``"-"``: stdout)."""
+    if dest not in (None, "-"):
+        check_output_path(dest, what, streams=True)
 
 
 def write_json_result(dest, doc, what: str = "JSON result") -> None:
