@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import signal
 import subprocess
@@ -29,7 +28,7 @@ from pathlib import Path
 
 from .contract import check_trial_id
 from .errors import AuvExciteError
-from .nodes_impl.common import SUMMARY_PREFIX, NodeExit, check_rate_factor
+from .nodes_impl.common import SUMMARY_PREFIX, NodeExit, check_rate_factor, is_finite_number
 
 __all__ = [
     "TrialSpec",
@@ -96,12 +95,7 @@ class TrialSpec:
     def __post_init__(self) -> None:
         def positive(name, allow_zero=False):
             v = getattr(self, name)
-            ok = (
-                isinstance(v, (int, float))
-                and math.isfinite(v)
-                and (v >= 0 if allow_zero else v > 0)
-            )
-            if not ok:
+            if not (is_finite_number(v) and (v >= 0 if allow_zero else v > 0)):
                 want = ">= 0" if allow_zero else "> 0"
                 raise AuvExciteError(f"trial {name}: expected a finite number {want}, got {v!r}")
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import numbers
 import queue
 import signal
@@ -26,6 +27,7 @@ from ..contract import ContractError, Keys, decode, encode
 __all__ = [
     "SUMMARY_PREFIX",
     "check_rate_factor",
+    "is_finite_number",
     "NodeExit",
     "install_stop_handlers",
     "Inbox",
@@ -47,18 +49,19 @@ SUMMARY_PREFIX = "AUV_EXCITE_SUMMARY "
 RATE_FACTOR_RANGE = (1e-3, 1e3)
 
 
+def is_finite_number(v) -> bool:
+    """A real number (not a bool) that is neither NaN nor ±inf: what every timing, limit and
+    speed setting of the nodes and the launcher must be before its range is checked."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def check_rate_factor(rate_factor, what: str = "rate_factor") -> None:
     """Refuse a speed outside :data:`RATE_FACTOR_RANGE` (every node and the trial launcher
     use this one check, so a trial is refused before its processes start)."""
     from ..errors import AuvExciteError
 
     lo, hi = RATE_FACTOR_RANGE
-    ok = (
-        isinstance(rate_factor, numbers.Real)
-        and not isinstance(rate_factor, bool)
-        and lo <= rate_factor <= hi  # False for NaN
-    )
-    if not ok:
+    if not (is_finite_number(rate_factor) and lo <= rate_factor <= hi):
         raise AuvExciteError(
             f"{what} must be a number in [{lo:g}, {hi:g}] [x real time], got {rate_factor!r}"
         )

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ from .common import (
     Refusals,
     SeqPublisher,
     check_rate_factor,
+    is_finite_number,
     sleep_until,
     wait_for_nodes,
 )
@@ -169,7 +169,7 @@ def default_envelope(
 
     for name, v in (("factor", factor), ("snr", snr)):
         # a NaN or a limit <= 0 would leave outputs without a limit: no abort protection
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        if not (is_finite_number(v) and v > 0):
             raise AuvExciteError(f"envelope {name} must be a finite number > 0, got {v!r}")
     model = build_model(plan.model, plan.vehicle, channels=plan.channels)
     lo, hi = model.prior_bounds()
@@ -240,13 +240,11 @@ class PlayerConfig:
         check_trial_id(self.trial_id)
         for name in ("silence_timeout", "wait_timeout"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (is_finite_number(v) and v > 0):
                 raise AuvExciteError(f"{name} must be a finite time > 0 [s], got {v!r}")
         if self.envelope_samples < 1:
             raise AuvExciteError(f"envelope_samples must be >= 1, got {self.envelope_samples}")
-        if not (
-            isinstance(self.lead, (int, float)) and math.isfinite(self.lead) and self.lead >= 0
-        ):
+        if not (is_finite_number(self.lead) and self.lead >= 0):
             raise AuvExciteError(f"lead must be a finite time >= 0 [s], got {self.lead!r}")
         if self.envelope:
             from ..models import MODEL_KINDS
@@ -259,7 +257,7 @@ class PlayerConfig:
                     f"{self.plan.model!r}; outputs are {list(outputs)}"
                 )
             for name, lam in self.envelope.items():
-                if not (isinstance(lam, (int, float)) and math.isfinite(lam) and lam > 0):
+                if not (is_finite_number(lam) and lam > 0):
                     raise AuvExciteError(
                         f"envelope of {name!r} must be a finite limit > 0 [output units], "
                         f"got {lam!r}"
