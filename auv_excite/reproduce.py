@@ -951,8 +951,7 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
     from .reproduce_figures import render_report
 
     res["wall_time_s"] = log.elapsed()
-    write_atomic(opts.out / "results.json", json.dumps(res, indent=1, default=_num) + "\n")
-    write_atomic(opts.out / "report.md", render_report(res))
+    _write_results(opts.out, res, render_report(res))
     log(
         f"wrote {opts.out / 'report.md'} and results.json; "
         f"{sum(c['reproduced'] for c in res['claims'])}/{len(res['claims'])} claims reproduced"
@@ -1001,9 +1000,14 @@ def rerender(out) -> dict:
             f"{str(path)!r} is not a complete results.json written by `auv-excite reproduce` "
             f"({type(exc).__name__}: {exc}); {rerun}"
         ) from None
+    _write_results(out, res, report)
+    return res
+
+
+def _write_results(out: Path, res: dict, report: str) -> None:
+    """results.json and report.md, each whole or not at all (see :func:`write_atomic`)."""
     write_atomic(out / "results.json", json.dumps(res, indent=1, default=_num) + "\n")
     write_atomic(out / "report.md", report)
-    return res
 
 
 def add_reproduce_arguments(parser) -> None:

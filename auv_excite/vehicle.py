@@ -318,11 +318,9 @@ def _parse(doc: dict, where: str) -> Vehicle:
                 f"{where}: [models.{kind}] identified must be a list of parameter names, "
                 f"got {names!r}"
             )
-        identified[kind] = tuple(names)
-    # An identified parameter with nominal 0 has an empty prior box (a fraction of |0|) and
-    # no relative CRLB; refuse it here, where the file is known (Vehicle.replace may still
-    # zero a parameter in code, e.g. to switch damping off).
-    for kind, names in identified.items():
+        # An identified parameter with nominal 0 has an empty prior box (a fraction of |0|)
+        # and no relative CRLB; refused here, where the file is known (Vehicle.replace may
+        # still zero a parameter in code, e.g. to switch damping off).
         for n in names:
             entry = params.get(n)
             if entry is not None and entry.value == 0.0:
@@ -332,6 +330,7 @@ def _parse(doc: dict, where: str) -> Vehicle:
                     "empty and the relative CRLB undefined. Give it a non-zero nominal "
                     f"value, or leave it out of [models.{kind}] identified"
                 )
+        identified[kind] = tuple(names)
     try:
         return Vehicle(
             name=name,
