@@ -51,6 +51,23 @@ def parse_assignments(items, what: str) -> dict[str, float]:
     return out
 
 
+def parse_envelope(items) -> dict[str, float] | None:
+    """``--envelope`` arguments: None (none given: the player's default envelope), ``{}``
+    (``none``: no envelope check) or the ``OUT=LIMIT`` limits; ``none`` together with limits
+    is refused (which was meant?). The launcher and the player node both parse with this."""
+    items = list(items or ())
+    if not items:
+        return None
+    if any(str(e).strip().lower() == "none" for e in items):
+        if len(items) > 1:
+            raise AuvExciteError(
+                f"--envelope {' --envelope '.join(map(str, items))}: 'none' switches the "
+                "envelope off and cannot be given with limits; give either limits or none"
+            )
+        return {}
+    return parse_assignments(items, "--envelope")
+
+
 def _setup_logging(verbose: bool) -> None:
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING,
@@ -169,16 +186,8 @@ def _player_config(args):
     from .nodes_impl.player import PlayerConfig, plan_from_profile
 
     plan = plan_from_profile(args.profile)
-    if args.envelope and any(e.strip().lower() == "none" for e in args.envelope):
-        if len(args.envelope) > 1:  # limits and "none" together: which was meant?
-            raise AuvExciteError(
-                f"--envelope {' --envelope '.join(args.envelope)}: 'none' switches the "
-                "envelope off and cannot be given with limits; give either limits or none"
-            )
-        envelope = {}
-    elif args.envelope:
-        envelope = parse_assignments(args.envelope, "--envelope")
-    else:
+    envelope = parse_envelope(args.envelope)
+    if envelope is None:
         from .nodes_impl.player import default_envelope
 
         envelope = default_envelope(plan, factor=args.envelope_factor, snr=args.envelope_snr)

@@ -164,12 +164,12 @@ def _summary(path: Path) -> dict | None:
 
 def _check_envelope(items, plan) -> None:
     """Refuse an ``OUT=LIMIT`` override the player would refuse, before the nodes start."""
-    from .middleware_cli import parse_assignments
+    from .middleware_cli import parse_envelope
     from .nodes_impl.player import PlayerConfig
 
-    if not items or any(str(e).strip().lower() == "none" for e in items):
-        return
-    PlayerConfig(plan=plan, trial_id="check", envelope=parse_assignments(items, "--envelope"))
+    envelope = parse_envelope(items)
+    if envelope:  # None: the player's default; {}: none
+        PlayerConfig(plan=plan, trial_id="check", envelope=envelope)
 
 
 def _new_trial_id(out: Path) -> str:

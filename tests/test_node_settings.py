@@ -101,7 +101,7 @@ def test_sim_settings_are_refused_before_the_node_starts(kwargs, message):
         SimConfig(**kwargs)
 
 
-def test_cli_refusals_say_what_the_user_typed(capsys):
+def test_cli_refusals_say_what_the_user_typed(capsys, tmp_path):
     from auv_excite.cli import main
 
     assert main(["node", "sim", "--rate-limit-deg", "-1"]) == 2
@@ -110,6 +110,11 @@ def test_cli_refusals_say_what_the_user_typed(capsys):
     assert main(["node", "player", "--profile", prof, "--envelope", "v=0.1", "--envelope",
                  "none"]) == 2  # fmt: skip
     assert "cannot be given with limits" in capsys.readouterr().err
+    # the launcher parses --envelope as the player does: refused before any node starts
+    assert main(["trial", "--profile", prof, "--envelope", "v=0.1", "--envelope", "none",
+                 "--out", str(tmp_path / "logs")]) == 2  # fmt: skip
+    assert "cannot be given with limits" in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()
     assert main(["trial", "--profile", "auv_excite/profiles_data/6dof-robust.json",
                  "--model", "sway"]) == 2  # fmt: skip
     assert "is a '6dof' profile" in capsys.readouterr().err
