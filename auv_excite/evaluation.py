@@ -53,6 +53,8 @@ __all__ = [
 ]
 
 _DEG = math.pi / 180.0
+#: The two-sided 95 % quantile of the standard normal, Φ⁻¹(0.975) [-].
+Z_95 = 1.959963984540054
 
 # Output constraints of the paper's designs (MODEL.md §6-7), on the measured outputs:
 # sway |v̇| <= 0.05 m/s²; 6-DOF |φ|, |θ| <= 25° (all zero at rest / trim, so symmetric
@@ -382,6 +384,14 @@ class ParameterSummary:
         ``error_std / crlb_std`` [-]; 1 for an efficient estimator.
     ru_mean, ru_std : float
         Mean and std of RU = 100 · CRLB(θ̂) / |θ̂| [%] (Eq. 25), from each estimate's own bound.
+    coverage_95 : float
+        Fraction of the converged runs whose reported 95 % interval θ̂ ± 1.96 · CRLB(θ̂)
+        contains the true θ [-]. CRLB(θ̂) is the std the estimator reports to its user (at the
+        estimate, with the noise estimated from that run's residuals, as ``auv-excite
+        estimate`` prints it), so 0.95 means the reported uncertainties are honest; the
+        binomial standard error over n runs is sqrt(0.95 · 0.05 / n).
+    z_std : float
+        Std of the normalised errors (θ̂ − θ_true) / CRLB(θ̂) [-]; 1 when they are honest.
     """
 
     name: str
@@ -394,6 +404,8 @@ class ParameterSummary:
     std_over_crlb: float | None
     ru_mean: float | None
     ru_std: float | None
+    coverage_95: float | None = None
+    z_std: float | None = None
 
 
 class CampaignInterrupted(KeyboardInterrupt):
@@ -608,6 +620,14 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
         ru_mean, ru_std = stats(
             [100.0 * np.asarray(r.crlb_std_hat) / np.abs(r.theta_hat) for r in ok]
         )
+        z = [np.subtract(r.theta_hat, r.theta_true) / np.asarray(r.crlb_std_hat) for r in ok]
+        _, z_std = stats(z)
+        # a run whose reported std is NaN (no bound: U = 0) covers nothing
+        coverage = (
+            np.mean(np.abs(np.array(z, dtype=float)) <= Z_95, axis=0)
+            if n
+            else np.full(len(names), np.nan)
+        )
         crlb = (
             np.sqrt(np.mean(np.square([r.crlb_std_true for r in ok]), axis=0))
             if n
@@ -631,6 +651,8 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
             std_over_crlb=num(ratio[j]),
             ru_mean=num(ru_mean[j]),
             ru_std=num(ru_std[j]),
+            coverage_95=num(coverage[j]),
+            z_std=num(z_std[j]),
         )
         for j in range(len(names))
     ]
@@ -764,14 +786,15 @@ def format_result(result: MonteCarloResult) -> str:
 
     head = (
         f"{'parameter':<10} {'nominal':>11} {'mean':>11} {'std':>10} {'crlb std':>10} "
-        f"{'std/crlb':>8} {'RU mean %':>10} {'RU std %':>9}"
+        f"{'std/crlb':>8} {'RU mean %':>10} {'RU std %':>9} {'cover95 %':>9}"
     )
     lines = [head]
     for p in result.parameters:
         lines.append(
             f"{p.name:<10} {p.nominal:>11.5g} {f(p.mean, '>11.5g')} {f(p.std, '>10.4g')} "
             f"{f(p.crlb_std, '>10.4g')} {f(p.std_over_crlb, '>8.3f')} "
-            f"{f(p.ru_mean, '>10.4f')} {f(p.ru_std, '>9.4f')}"
+            f"{f(p.ru_mean, '>10.4f')} {f(p.ru_std, '>9.4f')} "
+            f"{f(None if p.coverage_95 is None else 100 * p.coverage_95, '>9.1f')}"
         )
     where = "nominal" if result.uncertainty == 0 else f"+/-{100 * result.uncertainty:g} % box"
     lines.append("")
@@ -786,6 +809,10 @@ def format_result(result: MonteCarloResult) -> str:
         f"{' dB' if result.snr_unit == 'db' else ''}, seed {result.seed}: "
         f"{result.converged} converged; constraint kept in {result.constraint_kept} of "
         f"{result.constraint_checked} runs checked"
+    )
+    lines.append(
+        "cover95: share of runs whose reported interval estimate +/- 1.96 crlb std (each "
+        "run's own) holds the true value; 95 when the reported uncertainties are honest"
     )
     failures = [r for r in result.records if not r.converged]
     if failures:

@@ -232,6 +232,36 @@ def _fmt(x, spec=".4g") -> str:
     return "–" if x is None else format(x, spec)
 
 
+def _coverage(tables) -> str:
+    """A sentence on the reported uncertainties of Monte Carlo ``tables`` [(label, table)].
+
+    The share of runs whose reported 95 % interval θ̂ ± 1.96 · CRLB(θ̂) holds the truth
+    (``coverage_95`` of :class:`~auv_excite.evaluation.ParameterSummary`), per table, and
+    which parameters lie outside 3 binomial standard errors of 95 %. Empty for results
+    written before the coverage was recorded.
+    """
+    parts, outside, widths = [], [], []
+    for label, table in tables:
+        cov = {n: p.get("coverage_95") for n, p in table["parameters"].items()}
+        if not cov or any(c is None for c in cov.values()):
+            return ""
+        band = 3.0 * math.sqrt(0.95 * 0.05 / max(table["converged"], 1))
+        widths.append(f"±{100 * band:.1f} points for {label}'s {table['converged']} runs")
+        parts.append(f"{label} {100 * min(cov.values()):.1f}–{100 * max(cov.values()):.1f} %")
+        outside += [f"{label} {k} {100 * c:.1f} %" for k, c in cov.items() if abs(c - 0.95) > band]
+    within = f"3 binomial standard errors ({', '.join(widths)})"
+    verdict = (
+        f"every parameter within {within} of 95 %"
+        if not outside
+        else f"outside {within}: " + ", ".join(outside)
+    )
+    return (
+        "Reported uncertainties: the 95 % interval each run reports (θ̂ ± 1.96·CRLB(θ̂), at its "
+        "own estimate with its own noise estimate, as `auv-excite estimate` prints it) holds "
+        f"the true value in {'; '.join(parts)} of the runs — {verdict}."
+    )
+
+
 def _paper(x) -> str:
     """A number of the paper, as the paper prints it."""
     return "–" if x is None else str(x)
@@ -319,6 +349,8 @@ def render_report(res: dict) -> str:
         "",
         f"Converged: optimal {t2['optimal']['converged']}, robust {t2['robust']['converged']}.",
         "",
+        _coverage((("optimal", t2["optimal"]), ("robust", t2["robust"]))),
+        "",
     ]
     t3 = sw["table3"]
     L += [
@@ -339,6 +371,8 @@ def render_report(res: dict) -> str:
         f"Constraint kept on measured v̇: optimal {t3['optimal']['constraint_kept']}/"
         f"{t3['optimal']['constraint_checked']}, robust {t3['robust']['constraint_kept']}/"
         f"{t3['robust']['constraint_checked']} (paper 667/1000 and 1000/1000).",
+        "",
+        _coverage((("optimal", t3["optimal"]), ("robust", t3["robust"]))),
         "",
         "![Fig. 6](fig6_sway_constraint.png)",
         "",
@@ -368,6 +402,8 @@ def render_report(res: dict) -> str:
         "",
         f"Converged: robust {sx['table4']['robust']['converged']}, zigzag "
         f"{sx['table4']['zigzag']['converged']} of {sx['table4']['zigzag']['runs']}.",
+        "",
+        _coverage((("robust", sx["table4"]["robust"]), ("zigzag", sx["table4"]["zigzag"]))),
         "",
     ]
     inp = sx["inputs"]

@@ -8,12 +8,15 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from auv_excite.estimation import estimate
 from auv_excite.evaluation import (
+    Z_95,
     EvaluationError,
     Experiment,
     MonteCarloConfig,
+    format_result,
     monte_carlo,
 )
 from auv_excite.evaluation_cli import add_evaluate_arguments, run_evaluate_cli
@@ -183,6 +186,24 @@ def test_under_uncertainty_ru_is_eq_25_from_each_estimates_own_crlb(sway):
         assert 0.5 <= p.std_over_crlb <= 1.5, p
 
 
+def test_coverage_is_of_the_intervals_each_run_reports_around_its_estimate(sway):
+    # coverage_95 and z_std are computed from what a user of one run sees: the estimate
+    # and the std it reports (at the estimate, with that run's own noise estimate).
+    with _threads() as ex:
+        res = monte_carlo(
+            sway, MonteCarloConfig(20, uncertainty=0.25, seed=4), executor=ex, progress=False
+        )
+    z = (res.array("theta_hat") - res.array("theta_true")) / res.array("crlb_std_hat")
+    assert np.all(np.isfinite(z))
+    for j, p in enumerate(res.parameters):
+        assert p.coverage_95 == np.mean(np.abs(z[:, j]) <= Z_95)
+        assert p.z_std == pytest.approx(z[:, j].std(ddof=1), rel=1e-12)
+    assert Z_95 == pytest.approx(scipy.stats.norm.ppf(0.975), rel=1e-15)
+    table = format_result(res).splitlines()
+    assert "cover95 %" in table[0]
+    assert table[1].split()[-1] == f"{100 * res.parameters[0].coverage_95:.1f}"
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
@@ -214,6 +235,26 @@ def test_sway_at_nominal_the_estimator_is_efficient_500_runs(sway):
     for p in res.parameters:
         assert abs(p.std_over_crlb - 1) <= 0.15, p
         assert abs(p.mean - p.nominal) <= 3 * p.std / math.sqrt(res.converged), p
+        _assert_honest(p, res.converged)
+
+
+def _assert_honest(p, n):
+    """The std a run reports is honest: its 95 % intervals hold the truth in 95 % of the runs
+    (within 3 binomial standard errors) and the normalised errors have unit std (+-15 %)."""
+    assert abs(p.coverage_95 - 0.95) <= 3 * math.sqrt(0.95 * 0.05 / n), p
+    assert abs(p.z_std - 1) <= 0.15, p
+
+
+@pytest.mark.slow
+def test_sway_under_uncertainty_the_reported_uncertainties_are_honest_400_runs(sway):
+    # Under +-25 % each run's truth differs: the interval each run reports around its own
+    # estimate still holds that truth in 95 % of the runs.
+    res = monte_carlo(
+        sway, MonteCarloConfig(runs=400, uncertainty=0.25, seed=2018), workers=2, progress=False
+    )
+    assert res.converged == 400
+    for p in res.parameters:
+        _assert_honest(p, res.converged)
 
 
 @pytest.mark.slow
@@ -311,6 +352,8 @@ def test_evaluate_cli_writes_the_json_of_issue_3(tmp_path, sway, capsys):
         "std_over_crlb",
         "ru_mean",
         "ru_std",
+        "coverage_95",
+        "z_std",
     }
     assert doc["runs"] == 4 and doc["seed"] == 3 and doc["uncertainty"] == 0.0
     # The same campaign through the library gives the same numbers.

@@ -24,6 +24,7 @@ from auv_excite.reproduce import (
     ReproduceOptions,
     _claims,
 )
+from auv_excite.reproduce_figures import _coverage
 
 FIGURES = (
     "fig4_sway_designs.png",
@@ -174,6 +175,8 @@ def test_quick_report_has_every_table_and_figure(quick_report):
                     "finite-difference", "Designs used"):  # fmt: skip
         assert heading in report
     assert "constants are assumed" in report
+    # Tables 2-4 say how often the intervals each run reports hold the truth.
+    assert report.count("Reported uncertainties: the 95 % interval each run reports") == 3
     # The paper's numbers stand beside ours (MODEL.md §9).
     for paper_number in ("4.31", "157.06", "14.942", "1.845", "131.6082", "667/1000"):
         assert paper_number in report
@@ -181,6 +184,20 @@ def test_quick_report_has_every_table_and_figure(quick_report):
         assert res["designs"][key]["source"]
         assert (out / "designs" / f"{key}.json").is_file()
     assert res["budget"] == QUICK.__dict__
+
+
+def test_coverage_sentence_names_the_parameters_outside_the_binomial_band():
+    def table(n, **cov):
+        return {"converged": n, "parameters": {k: {"coverage_95": c} for k, c in cov.items()}}
+
+    ok = _coverage((("optimal", table(1000, Yv=0.944, Yvv=0.957)),))
+    assert "optimal 94.4–95.7 %" in ok
+    assert "every parameter within 3 binomial standard errors (±2.1 points" in ok
+    bad = _coverage((("robust", table(1000, Yv=0.95, Kpp=0.90)), ("zigzag", table(100, Yv=0.9))))
+    assert "outside 3 binomial standard errors" in bad
+    assert "robust Kpp 90.0 %" in bad and "robust Yv" not in bad and "zigzag Yv" not in bad
+    # results written before the coverage was recorded: no sentence rather than a wrong one
+    assert _coverage((("robust", {"converged": 5, "parameters": {"Yv": {}}}),)) == ""
 
 
 @pytest.mark.slow
