@@ -107,7 +107,14 @@ def main() -> None:
     ap.add_argument("--sixdof-iterations", type=int, default=100)
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
-    out = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg()}
+    from auv_excite._jax import jax
+
+    out = {
+        "cpu_count": os.cpu_count(),
+        "load_average": os.getloadavg(),
+        "backend": f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
+    }
+    print(f"JAX backend {out['backend']}, {out['cpu_count']} CPUs", flush=True)
     sway = DesignProblem(model="sway", samples=20)
     out["sway_population"] = population_ratio(sway, 40)
     print("sway population (40 x 20):", json.dumps(out["sway_population"]), flush=True)
