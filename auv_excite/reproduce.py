@@ -434,6 +434,39 @@ def _traces(model, u, thetas, noise) -> np.ndarray:
     return np.array([criterion(M[j], thetas[j], "trace") for j in range(thetas.shape[0])])
 
 
+def _measured_kept(model, u, thetas, noise_draws, bound: float = _VDOT_BOUND) -> np.ndarray:
+    """Per draw of ``thetas`` [K, p]: does the *measured* v̇ (``noise_draws`` [K, N] standard
+    normal, scaled to SNR 30 on each run's own RMS as the Monte Carlo adds it) keep
+    |v̇| <= ``bound`` [m/s²] at every sample? [K] bool."""
+    from .noise import NoiseModel
+    from .simulation import simulate
+
+    y = simulate(model, np.broadcast_to(u, (thetas.shape[0], *u.shape)), _DT, thetas).y
+    iv = model.output_names.index("vdot")
+    z = y[..., iv] + noise_draws * NoiseModel(snr=30.0).sigma(y)[:, iv, None]
+    return np.all(np.abs(z) <= bound, axis=1)
+
+
+def _backed_off(model, u, thetas, noise_draws, kept: float) -> tuple[float, float, np.ndarray]:
+    """The largest s (bisection to 0.001 on [0.5, 1]) for which u0 + s · (u − u0) keeps the
+    measured v̇ on at least ``kept`` of the draws: what a test engineer without a robust
+    design would fly. Returns (s, share kept, the scaled input)."""
+    u0 = np.asarray(model.u0, dtype=float)
+
+    def share(s: float) -> float:
+        return float(np.mean(_measured_kept(model, u0 + s * (u - u0), thetas, noise_draws)))
+
+    lo, hi = 0.5, 1.0
+    if share(lo) < kept:
+        raise ReproduceError(f"half the design's deflections keep the envelope on < {kept}")
+    if share(hi) >= kept:
+        lo = hi
+    while hi - lo > 1e-3:  # share(lo) >= kept throughout
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if share(mid) >= kept else (lo, mid)
+    return lo, share(lo), u0 + lo * (u - u0)
+
+
 def _prior_draws(model, k: int, rng) -> np.ndarray:
     lo, hi = model.prior_bounds()
     return rng.uniform(lo, hi, (k, lo.size))
@@ -448,6 +481,19 @@ def _mc_table(result) -> dict:
 def _tolerance(n: int) -> float:
     """Band for std/CRLB: 3 standard errors of a sample std (1/sqrt(2(n−1))) or 20 %."""
     return max(0.2, 3.0 / math.sqrt(2.0 * max(n - 1, 1)))
+
+
+def _backed_off_sentence(b) -> str:
+    """The design-criteria claim's clause on the backed-off optimal design ('' without one)."""
+    if not b or b.get("diff_se") is None:
+        return ""
+    return (
+        f". Flown safely, with its deflections scaled by {b['scale']:.3f} so that the measured "
+        f"v̇ keeps the bound on {100 * b['kept']:.1f} % of the same draws (unscaled "
+        f"{100 * b['kept_unscaled']:.1f} %, robust {100 * b['kept_robust']:.1f} %), the optimal "
+        f"design's expected criterion is {b['a']:.5f}: robust − backed-off optimal "
+        f"{100 * b['diff'] / b['a']:+.1f} ± {200 * b['diff_se'] / b['a']:.1f} %"
+    )
 
 
 def _claim(cid: str, claim: str, paper: str, reproduced: bool, sentence: str) -> dict:
@@ -547,10 +593,23 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     ]
     if all(v is not None for v in sig) and np.allclose(sig[0], sig[1], rtol=1e-12):
         common = _prior_draws(model, b.rescore, np.random.default_rng([opts.seed, 22]))
-        res["sway"]["expected_criterion_common"] = _paired(
-            _traces(model, u["optimal"], common, sig[0]),
-            _traces(model, u["robust"], common, sig[0]),
+        tr = {k: _traces(model, u[k], common, sig[0]) for k in ("optimal", "robust")}
+        res["sway"]["expected_criterion_common"] = _paired(tr["optimal"], tr["robust"])
+        # What flying the optimal design safely would take: its deflections scaled down until
+        # the measured v̇ keeps the bound on 99 % of the same draws (one noise draw each).
+        noise_draws = np.random.default_rng([opts.seed, 23]).standard_normal(
+            (common.shape[0], u["optimal"].shape[0])
         )
+        scale, share, u_back = _backed_off(model, u["optimal"], common, noise_draws, 0.99)
+        res["sway"]["backed_off_optimal"] = {
+            "kept_target": 0.99,
+            "scale": scale,
+            "kept": share,
+            "kept_unscaled": float(
+                np.mean(_measured_kept(model, u["optimal"], common, noise_draws))
+            ),
+            "kept_robust": float(np.mean(_measured_kept(model, u["robust"], common, noise_draws))),
+        } | _paired(_traces(model, u_back, common, sig[0]), tr["robust"])
     res["sway"]["table3_peak_vdot_quantiles"] = {
         k: [float(q) for q in np.percentile(v, [50, 90, 99, 100])] for k, v in peaks.items()
     }
@@ -875,10 +934,12 @@ def _claims(res: dict) -> list[dict]:
                 + ")"
                 + (
                     "; the optimal design buys its lower expected criterion by exciting beyond "
-                    "what the envelope allows on part of the box (see Fig. 6)."
+                    "what the envelope allows on part of the box (see Fig. 6)"
                     if not prior_ok
-                    else "."
-                ),
+                    else ""
+                )
+                + _backed_off_sentence(sw.get("backed_off_optimal"))
+                + ".",
             )
         )
     # Table 5: robust beats zigzag on every parameter.

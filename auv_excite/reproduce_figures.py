@@ -246,10 +246,10 @@ def _coverage(tables) -> str:
         if not cov or any(c is None for c in cov.values()):
             return ""
         band = 3.0 * math.sqrt(0.95 * 0.05 / max(table["converged"], 1))
-        widths.append(f"±{100 * band:.1f} points for {label}'s {table['converged']} runs")
+        widths.append(f"±{100 * band:.1f} points for {table['converged']} runs")
         parts.append(f"{label} {100 * min(cov.values()):.1f}–{100 * max(cov.values()):.1f} %")
         outside += [f"{label} {k} {100 * c:.1f} %" for k, c in cov.items() if abs(c - 0.95) > band]
-    within = f"3 binomial standard errors ({', '.join(widths)})"
+    within = f"3 binomial standard errors ({', '.join(dict.fromkeys(widths))})"
     verdict = (
         f"every parameter within {within} of 95 %"
         if not outside

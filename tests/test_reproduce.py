@@ -12,6 +12,7 @@ import copy
 import json
 import math
 import re
+from pathlib import Path
 
 import pytest
 
@@ -25,6 +26,8 @@ from auv_excite.reproduce import (
     _claims,
 )
 from auv_excite.reproduce_figures import _coverage
+
+_SHIPPED = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
 
 FIGURES = (
     "fig4_sway_designs.png",
@@ -140,6 +143,41 @@ def test_paired_comparisons_decide_and_are_reported():
     assert "robust − optimal +2.1 ± 0.3 %" in verdict["design_criteria_sway"]["sentence"]
     line = verdict["table3_robust_lower_ru"]["sentence"]
     assert "same θ and noise draws, 1000 runs" in line and "Yvv +1.25 ± 0.25 (significant)" in line
+    assert "Flown safely" not in verdict["design_criteria_sway"]["sentence"]
+    res["sway"]["backed_off_optimal"] = {"kept_target": 0.99, "scale": 0.885, "kept": 0.994,
+                                         "kept_unscaled": 0.552, "kept_robust": 1.0, "a": 0.024,
+                                         "b": 0.0153, "diff": -0.00872, "diff_se": 0.00023,
+                                         "n": 1000}  # fmt: skip
+    line = {c["id"]: c for c in _claims(res)}["design_criteria_sway"]["sentence"]
+    assert "scaled by 0.885 so that the measured v̇ keeps the bound on 99.4 %" in line
+    assert "(unscaled 55.2 %, robust 100.0 %)" in line
+    assert line.endswith("robust − backed-off optimal -36.3 ± 1.9 %.")
+
+
+def test_backed_off_design_is_the_largest_scaling_that_keeps_the_envelope():
+    import numpy as np
+
+    from auv_excite.models import build_model
+    from auv_excite.profiles import load_profile
+    from auv_excite.reproduce import _backed_off, _measured_kept, _prior_draws
+
+    model = build_model("sway")
+    u = np.asarray(load_profile(_SHIPPED / "sway-optimal.json").u)
+    rng = np.random.default_rng(5)
+    theta = _prior_draws(model, 200, rng)
+    noise = rng.standard_normal((200, u.shape[0]))
+    s, share, u_back = _backed_off(model, u, theta, noise, 0.99)
+    assert 0.5 < s < 1.0 and np.allclose(u_back, model.u0 + s * (u - model.u0))
+    assert share >= 0.99 and share == np.mean(_measured_kept(model, u_back, theta, noise))
+    # 0.001 more deflection no longer keeps it (the bisection's resolution)
+    assert (
+        np.mean(_measured_kept(model, model.u0 + (s + 1e-3) * (u - model.u0), theta, noise)) < 0.99
+    )
+    # the measured check is the noisy one: noise-free draws keep it on more
+    assert (
+        _measured_kept(model, u, theta, noise).mean()
+        <= _measured_kept(model, u, theta, 0 * noise).mean()
+    )
 
 
 def test_options_and_budgets_are_validated():
@@ -192,9 +230,11 @@ def test_coverage_sentence_names_the_parameters_outside_the_binomial_band():
 
     ok = _coverage((("optimal", table(1000, Yv=0.944, Yvv=0.957)),))
     assert "optimal 94.4–95.7 %" in ok
-    assert "every parameter within 3 binomial standard errors (±2.1 points" in ok
+    assert "every parameter within 3 binomial standard errors (±2.1 points for 1000 runs)" in ok
     bad = _coverage((("robust", table(1000, Yv=0.95, Kpp=0.90)), ("zigzag", table(100, Yv=0.9))))
-    assert "outside 3 binomial standard errors" in bad
+    assert (
+        "outside 3 binomial standard errors (±2.1 points for 1000 runs, ±6.5 points for 100" in bad
+    )
     assert "robust Kpp 90.0 %" in bad and "robust Yv" not in bad and "zigzag Yv" not in bad
     # results written before the coverage was recorded: no sentence rather than a wrong one
     assert _coverage((("robust", {"converged": 5, "parameters": {"Yv": {}}}),)) == ""

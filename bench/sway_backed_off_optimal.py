@@ -1,0 +1,76 @@
+"""The robust sway design against the optimal one backed off until it keeps the envelope.
+
+    .venv/bin/python bench/sway_backed_off_optimal.py [--draws 1000] [--seed 0]
+                                                      [--kept 0.99]
+
+Issue 4 asks that the robust design's expected tr(M_rel⁻¹) under the ±25 % prior be lower
+than the optimal (nominal) design's; it is 2 % higher, because the optimal design gets its
+information by breaking |v̇| ≤ 0.05 m/s² on ~45 % of the box (`sway_envelope_breaches.py`).
+A test engineer who must keep the envelope without a robust design would do the obvious
+thing: scale the optimal design's rudder deflections (about the neutral input) by s < 1
+until the trial keeps the envelope. This finds, by bisection to 0.001, the largest s whose
+*measured* v̇ (SNR 30 on each run's own RMS, one noise draw per prior draw, as the Monte
+Carlo and the issue's check) keeps the bound on at least ``--kept`` of the draws, and
+compares that backed-off design with the robust one on the same draws: constraint rate,
+expected tr(M_rel⁻¹) with the designs' known R, and the paired difference with two standard
+errors. The search and the constraint check are the reproduction's
+(`reproduce._backed_off`), which reports the same comparison on its own draws. Not a timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from auv_excite.models import build_model
+from auv_excite.profiles import load_profile
+from auv_excite.reproduce import _backed_off, _measured_kept, _paired, _traces
+
+DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--draws", type=int, default=1000, help="prior draws [-]")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the draws and the noise")
+    ap.add_argument("--kept", type=float, default=0.99, help="share of draws to keep [-]")
+    a = ap.parse_args()
+    if not 0.5 <= a.kept <= 1.0:
+        ap.error(f"--kept must be in [0.5, 1], got {a.kept}")
+    model = build_model("sway")
+    lo, hi = model.prior_bounds()
+    rng = np.random.default_rng(a.seed)
+    theta = rng.uniform(lo, hi, (a.draws, lo.size))
+
+    def load(key):
+        path = DATA / f"sway-{key}.json"
+        sigma = json.loads(path.read_text())["design"]["criterion"]["sigma"]
+        return np.asarray(load_profile(path).u, dtype=float), np.array(sigma)
+
+    (u_opt, sigma), (u_rob, sigma_rob) = load("optimal"), load("robust")
+    if not np.array_equal(sigma, sigma_rob):
+        raise SystemExit("the shipped designs assume different noise R")
+    noise = rng.standard_normal((a.draws, u_opt.shape[0]))  # one per run, common to all designs
+    s, _, u_back = _backed_off(model, u_opt, theta, noise, a.kept)
+
+    print(f"{a.draws} prior draws (±25 %, seed {a.seed}), measured v̇ at SNR 30 (own RMS), "
+          f"bound 0.05 m/s², R known (the designs' σ {sigma.tolist()})")  # fmt: skip
+    tr = {}
+    for label, u in (("optimal", u_opt), (f"optimal×{s:.3f}", u_back), ("robust", u_rob)):
+        kept = _measured_kept(model, u, theta, noise)
+        tr[label] = _traces(model, u, theta, sigma)
+        nominal = float(_traces(model, u, model.theta_nominal[None, :], sigma)[0])
+        print(f"  {label:14s} keeps |v̇| <= 0.05 on {100 * kept.mean():5.1f} %  "
+              f"E[tr(M_rel⁻¹)] {tr[label].mean():.5f}  at nominal {nominal:.5f}  "
+              f"peak |δr| {np.degrees(np.abs(u).max()):.2f}°")  # fmt: skip
+    for ref in ("optimal", f"optimal×{s:.3f}"):
+        d = _paired(tr[ref], tr["robust"])
+        print(f"  robust − {ref}: {100 * d['diff'] / d['a']:+.2f} ± "
+              f"{200 * d['diff_se'] / d['a']:.2f} % of the latter's E[tr] (± 2 s.e.)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
