@@ -386,12 +386,14 @@ class ParameterSummary:
         Mean and std of RU = 100 · CRLB(θ̂) / |θ̂| [%] (Eq. 25), from each estimate's own bound.
     coverage_95 : float
         Fraction of the converged runs whose reported 95 % interval θ̂ ± 1.96 · CRLB(θ̂)
-        contains the true θ [-]. CRLB(θ̂) is the std the estimator reports to its user (at the
-        estimate, with the noise estimated from that run's residuals, as ``auv-excite
-        estimate`` prints it), so 0.95 means the reported uncertainties are honest; the
-        binomial standard error over n runs is sqrt(0.95 · 0.05 / n).
+        contains the true θ [-]. CRLB(θ̂) is the std the estimator reports with its estimate
+        (the bound at θ̂, not at the unknown truth), with the true σ or, with
+        ``estimate_noise``, σ estimated from that run's residuals as ``auv-excite estimate``
+        does; 0.95 means the reported uncertainties are honest. A run without a finite bound
+        counts as a miss. The binomial standard error over n runs is sqrt(0.95 · 0.05 / n).
     z_std : float
-        Std of the normalised errors (θ̂ − θ_true) / CRLB(θ̂) [-]; 1 when they are honest.
+        Std of the normalised errors (θ̂ − θ_true) / CRLB(θ̂) over the runs with a finite,
+        non-zero bound [-]; 1 when the reported uncertainties are honest.
     """
 
     name: str
@@ -620,13 +622,18 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
         ru_mean, ru_std = stats(
             [100.0 * np.asarray(r.crlb_std_hat) / np.abs(r.theta_hat) for r in ok]
         )
-        z = [np.subtract(r.theta_hat, r.theta_true) / np.asarray(r.crlb_std_hat) for r in ok]
-        _, z_std = stats(z)
-        # a run whose reported std is NaN (no bound: U = 0) covers nothing
-        coverage = (
-            np.mean(np.abs(np.array(z, dtype=float)) <= Z_95, axis=0)
-            if n
-            else np.full(len(names), np.nan)
+        z = np.array(
+            [np.subtract(r.theta_hat, r.theta_true) / np.asarray(r.crlb_std_hat) for r in ok],
+            dtype=float,
+        ).reshape(n, len(names))
+        # a run whose reported std is NaN (no bound: U = 0) covers nothing, and has no z
+        coverage = np.mean(np.abs(z) <= Z_95, axis=0) if n else np.full(len(names), np.nan)
+        finite = np.isfinite(z)
+        z_std = np.array(
+            [
+                np.std(z[finite[:, j], j], ddof=1) if finite[:, j].sum() > 1 else np.nan
+                for j in range(len(names))
+            ]
         )
         crlb = (
             np.sqrt(np.mean(np.square([r.crlb_std_true for r in ok]), axis=0))

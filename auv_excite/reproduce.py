@@ -448,17 +448,22 @@ def _measured_kept(model, u, thetas, noise_draws, bound: float = _VDOT_BOUND) ->
 
 
 def _backed_off(model, u, thetas, noise_draws, kept: float) -> tuple[float, float, np.ndarray]:
-    """The largest s (bisection to 0.001 on [0.5, 1]) for which u0 + s · (u − u0) keeps the
-    measured v̇ on at least ``kept`` of the draws: what a test engineer without a robust
-    design would fly. Returns (s, share kept, the scaled input)."""
+    """The scaling s in [0.5, 1] for which u0 + s · (u − u0) keeps the measured v̇ on at least
+    ``kept`` of the draws: what a test engineer without a robust design would fly. Found by
+    bisection to 0.001, so it is the largest such s where the kept share falls with s (which
+    it does in practice, not by construction). Returns (s, share kept, the scaled input);
+    a :class:`ReproduceError` where even s = 0.5 does not keep it."""
     u0 = np.asarray(model.u0, dtype=float)
 
     def share(s: float) -> float:
         return float(np.mean(_measured_kept(model, u0 + s * (u - u0), thetas, noise_draws)))
 
     lo, hi = 0.5, 1.0
-    if share(lo) < kept:
-        raise ReproduceError(f"half the design's deflections keep the envelope on < {kept}")
+    if (low := share(lo)) < kept:
+        raise ReproduceError(
+            f"scaled by {lo}, the design keeps |v̇| <= {_VDOT_BOUND} m/s² on only "
+            f"{100 * low:.1f} % of the draws (< {100 * kept:g} % asked for)"
+        )
     if share(hi) >= kept:
         lo = hi
     while hi - lo > 1e-3:  # share(lo) >= kept throughout
@@ -600,16 +605,23 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         noise_draws = np.random.default_rng([opts.seed, 23]).standard_normal(
             (common.shape[0], u["optimal"].shape[0])
         )
-        scale, share, u_back = _backed_off(model, u["optimal"], common, noise_draws, 0.99)
-        res["sway"]["backed_off_optimal"] = {
-            "kept_target": 0.99,
-            "scale": scale,
-            "kept": share,
-            "kept_unscaled": float(
-                np.mean(_measured_kept(model, u["optimal"], common, noise_draws))
-            ),
-            "kept_robust": float(np.mean(_measured_kept(model, u["robust"], common, noise_draws))),
-        } | _paired(_traces(model, u_back, common, sig[0]), tr["robust"])
+        try:
+            scale, share, u_back = _backed_off(model, u["optimal"], common, noise_draws, 0.99)
+        except ReproduceError as exc:  # an optimal design that cannot be flown safely at all
+            log(f"sway: no backed-off optimal design: {exc}")
+            scale = None
+        if scale is not None:
+            res["sway"]["backed_off_optimal"] = {
+                "kept_target": 0.99,
+                "scale": scale,
+                "kept": share,
+                "kept_unscaled": float(
+                    np.mean(_measured_kept(model, u["optimal"], common, noise_draws))
+                ),
+                "kept_robust": float(
+                    np.mean(_measured_kept(model, u["robust"], common, noise_draws))
+                ),
+            } | _paired(_traces(model, u_back, common, sig[0]), tr["robust"])
     res["sway"]["table3_peak_vdot_quantiles"] = {
         k: [float(q) for q in np.percentile(v, [50, 90, 99, 100])] for k, v in peaks.items()
     }

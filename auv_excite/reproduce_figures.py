@@ -241,14 +241,20 @@ def _coverage(tables) -> str:
     written before the coverage was recorded.
     """
     parts, outside, widths = [], [], []
+    estimated = any(table.get("estimate_noise") for _, table in tables)
     for label, table in tables:
         cov = {n: p.get("coverage_95") for n, p in table["parameters"].items()}
+        zs = {n: p.get("z_std") for n, p in table["parameters"].items()}
         if not cov or any(c is None for c in cov.values()):
             return ""
         band = 3.0 * math.sqrt(0.95 * 0.05 / max(table["converged"], 1))
         widths.append(f"±{100 * band:.1f} points for {table['converged']} runs")
         parts.append(f"{label} {100 * min(cov.values()):.1f}–{100 * max(cov.values()):.1f} %")
-        outside += [f"{label} {k} {100 * c:.1f} %" for k, c in cov.items() if abs(c - 0.95) > band]
+        outside += [
+            f"{label} {k} {100 * c:.1f} %" + (f" (z std {zs[k]:.2f})" if zs[k] is not None else "")
+            for k, c in cov.items()
+            if abs(c - 0.95) > band
+        ]
     within = f"3 binomial standard errors ({', '.join(dict.fromkeys(widths))})"
     verdict = (
         f"every parameter within {within} of 95 %"
@@ -256,10 +262,17 @@ def _coverage(tables) -> str:
         else f"outside {within}: " + ", ".join(outside)
     )
     return (
-        "Reported uncertainties: the 95 % interval each run reports (θ̂ ± 1.96·CRLB(θ̂), at its "
-        "own estimate with its own noise estimate, as `auv-excite estimate` prints it) holds "
+        "Reported uncertainties: the 95 % interval each run reports (θ̂ ± 1.96·CRLB(θ̂), the "
+        "bound at its own estimate, not at the unknown truth; "
+        + ("σ estimated from its residuals" if estimated else "noise σ known")
+        + ") holds "
         f"the true value in {'; '.join(parts)} of the runs — {verdict}."
     )
+
+
+def _paragraph(text: str) -> list[str]:
+    """A report paragraph and its blank line, or nothing for an empty text."""
+    return [text, ""] if text else []
 
 
 def _paper(x) -> str:
@@ -349,8 +362,7 @@ def render_report(res: dict) -> str:
         "",
         f"Converged: optimal {t2['optimal']['converged']}, robust {t2['robust']['converged']}.",
         "",
-        _coverage((("optimal", t2["optimal"]), ("robust", t2["robust"]))),
-        "",
+        *_paragraph(_coverage((("optimal", t2["optimal"]), ("robust", t2["robust"])))),
     ]
     t3 = sw["table3"]
     L += [
@@ -372,8 +384,7 @@ def render_report(res: dict) -> str:
         f"{t3['optimal']['constraint_checked']}, robust {t3['robust']['constraint_kept']}/"
         f"{t3['robust']['constraint_checked']} (paper 667/1000 and 1000/1000).",
         "",
-        _coverage((("optimal", t3["optimal"]), ("robust", t3["robust"]))),
-        "",
+        *_paragraph(_coverage((("optimal", t3["optimal"]), ("robust", t3["robust"])))),
         "![Fig. 6](fig6_sway_constraint.png)",
         "",
         "![Fig. 7](fig7_sway_ru.png)",
@@ -403,8 +414,9 @@ def render_report(res: dict) -> str:
         f"Converged: robust {sx['table4']['robust']['converged']}, zigzag "
         f"{sx['table4']['zigzag']['converged']} of {sx['table4']['zigzag']['runs']}.",
         "",
-        _coverage((("robust", sx["table4"]["robust"]), ("zigzag", sx["table4"]["zigzag"]))),
-        "",
+        *_paragraph(
+            _coverage((("robust", sx["table4"]["robust"]), ("zigzag", sx["table4"]["zigzag"])))
+        ),
     ]
     inp = sx["inputs"]
     L += [

@@ -27,7 +27,7 @@ import numpy as np
 
 from auv_excite.models import build_model
 from auv_excite.profiles import load_profile
-from auv_excite.reproduce import _backed_off, _measured_kept, _paired, _traces
+from auv_excite.reproduce import ReproduceError, _backed_off, _measured_kept, _paired, _traces
 
 DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
 
@@ -38,8 +38,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="seed of the draws and the noise")
     ap.add_argument("--kept", type=float, default=0.99, help="share of draws to keep [-]")
     a = ap.parse_args()
-    if not 0.5 <= a.kept <= 1.0:
-        ap.error(f"--kept must be in [0.5, 1], got {a.kept}")
+    if not 0.0 < a.kept <= 1.0:
+        ap.error(f"--kept must be a share in (0, 1], got {a.kept}")
     model = build_model("sway")
     lo, hi = model.prior_bounds()
     rng = np.random.default_rng(a.seed)
@@ -54,7 +54,10 @@ def main() -> None:
     if not np.array_equal(sigma, sigma_rob):
         raise SystemExit("the shipped designs assume different noise R")
     noise = rng.standard_normal((a.draws, u_opt.shape[0]))  # one per run, common to all designs
-    s, _, u_back = _backed_off(model, u_opt, theta, noise, a.kept)
+    try:
+        s, _, u_back = _backed_off(model, u_opt, theta, noise, a.kept)
+    except ReproduceError as exc:
+        raise SystemExit(f"sway_backed_off_optimal: {exc}") from None
 
     print(f"{a.draws} prior draws (±25 %, seed {a.seed}), measured v̇ at SNR 30 (own RMS), "
           f"bound 0.05 m/s², R known (the designs' σ {sigma.tolist()})")  # fmt: skip

@@ -188,7 +188,7 @@ def test_under_uncertainty_ru_is_eq_25_from_each_estimates_own_crlb(sway):
 
 def test_coverage_is_of_the_intervals_each_run_reports_around_its_estimate(sway):
     # coverage_95 and z_std are computed from what a user of one run sees: the estimate
-    # and the std it reports (at the estimate, with that run's own noise estimate).
+    # and the std it reports (the bound at the estimate, not at the unknown truth).
     with _threads() as ex:
         res = monte_carlo(
             sway, MonteCarloConfig(20, uncertainty=0.25, seed=4), executor=ex, progress=False
@@ -202,6 +202,30 @@ def test_coverage_is_of_the_intervals_each_run_reports_around_its_estimate(sway)
     table = format_result(res).splitlines()
     assert "cover95 %" in table[0]
     assert table[1].split()[-1] == f"{100 * res.parameters[0].coverage_95:.1f}"
+
+
+def test_a_run_without_a_finite_bound_is_a_miss_and_has_no_normalised_error(sway):
+    from auv_excite.evaluation import RunRecord, _summarise
+
+    model = sway.build_model()
+    th = list(model.theta_nominal)
+    std = [1.0, 1.0, 1.0]
+
+    def run(i, err, crlb):
+        return RunRecord(i, th, list(np.add(th, err)), crlb, std, True, False, None, 1, "ok")
+
+    records = [
+        run(0, [0.5, 0.5, 0.5], std),
+        run(1, [-1.0, 3.0, 1.5], std),  # outside for Yv (3 > 1.96)
+        run(2, [0.1, 0.2, 0.3], [1.0, float("nan"), 1.0]),  # no bound for Yv: a miss
+        run(3, [2.5, 0.0, -2.5], std),
+    ]
+    with np.errstate(all="raise"):
+        res = _summarise(model, MonteCarloConfig(runs=4), records, {})
+    cov = [p.coverage_95 for p in res.parameters]
+    assert cov == [0.75, 0.5, 0.75]
+    z_yv = [0.5, 3.0, 0.0]  # run 2 has no z for Yv
+    assert res.parameters[1].z_std == pytest.approx(np.std(z_yv, ddof=1), rel=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -173,11 +173,23 @@ def test_backed_off_design_is_the_largest_scaling_that_keeps_the_envelope():
     assert (
         np.mean(_measured_kept(model, model.u0 + (s + 1e-3) * (u - model.u0), theta, noise)) < 0.99
     )
-    # the measured check is the noisy one: noise-free draws keep it on more
-    assert (
-        _measured_kept(model, u, theta, noise).mean()
-        <= _measured_kept(model, u, theta, 0 * noise).mean()
-    )
+    # The noise is the Monte Carlo's: SNR 30 on each run's own RMS (NoiseModel), added to v̇.
+    from auv_excite.noise import NoiseModel
+    from auv_excite.simulation import simulate
+
+    y = simulate(model, np.broadcast_to(u, (200, *u.shape)), 0.05, theta).y
+    z = y[..., 1] + noise * NoiseModel(snr=30.0).sigma(y)[:, 1, None]
+    assert model.output_names[1] == "vdot"
+    kept = _measured_kept(model, u, theta, noise)
+    assert np.array_equal(kept, np.all(np.abs(z) <= 0.05, axis=1))
+    assert not np.array_equal(kept, _measured_kept(model, u, theta, 0 * noise))
+    # an unscaled design that keeps it already is flown as it is
+    rob = np.asarray(load_profile(_SHIPPED / "sway-robust.json").u)
+    s, share, same = _backed_off(model, rob, theta, noise, 0.99)
+    assert s == 1.0 and share == 1.0 and np.array_equal(same, rob)
+    # one that cannot be flown safely even at half its deflections says so
+    with pytest.raises(ReproduceError, match=r"scaled by 0.5, .* on only 0.0 % of the draws"):
+        _backed_off(model, u, theta, 1000 * noise, 0.99)
 
 
 def test_options_and_budgets_are_validated():
