@@ -577,6 +577,16 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         out / "fig6_sway_constraint.png",
     )
     F.plot_ru(ru, names, out / "fig7_sway_ru.png")
+    F.plot_normalised_errors(
+        {
+            k: (r.array("theta_hat") - r.array("theta_true")) / r.array("crlb_std_hat")
+            for k, r in t3.items()
+        },
+        names,
+        out / "fig_sway_normalised_errors.png",
+        "Reported uncertainty, sway: normalised errors of each run's estimate by the CRLB it "
+        "reports, θ drawn from ±25 %",
+    )
     # Both campaigns draw run i's θ and noise from the same seed, so the runs pair up: the
     # difference of RU, run by run, says whether the designs differ at all.
     same_theta = np.array_equal(t3["optimal"].array("theta_true"), t3["robust"].array("theta_true"))
@@ -736,6 +746,13 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         with ThreadPoolExecutor(max_workers=opts.workers) as ex:
             mc[k] = monte_carlo(exp, cfg, executor=ex, chunk_size=1, progress=True)
     res["sixdof"]["table4"] = {k: _mc_table(v) for k, v in mc.items()}
+    F.plot_coverage(
+        {k: [p.coverage_95 for p in v.parameters] for k, v in mc.items()},
+        {k: v.converged for k, v in mc.items()},
+        names,
+        out / "fig_6dof_coverage.png",
+        "Reported uncertainty, 6-DOF at nominal: coverage of each run's 95 % interval",
+    )
     qi = [names.index(n) for n in _QUADRATIC]
     F.plot_estimate_distributions(
         list(_QUADRATIC),

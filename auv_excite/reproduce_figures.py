@@ -19,7 +19,9 @@ __all__ = [
     "plot_constraint",
     "plot_crlb_bars",
     "plot_estimate_distributions",
+    "plot_coverage",
     "plot_inputs",
+    "plot_normalised_errors",
     "plot_ru",
     "plot_sway_responses",
     "plot_zigzag",
@@ -145,6 +147,66 @@ def plot_ru(ru: dict, names, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Fig. 7 — relative uncertainty RU = 100·CRLB(θ̂)/|θ̂|, θ drawn from ±25 %")
+    return _save(fig, path)
+
+
+def plot_normalised_errors(z: dict, names, path: Path, title: str) -> Path:
+    """Histograms of the normalised errors (θ̂ − θ) / CRLB(θ̂) [-] per parameter, per design,
+    over the standard normal density they follow when the reported uncertainties are honest.
+
+    ``z`` maps a design label to z [runs, p] (NaN for a run without an estimate or a bound:
+    counted as outside ±1.96 in the legend's coverage, as in ``coverage_95``).
+    """
+    p = len(names)
+    fig, axes = plt.subplots(1, p, figsize=(4.2 * p, 3.9), squeeze=False)
+    edges = np.linspace(-4.5, 4.5, 37)
+    xs = np.linspace(-4.5, 4.5, 301)
+    for j, ax in enumerate(axes[0]):
+        for label, v in z.items():
+            col = v[:, j]
+            cov = 100.0 * np.mean(np.abs(col) <= 1.959963984540054)
+            ax.hist(np.clip(col[np.isfinite(col)], edges[0], edges[-1]), bins=edges,
+                    density=True, alpha=0.5, color=_COLOURS.get(label),
+                    label=f"{label}: {cov:.1f} % within ±1.96")  # fmt: skip
+        ax.plot(xs, np.exp(-0.5 * xs**2) / math.sqrt(2.0 * math.pi), "k-", lw=1.2, label="N(0, 1)")
+        for s in (-1.96, 1.96):
+            ax.axvline(s, color="grey", ls=":", lw=0.9)
+        ax.set_xlabel("(θ̂ − θ) / CRLB(θ̂) [-]")
+        ax.set_ylabel("probability density [-]")
+        ax.set_title(names[j])
+        ax.legend(fontsize=7, loc="upper left")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_coverage(coverage: dict, runs: dict, names, path: Path, title: str) -> Path:
+    """Per parameter, the share of runs whose reported interval θ̂ ± 1.96·CRLB(θ̂) holds the
+    true θ [%], per input, with 95 % and its 3-binomial-standard-error band.
+
+    ``coverage`` maps an input label to coverage [p] (fractions, None where unknown) and
+    ``runs`` to the converged runs it was computed from.
+    """
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.42 * len(names) + 2.0), 4.4))
+    x = np.arange(len(names))
+    n = min(runs.values())
+    band = 300.0 * math.sqrt(0.95 * 0.05 / max(n, 1))
+    ax.axhspan(95.0 - band, min(100.0, 95.0 + band), color="grey", alpha=0.15,
+               label=f"95 % ± 3 binomial s.e. ({n} runs)")  # fmt: skip
+    ax.axhline(95.0, color="grey", lw=0.9)
+    width = 0.3
+    for i, (label, cov) in enumerate(coverage.items()):
+        vals = np.array([np.nan if c is None else 100.0 * c for c in cov], dtype=float)
+        ax.plot(x + (i - (len(coverage) - 1) / 2) * width, vals, "o", ms=5,
+                color=_COLOURS.get(label), label=f"{label} ({runs[label]} runs)")  # fmt: skip
+    ax.set_xticks(x, names, rotation=90, fontsize=8)
+    ax.set_ylabel("runs whose θ̂ ± 1.96·CRLB(θ̂) holds θ [%]")
+    ax.set_xlabel("parameter")
+    known = [100.0 * c for v in coverage.values() for c in v if c is not None]
+    ax.set_ylim(min([70.0, *known]) - 2.0, 100.5)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_title(title)
     return _save(fig, path)
 
 
@@ -384,7 +446,11 @@ def render_report(res: dict) -> str:
         f"{t3['optimal']['constraint_checked']}, robust {t3['robust']['constraint_kept']}/"
         f"{t3['robust']['constraint_checked']} (paper 667/1000 and 1000/1000).",
         "",
-        *_paragraph(_coverage((("optimal", t3["optimal"]), ("robust", t3["robust"])))),
+        # the figures of the coverage come with it (not in results from before it)
+        *_paragraph(cov3 := _coverage((("optimal", t3["optimal"]), ("robust", t3["robust"])))),
+        *_paragraph(
+            "![Reported uncertainty, sway](fig_sway_normalised_errors.png)" if cov3 else ""
+        ),
         "![Fig. 6](fig6_sway_constraint.png)",
         "",
         "![Fig. 7](fig7_sway_ru.png)",
@@ -415,8 +481,11 @@ def render_report(res: dict) -> str:
         f"{sx['table4']['zigzag']['converged']} of {sx['table4']['zigzag']['runs']}.",
         "",
         *_paragraph(
-            _coverage((("robust", sx["table4"]["robust"]), ("zigzag", sx["table4"]["zigzag"])))
+            cov4 := _coverage(
+                (("robust", sx["table4"]["robust"]), ("zigzag", sx["table4"]["zigzag"]))
+            )
         ),
+        *_paragraph("![Reported uncertainty, 6-DOF](fig_6dof_coverage.png)" if cov4 else ""),
     ]
     inp = sx["inputs"]
     L += [

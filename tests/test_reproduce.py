@@ -40,6 +40,8 @@ FIGURES = (
     "fig10_nonlinear_damping.png",
     "fig_sway_inputs_crlb.png",
     "fig_6dof_inputs_crlb.png",
+    "fig_sway_normalised_errors.png",
+    "fig_6dof_coverage.png",
 )
 CLAIMS = (
     "table2_optimal_better_at_nominal",
