@@ -272,10 +272,10 @@ def _assert_honest(p, n):
 @pytest.mark.slow
 def test_sway_under_uncertainty_the_reported_uncertainties_are_honest_400_runs(sway):
     # Under +-25 % each run's truth differs: the interval each run reports around its own
-    # estimate still holds that truth in 95 % of the runs.
-    res = monte_carlo(
-        sway, MonteCarloConfig(runs=400, uncertainty=0.25, seed=2018), workers=2, progress=False
-    )
+    # estimate, with the noise estimated from its own residuals as `auv-excite estimate`
+    # does, still holds that truth in 95 % of the runs (the 500-run test above: sigma known).
+    cfg = MonteCarloConfig(runs=400, uncertainty=0.25, seed=2018, estimate_noise=True)
+    res = monte_carlo(sway, cfg, workers=2, progress=False)
     assert res.converged == 400
     for p in res.parameters:
         _assert_honest(p, res.converged)
