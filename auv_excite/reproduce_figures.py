@@ -6,6 +6,7 @@ writes one PNG and returns the path. Figure numbers follow Nouri & Valadi (2017)
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -14,6 +15,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from .files import write_atomic  # noqa: E402
 
 __all__ = [
     "plot_constraint",
@@ -33,10 +36,14 @@ _COLOURS = {"optimal": "tab:blue", "robust": "tab:orange", "zigzag": "tab:green"
 
 
 def _save(fig, path: Path) -> Path:
+    """The figure as a PNG at ``path``, written whole or not at all (:func:`write_atomic`)."""
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=110)
+    finally:
+        plt.close(fig)
+    return write_atomic(path, buf.getvalue(), "figure")
 
 
 def plot_inputs(t, inputs: dict, channels, path: Path, title: str) -> Path:

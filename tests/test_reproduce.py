@@ -343,3 +343,32 @@ def test_a_designs_folder_that_is_not_there_is_refused_before_any_work(tmp_path,
     assert not out.exists()
     with pytest.raises(ReproduceError, match="does not exist"):
         ReproduceOptions(out=out, designs_dir=tmp_path / "none")
+
+
+def test_a_figure_is_written_whole_or_not_at_all(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from auv_excite.reproduce_figures import _save
+
+    target = tmp_path / "fig.png"
+    target.write_bytes(b"the figure of an earlier run")
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("renderer failed half way")
+
+    fig.savefig = broken
+    with pytest.raises(RuntimeError, match="half way"):
+        _save(fig, target)
+    assert target.read_bytes() == b"the figure of an earlier run"  # left as it was
+    assert not plt.fignum_exists(fig.number)  # and the figure closed
+    assert [p.name for p in tmp_path.iterdir()] == ["fig.png"]  # no temporary file left
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    assert _save(fig, target) == target
+    assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="directory"):
+        _save(plt.figure(), tmp_path)
