@@ -434,17 +434,22 @@ def _traces(model, u, thetas, noise) -> np.ndarray:
     return np.array([criterion(M[j], thetas[j], "trace") for j in range(thetas.shape[0])])
 
 
-def _measured_kept(model, u, thetas, noise_draws, bound: float = _VDOT_BOUND) -> np.ndarray:
-    """Per draw of ``thetas`` [K, p]: does the *measured* v̇ (``noise_draws`` [K, N] standard
-    normal, scaled to SNR 30 on each run's own RMS as the Monte Carlo adds it) keep
-    |v̇| <= ``bound`` [m/s²] at every sample? [K] bool."""
+def _measured_vdot(model, u, thetas, noise_draws) -> np.ndarray:
+    """The sway model's *measured* v̇ [K, N] [m/s²] for the input u [N, 1] at each draw of
+    ``thetas`` [K, p]: ``noise_draws`` [K, N] standard normal, scaled to SNR 30 on each
+    run's own RMS, as the Monte Carlo adds the noise it checks the constraint on."""
     from .noise import NoiseModel
     from .simulation import simulate
 
     y = simulate(model, np.broadcast_to(u, (thetas.shape[0], *u.shape)), _DT, thetas).y
     iv = model.output_names.index("vdot")
-    z = y[..., iv] + noise_draws * NoiseModel(snr=30.0).sigma(y)[:, iv, None]
-    return np.all(np.abs(z) <= bound, axis=1)
+    return y[..., iv] + noise_draws * NoiseModel(snr=30.0).sigma(y)[:, iv, None]
+
+
+def _measured_kept(model, u, thetas, noise_draws, bound: float = _VDOT_BOUND) -> np.ndarray:
+    """Per draw of ``thetas`` [K, p]: does the measured v̇ (:func:`_measured_vdot`) keep
+    |v̇| <= ``bound`` [m/s²] at every sample? [K] bool."""
+    return np.all(np.abs(_measured_vdot(model, u, thetas, noise_draws)) <= bound, axis=1)
 
 
 def _backed_off(model, u, thetas, noise_draws, kept: float) -> tuple[float, float, np.ndarray]:
@@ -454,9 +459,13 @@ def _backed_off(model, u, thetas, noise_draws, kept: float) -> tuple[float, floa
     it does in practice, not by construction). Returns (s, share kept, the scaled input);
     a :class:`ReproduceError` where even s = 0.5 does not keep it."""
     u0 = np.asarray(model.u0, dtype=float)
+    shares: dict[float, float] = {}  # each scaling simulated once
 
     def share(s: float) -> float:
-        return float(np.mean(_measured_kept(model, u0 + s * (u - u0), thetas, noise_draws)))
+        if s not in shares:
+            kept_s = _measured_kept(model, u0 + s * (u - u0), thetas, noise_draws)
+            shares[s] = float(np.mean(kept_s))
+        return shares[s]
 
     lo, hi = 0.5, 1.0
     if (low := share(lo)) < kept:

@@ -164,6 +164,8 @@ def plot_normalised_errors(z: dict, names, path: Path, title: str) -> Path:
     ``z`` maps a design label to z [runs, p] (NaN for a run without an estimate or a bound:
     counted as outside ±1.96 in the legend's coverage, as in ``coverage_95``).
     """
+    from .evaluation import Z_95  # here: the report alone (--report-only) needs no JAX
+
     p = len(names)
     fig, axes = plt.subplots(1, p, figsize=(4.2 * p, 3.9), squeeze=False)
     edges = np.linspace(-4.5, 4.5, 37)
@@ -171,12 +173,12 @@ def plot_normalised_errors(z: dict, names, path: Path, title: str) -> Path:
     for j, ax in enumerate(axes[0]):
         for label, v in z.items():
             col = v[:, j]
-            cov = 100.0 * np.mean(np.abs(col) <= 1.959963984540054)
+            cov = 100.0 * np.mean(np.abs(col) <= Z_95)
             ax.hist(np.clip(col[np.isfinite(col)], edges[0], edges[-1]), bins=edges,
                     density=True, alpha=0.5, color=_COLOURS.get(label),
                     label=f"{label}: {cov:.1f} % within ±1.96")  # fmt: skip
         ax.plot(xs, np.exp(-0.5 * xs**2) / math.sqrt(2.0 * math.pi), "k-", lw=1.2, label="N(0, 1)")
-        for s in (-1.96, 1.96):
+        for s in (-1.96, 1.96):  # the legend's ±1.96
             ax.axvline(s, color="grey", ls=":", lw=0.9)
         ax.set_xlabel("(θ̂ − θ) / CRLB(θ̂) [-]")
         ax.set_ylabel("probability density [-]")
@@ -197,7 +199,7 @@ def plot_coverage(coverage: dict, runs: dict, names, path: Path, title: str) -> 
     fig, ax = plt.subplots(figsize=(max(8.0, 0.42 * len(names) + 2.0), 4.4))
     x = np.arange(len(names))
     n = min(runs.values())
-    band = 300.0 * math.sqrt(0.95 * 0.05 / max(n, 1))
+    band = 100.0 * _coverage_band(n)
     ax.axhspan(95.0 - band, min(100.0, 95.0 + band), color="grey", alpha=0.15,
                label=f"95 % ± 3 binomial s.e. ({n} runs)")  # fmt: skip
     ax.axhline(95.0, color="grey", lw=0.9)
@@ -301,6 +303,11 @@ def _fmt(x, spec=".4g") -> str:
     return "–" if x is None else format(x, spec)
 
 
+def _coverage_band(n: int) -> float:
+    """3 binomial standard errors of a 95 % coverage over n runs [-]."""
+    return 3.0 * math.sqrt(0.95 * 0.05 / max(n, 1))
+
+
 def _coverage(tables) -> str:
     """A sentence on the reported uncertainties of Monte Carlo ``tables`` [(label, table)].
 
@@ -316,7 +323,7 @@ def _coverage(tables) -> str:
         zs = {n: p.get("z_std") for n, p in table["parameters"].items()}
         if not cov or any(c is None for c in cov.values()):
             return ""
-        band = 3.0 * math.sqrt(0.95 * 0.05 / max(table["converged"], 1))
+        band = _coverage_band(table["converged"])
         widths.append(f"±{100 * band:.1f} points for {table['converged']} runs")
         parts.append(f"{label} {100 * min(cov.values()):.1f}–{100 * max(cov.values()):.1f} %")
         outside += [

@@ -19,41 +19,27 @@ errors. The search and the constraint check are the reproduction's
 
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
 import numpy as np
+from _sway_prior import shipped_design, sway_prior_draws  # bench/, on sys.path as a script
 
-from auv_excite.models import build_model
-from auv_excite.profiles import load_profile
 from auv_excite.reproduce import ReproduceError, _backed_off, _measured_kept, _paired, _traces
 
-DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
+
+def _kept_argument(ap):
+    ap.add_argument("--kept", type=float, default=0.99, help="share of draws to keep [-]")
+    return lambda a: (
+        None if 0.0 < a.kept <= 1.0 else f"--kept must be a share in (0, 1], got {a.kept}"
+    )
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--draws", type=int, default=1000, help="prior draws [-]")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the draws and the noise")
-    ap.add_argument("--kept", type=float, default=0.99, help="share of draws to keep [-]")
-    a = ap.parse_args()
-    if not 0.0 < a.kept <= 1.0:
-        ap.error(f"--kept must be a share in (0, 1], got {a.kept}")
-    model = build_model("sway")
-    lo, hi = model.prior_bounds()
-    rng = np.random.default_rng(a.seed)
-    theta = rng.uniform(lo, hi, (a.draws, lo.size))
-
-    def load(key):
-        path = DATA / f"sway-{key}.json"
-        sigma = json.loads(path.read_text())["design"]["criterion"]["sigma"]
-        return np.asarray(load_profile(path).u, dtype=float), np.array(sigma)
-
-    (u_opt, sigma), (u_rob, sigma_rob) = load("optimal"), load("robust")
+    a, model, theta = sway_prior_draws(__doc__, _kept_argument)
+    (p_opt, sigma), (p_rob, sigma_rob) = shipped_design("optimal"), shipped_design("robust")
     if not np.array_equal(sigma, sigma_rob):
         raise SystemExit("the shipped designs assume different noise R")
-    noise = rng.standard_normal((a.draws, u_opt.shape[0]))  # one per run, common to all designs
+    u_opt, u_rob = np.asarray(p_opt.u, dtype=float), np.asarray(p_rob.u, dtype=float)
+    # one noise draw per run, common to all designs (as sway_envelope_breaches.py draws it)
+    noise = np.random.default_rng([a.seed, 1]).standard_normal((a.draws, u_opt.shape[0]))
     try:
         s, _, u_back = _backed_off(model, u_opt, theta, noise, a.kept)
     except ReproduceError as exc:

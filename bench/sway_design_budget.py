@@ -17,12 +17,12 @@ to size the run: ~4 min per seed at 100 × 600 on the 2-core machine).
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from _sway_prior import shipped_design  # bench/, on sys.path as a script
 
 from auv_excite.design import DesignProblem, design, save_design_profile, warm_start_positions
 from auv_excite.models import build_model
@@ -32,7 +32,6 @@ from auv_excite.reproduce import _paired, _traces, _x_init
 from auv_excite.simulation import simulate
 
 SEED_OFFSET = {"optimal": 0, "robust": 1, "minimax": 2}  # as reproduce seeds them
-DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
 KEYS = (("minimax", "minimax", ()), ("robust", "bayesian", ("minimax",)),
         ("optimal", "none", ("robust", "minimax")))  # fmt: skip
 
@@ -64,8 +63,8 @@ def main() -> None:
     model = build_model("sway")
     lo, hi = model.prior_bounds()
     draws = np.random.default_rng(2017).uniform(lo, hi, (a.draws, lo.size))
-    sigma = json.loads((DATA / "sway-robust.json").read_text())["design"]["criterion"]["sigma"]
-    shipped = {k: _score(model, np.asarray(load_profile(DATA / f"sway-{k}.json").u), draws, sigma)
+    sigma = shipped_design("robust")[1].tolist()
+    shipped = {k: _score(model, np.asarray(shipped_design(k)[0].u), draws, sigma)
                for k in ("optimal", "robust", "minimax")}  # fmt: skip
     print(f"{a.draws} common prior draws (seed 2017), R known (the designs' sigma {sigma})")
     _report("shipped", shipped)

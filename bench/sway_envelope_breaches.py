@@ -12,16 +12,11 @@ a breach of the design's constraint would stop the trial at all. Not a timing.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-from _sway_prior import sway_prior_draws  # bench/, on sys.path when run as a script
+from _sway_prior import shipped_design, sway_prior_draws  # bench/, on sys.path as a script
 
-from auv_excite.noise import NoiseModel
-from auv_excite.profiles import load_profile
-from auv_excite.simulation import simulate
+from auv_excite.reproduce import _measured_vdot
 
-DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
 BOUND = 0.05  # [m/s²], the designs' constraint on v̇
 
 
@@ -37,16 +32,13 @@ def longest_run(over: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     a, m, th = sway_prior_draws(__doc__)
-    iv = m.output_names.index("vdot")
     print(f"{a.draws} prior draws (±25 %), measured v̇ at SNR 30 (own RMS), bound {BOUND} m/s²")
     print(f"{'design':<8} {'kept':>6} {'longest run outside [samples]':>30} "
           f"{'outside/draw':>12} {'peak/bound p50 p99 max':>24}")  # fmt: skip
     for k in ("optimal", "robust", "minimax"):
-        p = load_profile(DATA / f"sway-{k}.json")
-        y = simulate(m, np.broadcast_to(p.u, (a.draws, *p.u.shape)), p.sample_period, th).y
-        sigma = NoiseModel(snr=30.0).sigma(y)  # [draws, ny]
-        noise = np.random.default_rng([a.seed, 1]).standard_normal(y.shape[:2])
-        z = y[..., iv] + noise * sigma[:, iv, None]
+        u = np.asarray(shipped_design(k)[0].u, dtype=float)
+        noise = np.random.default_rng([a.seed, 1]).standard_normal((a.draws, u.shape[0]))
+        z = _measured_vdot(m, u, th, noise)  # as the Monte Carlo measures it
         over = np.abs(z) > BOUND
         hit = over.any(axis=1)
         runs = np.bincount(longest_run(over[hit]), minlength=3)[1:] if hit.any() else []

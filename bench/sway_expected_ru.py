@@ -15,17 +15,11 @@ and the fraction of draws whose noise-free |v̇| stays within 0.05 m/s². Not a 
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
-from _sway_prior import sway_prior_draws  # bench/, on sys.path when run as a script
+from _sway_prior import shipped_design, sway_prior_draws  # bench/, on sys.path as a script
 
 from auv_excite.information import crlb_std
-from auv_excite.profiles import load_profile
 from auv_excite.sensitivity import output_gram
-
-DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
 
 
 def main() -> None:
@@ -33,10 +27,8 @@ def main() -> None:
     names = ", ".join(m.parameter_names)
     print(f"mean relative CRLB [%] of ({names}) over {a.draws} prior draws (seed {a.seed})")
     for name in ("optimal", "robust", "minimax"):
-        path = DATA / f"sway-{name}.json"
-        p = load_profile(path)
+        p, sigma_known = shipped_design(name)
         u = np.asarray(p.u)
-        sigma_known = np.array(json.loads(path.read_text())["design"]["criterion"]["sigma"])
         y, G = output_gram(m, np.broadcast_to(u, (a.draws, *u.shape)), p.sample_period, th)
         own = np.sqrt(np.mean(y**2, axis=1)) / 30.0
         kept = np.mean(np.abs(y[:, :, m.output_names.index("vdot")]).max(axis=1) <= 0.05)
