@@ -1,0 +1,224 @@
+"""The one decoding boundary for JSON and TOML text, on the wire and in files.
+
+Everything auv-excite reads from outside — a Zenoh payload, a profile, a vehicle file, a
+measurement file — is parsed here, and nothing a document contains can raise past it
+except :class:`DocumentError` (an :class:`~auv_excite.errors.AuvExciteError`, so every
+command exits 2 with one line). The rules, the same for every document:
+
+- at most ``max_bytes`` of UTF-8 text;
+- JSON without NaN or Infinity (they are not JSON); TOML as ``tomllib`` reads it;
+- containers nested at most :data:`MAX_DEPTH` deep (``[[[[…]]]]`` 100 000 deep is a
+  ``depth`` refusal, not a ``RecursionError``);
+- integers within the signed 64-bit range (a 400-digit integer would overflow
+  ``float()`` later, and very long digit strings cost quadratic time to convert);
+- floats finite (``1e400`` reads as ``inf`` and is refused);
+- any other failure of the parser (``MemoryError`` aside) becomes a refusal too.
+
+``python -c "from auv_excite.documents import loads_json; loads_json('[' * 10**5, what='x')"``
+prints ``DocumentError: x: nested deeper than 64 levels (depth)``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from .errors import AuvExciteError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+__all__ = [
+    "MAX_DEPTH",
+    "MAX_FILE_BYTES",
+    "INT_RANGE",
+    "DocumentError",
+    "loads_json",
+    "loads_toml",
+    "read_json_file",
+    "read_toml_file",
+]
+
+#: Deepest nesting of arrays and objects (tables) accepted [levels]. Every document of the
+#: contract and every file format here is at most 5 deep.
+MAX_DEPTH = 64
+
+#: Largest file read [bytes]: a 10-minute, 5-channel, 100 Hz profile is about 6 MB.
+MAX_FILE_BYTES = 256 * 2**20
+
+#: Integers accepted, inclusive: the signed 64-bit range.
+INT_RANGE = (-(2**63), 2**63 - 1)
+
+_MAX_INT_DIGITS = 19  # |n| < 2**63 has at most 19 digits
+
+
+class DocumentError(AuvExciteError):
+    """A document that cannot be read: ``kind`` says which rule it broke.
+
+    Attributes
+    ----------
+    kind : str
+        ``"size"``, ``"utf8"``, ``"json"``, ``"toml"``, ``"depth"``, ``"number"`` or
+        ``"io"``.
+    """
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+def _parse_int(text: str) -> int:
+    digits = len(text) - (text[0] in "+-")
+    if digits > _MAX_INT_DIGITS + 1:  # refuse before converting a long digit string
+        raise _NumberError(f"integer of {digits} digits")
+    value = int(text)
+    if not INT_RANGE[0] <= value <= INT_RANGE[1]:
+        raise _NumberError(f"integer {text}")
+    return value
+
+
+def _parse_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise _NumberError(f"number {text[:40]}{'…' if len(text) > 40 else ''}")
+    return value
+
+
+def _parse_constant(name: str) -> Any:
+    raise _NumberError(f"{name} (not JSON)")
+
+
+class _NumberError(ValueError):
+    pass
+
+
+_NUMBER_RULE = (
+    "integers must lie within ±2^63 and numbers be finite (write a large value as a float, "
+    "1e30; NaN and Infinity are not JSON)"
+)
+
+
+def _check_depth(doc: Any, what: str, max_depth: int) -> None:
+    """Walk ``doc`` without recursion: refuse nesting deeper than ``max_depth`` and, for
+    TOML (whose parser has no number hooks for integers), out-of-range numbers."""
+    stack = [(doc, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict):
+            children = node.values()
+        elif isinstance(node, list):
+            children = node
+        else:
+            if isinstance(node, bool):
+                continue
+            if isinstance(node, int) and not INT_RANGE[0] <= node <= INT_RANGE[1]:
+                raise DocumentError(
+                    "number", f"{what}: integer of {len(str(abs(node)))} digits; {_NUMBER_RULE}"
+                )
+            if isinstance(node, float) and not math.isfinite(node):
+                raise DocumentError("number", f"{what}: number {node}; {_NUMBER_RULE}")
+            continue
+        if depth > max_depth:
+            raise DocumentError("depth", f"{what}: nested deeper than {max_depth} levels")
+        stack.extend((c, depth + 1) for c in children)
+
+
+def _text(data: bytes | bytearray | memoryview | str, what: str, max_bytes: int) -> str:
+    if len(data) > max_bytes:
+        raise DocumentError("size", f"{what}: {len(data)} bytes exceeds the limit of {max_bytes}")
+    if isinstance(data, str):
+        return data
+    try:
+        return bytes(data).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DocumentError(
+            "utf8", f"{what}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from None
+
+
+def loads_json(
+    data: bytes | bytearray | memoryview | str,
+    *,
+    what: str,
+    max_bytes: int = MAX_FILE_BYTES,
+    max_depth: int = MAX_DEPTH,
+) -> Any:
+    """Parse JSON text under the rules of this module.
+
+    Parameters
+    ----------
+    data : bytes or str
+        The document (bytes are decoded as UTF-8).
+    what : str
+        What the document is, for the message (``"profile 'p.json'"``, ``"cmd"``).
+    max_bytes : int
+        Largest document [bytes].
+    max_depth : int
+        Deepest nesting [levels].
+
+    Raises
+    ------
+    DocumentError
+        Whatever is wrong with the document; nothing else.
+    """
+    text = _text(data, what, max_bytes)
+    try:
+        doc = json.loads(
+            text, parse_int=_parse_int, parse_float=_parse_float, parse_constant=_parse_constant
+        )
+    except _NumberError as exc:
+        raise DocumentError("number", f"{what}: {exc}; {_NUMBER_RULE}") from None
+    except RecursionError:
+        raise DocumentError("depth", f"{what}: nested deeper than {max_depth} levels") from None
+    except MemoryError:
+        raise
+    except Exception as exc:  # JSONDecodeError and anything else the parser may raise
+        raise DocumentError("json", f"{what}: not valid JSON: {str(exc)[:300]}") from None
+    _check_depth(doc, what, max_depth)
+    return doc
+
+
+def loads_toml(
+    data: bytes | str, *, what: str, max_bytes: int = MAX_FILE_BYTES, max_depth: int = MAX_DEPTH
+) -> dict:
+    """Parse TOML text under the rules of this module (see :func:`loads_json`)."""
+    text = _text(data, what, max_bytes)
+    try:
+        doc = tomllib.loads(text, parse_float=_parse_float)
+    except _NumberError as exc:
+        raise DocumentError("number", f"{what}: {exc}; {_NUMBER_RULE}") from None
+    except RecursionError:
+        raise DocumentError("depth", f"{what}: nested deeper than {max_depth} levels") from None
+    except MemoryError:
+        raise
+    except Exception as exc:  # TOMLDecodeError and anything else the parser may raise
+        raise DocumentError("toml", f"{what}: not valid TOML: {str(exc)[:300]}") from None
+    _check_depth(doc, what, max_depth)
+    return doc
+
+
+def _read(path: str | Path, what: str, max_bytes: int) -> bytes:
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise DocumentError("size", f"{what}: {size} bytes exceeds the limit of {max_bytes}")
+        with path.open("rb") as f:
+            return f.read(max_bytes + 1)
+    except OSError as exc:
+        raise DocumentError("io", f"{what} cannot be read: {exc}") from None
+
+
+def read_json_file(path: str | Path, *, what: str, max_bytes: int = MAX_FILE_BYTES) -> Any:
+    """Read and parse a JSON file (see :func:`loads_json`)."""
+    return loads_json(_read(path, what, max_bytes), what=what, max_bytes=max_bytes)
+
+
+def read_toml_file(path: str | Path, *, what: str, max_bytes: int = MAX_FILE_BYTES) -> dict:
+    """Read and parse a TOML file (see :func:`loads_json`)."""
+    return loads_toml(_read(path, what, max_bytes), what=what, max_bytes=max_bytes)
