@@ -1,19 +1,29 @@
 """The one Zenoh configuration helper every program uses.
 
 Defaults touch no network: peer mode, listening on ``tcp/127.0.0.1:<port>``, multicast
-scouting off, so a trial on one machine needs no router. Peers do not relay for each
-other, so with scouting off every node is given the endpoints of the others
-(``connect``), or all connect to one hub/router. A JSON5 file (``--zenoh-config``) switches
-to a lab network (a router to connect to, an interface to listen on, TLS, access control);
-flags given alongside it override the file's endpoints.
+and gossip scouting off, so a trial on one machine needs no router. Peers do not relay for
+each other, so with scouting off every node is given the endpoints of the others
+(``connect``), or all connect to one router. A JSON5 file (``--zenoh-config``) switches to
+a lab network (a router to connect to, an interface to listen on, TLS, access control);
+every key of :data:`SAFE_DEFAULTS` the file does not set keeps its loopback-only value, and
+flags given alongside the file override its endpoints. Opening a session whose effective
+configuration listens beyond loopback or scouts logs one warning (:func:`exposure`).
+
+``python -m auv_excite.zenoh_config FILE.json5`` runs a Zenoh router from a file (the hub
+of the TLS and access-control setup of docs/MIDDLEWARE.md) until SIGINT or SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
+import logging
 import re
+import signal
 import socket
+import sys
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +39,23 @@ __all__ = [
     "free_tcp_ports",
     "open_session",
     "mesh",
+    "SAFE_DEFAULTS",
+    "exposure",
+    "main",
 ]
+
+log = logging.getLogger("auv_excite.zenoh_config")
+
+#: What a session gets for each key its settings and its config file leave unset: listen
+#: on loopback only (per mode: a router on Zenoh's port 7447, a peer on any free port, a
+#: client nowhere) and no multicast or gossip scouting. Zenoh's own defaults for these
+#: keys listen on every interface (``tcp/[::]:7447`` / ``tcp/[::]:0``) and scout.
+SAFE_DEFAULTS: dict[str, object] = {
+    "listen/endpoints": {"router": ["tcp/127.0.0.1:7447"], "peer": ["tcp/127.0.0.1:0"],
+                         "client": []},
+    "scouting/multicast/enabled": False,
+    "scouting/gossip/enabled": False,
+}  # fmt: skip
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/.+")
 _MODES = ("peer", "client", "router")
@@ -79,9 +105,14 @@ class ZenohSettings:
         ``"peer"`` (default), ``"client"`` or ``"router"``.
     config_file : str or None
         A Zenoh JSON5 configuration file loaded first; the fields above override its
-        endpoints only when given (non-empty).
+        endpoints only when given (non-empty), and its mode when not ``"peer"``. The keys of
+        :data:`SAFE_DEFAULTS` it does not set get their safe value.
     multicast_scouting : bool
-        Leave False outside a lab: True lets Zenoh discover peers by UDP multicast.
+        Leave False outside a lab: True lets Zenoh discover peers by UDP multicast. A
+        config file's ``scouting.multicast.enabled``, when set, wins.
+    extra : dict
+        ``{key: value}`` inserted last (``zenoh.Config.insert_json5`` keys, e.g.
+        ``"access_control"``).
     """
 
     listen: tuple[str, ...] = ()
@@ -106,6 +137,12 @@ class ZenohSettings:
 def build_config(settings: ZenohSettings):
     """Build a ``zenoh.Config`` from ``settings``.
 
+    Without a config file: ``settings.mode``, ``listen``, ``connect`` and
+    ``multicast_scouting``, gossip off. With one: the file, then ``settings.listen`` /
+    ``settings.connect`` when non-empty and ``settings.mode`` when not ``"peer"``, then, for
+    each key of :data:`SAFE_DEFAULTS` still at Zenoh's own default (the file did not set it),
+    the safe value (``multicast_scouting`` for multicast). Last, ``settings.extra``.
+
     Parameters
     ----------
     settings : ZenohSettings
@@ -126,36 +163,95 @@ def build_config(settings: ZenohSettings):
             ) from None
         if settings.mode != "peer":
             conf.insert_json5("mode", json.dumps(settings.mode))
-    else:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(settings.mode))
-        conf.insert_json5(
-            "scouting/multicast/enabled", json.dumps(bool(settings.multicast_scouting))
-        )
-        # With multicast off there is nothing to gossip about on loopback either.
-        conf.insert_json5("scouting/gossip/enabled", "false")
-        conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
-        conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-    if settings.config_file is not None:
         if settings.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
         if settings.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(settings.mode))
+        conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+        conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    # A loaded file is filled with Zenoh's defaults: a key that still equals the default of
+    # a fresh zenoh.Config() was not set by the file (or was set to that very default).
+    zenoh_default = zenoh.Config()
+    safe = {**SAFE_DEFAULTS, "scouting/multicast/enabled": bool(settings.multicast_scouting)}
+    for key, value in safe.items():
+        if json.loads(conf.get_json(key)) == json.loads(zenoh_default.get_json(key)):
+            conf.insert_json5(key, json.dumps(value))
     for key, value in settings.extra.items():
         conf.insert_json5(key, json.dumps(value))
     return conf
 
 
+def _is_loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` (``<proto>/<host>:<port>[?…][#…]``) only reaches this machine:
+    a 127.x, ::1 or ``localhost`` host, or a Unix socket. Anything else, ``0.0.0.0`` and
+    ``[::]`` (every interface) and host names included, reaches beyond."""
+    proto, _, rest = str(endpoint).partition("/")
+    if proto == "unixsock-stream":
+        return True
+    host = re.split(r"[?#]", rest, maxsplit=1)[0].rpartition(":")[0]
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def exposure(conf) -> list[str]:
+    """What the effective configuration ``conf`` opens beyond this machine: the listen
+    endpoints of its mode that are not loopback, multicast scouting, gossip scouting (both
+    on where unset: Zenoh's default). Empty for the defaults of :class:`ZenohSettings`.
+
+    Parameters
+    ----------
+    conf : zenoh.Config
+
+    Returns
+    -------
+    list of str
+        One phrase per finding, e.g. ``"listens on tcp/0.0.0.0:7447"``.
+    """
+    mode = json.loads(conf.get_json("mode")) or "peer"
+    endpoints = json.loads(conf.get_json("listen/endpoints"))
+    if isinstance(endpoints, dict):  # a per-mode value
+        endpoints = endpoints.get(mode) or []
+    found = []
+    wide = [ep for ep in endpoints if not _is_loopback(ep)]
+    if wide:
+        found.append(f"listens on {', '.join(wide)}")
+    for key, what in (("multicast", "multicast scouting"), ("gossip", "gossip scouting")):
+        if json.loads(conf.get_json(f"scouting/{key}/enabled")) in (None, True):
+            found.append(f"{what} is on")
+    return found
+
+
 def open_session(settings: ZenohSettings):
-    """Open a Zenoh session (use it in ``with``: a session with callbacks must be closed)."""
+    """Open a Zenoh session (use it in ``with``: a session with callbacks must be closed).
+
+    Logs one WARNING on ``auv_excite.zenoh_config`` when the session's configuration
+    reaches beyond this machine (:func:`exposure`); the nodes log WARNING to stderr.
+    """
     import zenoh
 
+    conf = build_config(settings)
+    found = exposure(conf)
+    if found:
+        log.warning(
+            "Zenoh session reaches beyond this machine: %s (config file: %s)",
+            "; ".join(found),
+            settings.config_file or "none",
+        )
     try:
-        return zenoh.open(build_config(settings))
+        return zenoh.open(conf)
     except Exception as exc:
+        where = f", config file {settings.config_file}" if settings.config_file else ""
         raise ZenohConfigError(
-            f"could not open a Zenoh session (listen={list(settings.listen)}, "
-            f"connect={list(settings.connect)}): {exc}"
+            f"could not open a Zenoh session (listen={conf.get_json('listen/endpoints')}, "
+            f"connect={conf.get_json('connect/endpoints')}{where}): {exc}"
         ) from None
 
 
@@ -227,3 +323,39 @@ def mesh(ports: Sequence[int], host: str = "127.0.0.1") -> list[ZenohSettings]:
         ZenohSettings(listen=(eps[i],), connect=tuple(e for j, e in enumerate(eps) if j != i))
         for i in range(len(eps))
     ]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m auv_excite.zenoh_config FILE.json5``: run a Zenoh router from the file
+    (mode forced to ``router``, :data:`SAFE_DEFAULTS` for what the file leaves unset) until
+    SIGINT or SIGTERM. Prints ``zenoh router <zid> listening on [...]`` on stdout once open.
+    Exit codes: 0 after a signal, 2 when the file or the session cannot be used."""
+    parser = argparse.ArgumentParser(
+        prog="python -m auv_excite.zenoh_config", description="run a Zenoh router from a file"
+    )
+    parser.add_argument("config", metavar="FILE.json5", help="Zenoh configuration of the router")
+    args = parser.parse_args(argv)
+    logging.basicConfig(format="%(name)s %(levelname)s: %(message)s", stream=sys.stderr)
+    import zenoh
+
+    zenoh.try_init_log_from_env()  # RUST_LOG=… shows zenoh's own log (the ACL's at trace)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        settings = ZenohSettings(mode="router", config_file=args.config)
+        listen = json.loads(build_config(settings).get_json("listen/endpoints"))
+        with open_session(settings) as session:
+            if isinstance(listen, dict):
+                listen = listen.get("router", [])
+            print(f"zenoh router {session.info.zid()} listening on {listen}", flush=True)
+            while not stop.wait(0.5):
+                pass
+    except ZenohConfigError as exc:
+        print(f"python -m auv_excite.zenoh_config: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,63 +1,33 @@
-"""Access control on the command key: with user/password authentication and Zenoh's ACL,
-only the player's credentials may publish on ``cmd``; another authenticated peer is
-refused there (and still allowed elsewhere), and an unknown user cannot connect at all.
-The same rules apply with TLS certificates (``cert_common_names``), see docs/MIDDLEWARE.md."""
+"""The access control list of docs/MIDDLEWARE.md ("TLS and access control") with
+user/password subjects instead of certificates: the doc's rules and policies as written,
+each subject's ``cert_common_names`` turned into ``usernames``, on a router without TLS
+(``transport/auth/usrpwd``). Each user gets its role's keys (a spot check; the full table is
+checked with certificates in tests/test_nodes_tls.py), and an unknown user gets no session."""
 
 import queue
 import time
 
+import pytest
+from test_nodes_tls import SETTLE, doc_acl, drain, wait_until
+
 from auv_excite import contract as c
-from auv_excite.zenoh_config import ZenohSettings, free_tcp_ports, open_session
+from auv_excite.zenoh_config import ZenohConfigError, ZenohSettings, free_tcp_ports, open_session
 
 KEYS = c.Keys("hydrolab300")
 
 
-def acl_rules() -> dict:
-    data = [KEYS.meas, KEYS.truth, KEYS.trial, KEYS.estimate, KEYS.errors, KEYS.nodes]
-    everything = [
-        "put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
-        "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
-    ]  # fmt: skip
-    return {
-        "enabled": True,
-        "default_permission": "deny",
-        "rules": [
-            {
-                "id": "data",
-                "messages": everything,
-                "flows": ["ingress", "egress"],
-                "permission": "allow",
-                "key_exprs": data,
-            },
-            {
-                "id": "cmd_from_player",
-                "messages": ["put"],
-                "flows": ["ingress"],
-                "permission": "allow",
-                "key_exprs": [KEYS.cmd],
-            },
-            {
-                "id": "cmd_to_vehicle",
-                "messages": ["put", "declare_subscriber"],
-                "flows": ["egress"],
-                "permission": "allow",
-                "key_exprs": [KEYS.cmd],
-            },
-        ],  # fmt: skip
-        "subjects": [
-            {"id": "crew", "usernames": ["player", "identifier", "guest"]},
-            {"id": "player", "usernames": ["player"]},
-        ],
-        "policies": [
-            {"rules": ["data", "cmd_to_vehicle"], "subjects": ["crew"]},
-            {"rules": ["cmd_from_player"], "subjects": ["player"]},
-        ],
-    }
+def acl_with_usernames() -> dict:
+    acl = doc_acl()
+    for subject in acl["subjects"]:
+        subject["usernames"] = subject.pop("cert_common_names")
+    return acl
 
 
-def test_only_the_players_credentials_may_publish_commands(tmp_path):
+def test_the_doc_acl_with_usernames_gives_each_role_its_own_keys(tmp_path):
     users = tmp_path / "users.txt"
-    users.write_text("player:pw-player\nidentifier:pw-id\nguest:pw-guest\nvehicle:pw-veh\n")
+    users.write_text(
+        "player:pw-player\nvehicle:pw-veh\nidentifier:pw-id\nguest:pw-guest\nrouter:pw-router\n"
+    )
     (port,) = free_tcp_ports(1)
     ep = f"tcp/127.0.0.1:{port}"
 
@@ -67,32 +37,62 @@ def test_only_the_players_credentials_may_publish_commands(tmp_path):
             d["dictionary_file"] = str(users)
         return {"transport/auth/usrpwd": d}
 
-    vehicle = ZenohSettings(
-        listen=(ep,), extra={**auth("vehicle", "pw-veh", True), "access_control": acl_rules()}
+    def client(user, pw):
+        return ZenohSettings(connect=(ep,), mode="client", extra=auth(user, pw))
+
+    router = ZenohSettings(
+        listen=(ep,),
+        mode="router",
+        extra={**auth("router", "pw-router", True), "access_control": acl_with_usernames()},
     )
-    got = {KEYS.cmd: queue.Queue(), KEYS.meas: queue.Queue()}
-    with open_session(vehicle) as veh:
-        for key, q in got.items():
-            veh.declare_subscriber(key, lambda s, q=q: q.put(s.payload.to_bytes()))
-        with (
-            open_session(ZenohSettings(connect=(ep,), extra=auth("player", "pw-player"))) as player,
-            open_session(ZenohSettings(connect=(ep,), extra=auth("guest", "pw-guest"))) as guest,
-            open_session(ZenohSettings(connect=(ep,), extra=auth("mallory", "nope"))) as mallory,
-        ):
-            deadline = time.monotonic() + 10
-            while len(veh.info.peers_zid()) < 2 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            time.sleep(0.3)
-            for _ in range(5):
-                player.put(KEYS.cmd, b"from-player")
-                guest.put(KEYS.cmd, b"from-guest")
-                mallory.put(KEYS.cmd, b"from-mallory")
-                guest.put(KEYS.meas, b"guest-meas")
-                time.sleep(0.05)
-            time.sleep(0.5)
-            n_peers = len(veh.info.peers_zid())
-    cmds = [got[KEYS.cmd].get() for _ in range(got[KEYS.cmd].qsize())]
-    meas = [got[KEYS.meas].get() for _ in range(got[KEYS.meas].qsize())]
-    assert cmds == [b"from-player"] * 5  # the guest's and mallory's commands never arrive
-    assert meas == [b"guest-meas"] * 5  # the guest is allowed on the data keys
-    assert n_peers == 2  # mallory (unknown user) never got a session with the vehicle
+    got = {who: queue.Queue() for who in ("vehicle", "player", "guest")}
+
+    def record(who):
+        return lambda s: got[who].put((str(s.key_expr).rpartition("/")[2], s.payload.to_bytes()))
+
+    with (
+        open_session(router),
+        open_session(client("vehicle", "pw-veh")) as vehicle,
+        open_session(client("player", "pw-player")) as player,
+        open_session(client("guest", "pw-guest")) as guest,
+        open_session(client("guest", "pw-guest")) as watcher,  # a second guest, listening
+    ):
+        vehicle.declare_subscriber(KEYS.cmd, record("vehicle"))
+        player.declare_subscriber(KEYS.meas, record("player"))
+        watcher.declare_subscriber(KEYS.all, record("guest"))
+        # ready: the router knows every subscription (probes of allowed puts get through)
+        seen = {who: [] for who in got}
+
+        def probed() -> bool:
+            player.put(KEYS.cmd, b"probe")
+            vehicle.put(KEYS.meas, b"probe")
+            for who, q in got.items():
+                seen[who] += drain(q, 100, timeout=0.0)
+            return all(seen.values()) and len({k for k, _ in seen["guest"]}) == 2
+
+        assert wait_until(probed)
+        for _ in range(3):
+            player.put(KEYS.cmd, b"from-player")
+            guest.put(KEYS.cmd, b"from-guest")
+            guest.put(KEYS.meas, b"guest-meas")
+            vehicle.put(KEYS.meas, b"vehicle-meas")
+            vehicle.put(KEYS.estimate, b"vehicle-estimate")  # not the vehicle's key
+        expected = {"vehicle": 3, "player": 3, "guest": 6}
+        arrived = {who: [] for who in got}
+
+        def all_in() -> bool:
+            for who, q in got.items():
+                arrived[who] += [m for m in drain(q, 100, timeout=0.0) if m[1] != b"probe"]
+            return all(len(arrived[who]) >= n for who, n in expected.items())
+
+        wait_until(all_in)
+        time.sleep(SETTLE)
+        all_in()
+        with pytest.raises(ZenohConfigError, match="Unable to connect"):
+            open_session(client("mallory", "nope"))
+        with pytest.raises(ZenohConfigError, match="Unable to connect"):
+            open_session(client("player", "wrong"))
+    arrived = {who: sorted(msgs) for who, msgs in arrived.items()}
+    assert arrived["vehicle"] == [("cmd", b"from-player")] * 3  # the player's commands only
+    assert arrived["player"] == [("meas", b"vehicle-meas")] * 3  # the vehicle's data only
+    assert arrived["guest"] == sorted([("cmd", b"from-player"), ("meas", b"vehicle-meas")] * 3)
