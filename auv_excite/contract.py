@@ -30,6 +30,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
+from .documents import DocumentError, loads_json
 from .errors import AuvExciteError
 
 __all__ = [
@@ -64,6 +65,8 @@ _NAME = r"^[A-Za-z][A-Za-z0-9_]{0,63}$"
 _NAME_RE = re.compile(_NAME)
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 _INT64_MAX = 2**63 - 1
+#: Deepest nesting of a payload [levels]; the deepest message (an estimate) has 3.
+_MAX_DEPTH = 8
 
 
 class ContractError(AuvExciteError):
@@ -174,7 +177,11 @@ _TYPES: dict[str, Any] = {
     "string": lambda v: isinstance(v, str),
     "boolean": lambda v: isinstance(v, bool),
     "null": lambda v: v is None,
-    "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+    # JSON Schema 2020-12: a number with a zero fractional part is an integer (1.0 too)
+    "integer": lambda v: (
+        (isinstance(v, int) and not isinstance(v, bool))
+        or (isinstance(v, float) and v.is_integer())
+    ),
     "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
 }
 
@@ -376,8 +383,8 @@ class Command:
     @classmethod
     def _from(cls, d: dict) -> Command:
         return cls(
-            d["seq"],
-            d["stamp_ns"],
+            int(d["seq"]),
+            int(d["stamp_ns"]),
             d["trial_id"],
             float(d["t"]),
             _floats(d["u"]),
@@ -448,18 +455,18 @@ class Measurement:
     @classmethod
     def _from(cls, d: dict) -> Measurement:
         return cls(
-            d["seq"],
-            d["stamp_ns"],
+            int(d["seq"]),
+            int(d["stamp_ns"]),
             d["trial_id"],
-            d["k"],
+            int(d["k"]),
             float(d["t"]),
             float(d["dt"]),
             _floats(d["y"]),
             _floats(d["u_applied"]),
             list(d.get("clipped", [])),
-            d.get("cmd_seq", -1),
-            d.get("cmd_stamp_ns", 0),
-            d.get("cmd_recv_ns", 0),
+            int(d.get("cmd_seq", -1)),
+            int(d.get("cmd_stamp_ns", 0)),
+            int(d.get("cmd_recv_ns", 0)),
         )
 
 
@@ -516,10 +523,10 @@ class Truth:
     @classmethod
     def _from(cls, d: dict) -> Truth:
         return cls(
-            d["seq"],
-            d["stamp_ns"],
+            int(d["seq"]),
+            int(d["stamp_ns"]),
             d["trial_id"],
-            d["k"],
+            int(d["k"]),
             float(d["t"]),
             _floats(d["x"]),
             _floats(d["y"]),
@@ -634,8 +641,8 @@ class Trial:
     @classmethod
     def _from(cls, d: dict) -> Trial:
         return cls(
-            d["seq"],
-            d["stamp_ns"],
+            int(d["seq"]),
+            int(d["stamp_ns"]),
             d["trial_id"],
             d["event"],
             d.get("profile_name", ""),
@@ -648,7 +655,7 @@ class Trial:
             float(d.get("duration", 0.0)),
             float(d.get("lead", 0.0)),
             float(d.get("rate_factor", 1.0)),
-            d.get("n_commands", 0),
+            int(d.get("n_commands", 0)),
             d.get("reason", ""),
             dict(d.get("design", {})),
             d.get("profile", ""),
@@ -756,13 +763,13 @@ class Estimate:
             for p in d["parameters"]
         ]
         return cls(
-            d["seq"],
-            d["stamp_ns"],
+            int(d["seq"]),
+            int(d["stamp_ns"]),
             d["trial_id"],
             d["final"],
             float(d["t_start"]),
             float(d["t_end"]),
-            d["n_samples"],
+            int(d["n_samples"]),
             params,
             d["converged"],
             d.get("message", ""),
@@ -830,14 +837,14 @@ class ErrorReport:
     @classmethod
     def _from(cls, d: dict) -> ErrorReport:
         return cls(
-            d["seq"],
-            d["stamp_ns"],
+            int(d["seq"]),
+            int(d["stamp_ns"]),
             d["node"],
             d["key"],
             d["reason"],
             d["detail"],
             d["payload_b64"],
-            d["payload_len"],
+            int(d["payload_len"]),
         )
 
 
@@ -887,12 +894,13 @@ def encode(msg: Any) -> bytes:
         raise ContractError("schema", f"{kind}: {exc}") from None
 
 
-def _refuse_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON")
-
-
 def decode(kind: str, payload: bytes | bytearray | memoryview | str) -> Any:
-    """Parse and validate a payload of message kind ``kind``.
+    """Parse and validate a payload of message kind ``kind``: the wire's decoding boundary.
+
+    Nothing a payload contains raises past this function except :class:`ContractError`:
+    the text rules are those of :mod:`auv_excite.documents` (size, UTF-8, JSON without
+    NaN/Infinity, nesting depth, integers within ±2^63, finite numbers), then the schema;
+    any other failure on the way is a refusal of kind ``"schema"`` too.
 
     Parameters
     ----------
@@ -909,26 +917,27 @@ def decode(kind: str, payload: bytes | bytearray | memoryview | str) -> Any:
     ------
     ContractError
         With ``kind`` ``"size"`` (over :data:`MAX_PAYLOAD_BYTES`), ``"utf8"``, ``"json"``
-        (not JSON, or NaN/Infinity, or nested too deeply) or ``"schema"``.
+        (not JSON, NaN/Infinity, or nested too deeply) or ``"schema"`` (an integer beyond
+        ±2^63 or a number beyond the floats included).
     """
     cls = MESSAGE_TYPES.get(kind)
     if cls is None:
         raise ContractError("key", f"unknown message kind {kind!r}; allowed: {KINDS}")
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ContractError(
-            "size", f"{kind}: payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}"
-        )
-    if not isinstance(payload, str):
-        try:
-            payload = bytes(payload).decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise ContractError("utf8", f"{kind}: payload is not UTF-8 ({exc})") from None
     try:
-        doc = json.loads(payload, parse_constant=_refuse_constant)
-    except (ValueError, RecursionError) as exc:
-        raise ContractError("json", f"{kind}: payload is not JSON ({str(exc)[:200]})") from None
+        doc = loads_json(payload, what=kind, max_bytes=MAX_PAYLOAD_BYTES, max_depth=_MAX_DEPTH)
+    except DocumentError as exc:
+        # the contract's refusal kinds: too deep is not JSON we read, and a number beyond
+        # the range of its type breaks the schema
+        reason = {"depth": "json", "number": "schema"}.get(exc.kind, exc.kind)
+        raise ContractError(reason, str(exc)) from None
     try:
         validate(doc, cls.schema, f"{kind}")
+        return cls._from(doc)
+    except ContractError:
+        raise
     except RecursionError:
-        raise ContractError("json", f"{kind}: payload is nested too deeply") from None
-    return cls._from(doc)
+        raise ContractError("depth", f"{kind}: payload is nested too deeply") from None
+    except MemoryError:
+        raise
+    except Exception as exc:  # a value the schema let through that the message cannot hold
+        raise ContractError("schema", f"{kind}: {type(exc).__name__}: {str(exc)[:200]}") from None

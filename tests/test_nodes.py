@@ -299,10 +299,15 @@ def test_ten_thousand_malformed_payloads_per_key_are_counted_and_stall_nothing(t
     )
     assert total(play.refused, KEYS.meas) + play.dropped == n_per_key
     refused_id = sum(total(id_summary.refused, key) for key in fuzz_keys.values())
-    assert refused_id + id_summary.dropped == len(fuzz_keys) * n_per_key
+    # the fuzzer's payloads carry no source info: its drops are those of the unknown source
+    dropped_fuzz = sum(d.get("unknown", 0) for d in id_summary.drops.values())
+    assert refused_id + dropped_fuzz == len(fuzz_keys) * n_per_key
     log = read_log(tmp_path / "t-fuzz.mcap")
     assert log.finished
-    assert log.counts()[KEYS.errors] == refused_id  # every refused payload kept raw
+    # every refused payload kept raw (the errors channel also carries the other nodes'
+    # reports, published on the bus, and the identifier's account of what it lost)
+    own = [r for r in log.decoded("errors") if r.node == "identifier"]
+    assert sum(r.reason not in ("dropped", "lost") for r in own) == refused_id
 
 
 def test_replay_publish_republishes_the_log_on_its_timing_faster(tmp_path):
@@ -371,7 +376,7 @@ def test_an_unexpected_estimator_error_fails_the_final_estimate_and_keeps_the_wo
         raise RuntimeError("boom")
 
     monkeypatch.setattr(ident, "identify", broken)
-    worker = ident._Estimator(Session(), KEYS, ident.Inbox(maxsize=10))
+    worker = ident._Estimator(Session(), KEYS, ident.Inbox(ring_size=10))
     worker.start()
     try:
         assert worker.submit(None, None, "rolling data", final=False)
@@ -440,3 +445,104 @@ def test_a_restarted_identifier_records_to_a_new_log_and_keeps_the_old(tmp_path)
     assert summary.mcap == str(tmp_path / "t1-2.mcap") and summary.trial_id == "t1"
     assert old.read_bytes() == b"the first run's log"
     assert read_log(tmp_path / "t1-2.mcap").finished
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("how", ["exception", "thread killed"])
+def test_a_player_whose_supervisor_dies_stops_the_trial_the_safe_way(monkeypatch, how):
+    """The watcher thread is killed on purpose mid-trial: the player must not play on."""
+    import ctypes
+
+    from auv_excite.nodes_impl import player as player_module
+
+    original = player_module._Watcher._measurement
+    calls = []
+
+    def dying(self, item):
+        calls.append(1)
+        if len(calls) == 30:  # a second into the trial at 4x
+            if how == "exception":
+                raise RuntimeError("supervisor bug")
+            ctypes.pythonapi.PyThreadState_SetAsyncExc(
+                ctypes.c_ulong(threading.get_ident()), ctypes.py_object(SystemExit)
+            )
+        return original(self, item)
+
+    monkeypatch.setattr(player_module._Watcher, "_measurement", dying)
+    z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    sim.start()
+    probe = Probe(z_probe, [KEYS.cmd, KEYS.trial])
+    try:
+        player = run_player(
+            PlayerConfig(sway_plan(duration=20.0), "t-sup", rate_factor=4.0, zenoh=z_play),
+            threading.Event(),
+        )
+        time.sleep(0.3)
+        cmds = probe.messages(KEYS.cmd, "cmd")
+        trials = probe.messages(KEYS.trial, "trial")
+    finally:
+        probe.close()
+        sim.finish()
+    assert player.exit_code == NodeExit.ABORTED and player.event == "aborted", player
+    assert "supervisor" in player.reason, player.reason
+    assert player.commands_sent < len(sway_plan(duration=20.0).u)
+    assert [t.event for t in trials] == ["start", "aborted"]
+    assert "supervisor" in trials[-1].reason
+    assert cmds[-1].neutral and cmds[-1].u == {"delta_r": 0.0}
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("ending", ["aborted", "killed"])
+def test_replay_equals_live_for_an_aborted_and_a_killed_trial(tmp_path, ending):
+    """The live final window ends where the trial stopped playing, and replay cuts the same."""
+    import signal
+    import subprocess
+
+    from auv_excite.profiles import Profile, save_profile
+    from auv_excite.trial import _zenoh_args, node_command
+
+    z_id, z_sim, z_play = mesh(free_tcp_ports(3))
+    tid = f"t-{ending}"
+    ident = Node(run_identifier, IdentifierConfig(trial_id=tid, out_dir=tmp_path, rrd=False,
+                                                  rolling_period=0, zenoh=z_id))  # fmt: skip
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    ident.start()
+    sim.start()
+    plan = sway_plan(duration=30.0)
+    try:
+        if ending == "aborted":
+            player = run_player(
+                PlayerConfig(plan, tid, rate_factor=4.0, require=("sim", "identifier"),
+                             envelope={"v": 0.02}, zenoh=z_play),
+                threading.Event(),
+            )  # fmt: skip
+            assert player.exit_code == NodeExit.ABORTED, player
+        else:
+            path = tmp_path / "p.json"
+            t = np.arange(len(plan.u)) * plan.sample_period
+            save_profile(Profile("sway", "hydrolab300", plan.sample_period, plan.channels, t,
+                                 plan.u, name="killed"), path)  # fmt: skip
+            proc = subprocess.Popen(
+                node_command("player", "--profile", str(path), "--trial-id", tid,
+                             "--rate-factor", "4", "--require", "sim,identifier",
+                             "--envelope", "none", *_zenoh_args(z_play)),
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )  # fmt: skip
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not (tmp_path / f"{tid}.mcap").exists():
+                time.sleep(0.05)
+            time.sleep(6.0)  # about 20 vehicle seconds into the trial
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+        ident.join(60)
+        summary = ident.finish()
+    finally:
+        sim.finish()
+    assert summary.exit_code == 0 and summary.final is not None, summary
+    n_live = summary.final["n_samples"]
+    assert n_live < round(plan.duration / plan.sample_period)  # cut where it stopped
+    assert "window cut short" in summary.final["message"]
+    res = replay_log(tmp_path / f"{tid}.mcap")
+    assert res.estimate.n_samples == n_live
+    assert res.max_relative_difference is not None and res.max_relative_difference <= 1e-9

@@ -2,10 +2,15 @@
 the replay, so that both give the same numbers on the same data.
 
 The data window of a trial is the vehicle's samples ``k = 0, 1, …`` of that trial (the
-simulator restarts ``k`` and the state at the trial start) with ``t < duration`` (lead time
-plus profile length, announced by the player). Only the contiguous run from ``k = 0`` is
-used: after a missing sample the simulated trajectory cannot be continued without its
-input, so the rest is left out and the gap reported.
+simulator restarts ``k`` and the state at the trial start) with ``t < t_end``, where
+``t_end`` is where the trial stopped playing (:func:`window_end`): the lead time plus the
+commands sent, as the player's ``end`` or ``aborted`` message says (``duration``, the lead
+plus the profile's length, for a trial played to its end), or the lead plus the last
+command's time and one period when the player was lost without a word. The identifier
+records the ``t_end`` it used in the log's ``trial_window`` metadata and the replay uses
+that, so both cut the same window. Only the contiguous run from ``k = 0`` is used: after a
+missing sample the simulated trajectory cannot be continued without its input, so the
+rest is left out and the gap reported.
 """
 
 from __future__ import annotations
@@ -19,7 +24,14 @@ import numpy as np
 from ..contract import Estimate, Measurement, ParameterEstimate, Trial
 from ..errors import AuvExciteError
 
-__all__ = ["TrialData", "assemble", "model_for_trial", "identify", "estimate_message"]
+__all__ = [
+    "TrialData",
+    "assemble",
+    "window_end",
+    "model_for_trial",
+    "identify",
+    "estimate_message",
+]
 
 
 @dataclass(frozen=True)
@@ -38,6 +50,10 @@ class TrialData:
         Vehicle time of the first sample and the end of the last sample period [s].
     missing : int
         Samples of the window after its first gap (left out, received or not).
+    planned : int
+        Samples the whole trial would have had (its announced ``duration``) [-].
+    cut : str
+        Why the window ends before the planned end ('' when it does not).
     """
 
     u: np.ndarray
@@ -46,6 +62,8 @@ class TrialData:
     t_start: float
     t_end: float
     missing: int
+    planned: int = 0
+    cut: str = ""
 
     @property
     def n_samples(self) -> int:
@@ -66,6 +84,23 @@ def model_for_trial(trial: Trial):
     )
 
 
+def window_end(trial: Trial, end: Trial | None = None) -> float:
+    """Vehicle time where a trial's final window ends [s]: ``lead + n_commands · T`` from
+    the player's ``end`` or ``aborted`` message, never past the announced ``duration``;
+    ``duration`` when there is no such message.
+
+    Parameters
+    ----------
+    trial : Trial
+        The start message.
+    end : Trial, optional
+        The player's ``end`` or ``aborted`` message of the same trial.
+    """
+    if end is None or end.event not in ("end", "aborted"):
+        return float(trial.duration)
+    return float(min(trial.duration, trial.lead + end.n_commands * trial.sample_period))
+
+
 def assemble(
     trial: Trial,
     measurements: Iterable[Measurement],
@@ -73,6 +108,8 @@ def assemble(
     *,
     final: bool = True,
     block: int = 1,
+    window_end: float | None = None,
+    cut: str = "",
 ) -> TrialData:
     """Collect the trial's contiguous samples into arrays.
 
@@ -90,15 +127,20 @@ def assemble(
         Rolling windows are cut to a whole number of ``block`` samples, so that their
         lengths repeat from trial to trial and the compiled estimator (cached on disk by
         JAX) is reused instead of recompiled for every new length.
+    window_end : float, optional
+        End of the final window [s] (:func:`window_end`); default ``trial.duration``.
+    cut : str
+        Why the window ends early, for the estimate's message.
     """
     if block < 1:
         raise AuvExciteError(f"block must be a positive number of samples, got {block}")
+    t_cut = float(trial.duration if window_end is None else window_end)
     by_k: dict[int, Measurement] = {}
     dt = None
     for m in measurements:
         if m.trial_id != trial.trial_id:
             continue
-        if final and m.t >= trial.duration - 1e-9:
+        if final and m.t >= t_cut - 1e-9:
             continue
         by_k.setdefault(m.k, m)
         dt = m.dt if dt is None else dt
@@ -133,7 +175,11 @@ def assemble(
     # Samples after the first gap (received or not) are left out; the block cut of a
     # rolling window is no gap and is not counted.
     missing = n_window - n_contiguous
-    return TrialData(u, z, float(dt), rows[0].t, rows[-1].t + float(dt), missing)
+    planned = int(round(trial.duration / float(dt))) if dt else 0
+    return TrialData(
+        u, z, float(dt), rows[0].t, rows[-1].t + float(dt), missing, planned,
+        cut if final and n < planned else "",
+    )  # fmt: skip
 
 
 def identify(model, data: TrialData):
@@ -157,6 +203,9 @@ def estimate_message(
     msg = str(result.message)
     if data.missing:
         msg += f" [{data.missing} samples after a gap left out]"
+    if final and data.planned and data.n_samples < data.planned:
+        why = f": {data.cut}" if data.cut else ""
+        msg += f" [window cut short: {data.n_samples} of {data.planned} planned samples{why}]"
     return Estimate(
         seq, time.time_ns(), trial_id, final, data.t_start, data.t_end, data.n_samples,
         params, bool(result.converged), msg[:4096], source,

@@ -15,12 +15,14 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import shutil
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..contract import (
+    Command,
     ContractError,
     Estimate,
     Keys,
@@ -28,13 +30,14 @@ from ..contract import (
     Trial,
     Truth,
     check_trial_id,
+    decode,
     encode,
 )
 from ..errors import AuvExciteError
 from ..recording import McapRecorder, SequenceTracker, free_log_stem
 from ..zenoh_config import ZenohSettings, open_session
-from .common import Inbox, NodeExit, Refusals
-from .estimating import assemble, estimate_message, identify, model_for_trial
+from .common import Inbox, Item, NodeExit, Refusals, is_finite_number
+from .estimating import assemble, estimate_message, identify, model_for_trial, window_end
 
 __all__ = ["IdentifierConfig", "IdentifierSummary", "run_identifier", "format_table"]
 
@@ -72,6 +75,14 @@ class IdentifierConfig:
         Longest time a message stays unwritten [s].
     drain_timeout : float
         When stopped, longest time spent recording what was already received [s].
+    start_timeout : float
+        Longest wait for the start of a trial seen under way (its measurements, commands
+        or end on the bus) while its player is queried for it; then exit 4 [s].
+    disk_reserve : int
+        Free bytes under which the review (``.rrd``) stops so that the MCAP log keeps the
+        disk [bytes]; 0 never stops it.
+    ring_size : int
+        Payloads kept per publisher and key before its oldest are dropped [-].
     zenoh : ZenohSettings
     """
 
@@ -87,9 +98,20 @@ class IdentifierConfig:
     chunk_size: int = 32 * 1024
     flush_period: float = 0.5
     drain_timeout: float = 10.0
+    start_timeout: float = 10.0
+    disk_reserve: int = 64 * 2**20
+    ring_size: int = 8192
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self):
+        if not (is_finite_number(self.start_timeout) and self.start_timeout > 0):
+            raise AuvExciteError(
+                f"start_timeout must be a finite time > 0 [s], got {self.start_timeout!r}"
+            )
+        if not (isinstance(self.disk_reserve, int) and self.disk_reserve >= 0):
+            raise AuvExciteError(f"disk_reserve must be bytes >= 0, got {self.disk_reserve!r}")
+        if not (isinstance(self.ring_size, int) and self.ring_size >= 1):
+            raise AuvExciteError(f"ring_size must be an integer >= 1, got {self.ring_size!r}")
         if self.trial_id is not None:
             check_trial_id(self.trial_id)
         if not self.rolling_period >= 0:
@@ -109,7 +131,9 @@ class IdentifierSummary:
     recorded: dict = field(default_factory=dict)
     refused: dict = field(default_factory=dict)
     dropped: int = 0
+    drops: dict = field(default_factory=dict)
     sequences: dict = field(default_factory=dict)
+    review_stopped: str = ""
     rolling_estimates: int = 0
     final: dict | None = None
     theta_true: dict = field(default_factory=dict)
@@ -215,10 +239,11 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
     summary = IdentifierSummary(trial_id=config.trial_id or "", mcap=str(out / f"{stem}.mcap"))
     refusals = Refusals("identifier")
     seqs = SequenceTracker()
-    inbox = Inbox(maxsize=200_000)
+    inbox = Inbox(ring_size=config.ring_size)
     # The session (listen endpoints) and the review (viewer URL) first: a setting that fails
     # leaves no log behind.
     recorder = review = None
+    state = _State()
     try:
         with open_session(config.zenoh) as session:
             if config.rrd or config.rerun_connect:
@@ -237,130 +262,196 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                 chunk_size=config.chunk_size,
                 flush_period=config.flush_period,
             )
+            state.review = review
             sub = session.declare_subscriber(keys.all, inbox.callback)
+            live_sub = session.liveliness().declare_subscriber(
+                keys.node("player"), lambda s: _liveliness(inbox, s)
+            )
             estimator = _Estimator(session, keys, inbox)
             estimator.start()
             token = session.liveliness().declare_token(keys.node("identifier"))
             try:
-                _work(
-                    config, keys, inbox, recorder, review, refusals, seqs, estimator, summary, stop
-                )
+                _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summary,
+                      stop, session)  # fmt: skip
+            except OSError as exc:  # the disk: keep what the MCAP has, say so, own exit code
+                log.error("identifier: cannot write the log: %s", exc)
+                summary.exit_code = NodeExit.STORAGE
+                summary.message = f"cannot write the log {summary.mcap!r}: {exc}"
+            except Exception as exc:  # the node's own failure: say so, exit 1
+                log.exception("identifier: internal error")
+                summary.exit_code = NodeExit.FAILED
+                summary.message = f"internal error {type(exc).__name__}: {exc}"
             finally:
                 token.undeclare()
+                live_sub.undeclare()
                 sub.undeclare()
                 estimator.close()
-                summary.message = "; ".join(estimator.failures) or summary.message
+                if estimator.failures:
+                    summary.message = "; ".join([*estimator.failures, summary.message]).strip("; ")
+                if summary.exit_code == NodeExit.OK and state.stopped_reason:
+                    summary.exit_code = state.stopped_code
+                    summary.message = state.stopped_reason
     finally:
+        # received but never recorded: lost when the node stopped with a backlog; what comes
+        # in after the work is done (final estimate recorded, or the drain caught up) is not
+        left = inbox.discard_pending(count=state.drain_cut)
         if recorder is not None:
-            recorder.close()
-        if review is not None:
-            review.close()
-    summary.recorded = dict(recorder.counts)
+            try:
+                _record_losses(recorder, inbox, seqs, left)
+                recorder.close()
+            except OSError as exc:
+                summary.exit_code = NodeExit.STORAGE
+                summary.message = summary.message or f"cannot finish the log: {exc}"
+        if state.review is not None:
+            try:
+                state.review.close()
+            except Exception:
+                log.exception("identifier: closing the review failed")
+    summary.recorded = dict(recorder.counts) if recorder is not None else {}
     summary.refused = refusals.as_dict()
     summary.dropped = inbox.dropped
+    summary.drops = inbox.drops_by_key()
     summary.sequences = seqs.summary()
+    summary.review_stopped = state.review_stopped
     return summary
 
 
-def _work(config, keys, inbox, recorder, review, refusals, seqs, estimator, summary, stop):
+def _liveliness(inbox: Inbox, sample) -> None:
+    """Liveliness of the player, as a local item ``(@node/player, b"PUT"|b"DELETE")``."""
+    try:
+        kind = str(sample.kind).rpartition(".")[2].encode()
+        inbox.put_local(str(sample.key_expr), kind)
+    except Exception:  # a callback must never raise into Zenoh
+        log.exception("identifier: liveliness callback failed")
+
+
+@dataclass
+class _State:
+    """What the worker knows of its trial."""
+
+    review: object = None
+    review_stopped: str = ""
     trial: Trial | None = None
-    model = None
+    model: object = None
+    owner: str = ""  # Zenoh id of the session that started the trial ('' if unknown)
+    vehicle: str | None = None  # Zenoh id of the vehicle (bound on the trial's first sample)
+    last_cmd_t: float | None = None  # profile time of the owner's last command [s]
+    window_end: float | None = None  # the final window is t < window_end [s]
+    window_reason: str = ""
+    orphan: str = ""  # a trial seen in traffic whose start this node did not get
+    orphan_since: float | None = None
+    last_query: float = 0.0
+    stopped_reason: str = ""
+    stopped_code: int = NodeExit.OK
+    early: list = field(default_factory=list)  # samples of a trial whose start is missing
+    drain_cut: bool = False
+
+
+#: Samples of a trial kept while its start is being recovered [-] (an hour at 20 Hz).
+_MAX_EARLY = 72_000
+
+
+def _record_losses(recorder, inbox: Inbox, seqs: SequenceTracker, left: int) -> None:
+    """Say in the log what was lost: sequence gaps per publisher (in transport, or before
+    this node joined) and payloads this node's inbox dropped."""
+    now = time.time_ns()
+    for (key, source), n in sorted(inbox.dropped_by.items()):
+        if n:
+            recorder.write_refused(
+                key, b"", reason="dropped", node="identifier", log_time_ns=now,
+                detail=f"{n} payloads from {source or 'an unknown publisher'} dropped by the "
+                "identifier's inbox (that publisher sent faster than the log was written, or "
+                "they arrived as the node stopped)",
+            )  # fmt: skip
+    for stream, n in sorted(seqs.gaps.items(), key=str):
+        if n:
+            key, source = stream if isinstance(stream, tuple) else (str(stream), "")
+            recorder.write_refused(
+                str(key), b"", reason="lost", node="identifier", log_time_ns=now,
+                detail=f"{n} sequence numbers missing from publisher {source or 'unknown'} "
+                "(lost in transport)",
+            )  # fmt: skip
+
+
+def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summary, stop, session):
     measurements: list[Measurement] = []
     next_rolling = config.rolling_period
     end_wall = None
     final_submitted = False
     window_complete = False
     drain_until = None  # once stopped: record what was already received, then return
+    next_disk_check = 0.0
     while True:
         if drain_until is None and stop.is_set():
             drain_until = time.monotonic() + config.drain_timeout
+            if summary.final is None and (state.trial is not None or state.orphan):
+                state.stopped_code = NodeExit.NOT_READY
+                state.stopped_reason = (
+                    f"stopped before the final estimate of trial "
+                    f"{(state.trial.trial_id if state.trial else state.orphan)!r}"
+                )
         item = inbox.get(timeout=0.05)
         if drain_until is not None and (item is None or time.monotonic() > drain_until):
+            state.drain_cut = item is not None  # stopped with a backlog: what is left is lost
             return
+        now = time.monotonic()
+        if now >= next_disk_check:
+            next_disk_check = now + 1.0
+            _check_disk(config, state, recorder)
         if item is not None:
-            kind = keys.kind_of(item.key)
-            msg = None
-            if kind is None:
-                refusals.add(item.key, "key", "not a data key of this vehicle")
-                recorder.write_refused(
-                    item.key, item.payload, reason="key", detail="not a data key",
-                    node="identifier", log_time_ns=item.recv_ns,
-                )  # fmt: skip
-            else:
-                try:
-                    from ..contract import decode
-
-                    msg = decode(kind, item.payload)
-                except ContractError as exc:
-                    refusals.add(item.key, exc.kind, str(exc))
-                    recorder.write_refused(
-                        item.key, item.payload, reason=exc.kind, detail=str(exc),
-                        node="identifier", log_time_ns=item.recv_ns,
-                    )  # fmt: skip
-            if msg is not None:
-                recorder.write(
-                    item.key, item.payload, log_time_ns=item.recv_ns,
-                    publish_time_ns=msg.stamp_ns, seq=msg.seq,
-                )  # fmt: skip
-                stream = (item.key, msg.node) if kind == "errors" else item.key
-                seqs.update(stream, msg.seq)
-                # -- state
-                if isinstance(msg, Trial):
-                    if (
-                        msg.event == "start"
-                        and trial is None
-                        and (config.trial_id is None or msg.trial_id == config.trial_id)
-                    ):
-                        try:
-                            model = model_for_trial(msg)
-                        except AuvExciteError as exc:
-                            refusals.add(item.key, "semantic", str(exc))
-                        else:
-                            trial = msg
-                            summary.trial_id = msg.trial_id
-                            recorder.add_metadata("trial", _trial_metadata(msg))
-                            if review is not None and summary.theta_true:
-                                # θ may have come (at power-on, or just ahead of the
-                                # start) before there was a trial to review
-                                review.true_parameters(summary.theta_true)
-                            log.info("identifier: trial %s started", msg.trial_id)
-                    elif trial is not None and msg.trial_id == trial.trial_id and msg.event in (
-                        "end", "aborted",
-                    ):  # fmt: skip
-                        end_wall = time.monotonic()
-                        summary.trial_event = msg.event
-                        recorder.add_metadata(f"trial_{msg.event}", _trial_metadata(msg))
-                elif isinstance(msg, Measurement):
-                    if trial is not None and msg.trial_id == trial.trial_id:
-                        measurements.append(msg)
-                        if msg.t >= trial.duration - msg.dt / 2:
-                            window_complete = True
-                elif isinstance(msg, Truth) and msg.theta:
-                    summary.theta_true = dict(msg.theta)
-                elif isinstance(msg, Estimate) and msg.final and trial is not None:
-                    if msg.trial_id == trial.trial_id:
-                        summary.final = msg.as_dict()
-                        print(format_table(msg, summary.theta_true), flush=True)
-                        if config.exit_after_trial:
-                            _log_review(review, msg, trial, kind)
-                            return
-                elif isinstance(msg, Estimate):
-                    summary.rolling_estimates += 1
-                _log_review(review, msg, trial, kind)
+            try:
+                done = _handle(config, keys, item, recorder, state, refusals, seqs, summary,
+                               measurements)  # fmt: skip
+            except OSError:
+                raise
+            except Exception as exc:  # one bad message: record why, keep the node
+                log.exception("identifier: handling a payload on %s failed", item.key)
+                refusals.add(item.key, "internal", f"{type(exc).__name__}: {exc}")
+                done = None
+            if done == "final":
+                return
+            if done == "end":
+                end_wall = time.monotonic()
+            trial = state.trial
+            if trial is not None and measurements and state.window_end is not None:
+                last = measurements[-1]
+                if last.t >= state.window_end - last.dt / 2:
+                    window_complete = True
+        # -- a trial seen without its start: ask the player, then give up with the reason
+        if state.trial is None and state.orphan and drain_until is None:
+            now = time.monotonic()
+            if now - state.last_query > 1.0:
+                state.last_query = now
+                _query_start(session, keys, inbox)
+            if now - state.orphan_since > config.start_timeout:
+                summary.exit_code = NodeExit.NOT_READY
+                summary.message = (
+                    f"saw trial {state.orphan!r} on the bus but never its start, and its "
+                    f"player did not answer a query for it within {config.start_timeout:g} s"
+                )
+                log.error("identifier: %s", summary.message)
+                return
         # -- estimation schedule
         if drain_until is not None:
             continue
+        trial = state.trial
         if trial is None or final_submitted:
             if final_submitted and estimator.final_failed.is_set() and config.exit_after_trial:
                 summary.exit_code = NodeExit.FAILED
                 return
             continue
         if end_wall is not None and (
-            window_complete
-            or summary.trial_event == "aborted"
-            or time.monotonic() - end_wall > config.end_grace
+            window_complete or time.monotonic() - end_wall > config.end_grace
         ):
-            final_submitted = _submit(estimator, model, trial, measurements, final=True)
+            recorder.add_metadata(
+                "trial_window",
+                {"trial_id": trial.trial_id, "t_end_s": repr(state.window_end),
+                 "reason": state.window_reason},
+            )  # fmt: skip
+            final_submitted = _submit(
+                estimator, state.model, trial, measurements, final=True,
+                window_end=state.window_end, cut=state.window_reason,
+            )  # fmt: skip
             if not final_submitted:
                 summary.exit_code = NodeExit.FAILED
                 return
@@ -376,13 +467,187 @@ def _work(config, keys, inbox, recorder, review, refusals, seqs, estimator, summ
             # (and the compiled estimator) repeat from trial to trial.
             dt = trial.sample_period
             block = max(1, round(config.rolling_period / dt)) if dt > 0 else 1
-            if _submit(estimator, model, trial, measurements, final=False, block=block):
+            if _submit(estimator, state.model, trial, measurements, final=False, block=block):
                 next_rolling = measurements[-1].t + config.rolling_period
 
 
-def _submit(estimator, model, trial, measurements, *, final: bool, block: int = 1) -> bool:
+def _check_disk(config, state, recorder) -> None:
+    """Stop the review (the .rrd) when the disk runs low, so the MCAP keeps the space."""
+    if state.review is None or config.disk_reserve <= 0:
+        return
     try:
-        data = assemble(trial, measurements, model, final=final, block=block)
+        free = shutil.disk_usage(recorder.path.parent).free
+    except OSError:
+        return
+    if free < config.disk_reserve:
+        state.review_stopped = (
+            f"review stopped: {free} bytes free on the log's disk, under the reserve of "
+            f"{config.disk_reserve}; the MCAP log goes on"
+        )
+        log.warning("identifier: %s", state.review_stopped)
+        try:
+            state.review.close()
+        except Exception:
+            log.exception("identifier: closing the review failed")
+        state.review = None
+
+
+def _query_start(session, keys, inbox) -> None:
+    """Ask the player for its trial's start message; the answer comes back as an item."""
+
+    def on_reply(reply) -> None:
+        try:
+            if reply.ok is not None:
+                rid = getattr(reply, "replier_id", None)
+                source = f"{rid.zid}:{rid.eid}" if rid is not None else ""
+                inbox._put(  # noqa: SLF001 - the inbox's own put, with the replier as source
+                    Item(keys.trial, reply.ok.payload.to_bytes(), time.time_ns(), source),
+                    bounded=False,
+                )
+        except Exception:
+            log.exception("identifier: reading a trial query's reply failed")
+
+    try:
+        session.get(keys.trial, on_reply, timeout=1.0)
+    except Exception:
+        log.exception("identifier: querying the trial start failed")
+
+
+def _refuse(recorder, refusals, item, reason: str, detail: str) -> None:
+    refusals.add(item.key, reason, detail)
+    recorder.write_refused(
+        item.key, item.payload, reason=reason, detail=detail, node="identifier",
+        log_time_ns=item.recv_ns,
+    )  # fmt: skip
+
+
+def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measurements):
+    """Record one item and update the trial state; returns ``"final"`` when the node is
+    done, ``"end"`` when its trial ended, else None."""
+    if item.source == "local" and "/@node/" in item.key:  # the player's liveliness
+        if item.payload == b"DELETE" and state.trial is not None and state.window_end is None:
+            lead = state.trial.lead
+            t_last = state.last_cmd_t
+            state.window_end = lead + (
+                0.0 if t_last is None else t_last + state.trial.sample_period
+            )
+            state.window_reason = "player lost (its liveliness token went away)"
+            log.warning("identifier: trial %s: %s", state.trial.trial_id, state.window_reason)
+            return "end"
+        return None
+    kind = keys.kind_of(item.key)
+    if kind is None:
+        _refuse(recorder, refusals, item, "key", "not a data key of this vehicle")
+        return None
+    try:
+        msg = decode(kind, item.payload)
+    except ContractError as exc:
+        _refuse(recorder, refusals, item, exc.kind, str(exc))
+        return None
+    trial = state.trial
+    ours = trial is not None and getattr(msg, "trial_id", None) == trial.trial_id
+    # -- who may speak for this node's trial
+    if ours and kind in ("cmd", "trial") and state.owner and item.zid != state.owner:
+        _refuse(recorder, refusals, item, "ownership",
+                f"{kind} of trial {trial.trial_id!r} from {item.source or 'unknown'}, not from "
+                "the player that started it")  # fmt: skip
+        return None
+    if ours and kind in ("meas", "truth"):
+        if state.vehicle is None and kind == "meas":
+            state.vehicle = item.zid
+        if state.vehicle is not None and item.zid != state.vehicle:
+            _refuse(recorder, refusals, item, "ownership",
+                    f"{kind} of trial {trial.trial_id!r} from {item.source or 'unknown'}, not "
+                    "from the vehicle that joined it")  # fmt: skip
+            return None
+    if ours and kind == "estimate" and item.source != "local":
+        _refuse(recorder, refusals, item, "ownership",
+                f"estimate of trial {trial.trial_id!r} from {item.source or 'unknown'}: only "
+                "this identifier's own estimates are recorded for its trial")  # fmt: skip
+        return None
+    recorder.write(
+        item.key, item.payload, log_time_ns=item.recv_ns, publish_time_ns=msg.stamp_ns,
+        seq=msg.seq,
+    )  # fmt: skip
+    source = msg.node if kind == "errors" else item.source
+    seqs.update((item.key, source), msg.seq)
+    result = None
+    if isinstance(msg, Trial):
+        if (
+            msg.event == "start"
+            and trial is None
+            and (config.trial_id is None or msg.trial_id == config.trial_id)
+        ):
+            try:
+                state.model = model_for_trial(msg)
+            except AuvExciteError as exc:
+                refusals.add(item.key, "semantic", str(exc))
+            else:
+                state.trial = trial = msg
+                state.owner = item.zid
+                state.orphan, state.orphan_since = "", None
+                # samples recorded before a recovered start belong to the window too
+                measurements.extend(m for m in state.early if m.trial_id == msg.trial_id)
+                state.early.clear()
+                summary.trial_id = msg.trial_id
+                recorder.add_metadata("trial", _trial_metadata(msg))
+                if state.review is not None and summary.theta_true:
+                    # θ may have come (at power-on, or just ahead of the start) before
+                    # there was a trial to review
+                    state.review.true_parameters(summary.theta_true)
+                log.info("identifier: trial %s started", msg.trial_id)
+        elif ours and msg.event in ("end", "aborted") and state.window_end is None:
+            summary.trial_event = msg.event
+            state.window_end = window_end(trial, msg)
+            state.window_reason = "" if msg.event == "end" else f"trial aborted: {msg.reason}"
+            recorder.add_metadata(f"trial_{msg.event}", _trial_metadata(msg))
+            result = "end"
+        elif trial is None and msg.event in ("end", "aborted") and _wanted(config, msg):
+            _orphan(state, msg.trial_id)
+    elif isinstance(msg, Command):
+        if ours:
+            state.last_cmd_t = msg.t if state.last_cmd_t is None else max(state.last_cmd_t, msg.t)
+        elif trial is None and msg.trial_id and _wanted(config, msg):
+            _orphan(state, msg.trial_id)
+    elif isinstance(msg, Measurement):
+        if ours:
+            measurements.append(msg)
+        elif trial is None and msg.trial_id and _wanted(config, msg):
+            _orphan(state, msg.trial_id)
+            if len(state.early) < _MAX_EARLY:
+                state.early.append(msg)
+    elif isinstance(msg, Truth) and msg.theta and (ours or not msg.trial_id or trial is None):
+        summary.theta_true = dict(msg.theta)
+    elif isinstance(msg, Estimate) and msg.final and ours:  # this node's own final estimate
+        summary.final = msg.as_dict()
+        print(format_table(msg, summary.theta_true), flush=True)
+        if config.exit_after_trial:
+            _log_review(state.review, msg, trial, kind)
+            return "final"
+    elif isinstance(msg, Estimate) and ours:
+        summary.rolling_estimates += 1
+    _log_review(state.review, msg, trial, kind)
+    return result
+
+
+def _wanted(config, msg) -> bool:
+    return config.trial_id is None or msg.trial_id == config.trial_id
+
+
+def _orphan(state, trial_id: str) -> None:
+    if not state.orphan:
+        state.orphan, state.orphan_since = trial_id, time.monotonic()
+        log.warning("identifier: trial %s is under way but its start was missed", trial_id)
+
+
+def _submit(
+    estimator, model, trial, measurements, *, final: bool, block: int = 1,
+    window_end: float | None = None, cut: str = "",
+) -> bool:  # fmt: skip
+    try:
+        data = assemble(
+            trial, measurements, model, final=final, block=block, window_end=window_end, cut=cut
+        )
     except AuvExciteError as exc:
         log.error("identifier: cannot estimate: %s", exc)
         estimator.failures.append(str(exc))

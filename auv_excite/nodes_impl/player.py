@@ -7,8 +7,21 @@ computed from the start, never from the previous wake-up), and announces the end
 
 A watcher thread owns the supervision state: it drains the measurements, checks the
 envelope ``|z_j − y0_j| ≤ λ_j`` (``y0`` the outputs at trim), notices silence longer than
-``silence_timeout`` and the loss of the vehicle's liveliness token, and on any of these
-aborts: neutral command, an ``aborted`` trial message with the reason, exit code 3.
+``silence_timeout``, the loss of any required node's liveliness token, and a vehicle that
+does not join the trial, and on any of these aborts: neutral command, an ``aborted`` trial
+message with the reason, exit code 3.
+
+The player never plays without its supervisor: the watcher catches whatever goes wrong in
+it and aborts, and the playing loop checks before every command that the watcher is alive
+and has looked at its inputs within ``max(0.5 s, 10 periods)``; if not, it aborts with the
+reason itself.
+
+Measurements are taken from one vehicle: the publisher of the first valid measurement
+(Zenoh source info), to which the player binds before announcing the trial. Measurements
+from any other publisher are refused (reason ``source``) without being decoded, and once
+the trial runs only those carrying its ``trial_id`` are checked against the envelope. While
+the trial runs the player answers queries on ``trial`` with its start message, so that an
+identifier that missed the announcement can recover it.
 """
 
 from __future__ import annotations
@@ -34,6 +47,7 @@ from .common import (
     SeqPublisher,
     check_rate_factor,
     is_finite_number,
+    prefer_the_worker,
     sleep_until,
     wait_for_nodes,
 )
@@ -275,6 +289,8 @@ class PlayerSummary:
     commands_sent: int = 0
     commands_clipped: int = 0
     measurements: int = 0
+    other_trial_measurements: int = 0
+    vehicle_source: str = ""
     measurement_gaps: int = 0
     refused: dict = field(default_factory=dict)
     dropped: int = 0
@@ -299,18 +315,28 @@ def _percentiles(a) -> dict:
 class _Watcher(threading.Thread):
     """Owns the supervision state; sets ``halt`` with a reason on abort or stop."""
 
-    def __init__(self, keys, inbox, live_inbox, refusals, envelope, y0, samples, timeout, stop):
+    def __init__(
+        self, keys, inbox, live_inbox, refusals, envelope, y0, samples, timeout, stop, required
+    ):
         super().__init__(name="player-watcher", daemon=True)
         self.keys, self.inbox, self.live_inbox = keys, inbox, live_inbox
         self.refusals, self.envelope, self.y0 = refusals, envelope, y0
         self.samples, self.timeout_ns, self.stop = samples, int(timeout * 1e9), stop
+        self.required = set(required)
         self.halt = threading.Event()
         self.first_meas = threading.Event()
         self.finished = threading.Event()
         self.reason = ""
         self.armed = False  # silence and liveliness watched once the trial started
+        self.trial_id = ""
+        self.join_deadline_ns = 0  # the vehicle must report the trial's id by then
+        self.joined = False
+        self.vehicle = None  # the source of the measurements taken (bound on the first)
         self.last_rx = 0
+        self.beat_ns = time.monotonic_ns()
         self.count = 0
+        self.other_trial = 0
+        self.last_other_trial = ""
         self.breaches: dict[str, int] = {}
         self.last_cmd_seq = -1
         self.seqs = SequenceTracker()
@@ -323,28 +349,62 @@ class _Watcher(threading.Thread):
             self.halt.set()
 
     def run(self) -> None:
+        try:
+            self._supervise()
+        except BaseException as exc:  # the supervisor itself failed: the trial stops
+            log.exception("player: supervisor failed")
+            self._abort(f"supervisor failed: {type(exc).__name__}: {exc}")
+        finally:
+            self.beat_ns = 0  # dead: the playing loop must not mistake it for alive
+
+    def _supervise(self) -> None:
         while not self.finished.is_set():
+            self.beat_ns = time.monotonic_ns()
             if self.stop.is_set():
                 self._abort("player stopped by signal")
-            item = self.inbox.get(timeout=0.02)
-            if item is not None:
-                self._measurement(item)
+            for item in self.inbox.drain(1024) or [self.inbox.get(timeout=0.02)]:
+                if item is not None:
+                    self._measurement(item)
             while (live := self.live_inbox.get_nowait()) is not None:
-                if live.payload == b"DELETE" and self.armed:
-                    self._abort(f"vehicle liveliness lost ({live.key})")
-            if self.armed and time.monotonic_ns() - self.last_rx > self.timeout_ns:
+                name = live.key.rpartition("/")[2]
+                if live.payload == b"DELETE" and self.armed and name in self.required:
+                    self._abort(f"required node {name!r} lost its liveliness ({live.key})")
+            now = time.monotonic_ns()
+            if self.armed and now - self.last_rx > self.timeout_ns:
                 self._abort(
                     f"no measurement for more than {self.timeout_ns / 1e9:.3f} s (vehicle silent)"
                 )
+            if self.armed and not self.joined and now > self.join_deadline_ns:
+                self._abort(
+                    f"the vehicle did not join trial {self.trial_id!r} (its measurements "
+                    f"report trial {self.last_other_trial!r}; another trial may be running)"
+                )
 
     def _measurement(self, item) -> None:
+        if self.vehicle is not None and item.source != self.vehicle:
+            self.refusals.add(
+                item.key, "source",
+                f"measurement from {item.source or 'an unknown publisher'}; this player takes "
+                f"the vehicle {self.vehicle or 'without source info'}",
+            )  # fmt: skip
+            return
         msg = self.refusals.decode(self.keys, item, expect="meas")
         if not isinstance(msg, Measurement):
             return
+        if self.vehicle is None:
+            self.vehicle = item.source
+            log.info("player: taking measurements from %s", item.source or "an unknown source")
         self.last_rx = time.monotonic_ns()
         self.count += 1
-        self.seqs.update(item.key, msg.seq)
+        self.seqs.update((item.key, item.source), msg.seq)
         self.first_meas.set()
+        if not self.armed:
+            return
+        if msg.trial_id != self.trial_id:
+            self.other_trial += 1
+            self.last_other_trial = msg.trial_id
+            return
+        self.joined = True
         if msg.cmd_seq >= 0 and msg.cmd_seq != self.last_cmd_seq and msg.cmd_stamp_ns > 0:
             self.last_cmd_seq = msg.cmd_seq
             cmd_transit = msg.cmd_recv_ns - msg.cmd_stamp_ns
@@ -353,8 +413,6 @@ class _Watcher(threading.Thread):
             self.lat_meas.append(meas_transit / 1e6)
             self.lat_rt.append((cmd_transit + meas_transit) / 1e6)
             self.lat_cmd_to_meas.append((item.recv_ns - msg.cmd_stamp_ns) / 1e6)
-        if not self.armed:
-            return
         for name, lam in self.envelope.items():
             if name not in msg.y:
                 continue
@@ -376,10 +434,10 @@ class _LiveInbox(Inbox):
     def callback(self, sample) -> None:
         try:
             kind = str(sample.kind).rpartition(".")[2].encode()
-            self.queue.put_nowait(Item(str(sample.key_expr), kind, time.time_ns()))
+            self._put(Item(str(sample.key_expr), kind, time.time_ns()), bounded=False)
         except Exception:  # a callback must never raise into Zenoh
             with self._lock:
-                self.dropped += 1
+                self.dropped_by[("?", "callback")] += 1
 
 
 def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
@@ -395,6 +453,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
 
     plan = config.plan
     model = build_model(plan.model, plan.vehicle, channels=plan.channels)
+    prefer_the_worker()  # a flood of callbacks must not hold the GIL against the ticks
     keys = Keys(config.key_vehicle or model.vehicle.name)
     envelope = default_envelope(plan) if config.envelope is None else dict(config.envelope)
     y0 = dict(
@@ -407,7 +466,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
     neutral = dict(zip(plan.channels, model.u0.tolist(), strict=True))
     summary = PlayerSummary(trial_id=config.trial_id, envelope=envelope)
     refusals = Refusals("player")
-    inbox, live_inbox = Inbox(maxsize=50_000), _LiveInbox(maxsize=1000)
+    inbox, live_inbox = Inbox(ring_size=1024), _LiveInbox()
     u = np.clip(plan.u, plan.lower, plan.upper)
     summary.commands_clipped = int(np.sum(np.any(u != plan.u, axis=1)))
     period_ns = int(round(plan.sample_period / config.rate_factor * 1e9))
@@ -415,7 +474,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
 
     with open_session(config.zenoh) as session:
         sub = session.declare_subscriber(keys.meas, inbox.callback)
-        live_sub = session.liveliness().declare_subscriber(keys.node("sim"), live_inbox.callback)
+        live_sub = session.liveliness().declare_subscriber(keys.nodes, live_inbox.callback)
         cmd_pub = SeqPublisher(session, keys.cmd)
         import zenoh
 
@@ -423,16 +482,27 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
         trial_pub = SeqPublisher(
             session, keys.trial, congestion_control=zenoh.CongestionControl.BLOCK
         )
+        started: list[bytes] = []  # the start payload, once announced
+
+        def answer(query) -> None:  # on Zenoh's thread: reply with what is there, never raise
+            try:
+                if started:
+                    query.reply(keys.trial, started[0])
+            except Exception:
+                log.exception("player: answering a trial query failed")
+
+        queryable = session.declare_queryable(keys.trial, answer)
         token = session.liveliness().declare_token(keys.node("player"))
         watcher = _Watcher(
             keys, inbox, live_inbox, refusals, envelope, y0,
-            config.envelope_samples, config.silence_timeout, stop,
+            config.envelope_samples, config.silence_timeout, stop, config.require,
         )  # fmt: skip
         watcher.start()
+        beat_limit_ns = max(500_000_000, 10 * period_ns)
 
-        def send_trial(event: str, n: int, reason: str = "") -> None:
+        def send_trial(event: str, n: int, reason: str = "") -> bytes:
             seq, stamp = trial_pub.stamp()
-            trial_pub.put(
+            return trial_pub.put(
                 Trial(
                     seq, stamp, config.trial_id, event, plan.name, plan.profile_hash, plan.model,
                     plan.vehicle, list(plan.channels), list(plan.identified), plan.sample_period,
@@ -440,6 +510,21 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
                     plan.design, plan.profile_text if event == "start" else "",
                 )
             )  # fmt: skip
+
+        def supervised() -> bool:
+            """False (and the trial halted) when the supervisor is dead or stalled."""
+            if watcher.halt.is_set():
+                return False
+            age = time.monotonic_ns() - watcher.beat_ns
+            if not watcher.is_alive() or age > beat_limit_ns:
+                watcher.reason = (
+                    "supervisor died" if not watcher.is_alive() else
+                    f"supervisor stalled for {age / 1e9:.3f} s"
+                ) + "; the player does not play unsupervised"  # fmt: skip
+                log.error("player: aborting: %s", watcher.reason)
+                watcher.halt.set()
+                return False
+            return True
 
         def send_neutral(t: float) -> None:
             seq, stamp = cmd_pub.stamp()
@@ -466,14 +551,19 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
             # move it out of the collector's reach before playing on deadlines.
             gc.collect()
             gc.freeze()
-            send_trial("start", len(u))
+            lead_ns = int(config.lead / config.rate_factor * 1e9)
+            watcher.trial_id = config.trial_id
+            watcher.join_deadline_ns = (
+                time.monotonic_ns() + lead_ns + max(int(config.silence_timeout * 1e9), 10**9)
+            )
+            started.append(send_trial("start", len(u)))
             watcher.last_rx = time.monotonic_ns()
             watcher.armed = True
-            t0 = time.monotonic_ns() + int(config.lead / config.rate_factor * 1e9)
+            t0 = time.monotonic_ns() + lead_ns
             lateness, sent_at = [], []
             for k in range(len(u)):
                 deadline = t0 + k * period_ns
-                if not sleep_until(deadline, watcher.halt, spin_ns) or watcher.halt.is_set():
+                if not sleep_until(deadline, watcher.halt, spin_ns) or not supervised():
                     break
                 woke = time.monotonic_ns()
                 seq, stamp = cmd_pub.stamp()
@@ -488,6 +578,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
                 summary.commands_sent += 1
             else:
                 sleep_until(t0 + len(u) * period_ns, watcher.halt, spin_ns)
+                supervised()
             t_end = summary.commands_sent * plan.sample_period
             if watcher.halt.is_set():
                 for _ in range(3):
@@ -505,13 +596,29 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
             summary.period_error_ms = _percentiles(
                 np.abs(np.diff(np.asarray(sent_at)) - period_ns) / 1e6
             )
+        except Exception as exc:  # the player's own failure: stop the vehicle, exit 1
+            log.exception("player: internal error")
+            summary.exit_code = NodeExit.FAILED
+            summary.event = "aborted" if started else ""
+            summary.reason = f"internal error {type(exc).__name__}: {exc}"
+            if started:
+                try:
+                    for _ in range(3):
+                        send_neutral(summary.commands_sent * plan.sample_period)
+                    send_trial("aborted", summary.commands_sent, summary.reason[:4096])
+                except Exception:
+                    log.exception("player: could not announce the abort")
         finally:
+            started.clear()
             watcher.finished.set()
             watcher.join(timeout=2.0)
             token.undeclare()
+            queryable.undeclare()
             live_sub.undeclare()
             sub.undeclare()
     summary.measurements = watcher.count
+    summary.other_trial_measurements = watcher.other_trial
+    summary.vehicle_source = watcher.vehicle or ""
     summary.measurement_gaps = int(sum(watcher.seqs.gaps.values()))
     summary.latency_ms = {
         "cmd_transit": _percentiles(watcher.lat_cmd),

@@ -2,14 +2,25 @@
 
 Per tick ``k`` (period ``dt / rate_factor`` of wall time, on absolute deadlines):
 
-1. drain the inbox: the latest valid command is held (zero-order hold); a trial start
-   puts the vehicle back at ``model.x0`` and restarts ``k`` and ``t`` from 0;
+1. pull what arrived on ``trial``, then on ``cmd``, at most ``max_items_per_tick`` each
+   whatever arrives (Zenoh keeps the newest ``ring_size`` samples per key in its own ring,
+   with no Python callback per sample; ``dropped`` counts the pulls that found a ring
+   full): the latest valid command is held (zero-order hold); a trial start puts the
+   vehicle back at ``model.x0`` and restarts ``k`` and ``t`` from 0;
 2. ``u_k`` = held command, clipped to the actuator limits and, if configured, moved at most
    ``rate_limit · dt`` from ``u_{k-1}``; clipped channels are listed in the message;
 3. publish ``meas`` (``y_k = g(x_k, u_k)`` plus Gaussian noise, and ``u_k`` as fin
    feedback) and ``truth`` (``x_k``, ``y_k``; with the true parameters on the first sample
    of each trial);
 4. ``x_{k+1} = RK4(x_k, u_k, dt)`` — exactly the discretisation the estimator uses.
+
+One trial at a time. The session that published a trial's start owns it (Zenoh source
+info): while it runs, a start for another trial, an end from another publisher, and
+commands from any other publisher or for any other trial id are refused, counted (reason
+``ownership``) and reported on ``errors``; the owner's ``end``/``aborted`` releases it. A
+trial whose player falls silent for ``command_timeout`` seconds (killed, cut off) is
+released too, with the fins put to neutral: the vehicle never holds a dead player's last
+command. Commands that name a released trial are refused afterwards.
 """
 
 from __future__ import annotations
@@ -25,7 +36,18 @@ import numpy as np
 from ..contract import Command, Keys, Measurement, Trial, Truth
 from ..errors import AuvExciteError
 from ..zenoh_config import ZenohSettings, open_session
-from .common import Inbox, NodeExit, Refusals, SeqPublisher, check_rate_factor, sleep_until
+from .common import (
+    ErrorReporter,
+    Item,
+    NodeExit,
+    Refusals,
+    RingSubscription,
+    SeqPublisher,
+    check_rate_factor,
+    is_finite_number,
+    prefer_the_worker,
+    sleep_until,
+)
 
 __all__ = ["SimConfig", "SimSummary", "run_sim", "true_parameters", "noise_sigma_for_profile"]
 
@@ -63,6 +85,14 @@ class SimConfig:
         Network settings.
     max_ticks : int or None
         Stop after this many ticks (tests); None to run until stopped.
+    command_timeout : float
+        Longest wall time without a command from a running trial's player before the fins
+        go neutral and the trial is released [s] (counted from the first command's due
+        time, ``lead / rate_factor`` after the start).
+    max_items_per_tick : int
+        Most payloads handled per key and tick [-]; the rest wait for the next tick.
+    ring_size : int
+        Payloads kept per key before the oldest are dropped [-].
     """
 
     model: str = "sway"
@@ -77,8 +107,19 @@ class SimConfig:
     key_vehicle: str | None = None
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     max_ticks: int | None = None
+    command_timeout: float = 1.0
+    max_items_per_tick: int = 2048
+    ring_size: int = 2048
 
     def __post_init__(self):
+        if not (is_finite_number(self.command_timeout) and self.command_timeout > 0):
+            raise AuvExciteError(
+                f"command_timeout must be a finite time > 0 [s], got {self.command_timeout!r}"
+            )
+        for name in ("max_items_per_tick", "ring_size"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise AuvExciteError(f"{name} must be an integer >= 1, got {v!r}")
         if not (np.isfinite(self.dt) and 1e-4 <= self.dt <= 10):
             raise AuvExciteError(f"sim dt must be in [1e-4, 10] s, got {self.dt}")
         check_rate_factor(self.rate_factor)
@@ -124,8 +165,20 @@ class SimSummary:
     refused: dict = field(default_factory=dict)
     dropped: int = 0
     late_ticks: int = 0
+    refused_starts: int = 0
+    command_timeouts: int = 0
+    reports: dict = field(default_factory=dict)
     theta_true: dict = field(default_factory=dict)
     message: str = ""
+
+
+@dataclass
+class _Owned:
+    """The running trial and who owns it."""
+
+    trial_id: str
+    zid: str  # the Zenoh id of the session that started it ('' if its start had none)
+    due_ns: int  # monotonic time by which the next command from the owner is due
 
 
 def true_parameters(model, mode: str, seed: int) -> np.ndarray:
@@ -186,6 +239,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     model = build_model(
         config.model, config.vehicle, channels=config.channels, position=config.model == "6dof"
     )
+    prefer_the_worker()  # a flood of callbacks must not hold the GIL against the ticks
     keys = Keys(config.key_vehicle or model.vehicle.name)
     theta = true_parameters(model, config.true_params, config.seed)
     noise_rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
@@ -199,46 +253,141 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     max_du = None if config.rate_limit is None else config.rate_limit * config.dt
     summary = SimSummary(theta_true=dict(zip(model.parameter_names, theta.tolist(), strict=True)))
     refusals = Refusals("sim")
-    inbox = Inbox(maxsize=50_000)
     period_ns = int(round(config.dt / config.rate_factor * 1e9))
+    timeout_ns = int(config.command_timeout * 1e9)
 
     with open_session(config.zenoh) as session:
+        # trial first: a start is handled before the commands pulled in the same tick
         subs = [
-            session.declare_subscriber(keys.cmd, inbox.callback),
-            session.declare_subscriber(keys.trial, inbox.callback),
+            RingSubscription(session, keys.trial, config.ring_size),
+            RingSubscription(session, keys.cmd, config.ring_size),
         ]
         meas_pub = SeqPublisher(session, keys.meas)
         truth_pub = SeqPublisher(session, keys.truth)
+        reporter = ErrorReporter(session, keys, "sim")
         token = session.liveliness().declare_token(keys.node("sim"))
         x = np.array(model.x0, dtype=float)
         u_prev = u0.copy()
         held = u0.copy()
         held_cmd: tuple[int, int, int] = (-1, 0, 0)  # seq, stamp, receive time
         trial_id, k, send_theta = "", 0, True
+        owned: _Owned | None = None
+        released: set[str] = set()  # trials that ended: their commands are refused
+
+        def refuse(item: Item, detail) -> None:
+            refusals.add(item.key, "ownership", detail)
+            reporter.report(item.key, "ownership", detail, item.payload)
+
+        foreign_decodes = [0]  # payloads of other publishers decoded in this tick
+
+        def handle(item: Item) -> None:
+            nonlocal trial_id, k, send_theta, x, u_prev, owned, held_cmd
+            if owned is not None and owned.zid and item.zid != owned.zid:
+                # While a trial runs nothing another publisher sends on cmd or trial can be
+                # accepted: refused on the source alone, a flood costs a comparison each.
+                # A few a tick are decoded, so that a start for another trial is named.
+                foreign_decodes[0] += 1
+                if item.key == keys.trial and foreign_decodes[0] <= 64:
+                    msg = refusals.decode(keys, item)
+                    if isinstance(msg, Trial) and msg.event == "start":
+                        summary.refused_starts += 1
+                        refuse(item, lambda: f"start of trial {msg.trial_id!r} refused: trial "
+                               f"{owned.trial_id!r} runs (one trial at a time)")  # fmt: skip
+                        return
+                    if msg is None:
+                        return  # refused as malformed already
+                refuse(item, lambda: f"{item.key.rpartition('/')[2]} from "
+                       f"{item.source or 'an unknown publisher'}, not from the player of "
+                       f"trial {owned.trial_id!r}")  # fmt: skip
+                return
+            msg = refusals.decode(keys, item)
+            if isinstance(msg, Command):
+                if owned is not None and msg.trial_id != owned.trial_id:
+                    refuse(item, f"command for trial {msg.trial_id!r} while trial "
+                           f"{owned.trial_id!r} runs")  # fmt: skip
+                    return
+                if owned is None and msg.trial_id in released:
+                    refuse(item, f"command for trial {msg.trial_id!r}, which has ended")
+                    return
+                unknown = [c for c in msg.u if c not in names_in]
+                if unknown:
+                    refusals.add(
+                        item.key, "semantic",
+                        f"command channels {unknown} are not inputs {list(names_in)}",
+                    )  # fmt: skip
+                    return
+                for i, c in enumerate(names_in):
+                    held[i] = msg.u.get(c, held[i])
+                held_cmd = (msg.seq, msg.stamp_ns, item.recv_ns)
+                summary.commands += 1
+                if owned is not None:
+                    owned.due_ns = time.monotonic_ns() + timeout_ns
+            elif isinstance(msg, Trial) and msg.event == "start":
+                if owned is not None:
+                    if msg.trial_id == owned.trial_id and item.zid == owned.zid:
+                        return  # the owner announcing its trial again
+                    summary.refused_starts += 1
+                    refuse(item, f"start of trial {msg.trial_id!r} refused: trial "
+                           f"{owned.trial_id!r} runs (one trial at a time)")  # fmt: skip
+                    return
+                lead_ns = int(msg.lead / max(msg.rate_factor, 1e-3) * 1e9)
+                owned = _Owned(msg.trial_id, item.zid, time.monotonic_ns() + lead_ns + timeout_ns)
+                released.discard(msg.trial_id)
+                trial_id, k, send_theta = msg.trial_id, 0, True
+                x = np.array(model.x0, dtype=float)
+                u_prev = u0.copy()
+                summary.trials += 1
+                log.info("trial %s: vehicle reset to x0", trial_id)
+            elif isinstance(msg, Trial) and owned is not None:  # end or aborted
+                if msg.trial_id != owned.trial_id or (owned.zid and item.zid != owned.zid):
+                    refuse(item, f"{msg.event} of trial {msg.trial_id!r} from "
+                           f"{item.source or 'an unknown publisher'} refused: trial "
+                           f"{owned.trial_id!r} is owned by another player")  # fmt: skip
+                    return
+                released.add(owned.trial_id)
+                log.info("trial %s: %s", owned.trial_id, msg.event)
+                owned = None
+
         next_tick = time.monotonic_ns()
         try:
             while not stop.is_set():
-                # 1. inputs
-                while (item := inbox.get_nowait()) is not None:
-                    msg = refusals.decode(keys, item)
-                    if isinstance(msg, Command):
-                        unknown = [c for c in msg.u if c not in names_in]
-                        if unknown:
-                            refusals.add(
-                                item.key, "semantic",
-                                f"command channels {unknown} are not inputs {list(names_in)}",
-                            )  # fmt: skip
-                            continue
-                        for i, c in enumerate(names_in):
-                            held[i] = msg.u.get(c, held[i])
-                        held_cmd = (msg.seq, msg.stamp_ns, item.recv_ns)
-                        summary.commands += 1
-                    elif isinstance(msg, Trial) and msg.event == "start":
-                        trial_id, k, send_theta = msg.trial_id, 0, True
-                        x = np.array(model.x0, dtype=float)
-                        u_prev = u0.copy()
-                        summary.trials += 1
-                        log.info("trial %s: vehicle reset to x0", trial_id)
+                # 1. inputs: a bounded amount of work whatever arrives
+                foreign_decodes[0] = 0
+                for sub in subs:
+                    # during a trial another publisher's payloads are refused unread (the
+                    # first few on trial are read to name what they were: handle() does)
+                    skip = None
+                    if owned is not None and owned.zid:
+                        zid, budget = owned.zid, [64 if sub.key == keys.trial else 0]
+
+                        def skip(source, zid=zid, budget=budget):
+                            if source.partition(":")[0] == zid:
+                                return False
+                            budget[0] -= 1
+                            return budget[0] < 0
+
+                    items, skipped = sub.pull(config.max_items_per_tick, skip)
+                    if skipped:
+                        refusals.add(sub.key, "ownership", lambda: "payloads from publishers "
+                                     "other than the trial's player, refused unread")  # fmt: skip
+                        refusals.counts[(sub.key, "ownership")] += skipped - 1
+                    for item in items:
+                        try:
+                            handle(item)
+                        except Exception as exc:  # one bad message: count it, keep the vehicle
+                            log.exception("sim: handling a payload on %s failed", item.key)
+                            refusals.add(item.key, "internal", f"{type(exc).__name__}: {exc}")
+                if owned is not None and time.monotonic_ns() > owned.due_ns:
+                    detail = (
+                        f"trial {owned.trial_id!r}: no command from its player for "
+                        f"{config.command_timeout:g} s; fins neutral, trial released"
+                    )
+                    log.warning("sim: %s", detail)
+                    reporter.report(keys.cmd, "timeout", detail)
+                    summary.command_timeouts += 1
+                    released.add(owned.trial_id)
+                    owned = None
+                    held = u0.copy()
                 # 2. actuators
                 u = np.clip(held, lower, upper)
                 clipped = u != held
@@ -287,10 +436,15 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                 if time.monotonic_ns() > next_tick:
                     summary.late_ticks += 1
                 sleep_until(next_tick, stop)
+        except Exception as exc:  # the node's own failure: say so, exit 1
+            log.exception("sim: internal error")
+            summary.exit_code = NodeExit.FAILED
+            summary.message = f"internal error {type(exc).__name__}: {exc}"
         finally:
             token.undeclare()
-            for s in subs:
-                s.undeclare()
+            for sub in subs:
+                sub.undeclare()
     summary.refused = refusals.as_dict()
-    summary.dropped = inbox.dropped
+    summary.dropped = sum(sub.full_pulls for sub in subs)
+    summary.reports = {"sent": reporter.sent, "suppressed": reporter.suppressed}
     return summary
