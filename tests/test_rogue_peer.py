@@ -102,13 +102,9 @@ def test_a_rogue_peer_neither_crashes_nor_hijacks_nor_fools_the_trial(tmp_path, 
     meas = [m for m in log.decoded("meas") if m.trial_id == tid]
     stamps = np.array([m.stamp_ns for m in meas]) / 1e9
     gaps = np.diff(stamps)
-    big = [
-        (int(i), round(float(g), 3), round(float(stamps[i] - stamps[0]), 2))
-        for i, g in enumerate(gaps)
-        if g > 1.5 * plan.sample_period / RATE
-    ]
-    print("BIG", big, "flood", sent)
-    assert np.max(gaps) <= 2 * plan.sample_period / RATE, big
+    limit = 2 * plan.sample_period / RATE
+    late = [(int(i), round(float(g), 3)) for i, g in enumerate(gaps) if g > limit]
+    assert not late, (late, sent)
     assert [m.k for m in meas] == list(range(len(meas)))
     # the forged estimate is kept as a refusal, not as the trial's estimate
     refused = [r for r in log.decoded("errors") if r.reason == "ownership"]
