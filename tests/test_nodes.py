@@ -546,3 +546,34 @@ def test_replay_equals_live_for_an_aborted_and_a_killed_trial(tmp_path, ending):
     res = replay_log(tmp_path / f"{tid}.mcap")
     assert res.estimate.n_samples == n_live
     assert res.max_relative_difference is not None and res.max_relative_difference <= 1e-9
+
+
+@pytest.mark.realtime
+def test_an_identifier_that_misses_the_start_and_gets_no_answer_exits_4_with_the_reason(
+    tmp_path,
+):
+    z_id, z_probe = mesh(free_tcp_ports(2))
+    ident = Node(
+        run_identifier,
+        IdentifierConfig(
+            trial_id="t-late", out_dir=tmp_path, rrd=False, start_timeout=1.5, zenoh=z_id
+        ),
+    )
+    ident.start()  # fmt: skip
+    probe = Probe(z_probe, [])
+    try:
+        pub = probe.session.declare_publisher(KEYS.meas)
+        deadline = time.monotonic() + 60
+        k = 0
+        while ident.is_alive() and time.monotonic() < deadline:
+            m = c.Measurement(k, time.time_ns(), "t-late", k + 100, (k + 100) * 0.05, 0.05,
+                              {"v": 0.0, "vdot": 0.0}, {"delta_r": 0.0})  # fmt: skip
+            pub.put(c.encode(m))
+            k += 1
+            time.sleep(0.05)
+        summary = ident.finish()
+    finally:
+        probe.close()
+    assert summary.exit_code == NodeExit.NOT_READY, summary
+    assert "never its start" in summary.message and "t-late" in summary.message
+    assert summary.final is None

@@ -1,0 +1,119 @@
+"""What a flood costs a node: the rate each of the simulator's two inputs absorbs.
+
+A publisher process floods ``--keys`` (default ``cmd,trial``) of a simulated AUV, running
+as its own process at 20 Hz, with invalid payloads for ``--seconds`` while a trial (owned
+by this process) runs; the same is measured without a flood in the same run (the
+baseline). Printed: the flood's rate [payloads/s], what the simulator refused and dropped,
+and the largest gap between its measurement stamps [ms] with and without the flood, their
+ratio, and the target (no gap over 2 sample periods, 100 ms).
+
+Run: ``python bench/bench_flood.py [--seconds 5]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from auv_excite import contract as c
+from auv_excite.nodes_impl.common import SUMMARY_PREFIX, SeqPublisher
+from auv_excite.trial import _zenoh_args, node_command
+from auv_excite.zenoh_config import free_tcp_ports, mesh, open_session
+
+FLOODER = r"""
+import sys, time, zenoh
+from auv_excite.zenoh_config import ZenohSettings, open_session
+listen, connect, keys = sys.argv[1], sys.argv[2].split(","), sys.argv[3].split(",")
+seconds = float(sys.argv[4])
+s = open_session(ZenohSettings(listen=(listen,), connect=tuple(connect)))
+pubs = [s.declare_publisher(k) for k in keys]
+time.sleep(1.0)
+junk = b'{"seq": 0, "stamp_ns": 0, "trial_id": "x", "t": "x"}'
+n, end = 0, time.monotonic() + seconds
+while time.monotonic() < end:
+    for p in pubs:
+        p.put(junk)
+    n += len(pubs)
+print(n / seconds, flush=True)
+s.close()
+"""
+
+
+def _run(seconds: float, keys: list[str], flood: bool) -> dict:
+    z_sim, z_me, z_flood = mesh(free_tcp_ports(3))
+    cmd = node_command("sim", "--rate-factor", "1", *_zenoh_args(z_sim))
+    sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    k = c.Keys()
+    session = open_session(z_me)
+    stamps = []
+    sub = session.declare_subscriber(
+        k.meas, lambda s: stamps.append(json.loads(s.payload.to_bytes())["stamp_ns"])
+    )
+    trial_pub, cmd_pub = SeqPublisher(session, k.trial), SeqPublisher(session, k.cmd)
+    while not stamps:
+        time.sleep(0.05)
+    seq, stamp = trial_pub.stamp()
+    trial_pub.put(c.Trial(seq, stamp, "bench", "start", model="sway", channels=["delta_r"],
+                          identified=["Yv"], sample_period=0.05, duration=1e6))  # fmt: skip
+    stop = threading.Event()
+
+    def play():  # the owner's commands keep the trial alive
+        while not stop.is_set():
+            seq, stamp = cmd_pub.stamp()
+            cmd_pub.put(c.Command(seq, stamp, "bench", 0.0, {"delta_r": 0.01}))
+            time.sleep(0.05)
+
+    player = threading.Thread(target=play, daemon=True)
+    player.start()
+    time.sleep(1.0)
+    n0 = len(stamps)
+    rate = 0.0
+    if flood:
+        keys_ = ",".join(k.key(x) for x in keys)
+        out = subprocess.run(
+            [sys.executable, "-c", FLOODER, z_flood.listen[0], ",".join(z_flood.connect), keys_,
+             str(seconds)], capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        rate = float(out.stdout.strip())
+    else:
+        time.sleep(seconds + 1.0)
+    window = np.array(stamps[n0:]) / 1e6
+    stop.set()
+    sub.undeclare()
+    session.close()
+    sim.terminate()
+    text, _ = sim.communicate(timeout=30)
+    summary = next(json.loads(line[len(SUMMARY_PREFIX):]) for line in text.splitlines()
+                   if line.startswith(SUMMARY_PREFIX))  # fmt: skip
+    refused = sum(sum(r.values()) for r in summary["refused"].values())
+    return {"rate": rate, "max_gap_ms": float(np.max(np.diff(window))), "refused": refused,
+            "full_pulls": summary["dropped"], "late_ticks": summary["late_ticks"]}  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=5.0, help="flood length [s] (default 5)")
+    ap.add_argument("--keys", default="cmd,trial", help="keys flooded (default cmd,trial)")
+    args = ap.parse_args()
+    keys = args.keys.split(",")
+    base = _run(args.seconds, keys, flood=False)
+    fl = _run(args.seconds, keys, flood=True)
+    print(
+        f"flood on {keys}: {fl['rate']:.0f} payloads/s for {args.seconds:g} s; the simulator "
+        f"refused {fl['refused']} (the rest dropped in Zenoh's rings; "
+        f"{fl['full_pulls']} pulls found a ring full), {fl['late_ticks']} late ticks"
+    )
+    ratio = fl["max_gap_ms"] / base["max_gap_ms"]
+    print(f"largest meas gap: {fl['max_gap_ms']:.1f} ms under the flood, "
+          f"{base['max_gap_ms']:.1f} ms without (ratio {ratio:.2f}); "
+          f"target <= 100 ms (2 sample periods)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
