@@ -134,3 +134,101 @@ def test_fuzzed_payloads_either_decode_or_raise_contract_error(kind, doc, junk):
         else:
             assert isinstance(msg, c.MESSAGE_TYPES[kind])
             assert c.decode(kind, c.encode(msg)) == msg
+
+
+def _valid(kind: str) -> dict:
+    """A valid document of ``kind`` with every optional field present."""
+    base = {"seq": 3, "stamp_ns": 10**18, "trial_id": "t1"}
+    docs = {
+        "cmd": {"t": 1.5, "u": {"delta_r": 0.1}, "neutral": False},
+        "meas": {"k": 4, "t": 0.2, "dt": 0.05, "y": {"v": 0.01}, "u_applied": {"delta_r": 0.1},
+                 "clipped": ["delta_r"], "cmd_seq": 2, "cmd_stamp_ns": 5, "cmd_recv_ns": 6},
+        "truth": {"k": 4, "t": 0.2, "x": {"v": 0.0}, "y": {"v": 0.0}, "theta": {"Yv": -1.0},
+                  "sigma": {"v": 0.1}},
+        "trial": {"event": "start", "profile_name": "p", "model": "sway", "channels": ["a"],
+                  "identified": ["Yv"], "sample_period": 0.05, "duration": 1.0, "lead": 0.25,
+                  "rate_factor": 1.0, "n_commands": 20, "design": {"seed": 1}},
+        "estimate": {"final": True, "t_start": 0.0, "t_end": 1.0, "n_samples": 20,
+                     "parameters": [{"name": "Yv", "estimate": -1.0, "crlb_std": 0.1}],
+                     "converged": True, "message": "", "source": "live"},
+        "errors": {"node": "n", "key": "k", "reason": "json", "detail": "d",
+                   "payload_b64": "", "payload_len": 0},
+    }  # fmt: skip
+    doc = {**base, **docs[kind]}
+    if kind == "errors":
+        del doc["trial_id"]
+    return doc
+
+
+def _paths(doc, prefix=()):
+    """Every (path) to a value in ``doc`` (dict keys and list indices)."""
+    yield prefix
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            yield from _paths(v, (*prefix, i))
+
+
+def _put(doc, path, value):
+    if not path:
+        return value
+    node = doc
+    for p in path[:-1]:
+        node = node[p]
+    node[path[-1]] = value
+    return doc
+
+
+HOSTILE = st.one_of(
+    st.integers(min_value=2**63, max_value=10**400).map(lambda n: ("raw", str(n))),
+    st.integers(min_value=-(10**400), max_value=-(2**63) - 1).map(lambda n: ("raw", str(n))),
+    st.sampled_from(["1e400", "-1e400", "NaN", "Infinity", "-Infinity", "1e-400"]).map(
+        lambda s: ("raw", s)
+    ),
+    st.integers(1, 100_000).map(lambda n: ("raw", "[" * n + "]" * n)),
+    st.integers(1, 5000).map(lambda n: ("raw", '{"a":' * n + "1" + "}" * n)),
+    st.integers(0, 2**63 - 1).map(lambda n: ("raw", f"{n}.0")),  # integers written as floats
+    st.floats(allow_nan=False, allow_infinity=False).map(lambda f: ("value", f)),
+    st.integers(-(2**63), 2**63 - 1).map(lambda n: ("value", n)),  # floats written as ints
+    st.text(min_size=0, max_size=40).map(lambda t: ("value", t)),
+    st.integers(10_000, 5_000_000).map(lambda n: ("value", "x" * n)),  # huge strings
+    st.sampled_from([None, True, [], {}, [1, 2], {"a": None}]).map(lambda v: ("value", v)),
+)
+
+
+@settings(max_examples=600, deadline=None)
+@given(kind=st.sampled_from(c.KINDS), data=st.data(), hostile=HOSTILE)
+def test_hostile_json_on_every_key_decodes_or_is_refused_never_raises(kind, data, hostile):
+    """Big integers, deep nesting, huge strings, NaN, floats as integers and integers as
+    floats, at any place of a valid message of every kind: ContractError or a message."""
+    doc = _valid(kind)
+    path = data.draw(st.sampled_from(list(_paths(doc))))
+    how, value = hostile
+    if how == "value":
+        payload = json.dumps(_put(doc, path, value)).encode()
+    else:
+        marker = "__HOSTILE__"
+        payload = json.dumps(_put(doc, path, marker)).replace(f'"{marker}"', value).encode()
+    try:
+        msg = c.decode(kind, payload)
+    except c.ContractError as exc:
+        assert exc.kind in {"utf8", "json", "schema", "size"}
+    else:
+        assert isinstance(msg, c.MESSAGE_TYPES[kind])
+        assert c.decode(kind, c.encode(msg)) == msg  # what is accepted round-trips
+
+
+def test_an_integer_written_as_a_float_is_an_integer_as_in_json_schema_2020_12():
+    doc = _valid("meas")
+    doc["seq"], doc["k"] = 7.0, 4.0
+    msg = c.decode("meas", json.dumps(doc).encode())
+    assert msg.seq == 7 and isinstance(msg.seq, int) and msg.k == 4 and isinstance(msg.k, int)
+    doc["seq"] = 7.5
+    with pytest.raises(c.ContractError, match="expected integer"):
+        c.decode("meas", json.dumps(doc).encode())
+    big = json.dumps(_valid("cmd")).replace('"seq": 3', '"seq": ' + "9" * 400).encode()
+    with pytest.raises(c.ContractError) as err:
+        c.decode("cmd", big)
+    assert err.value.kind == "schema" and "400 digits" in str(err.value)

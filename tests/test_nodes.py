@@ -195,7 +195,8 @@ def test_envelope_breach_aborts_with_neutral_fins_and_the_reason():
 
 
 def _malformed(kind: str, rng: np.random.Generator) -> bytes:
-    """A payload that ``decode(kind)`` refuses: garbage, broken or wrongly typed JSON."""
+    """A payload that ``decode(kind)`` refuses: garbage, broken or wrongly typed JSON, and
+    hostile JSON (integers of hundreds of digits, 1e400, deep nesting)."""
     good = {
         "seq": 1, "stamp_ns": 1, "trial_id": "x", "t": 0.0, "u": {"delta_r": 0.0}, "k": 0,
         "dt": 0.05, "y": {"v": 0.0}, "u_applied": {"delta_r": 0.0}, "x": {"v": 0.0},
@@ -204,7 +205,7 @@ def _malformed(kind: str, rng: np.random.Generator) -> bytes:
         "detail": "d", "payload_b64": "", "payload_len": 0,
     }  # fmt: skip
     while True:
-        choice = rng.integers(8)
+        choice = rng.integers(11)
         if choice == 0:
             payload = rng.bytes(int(rng.integers(0, 200)))
         elif choice == 1:
@@ -224,8 +225,22 @@ def _malformed(kind: str, rng: np.random.Generator) -> bytes:
             payload = b"[" * int(rng.integers(1, 5000)) + b"]" * int(rng.integers(0, 3))
         elif choice == 6:
             payload = json.dumps({**good, "seq": int(rng.integers(-1000, 0))}).encode()
-        else:
+        elif choice == 7:
             payload = json.dumps([good, rng.integers(100).item()]).encode()
+        elif choice == 8:  # an integer of hundreds of digits in any field
+            name = str(rng.choice(list(good)))
+            digits = "9" * int(rng.integers(20, 800))
+            payload = json.dumps({**good, name: 0}).replace(f'"{name}": 0', f'"{name}": {digits}')
+            payload = payload.encode()
+        elif choice == 9:  # a number beyond the floats, or a fraction where an integer goes
+            name = str(rng.choice(["t", "dt", "seq", "k", "stamp_ns", "n_samples"]))
+            value = str(rng.choice(["1e400", "-1e999", "0.5", "3.25"]))
+            payload = json.dumps({**good, name: 0}).replace(f'"{name}": 0', f'"{name}": {value}')
+            payload = payload.encode()
+        else:  # deep nesting inside a valid-looking message
+            depth = int(rng.integers(9, 20000))
+            payload = json.dumps({**good, "u": "@"}).replace('"@"', "[" * depth + "]" * depth)
+            payload = payload.encode()
         try:
             c.decode(kind, payload)
         except c.ContractError:

@@ -393,6 +393,8 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
         item = inbox.get(timeout=0.05)
         if drain_until is not None and (item is None or time.monotonic() > drain_until):
             state.drain_cut = item is not None  # stopped with a backlog: what is left is lost
+            if item is not None:  # taken from its ring, never recorded: lost too
+                inbox.dropped_by[(item.key, item.source)] += 1
             return
         now = time.monotonic()
         if now >= next_disk_check:
