@@ -53,13 +53,15 @@ def _cmd_crlb(args) -> int:
 
 
 def _cmd_signal(args) -> int:
-    from .files import check_output_path
+    from .files import check_not_input, check_output_path
     from .models import build_model
     from .profiles import profile_from_input, save_profile
     from .signals import time_grid
     from .signals.standard import standard_input
+    from .vehicle import vehicle_file
 
     check_output_path(args.out, "--out profile")  # before the input is built
+    check_not_input(args.out, {"--vehicle file": vehicle_file(args.vehicle)}, "--out profile")
     channels = args.channels.split(",") if args.channels else None
     model = build_model(args.model, args.vehicle, channels=channels)
     t = time_grid(args.duration, args.dt)

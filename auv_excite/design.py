@@ -68,6 +68,7 @@ from typing import Any
 
 import numpy as np
 
+from .documents import excerpt, is_number, lookup
 from .errors import AuvExciteError
 from .noise import NoiseModel
 from .pso import PenaltySchedule, PSOOptions, PSOResult, minimize_pso
@@ -977,19 +978,19 @@ def warm_start_positions(profiles, problem: DesignProblem) -> np.ndarray:
     rows = []
     for item in profiles:
         prof = item if isinstance(item, Profile) else load_profile(item)
-        where = getattr(prof, "name", None) or str(item)
-        block = prof.design or {}
-        x = (block.get("pso_result") or {}).get("x")
-        if x is None:
+        where = excerpt(getattr(prof, "name", None) or str(item))
+        x = lookup(prof.design, "pso_result", "x")
+        if not (isinstance(x, list) and all(is_number(v) and math.isfinite(v) for v in x)):
             raise DesignError(
-                f"warm start {where}: the profile records no design.pso_result.x (only "
-                "profiles designed by auv-excite >= this version do)"
+                f"warm start {where}: the profile records no design.pso_result.x, a list of "
+                f"numbers (only profiles designed by auv-excite >= this version do), got "
+                f"{excerpt(x)}"
             )
-        got = (block.get("problem") or {}).get("channels")
+        got = lookup(prof.design, "problem", "channels")
         if prof.model != problem.model or got != want or len(x) != d:
             raise DesignError(
-                f"warm start {where}: designed for model {prof.model!r} with channels {got}, "
-                f"not for this problem ({problem.model!r}, channels {want})"
+                f"warm start {where}: designed for model {prof.model!r} with channels "
+                f"{excerpt(got, 200)}, not for this problem ({problem.model!r}, channels {want})"
             )
         rows.append(np.asarray(x, dtype=float))
     return np.stack(rows) if rows else np.empty((0, d))

@@ -131,14 +131,20 @@ def _warm_start_swarm(paths, problem: DesignProblem, particles: int):
 def _check_files(args: argparse.Namespace) -> None:
     """Refuse, before designing, an output or checkpoint the run could not write and a
     checkpoint it would overwrite; say so when --resume finds no checkpoint to continue."""
-    from .files import check_output_path
+    from .files import check_not_input, check_output_path
+    from .vehicle import vehicle_file
 
     check_output_path(args.out, "--out profile")
+    inputs = {"--vehicle file": vehicle_file(args.vehicle), "--warm-start profile": args.warm_start}
+    check_not_input(args.out, {**inputs, "--checkpoint file": args.checkpoint}, "--out profile")
+    failed = _failed_design_path(Path(args.out))
+    check_not_input(failed, inputs, "--out profile of a failed design")
     if args.checkpoint is None:
         if args.resume:
             raise DesignError("--resume needs --checkpoint FILE (the run to continue)")
         return
     ck = check_output_path(args.checkpoint, "--checkpoint")
+    check_not_input(ck, {**inputs, "failed-design profile": failed}, "--checkpoint")
     if args.resume and not ck.is_file():
         # as minimize_pso: a job script may always pass --resume and simply be rerun
         print(

@@ -38,9 +38,13 @@ __all__ = [
     "MAX_FILE_BYTES",
     "INT_RANGE",
     "DocumentError",
+    "excerpt",
+    "is_number",
     "loads_json",
+    "lookup",
     "loads_toml",
     "read_json_file",
+    "read_text_file",
     "read_toml_file",
 ]
 
@@ -53,8 +57,6 @@ MAX_FILE_BYTES = 256 * 2**20
 
 #: Integers accepted, inclusive: the signed 64-bit range.
 INT_RANGE = (-(2**63), 2**63 - 1)
-
-_MAX_INT_DIGITS = 19  # |n| < 2**63 has at most 19 digits
 
 
 class DocumentError(AuvExciteError):
@@ -72,14 +74,47 @@ class DocumentError(AuvExciteError):
         self.kind = kind
 
 
-def _parse_int(text: str) -> int:
-    digits = len(text) - (text[0] in "+-")
-    if digits > _MAX_INT_DIGITS + 1:  # refuse before converting a long digit string
-        raise _NumberError(f"integer of {digits} digits")
-    value = int(text)
-    if not INT_RANGE[0] <= value <= INT_RANGE[1]:
-        raise _NumberError(f"integer {text}")
-    return value
+def excerpt(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, for a message that shows a value
+    read from a document (which may be a string of a million characters)."""
+    if isinstance(value, str) and len(value) > limit:
+        value = value[: limit + 1]  # not the whole string's repr
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def is_number(value: Any) -> bool:
+    """Whether a document value is a number: an int or a float, not a boolean."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def lookup(doc: Any, *keys: str, default: Any = None) -> Any:
+    """``doc[k1][k2]…``, or ``default`` where a key is missing or a level is not an object
+    (free-form metadata such as a profile's ``design`` block may hold anything)."""
+    for key in keys:
+        if not isinstance(doc, dict) or key not in doc:
+            return default
+        doc = doc[key]
+    return doc
+
+
+def _int_parser(bits: int):
+    lo, hi = -(2 ** (bits - 1)), 2 ** (bits - 1) - 1
+    max_digits = len(str(hi))
+
+    def parse(text: str) -> int:
+        digits = len(text) - (text[0] in "+-")
+        if digits > max_digits:  # refuse before converting a long digit string
+            raise _NumberError(f"integer of {digits} digits")
+        value = int(text)
+        if not lo <= value <= hi:
+            raise _NumberError(f"integer {text}")
+        return value
+
+    return parse
+
+
+_parse_int = _int_parser(64)
 
 
 def _parse_float(text: str) -> float:
@@ -90,10 +125,14 @@ def _parse_float(text: str) -> float:
 
 
 def _parse_constant(name: str) -> Any:
-    raise _NumberError(f"{name} (not JSON)")
+    raise _ConstantError(f"{name} is not JSON")
 
 
 class _NumberError(ValueError):
+    pass
+
+
+class _ConstantError(ValueError):
     pass
 
 
@@ -103,7 +142,7 @@ _NUMBER_RULE = (
 )
 
 
-def _check_depth(doc: Any, what: str, max_depth: int) -> None:
+def _check_depth(doc: Any, what: str, max_depth: int, check_ints: bool = True) -> None:
     """Walk ``doc`` without recursion: refuse nesting deeper than ``max_depth`` and, for
     TOML (whose parser has no number hooks for integers), out-of-range numbers."""
     stack = [(doc, 1)]
@@ -116,7 +155,7 @@ def _check_depth(doc: Any, what: str, max_depth: int) -> None:
         else:
             if isinstance(node, bool):
                 continue
-            if isinstance(node, int) and not INT_RANGE[0] <= node <= INT_RANGE[1]:
+            if check_ints and isinstance(node, int) and not INT_RANGE[0] <= node <= INT_RANGE[1]:
                 raise DocumentError(
                     "number", f"{what}: integer of {len(str(abs(node)))} digits; {_NUMBER_RULE}"
                 )
@@ -147,6 +186,7 @@ def loads_json(
     what: str,
     max_bytes: int = MAX_FILE_BYTES,
     max_depth: int = MAX_DEPTH,
+    int_bits: int = 64,
 ) -> Any:
     """Parse JSON text under the rules of this module.
 
@@ -160,6 +200,10 @@ def loads_json(
         Largest document [bytes].
     max_depth : int
         Deepest nesting [levels].
+    int_bits : int
+        Integers accepted are those of a signed integer of this many bits [-]: 64 for
+        every document a user or a peer writes; a format that stores wider integers (the
+        128-bit random state of an older PSO checkpoint) names its own.
 
     Raises
     ------
@@ -167,19 +211,22 @@ def loads_json(
         Whatever is wrong with the document; nothing else.
     """
     text = _text(data, what, max_bytes)
+    parse_int = _parse_int if int_bits == 64 else _int_parser(int_bits)
     try:
         doc = json.loads(
-            text, parse_int=_parse_int, parse_float=_parse_float, parse_constant=_parse_constant
+            text, parse_int=parse_int, parse_float=_parse_float, parse_constant=_parse_constant
         )
     except _NumberError as exc:
         raise DocumentError("number", f"{what}: {exc}; {_NUMBER_RULE}") from None
+    except _ConstantError as exc:
+        raise DocumentError("json", f"{what}: not valid JSON: {exc}") from None
     except RecursionError:
         raise DocumentError("depth", f"{what}: nested deeper than {max_depth} levels") from None
     except MemoryError:
         raise
     except Exception as exc:  # JSONDecodeError and anything else the parser may raise
         raise DocumentError("json", f"{what}: not valid JSON: {str(exc)[:300]}") from None
-    _check_depth(doc, what, max_depth)
+    _check_depth(doc, what, max_depth, check_ints=False)  # parse_int checked them
     return doc
 
 
@@ -212,6 +259,12 @@ def _read(path: str | Path, what: str, max_bytes: int) -> bytes:
             return f.read(max_bytes + 1)
     except OSError as exc:
         raise DocumentError("io", f"{what} cannot be read: {exc}") from None
+
+
+def read_text_file(path: str | Path, *, what: str, max_bytes: int = MAX_FILE_BYTES) -> str:
+    """Read a UTF-8 text file under the size rule of this module (for formats parsed
+    elsewhere, such as CSV)."""
+    return _text(_read(path, what, max_bytes), what, max_bytes)
 
 
 def read_json_file(path: str | Path, *, what: str, max_bytes: int = MAX_FILE_BYTES) -> Any:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
+from .documents import excerpt, is_number
 from .errors import AuvExciteError
 from .sensitivity import output_sensitivities
 from .simulation import simulate
@@ -505,58 +506,100 @@ def load_measurement(path, output_names) -> tuple[np.ndarray | None, np.ndarray]
     z : array [N, ny]
         Outputs in the order of ``output_names`` [SI].
     """
-    import json
     from pathlib import Path
 
+    from .documents import DocumentError, read_json_file, read_text_file
+    from .files import is_file
+
     path = Path(path)
-    if not path.is_file():
+    if not is_file(path):
         raise EstimationError(f"measurement file {str(path)!r} does not exist")
     names = list(output_names)
-    if path.suffix.lower() == ".json":
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise EstimationError(f"{path}: not valid JSON: {exc}") from None
-        except UnicodeDecodeError:
-            raise EstimationError(f"{path}: not UTF-8 text; measurement files are") from None
-        if not isinstance(doc, dict):
-            raise EstimationError(
-                f"{path}: a JSON {type(doc).__name__}, expected an object "
-                f'{{"format": "{MEASUREMENT_FORMAT}", "outputs": [...], "t": [...], "z": [...]}}'
-            )
-        if doc.get("format") != MEASUREMENT_FORMAT:
-            raise EstimationError(
-                f"{path}: format tag {doc.get('format')!r} is not {MEASUREMENT_FORMAT!r}"
-            )
-        cols = list(doc.get("outputs", []))
-        try:
-            data = np.array(doc["z"], dtype=float)
-        except (KeyError, ValueError, TypeError):
-            raise EstimationError(f"{path}: 'z' must be N rows of {len(cols)} numbers") from None
-        if data.ndim != 2 or data.shape[1] != len(cols):
-            raise EstimationError(
-                f"{path}: 'z' has shape {data.shape}, expected [N, {len(cols)}] ({cols})"
-            )
-        t = np.array(doc["t"], dtype=float) if "t" in doc else None
-    else:
-        try:
-            with path.open(encoding="utf-8") as fh:
-                cols = [c.strip() for c in fh.readline().strip().split(",")]
-            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        except UnicodeDecodeError:
-            raise EstimationError(f"{path}: not UTF-8 text; measurement files are") from None
-        except ValueError as exc:
-            raise EstimationError(f"{path}: not a numeric CSV after the header: {exc}") from None
-        if data.shape[1] != len(cols):
-            raise EstimationError(f"{path}: {len(cols)} header names but {data.shape[1]} columns")
-        t = data[:, cols.index("t")] if "t" in cols else None
+    try:
+        if path.suffix.lower() == ".json":
+            cols, t, data = _measurement_json(read_json_file(path, what=str(path)), path)
+        else:
+            cols, t, data = _measurement_csv(read_text_file(path, what=str(path)), path)
+    except DocumentError as exc:
+        hint = "; measurement files are UTF-8 text" if exc.kind == "utf8" else ""
+        raise EstimationError(f"{exc}{hint}") from None
     missing = [n for n in names if n not in cols]
     if missing:
-        raise EstimationError(f"{path}: output column(s) {missing} missing; it has {cols}")
+        raise EstimationError(
+            f"{path}: output column(s) {missing} missing; it has {excerpt(cols, 200)}"
+        )
     z = data[:, [cols.index(n) for n in names]]
     if t is not None and t.shape != (z.shape[0],):
         raise EstimationError(f"{path}: {t.size} times but {z.shape[0]} rows of outputs")
     return t, z
+
+
+def _numbers(value, path, what: str, ndim: int) -> np.ndarray:
+    """``value`` as a float array of ``ndim`` dimensions, refused unless it is lists of
+    numbers (not booleans, strings or objects) of that nesting."""
+    level = [value]
+    for _ in range(ndim):
+        if not all(isinstance(v, list) for v in level):
+            break
+        level = [x for v in level for x in v]
+    else:
+        if all(is_number(x) for x in level):
+            try:
+                return np.array(value, dtype=float)
+            except ValueError:  # ragged rows
+                pass
+    shape = "a list of numbers" if ndim == 1 else "a list of rows, each a list of numbers"
+    raise EstimationError(f"{path}: {what!r} must be {shape}")
+
+
+def _measurement_json(doc, path):
+    """Columns, times (or None) and data [N, len(columns)] of a measurement JSON object."""
+    if not isinstance(doc, dict):
+        raise EstimationError(
+            f"{path}: a JSON {type(doc).__name__}, expected an object "
+            f'{{"format": "{MEASUREMENT_FORMAT}", "outputs": [...], "t": [...], "z": [...]}}'
+        )
+    if doc.get("format") != MEASUREMENT_FORMAT:
+        raise EstimationError(
+            f"{path}: format tag {excerpt(doc.get('format'))} is not {MEASUREMENT_FORMAT!r}"
+        )
+    cols = doc.get("outputs", [])
+    if not isinstance(cols, list) or not all(isinstance(c, str) for c in cols):
+        raise EstimationError(f"{path}: 'outputs' must be a list of output names")
+    if "z" not in doc:
+        raise EstimationError(f"{path}: 'z' must be N rows of {len(cols)} numbers")
+    data = _numbers(doc["z"], path, "z", 2)
+    if data.ndim != 2 or data.shape[1] != len(cols):
+        raise EstimationError(
+            f"{path}: 'z' has shape {data.shape}, expected [N, {len(cols)}] ({excerpt(cols)})"
+        )
+    t = _numbers(doc["t"], path, "t", 1) if "t" in doc else None
+    return cols, t, data
+
+
+def _measurement_csv(text: str, path):
+    """Columns, times (or None) and data [N, len(columns)] of a measurement CSV text."""
+    import io
+
+    header, _, body = text.partition("\n")
+    cols = [c.strip() for c in header.strip().split(",")]
+    try:
+        data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
+    except ValueError as exc:
+        raise EstimationError(
+            f"{path}: not a numeric CSV after the header: {str(exc)[:200]}"
+        ) from None
+    if data.shape[1] != len(cols):
+        raise EstimationError(f"{path}: {len(cols)} header names but {data.shape[1]} columns")
+    bad = np.argwhere(~np.isfinite(data))
+    if bad.size:
+        i, j = (int(k) for k in bad[0])
+        raise EstimationError(
+            f"{path}: row {i + 2}, column {excerpt(cols[j])} is {data[i, j]} (NaN, infinite, or "
+            "beyond ±1.8e308); every value must be a finite number"
+        )
+    t = data[:, cols.index("t")] if "t" in cols else None
+    return cols, t, data
 
 
 def add_estimate_arguments(parser) -> None:
@@ -626,13 +669,18 @@ def run_estimate_cli(args) -> int:
     """Run ``auv-excite estimate``; returns 0 if the fit converged, 1 if not, 2 on bad input."""
     import sys
 
-    from .files import check_json_destination, table_stream, write_json_result
+    from .files import check_json_destination, check_not_input, table_stream, write_json_result
 
     try:
-        from .profiles import load_profile
+        from .profiles import input_files, load_profile
 
         check_json_destination(args.json)  # before the fit, not after it
         profile = load_profile(args.profile)
+        inputs = {
+            **input_files(args.profile, profile.vehicle),
+            "measurement input": args.measurement,
+        }
+        check_not_input(args.json, inputs, "--json")
         model = profile.build_model()
         u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
         if (args.measurement is None) == (args.synthetic is None):

@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from .documents import excerpt, is_number, lookup
 from .errors import AuvExciteError
 from .estimation import estimate
 
@@ -190,8 +191,8 @@ class Experiment:
             profile = load_profile(profile)
         model = profile.build_model()
         bounds = None
-        problem = (profile.design or {}).get("problem") or {}
-        if problem.get("constraints"):
+        constraints = lookup(profile.design, "problem", "constraints")
+        if constraints:
             # The designer's constraints |y_c - y0_c| <= bound, y0 = output at the initial
             # (rest or trim) state with the neutral input (design.OutputConstraint).
             from ._jax import jnp
@@ -200,16 +201,21 @@ class Experiment:
                 model.outputs(jnp.asarray(model.x0), jnp.asarray(model.u0), model.theta_nominal)
             )
             bounds = {}
-            for c in problem["constraints"]:
-                try:
-                    j = model.output_names.index(c["output"])
-                    lam = float(c["bound"])
-                except (KeyError, ValueError, TypeError):
+            for c in constraints if isinstance(constraints, list) else [constraints]:
+                output, lam = lookup(c, "output"), lookup(c, "bound")
+                if not (
+                    isinstance(output, str)
+                    and output in model.output_names
+                    and is_number(lam)
+                    and math.isfinite(lam)
+                    and lam > 0
+                ):
                     raise EvaluationError(
-                        f"profile design constraint {c!r}: expected {{'output': one of "
+                        f"profile design constraint {excerpt(c)}: expected {{'output': one of "
                         f"{list(model.output_names)}, 'bound': a positive number}}"
-                    ) from None
-                bounds[c["output"]] = (float(y0[j]) - lam, float(y0[j]) + lam)
+                    )
+                j = model.output_names.index(output)
+                bounds[output] = (float(y0[j]) - lam, float(y0[j]) + lam)
         return cls.from_model(
             model, profile.u, profile.sample_period, substeps=substeps, output_bounds=bounds
         )

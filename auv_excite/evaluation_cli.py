@@ -18,7 +18,8 @@ from .evaluation import (
     format_result,
     monte_carlo,
 )
-from .files import check_json_destination, table_stream, write_json_result
+from .files import check_json_destination, check_not_input, table_stream, write_json_result
+from .profiles import input_files, load_profile
 
 __all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
 
@@ -77,7 +78,9 @@ def run_evaluate_cli(args) -> int:
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
         check_json_destination(args.json)  # before the campaign, not after it
-        experiment = Experiment.from_profile(args.profile)
+        profile = load_profile(args.profile)
+        check_not_input(args.json, input_files(args.profile, profile.vehicle), "--json")
+        experiment = Experiment.from_profile(profile)
         status = 0
         try:
             result = monte_carlo(

@@ -4,7 +4,8 @@ Every file the package writes for a user (profiles, PSO checkpoints, JSON result
 through :func:`write_atomic`: the bytes go to a temporary file beside the target, which is
 then renamed over it, so an interrupted or failed write leaves the old file whole and no
 temporary file behind. :func:`check_output_path` says up front (before a long design or
-Monte Carlo campaign) whether a path can be written at all.
+Monte Carlo campaign) whether a path can be written at all, and :func:`check_not_input`
+that it is none of the command's input files (an output never overwrites an input).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 from .errors import AuvExciteError
@@ -20,7 +22,10 @@ from .errors import AuvExciteError
 __all__ = [
     "OutputPathError",
     "check_json_destination",
+    "check_not_input",
     "check_output_path",
+    "is_file",
+    "same_file",
     "table_stream",
     "write_atomic",
     "write_json_result",
@@ -84,6 +89,72 @@ def check_output_path(
     if not os.access(parent, os.W_OK | os.X_OK):
         raise OutputPathError(f"{what} {str(path)!r}: folder {str(parent)!r} is not writable")
     return path
+
+
+def is_file(path) -> bool:
+    """Whether ``path`` names an existing regular file; False also for a name the system
+    cannot look up (too long, a NUL character, a folder that cannot be searched)."""
+    try:
+        return Path(path).is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def same_file(a, b) -> bool:
+    """Whether paths ``a`` and ``b`` name one file: the same device and inode when both
+    exist (so also through a symbolic or a hard link), the same real path otherwise."""
+    try:
+        return os.path.samefile(a, b)
+    except (OSError, ValueError):
+        try:
+            return os.path.realpath(a) == os.path.realpath(b)
+        except (OSError, ValueError):
+            return False
+
+
+def _is_stream_name(path) -> bool:
+    return os.path.abspath(path).startswith(("/dev/", "/proc/"))
+
+
+def check_not_input(output, inputs: Mapping[str, object], what: str = "output file") -> None:
+    """Refuse, before any work, an output path that is one of the command's inputs.
+
+    Parameters
+    ----------
+    output : str, PathLike or None
+        The file to be written; None, ``""`` and ``"-"`` (stdout) are never inputs, nor is
+        an existing device, pipe or folder (:func:`check_output_path` says whether those
+        can be written).
+    inputs : mapping of str to path, sequence of paths or None
+        What each input is ("profile input", "--warm-start profile") and its file(s);
+        None and ``"-"`` are skipped.
+    what : str
+        What the output is, for the message ("--json", "--rrd review").
+
+    Raises
+    ------
+    OutputPathError
+        If ``output`` is the same file as an input (by :func:`same_file`).
+    """
+    if output is None or str(output) in ("", "-") or _is_stream_name(output):
+        return
+    out = Path(output)
+    try:
+        if out.exists() and not out.is_file():
+            return
+    except (OSError, ValueError):
+        return  # a name the system cannot look up is refused by check_output_path
+    for name, paths in inputs.items():
+        if paths is None or isinstance(paths, (str, os.PathLike)):
+            paths = (paths,)
+        for path in paths:
+            if path is None or str(path) in ("", "-") or not same_file(out, path):
+                continue
+            link = os.path.realpath(out) != os.path.realpath(path) or out.is_symlink()
+            raise OutputPathError(
+                f"{what} {str(output)!r} is the same file as the {name} {str(path)!r}"
+                f"{' (a link to it)' if link else ''}; write the result to another file"
+            )
 
 
 def write_atomic(path, data: bytes | str, what: str = "output file") -> Path:

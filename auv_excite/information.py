@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .documents import excerpt
 from .errors import AuvExciteError
 from .models import Model
 from .noise import NoiseModel
@@ -238,8 +239,15 @@ def analyse(
     y, S = output_sensitivities(model, u, dt, theta, substeps=substeps)
     if y.ndim != 2:
         raise AuvExciteError("analyse takes one input and one theta (no batch axis)")
-    sig = (noise or NoiseModel()).sigma(y) if sigma is None else np.asarray(sigma, float)
-    M = fisher_information(S, sig)
+    with np.errstate(over="ignore", invalid="ignore"):  # refused below, not warned of
+        sig = (noise or NoiseModel()).sigma(y) if sigma is None else np.asarray(sigma, float)
+        M = fisher_information(S, sig) if np.all(np.isfinite(sig)) else np.full((1, 1), np.nan)
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(M))):
+        raise AuvExciteError(
+            f"the response of the {model.kind} model of {excerpt(model.vehicle.name)} to this "
+            f"input at dt = {dt:.6g} s is not finite (the simulation diverges or overflows); use "
+            "a smaller sample period, a smaller input, or check the vehicle's parameters"
+        )
     crit = {k: criterion(M, theta, k) for k in CRITERIA}  # relative to this θ
     return InformationResult(
         tuple(model.parameter_names),

@@ -30,10 +30,18 @@ from pathlib import Path
 
 import numpy as np
 
+from .documents import excerpt, is_number
 from .errors import AuvExciteError, ProfileError, VehicleFileError
 from .models import MODEL_KINDS, Model, build_model
 
-__all__ = ["FORMAT", "Profile", "load_profile", "save_profile", "profile_from_input"]
+__all__ = [
+    "FORMAT",
+    "Profile",
+    "input_files",
+    "load_profile",
+    "save_profile",
+    "profile_from_input",
+]
 
 FORMAT = "auv-excite.profile/1"
 _UNITS = {"delta_r": "rad", "delta_rT": "rad", "delta_rB": "rad", "delta_sR": "rad",
@@ -131,23 +139,25 @@ class Profile:
 
 
 def _validate(p: Profile) -> None:
-    where = f"profile {p.name!r}"
-    if p.model not in MODEL_KINDS:
-        raise ProfileError(f"{where}: model {p.model!r} is not one of {list(MODEL_KINDS)}")
+    where = f"profile {excerpt(p.name)}"
+    if not isinstance(p.model, str) or p.model not in MODEL_KINDS:
+        raise ProfileError(f"{where}: model {excerpt(p.model)} is not one of {list(MODEL_KINDS)}")
     dt = p.sample_period
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-        raise ProfileError(f"{where}: sample_period must be a positive number [s], got {dt!r}")
+    if not (is_number(dt) and math.isfinite(dt) and dt > 0):
+        raise ProfileError(
+            f"{where}: sample_period must be a positive number [s], got {excerpt(dt)}"
+        )
     allowed = _MODEL_CHANNELS[p.model]
     bad = [c for c in p.channels if c not in allowed]
     if bad:
         raise ProfileError(
-            f"{where}: channel(s) {bad} are not allowed for model {p.model!r}; "
+            f"{where}: channel(s) {excerpt(bad)} are not allowed for model {p.model!r}; "
             f"allowed: {list(allowed)}"
         )
     if not p.channels or len(set(p.channels)) != len(p.channels):
         raise ProfileError(
-            f"{where}: channels {list(p.channels)}: give one or more distinct names from "
-            f"{list(allowed)}"
+            f"{where}: channels {excerpt(list(p.channels))}: give one or more distinct names "
+            f"from {list(allowed)}"
         )
     if p.t.ndim != 1 or p.t.size < 2:
         raise ProfileError(f"{where}: t must be a list of at least 2 times, got shape {p.t.shape}")
@@ -184,25 +194,27 @@ def _rows(value, where: str, width: int | None) -> np.ndarray:
         raise ProfileError(f"{where}: 'u' must be a list of rows, got {type(value).__name__}")
     for i, row in enumerate(value):
         if not isinstance(row, list):
-            raise ProfileError(f"{where}: u[{i}] must be a list of numbers, got {row!r}")
+            raise ProfileError(f"{where}: u[{i}] must be a list of numbers, got {excerpt(row)}")
         if width is not None and len(row) != width:
             raise ProfileError(f"{where}: u[{i}] has {len(row)} values, expected {width} (ragged)")
         for j, v in enumerate(row):
-            if not isinstance(v, (int, float)) or isinstance(v, bool):
-                raise ProfileError(f"{where}: u[{i}][{j}] must be a number, got {v!r}")
+            if not is_number(v):
+                raise ProfileError(f"{where}: u[{i}][{j}] must be a number, got {excerpt(v)}")
     return np.array(value, dtype=float)
 
 
 def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = True) -> Profile:
     """Build and validate a :class:`Profile` from its JSON object."""
-    where = f"profile {doc.get('name', name)!r}" if isinstance(doc, dict) else "profile"
+    where = f"profile {excerpt(doc.get('name', name))}" if isinstance(doc, dict) else "profile"
     if not isinstance(doc, dict):
         raise ProfileError(f"{where}: the file must hold a JSON object")
     if doc.get("format") != FORMAT:
-        raise ProfileError(f"{where}: format tag {doc.get('format')!r} is not {FORMAT!r}")
+        raise ProfileError(f"{where}: format tag {excerpt(doc.get('format'))} is not {FORMAT!r}")
     unknown = set(doc) - _KEYS
     if unknown:
-        raise ProfileError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_KEYS)}")
+        raise ProfileError(
+            f"{where}: unknown key(s) {excerpt(sorted(unknown))}; allowed: {sorted(_KEYS)}"
+        )
     for key in ("model", "vehicle", "sample_period", "channels", "t", "u"):
         if key not in doc:
             raise ProfileError(f"{where}: missing key {key!r}")
@@ -215,7 +227,7 @@ def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = 
     ):
         value = doc.get(key)
         if value is not None and not isinstance(value, kind):
-            raise ProfileError(f"{where}: {key!r} must be {what}, got {value!r}")
+            raise ProfileError(f"{where}: {key!r} must be {what}, got {excerpt(value)}")
     channels = doc["channels"]
     if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
         raise ProfileError(f"{where}: 'channels' must be a list of names")
@@ -223,15 +235,13 @@ def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = 
     # (channels of no model are left to _validate, which names the model's allowed ones)
     if units is not None and all(c in _UNITS for c in channels):
         expected = [_UNITS.get(c, "?") for c in channels]
-        if list(units) != expected:
+        if units != expected:
             raise ProfileError(
-                f"{where}: units {units} do not match channels {channels}; expected {expected} "
-                "(inputs are SI with radians)"
+                f"{where}: units {excerpt(units)} do not match channels {excerpt(channels)}; "
+                f"expected {excerpt(expected)} (inputs are SI with radians)"
             )
     t = doc["t"]
-    if not isinstance(t, list) or not all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) for v in t
-    ):
+    if not isinstance(t, list) or not all(is_number(v) for v in t):
         raise ProfileError(f"{where}: 't' must be a list of numbers [s]")
     prof = Profile(
         model=doc["model"],
@@ -251,26 +261,29 @@ def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = 
 
 def load_profile(path, *, check_bounds: bool = True) -> Profile:
     """Read and validate a profile file (JSON, format ``auv-excite.profile/1``)."""
+    from .documents import DocumentError, read_json_file
+
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ProfileError(f"profile {str(path)!r} cannot be read: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ProfileError(
-            f"profile {str(path)!r} is not UTF-8 text ({exc.reason} at byte {exc.start}); "
-            "profiles are UTF-8 JSON (format auv-excite.profile/1)"
-        ) from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ProfileError(f"profile {str(path)!r} is not valid JSON: {exc}") from None
+        doc = read_json_file(path, what=f"profile {str(path)!r}")
+    except DocumentError as exc:
+        hint = "; profiles are UTF-8 JSON (format auv-excite.profile/1)"
+        raise ProfileError(f"{exc}{hint if exc.kind == 'utf8' else ''}") from None
     if isinstance(doc, dict) and isinstance(doc.get("vehicle"), str):
         doc["vehicle"] = _vehicle_from_file(doc["vehicle"], path.parent)
     try:
         return profile_from_json(doc, name=path.stem, check_bounds=check_bounds)
     except VehicleFileError as exc:  # the vehicle it names was moved, deleted or changed
         raise VehicleFileError(f"profile {str(path)!r}: {exc}") from None
+
+
+def input_files(path, vehicle: str) -> dict[str, str]:
+    """The files a command reads through the profile file ``path`` whose vehicle is
+    ``vehicle`` (a loaded profile's): the profile and its vehicle file, as
+    :func:`auv_excite.files.check_not_input` takes them."""
+    from .vehicle import vehicle_file
+
+    return {"profile input": str(path), "vehicle file of the profile": vehicle_file(vehicle)}
 
 
 def _vehicle_for_file(vehicle: str, folder: Path) -> str:
@@ -288,11 +301,13 @@ def _vehicle_from_file(vehicle: str, folder: Path) -> str:
     """The vehicle a loaded profile names: a shipped name as is, a relative path looked up
     next to the profile first (as :func:`save_profile` writes it), then in the working
     folder (older profiles), and made absolute so that every node resolves it alike."""
+    from .files import is_file
+
     if _is_shipped(vehicle) or Path(vehicle).is_absolute():
         return vehicle
     for base in (folder, Path.cwd()):
         candidate = base / vehicle
-        if candidate.is_file():
+        if is_file(candidate):
             return str(candidate.resolve())
     return vehicle  # build_model says that it is neither shipped nor a file
 

@@ -86,7 +86,12 @@ __all__ = [
     "minimize_pso",
 ]
 
-_CHECKPOINT_FORMAT = "auv-excite-pso-checkpoint/1"
+# /2: the random state's integers (128-bit in PCG64) are written as decimal strings, so
+# that the metadata stays within the ±2^63 integers of every document (auv_excite.documents);
+# /1 checkpoints, which hold them as JSON integers, are still read (their metadata with
+# 129-bit integers allowed), so a design started before /2 can be resumed.
+_CHECKPOINT_FORMAT = "auv-excite-pso-checkpoint/2"
+_CHECKPOINT_FORMATS_READ = ("auv-excite-pso-checkpoint/1", _CHECKPOINT_FORMAT)
 _HANDLING = ("penalty", "feasibility")
 _BOUNDARY = ("absorb", "reflect", "damping")
 _TOPOLOGY = ("global", "ring")
@@ -672,7 +677,7 @@ class ParticleSwarm:
         meta = {
             "format": _CHECKPOINT_FORMAT,
             "options": self.options.to_dict(),
-            "rng": _jsonable(self.rng.bit_generator.state),
+            "rng": _state_to_json(self.rng.bit_generator.state),
             "iteration": int(self.iteration),
             "nfev": int(self.nfev),
             "stall": int(self._stall),
@@ -717,27 +722,45 @@ class ParticleSwarm:
         """
         import zipfile
 
+        from .documents import excerpt, loads_json
+
         try:
             with np.load(Path(path), allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-            meta = json.loads(str(data["meta"]))
+            meta = loads_json(str(data["meta"]), what="metadata", int_bits=129)
         except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
             # A truncated or garbage file: BadZipFile / EOFError from the .npz reader.
             raise CheckpointError(
                 f"cannot read PSO checkpoint {str(path)!r} (truncated, or not a checkpoint "
                 f"written by `auv-excite design --checkpoint`): {exc}"
             ) from exc
-        if meta.get("format") != _CHECKPOINT_FORMAT:
+        fmt = meta.get("format") if isinstance(meta, dict) else None
+        if fmt not in _CHECKPOINT_FORMATS_READ:
             raise CheckpointError(
-                f"{str(path)!r} is not a PSO checkpoint (format {meta.get('format')!r}, "
+                f"{str(path)!r} is not a PSO checkpoint (format {excerpt(fmt)}, "
                 f"expected {_CHECKPOINT_FORMAT!r})"
             )
-        lb, ub = _normalise_bounds(bounds)
+        lb, ub = _normalise_bounds(bounds)  # the caller's, checked outside the file's errors
+        options = PSOOptions() if options is None else options
+        try:
+            return cls._from_state(path, data, meta, fun, (lb, ub), options, pass_iteration, tag)
+        except CheckpointError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as exc:
+            # a value of the wrong type, size or shape (a damaged or hand-edited file)
+            raise CheckpointError(
+                f"PSO checkpoint {str(path)!r} is damaged ({type(exc).__name__}: "
+                f"{str(exc)[:200]}); start a new checkpoint (another file, or remove this one)"
+            ) from None
+
+    @classmethod
+    def _from_state(cls, path, data, meta, fun, bounds, options, pass_iteration, tag):
+        """The solver of :meth:`load` from the arrays and metadata of a checkpoint."""
+        lb, ub = bounds
         if lb.shape != data["lb"].shape or not (
             np.array_equal(lb, data["lb"]) and np.array_equal(ub, data["ub"])
         ):
             raise CheckpointError(f"checkpoint {str(path)!r} was written for different bounds")
-        options = PSOOptions() if options is None else options
         saved = dict(meta["options"])
         now = options.to_dict()
         for d in (saved, now):
@@ -766,7 +789,7 @@ class ParticleSwarm:
         self.lb, self.ub = lb, ub
         self.options = options
         self.rng = np.random.default_rng()
-        self.rng.bit_generator.state = meta["rng"]
+        self.rng.bit_generator.state = _state_from_json(meta["rng"])
         self.pass_iteration = bool(pass_iteration)
         self.tag = tag
         self.chi = options.chi
@@ -780,15 +803,26 @@ class ParticleSwarm:
         self._stop_message = None
         for k in ("x", "v", "f", "cv", "pbest_x", "pbest_f", "pbest_v"):
             setattr(self, k, np.array(data[k], dtype=float))
-        if self.x.shape != (options.particles, self.dim):
-            raise CheckpointError("checkpoint swarm shape does not match the options")
+        n = options.particles
+        for k in ("x", "v", "f", "cv", "pbest_x", "pbest_f", "pbest_v"):
+            want = (n, self.dim) if k in ("x", "v", "pbest_x") else (n,)
+            if getattr(self, k).shape != want:
+                raise CheckpointError(
+                    f"checkpoint {str(path)!r}: {k} has shape {getattr(self, k).shape}, the "
+                    f"options and bounds need {want}; the swarm shape does not match the options"
+                )
         # checkpoints written before the mask was saved had every violation completed
         self.checked = (
             np.array(data["checked"], dtype=bool)
             if "checked" in data
             else np.ones(options.particles, dtype=bool)
         )
-        self._hist = {k: [float(a) for a in data[f"hist_{k}"]] for k in _HIST_KEYS}
+        if self.checked.shape != (n,):
+            raise CheckpointError(
+                f"checkpoint {str(path)!r}: checked has shape {self.checked.shape}, expected "
+                f"({n},); the swarm shape does not match the options"
+            )
+        self._hist = {k: [float(a) for a in np.ravel(data[f"hist_{k}"])] for k in _HIST_KEYS}
         return self
 
 
@@ -803,13 +837,28 @@ _HIST_KEYS = (
 )
 
 
-def _jsonable(obj: Any) -> Any:
+def _state_to_json(obj: Any) -> Any:
+    """A bit generator's state for JSON: every integer (also in arrays) as a decimal string."""
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, np.integer):
-        return int(obj)
+        return {k: _state_to_json(v) for k, v in obj.items()}
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return [_state_to_json(v) for v in obj.tolist()]
+    if isinstance(obj, (int, np.integer)) and not isinstance(obj, bool):
+        return str(int(obj))
+    return obj
+
+
+def _state_from_json(obj: Any, key: str = "") -> Any:
+    """The inverse of :func:`_state_to_json` (the generator's name, ``bit_generator``, is the
+    one string that is not a number)."""
+    if isinstance(obj, dict):
+        return {k: _state_from_json(v, k) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_state_from_json(v) for v in obj]
+    if isinstance(obj, str) and key != "bit_generator":
+        if not (len(obj) <= 40 and obj.lstrip("-").isdigit()):
+            raise ValueError(f"random state value {obj[:40]!r} is not an integer of ≤ 40 digits")
+        return int(obj)
     return obj
 
 

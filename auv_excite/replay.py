@@ -111,13 +111,15 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
     else:
         messages = [(k, m) for k, m in messages if k in _REPLAY_KINDS]
     wanted = _identified_trial(log, messages)
-    trial = None
+    trial = end = None
     measurements, live_final, truth = [], None, {}
     for _, msg in messages:
         if msg.trial_id != wanted:
             continue
         if isinstance(msg, Trial) and msg.event == "start" and trial is None:
             trial = msg
+        elif isinstance(msg, Trial) and msg.event in ("end", "aborted") and end is None:
+            end = msg
         elif isinstance(msg, Measurement):
             measurements.append(msg)
         elif isinstance(msg, Estimate) and msg.final and msg.source == "live":
@@ -127,11 +129,29 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
     if trial is None:
         raise AuvExciteError(f"{log.path}: no trial start message in the log; nothing to estimate")
     model = model_for_trial(trial)
-    data = assemble(trial, measurements, model, final=True)
+    t_end, cut = _final_window(log, trial, end)
+    data = assemble(trial, measurements, model, final=True, window_end=t_end, cut=cut)
     result = identify(model, data)
     est = estimate_message(result, data, trial.trial_id, final=True, seq=0, source="replay")
     diff = None if live_final is None else _relative_difference(est, live_final)
     return ReplayResult(est, live_final, diff, truth, log)
+
+
+def _final_window(log: LogContents, trial: Trial, end: Trial | None) -> tuple[float, str]:
+    """The end of the final window [s] and why it is early: the ``trial_window`` the live
+    identifier recorded (it saw who sent what), else the trial's end or abort message."""
+    from .nodes_impl.estimating import window_end
+
+    rec = log.metadata.get("trial_window") or {}
+    if rec.get("trial_id") == trial.trial_id:
+        try:
+            t_end = float(rec.get("t_end_s", "nan"))
+        except ValueError:
+            t_end = math.nan
+        if math.isfinite(t_end):
+            return t_end, rec.get("reason", "")
+    cut = f"trial aborted: {end.reason}" if end is not None and end.event == "aborted" else ""
+    return window_end(trial, end), cut
 
 
 def _identified_trial(log: LogContents, messages) -> str:
@@ -222,7 +242,7 @@ def run_replay(args: argparse.Namespace) -> int:
     Options are checked before the log is read; the estimate is printed before the review
     is written and the log republished, so that neither can lose it.
     """
-    from .files import check_output_path
+    from .files import check_not_input, check_output_path
     from .nodes_impl.common import check_rate_factor
     from .nodes_impl.identifier import format_table
     from .zenoh_config import settings_from_args
@@ -242,6 +262,7 @@ def run_replay(args: argparse.Namespace) -> int:
             build_config(settings)  # a config file zenoh cannot load: now, not after estimating
         if args.rrd:
             check_output_path(args.rrd, "--rrd review")
+            check_not_input(args.rrd, {"trial log": args.log}, "--rrd review")
         log = read_log(args.log)
     except AuvExciteError as exc:  # bad options; missing, unreadable or not an MCAP log
         print(f"auv-excite replay: {exc}", file=sys.stderr)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -31,8 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .documents import is_number, lookup
 from .errors import AuvExciteError
-from .files import check_output_path, write_atomic
+from .files import check_not_input, check_output_path, same_file, write_atomic
 
 __all__ = [
     "FULL",
@@ -46,6 +46,8 @@ __all__ = [
 ]
 
 _SHIPPED = Path(__file__).resolve().parent / "profiles_data"
+#: The designs a reproduction uses, each reused from ``<folder>/<key>.json`` when it matches.
+_DESIGN_KEYS = ("sway-optimal", "sway-robust", "sway-minimax", "6dof-robust")
 _DT, _T = 0.05, 60.0
 _VDOT_BOUND = 0.05  # [m/s²] sway constraint, Eq. 22
 _MAX_NFEV = 300  # per 6-DOF fit; converged fits need ~25, the rest are counted as failed
@@ -283,7 +285,8 @@ def _matches(profile, problem) -> bool:
     budget may differ (they say how well, not what, was designed)."""
     import dataclasses
 
-    got = (profile.design or {}).get("problem") or {}
+    got = lookup(profile.design, "problem")
+    got = got if isinstance(got, dict) else {}
     want = [dataclasses.asdict(c) for c in problem.channels]
     return (
         profile.model == problem.model
@@ -336,9 +339,9 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
             if not _matches(prof, problem):
                 log(f"{key}: {path} does not match the problem asked for; not reused")
                 continue
-            if path.resolve() != target.resolve():
-                shutil.copyfile(path, target)
-            d = prof.design or {}
+            if not same_file(path, target):
+                write_atomic(target, path.read_bytes(), f"--out designs/{key}.json")
+            d = prof.design
             log(f"{key}: reusing {path} ({source})")
             return prof, {
                 "key": key,
@@ -349,9 +352,9 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
                 "pso": d.get("pso"),
                 "seed": d.get("seed"),
                 "wall_time_s": d.get("wall_time_s"),
-                "criterion_expected": (d.get("criterion") or {}).get("expected"),
-                "criterion_nominal": (d.get("criterion") or {}).get("nominal"),
-                "constraint_satisfaction": (d.get("constraint_satisfaction") or {}).get("fraction"),
+                "criterion_expected": lookup(d, "criterion", "expected"),
+                "criterion_nominal": lookup(d, "criterion", "nominal"),
+                "constraint_satisfaction": lookup(d, "constraint_satisfaction", "fraction"),
             }
     sway = problem.model == "sway"
     pso = PSOOptions(
@@ -612,10 +615,10 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         },
     }
     # The designs' own objective, expected tr(M_rel⁻¹) with their known R, on common draws.
-    sig = [
-        ((profs[k].design or {}).get("criterion") or {}).get("sigma") for k in ("optimal", "robust")
-    ]
-    if all(v is not None for v in sig) and np.allclose(sig[0], sig[1], rtol=1e-12):
+    sig = [lookup(profs[k].design, "criterion", "sigma") for k in ("optimal", "robust")]
+    if all(
+        isinstance(v, list) and len(v) == len(sig[0]) and all(map(is_number, v)) for v in sig
+    ) and np.allclose(sig[0], sig[1], rtol=1e-12):
         common = _prior_draws(model, b.rescore, np.random.default_rng([opts.seed, 22]))
         tr = {k: _traces(model, u[k], common, sig[0]) for k in ("optimal", "robust")}
         res["sway"]["expected_criterion_common"] = _paired(tr["optimal"], tr["robust"])
@@ -1030,6 +1033,15 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
     # the report's files can be written: checked now, not after the whole run
     for name in ("results.json", "report.md"):
         check_output_path(opts.out / name, f"--out {name}")
+    if not opts.redesign:  # the profiles it may reuse are inputs that no output may replace
+        folders = {"--designs profile": opts.designs_dir, "shipped design": _SHIPPED}
+        inputs = {
+            what: [Path(folder) / f"{key}.json" for key in _DESIGN_KEYS]
+            for what, folder in folders.items()
+            if folder is not None
+        }
+        for name in ("results.json", "report.md", *(f"designs/{k}.json" for k in _DESIGN_KEYS)):
+            check_not_input(opts.out / name, inputs, f"--out {name}")
     (opts.out / "designs").mkdir(parents=True, exist_ok=True)
     res: dict = {
         "command": command,
@@ -1077,12 +1089,14 @@ def rerender(out) -> dict:
     out = Path(out)
     path = out / "results.json"
     rerun = "rerun `auv-excite reproduce` without --report-only to write it"
+    from .documents import DocumentError, read_json_file
+
     try:
-        res = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        res = read_json_file(path, what="its text")
+    except DocumentError as exc:
         raise ReproduceError(
-            f"{str(path)!r} is not a results.json written by `auv-excite reproduce` "
-            f"(not valid UTF-8 JSON: {exc}); {rerun}"
+            f"{str(path)!r} is not a results.json written by `auv-excite reproduce` ({exc}); "
+            f"{rerun}"
         ) from None
     missing = [k for k in _RESULTS_KEYS if k not in res] if isinstance(res, dict) else None
     if missing is None or missing:
@@ -1094,7 +1108,7 @@ def rerender(out) -> dict:
     try:
         res["claims"] = _claims(res)
         report = render_report(res)
-    except (KeyError, IndexError, TypeError, AttributeError, ValueError) as exc:
+    except (KeyError, IndexError, TypeError, AttributeError, ValueError, ArithmeticError) as exc:
         raise ReproduceError(
             f"{str(path)!r} is not a complete results.json written by `auv-excite reproduce` "
             f"({type(exc).__name__}: {exc}); {rerun}"

@@ -152,14 +152,16 @@ def _zenoh_args(settings) -> list[str]:
 def _summary(path: Path) -> dict | None:
     if not path.is_file():
         return None
+    from .documents import DocumentError, loads_json
+
     found = None
     for line in path.read_text(errors="replace").splitlines():
         if line.startswith(SUMMARY_PREFIX):
             try:
-                found = json.loads(line[len(SUMMARY_PREFIX) :])
-            except json.JSONDecodeError:
+                found = loads_json(line[len(SUMMARY_PREFIX) :], what=f"summary in {path}")
+            except DocumentError:
                 found = None
-    return found
+    return found if isinstance(found, dict) else None
 
 
 def _check_envelope(items, plan) -> None:
@@ -188,9 +190,11 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     stop : threading.Event, optional
         Set (e.g. by a signal handler) to stop the nodes early.
     """
+    from .files import check_not_input
     from .models import build_model
     from .nodes_impl.player import plan_from_profile
     from .nodes_impl.sim import noise_sigma_for_profile, true_parameters
+    from .profiles import input_files
     from .zenoh_config import free_tcp_ports, mesh
 
     stop = stop or threading.Event()
@@ -199,6 +203,13 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     out = Path(spec.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     trial_id = spec.trial_id or _new_trial_id(out)
+    inputs = input_files(spec.profile, plan.vehicle)
+    for name in (
+        "mcap",
+        "rrd",
+        *(f"{n}.{s}" for n in ("identify", "sim", "player") for s in ("out", "err")),
+    ):
+        check_not_input(out / f"{trial_id}.{name}", inputs, "trial file")
     if (out / f"{trial_id}.mcap").exists():  # the recorder would refuse it, nodes up
         raise AuvExciteError(
             f"trial id {trial_id!r}: {out / f'{trial_id}.mcap'} exists and a trial never "

@@ -9,7 +9,6 @@ written in, say, degrees or with a typo in a name is refused, not silently misre
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,14 +16,10 @@ from types import MappingProxyType
 
 import numpy as np
 
+from .documents import DocumentError, excerpt, is_number, loads_toml, read_toml_file
 from .errors import VehicleFileError
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
-__all__ = ["EXPECTED_UNITS", "Parameter", "Vehicle", "load_vehicle"]
+__all__ = ["EXPECTED_UNITS", "Parameter", "Vehicle", "load_vehicle", "vehicle_file"]
 
 _ADDED_MASS = {
     "Xudot": "kg",
@@ -126,18 +121,18 @@ class Parameter:
     source: str
 
     def __post_init__(self):
-        if not _is_number(self.value):
+        if not is_number(self.value):
             raise VehicleFileError(
-                f"parameter {self.name!r}: value must be a number, got {self.value!r}"
+                f"parameter {excerpt(self.name)}: value must be a number, got {excerpt(self.value)}"
             )
         if not math.isfinite(self.value):
             raise VehicleFileError(
-                f"parameter {self.name!r}: value must be finite, got {self.value!r}"
+                f"parameter {excerpt(self.name)}: value must be finite, got {excerpt(self.value)}"
             )
         expected = EXPECTED_UNITS.get(self.name)
         if expected is not None and _normalise_unit(self.unit) != _normalise_unit(expected):
             raise VehicleFileError(
-                f"parameter {self.name!r}: unit {self.unit!r} is not the expected "
+                f"parameter {excerpt(self.name)}: unit {excerpt(self.unit)} is not the expected "
                 f"{expected!r} (values are SI with radians)"
             )
         object.__setattr__(self, "value", float(self.value))
@@ -172,16 +167,17 @@ class Vehicle:
     source_path: str = ""
 
     def __post_init__(self):
+        who = f"vehicle {excerpt(self.name)}"
         missing = [n for n in EXPECTED_UNITS if n not in self.parameters]
         if missing:
             raise VehicleFileError(
-                f"vehicle {self.name!r}: missing parameter(s) {', '.join(missing)}; "
+                f"{who}: missing parameter(s) {', '.join(missing)}; "
                 f"every one of {', '.join(EXPECTED_UNITS)} is required"
             )
         unknown = [n for n in self.parameters if n not in EXPECTED_UNITS]
         if unknown:
             raise VehicleFileError(
-                f"vehicle {self.name!r}: unknown parameter(s) {', '.join(unknown)}; "
+                f"{who}: unknown parameter(s) {_names(unknown)}; "
                 f"allowed names are {', '.join(EXPECTED_UNITS)}"
             )
         for names, zero_ok in ((_POSITIVE, False), (_NON_NEGATIVE, True)):
@@ -189,32 +185,28 @@ class Vehicle:
                 v = self.parameters[n].value
                 if not (v >= 0 if zero_ok else v > 0):
                     raise VehicleFileError(
-                        f"vehicle {self.name!r}: {n} must be {'>=' if zero_ok else '>'} 0 "
+                        f"{who}: {n} must be {'>=' if zero_ok else '>'} 0 "
                         f"[{EXPECTED_UNITS[n]}], got {v!r}"
                     )
         if not (0.0 <= self.prior_fraction < 1.0):
             raise VehicleFileError(
-                f"vehicle {self.name!r}: prior fraction must be in [0, 1), "
-                f"got {self.prior_fraction}"
+                f"{who}: prior fraction must be in [0, 1), got {self.prior_fraction}"
             )
         for n, f in self.prior_overrides.items():
             if n not in self.parameters:
-                raise VehicleFileError(f"vehicle {self.name!r}: prior override for unknown {n!r}")
-            if not (_is_number(f) and 0.0 <= f < 1.0):
+                raise VehicleFileError(f"{who}: prior override for unknown {excerpt(n)}")
+            if not (is_number(f) and 0.0 <= f < 1.0):
                 raise VehicleFileError(
-                    f"vehicle {self.name!r}: prior override {n} = {f!r} must be in [0, 1)"
+                    f"{who}: prior override {_key(n)} = {excerpt(f)} must be in [0, 1)"
                 )
         for kind, names in self.identified.items():
             bad = [n for n in names if n not in self.parameters]
             if bad:
                 raise VehicleFileError(
-                    f"vehicle {self.name!r}: [models.{kind}] identifies unknown "
-                    f"parameter(s) {', '.join(bad)}"
+                    f"{who}: [models.{_key(kind)}] identifies unknown parameter(s) {_names(bad)}"
                 )
             if len(set(names)) != len(names):
-                raise VehicleFileError(
-                    f"vehicle {self.name!r}: [models.{kind}] lists a parameter twice"
-                )
+                raise VehicleFileError(f"{who}: [models.{_key(kind)}] lists a parameter twice")
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
         object.__setattr__(
             self, "identified", MappingProxyType({k: tuple(v) for k, v in self.identified.items()})
@@ -226,7 +218,9 @@ class Vehicle:
         try:
             return self.parameters[name].value
         except KeyError:
-            raise VehicleFileError(f"vehicle {self.name!r} has no parameter {name!r}") from None
+            raise VehicleFileError(
+                f"vehicle {excerpt(self.name)} has no parameter {excerpt(name)}"
+            ) from None
 
     def values(self, names) -> np.ndarray:
         """Nominal values of ``names`` as an array [SI]."""
@@ -244,7 +238,9 @@ class Vehicle:
         params = dict(self.parameters)
         for n, v in values.items():
             if n not in params:
-                raise VehicleFileError(f"vehicle {self.name!r} has no parameter {n!r}")
+                raise VehicleFileError(
+                    f"vehicle {excerpt(self.name)} has no parameter {excerpt(n)}"
+                )
             p = params[n]
             params[n] = Parameter(n, v, p.unit, p.source + " (replaced)")
         return Vehicle(
@@ -266,7 +262,7 @@ def _parse(doc: dict, where: str) -> Vehicle:
     if not isinstance(name, str) or not name.strip():
         raise VehicleFileError(
             f"{where}: 'name' must be a non-empty string (quoted, e.g. name = \"my_auv\"), "
-            f"got {name!r}"
+            f"got {excerpt(name)}"
         )
     raw = doc.get("parameters")
     if not isinstance(raw, dict):
@@ -275,13 +271,13 @@ def _parse(doc: dict, where: str) -> Vehicle:
     for pname, entry in raw.items():
         if not isinstance(entry, dict) or "value" not in entry or "unit" not in entry:
             raise VehicleFileError(
-                f"{where}: parameter {pname!r} must be a table with 'value', 'unit' "
-                f"and 'source', got {entry!r}"
+                f"{where}: parameter {excerpt(pname)} must be a table with 'value', 'unit' "
+                f"and 'source', got {excerpt(entry)}"
             )
         extra = set(entry) - {"value", "unit", "source"}
         if extra:
             raise VehicleFileError(
-                f"{where}: parameter {pname!r} has unknown key(s) {sorted(extra)}; "
+                f"{where}: parameter {excerpt(pname)} has unknown key(s) {excerpt(sorted(extra))}; "
                 "allowed: value, unit, source"
             )
         try:
@@ -292,31 +288,31 @@ def _parse(doc: dict, where: str) -> Vehicle:
             raise VehicleFileError(f"{where}: {exc}") from None
     prior = doc.get("prior", {})
     if not isinstance(prior, dict):
-        raise VehicleFileError(f"{where}: [prior] must be a table, got {prior!r}")
+        raise VehicleFileError(f"{where}: [prior] must be a table, got {excerpt(prior)}")
     fraction = prior.get("fraction", 0.25)
-    if not _is_number(fraction):
+    if not is_number(fraction):
         raise VehicleFileError(
-            f"{where}: [prior] fraction must be a number in [0, 1), got {fraction!r}"
+            f"{where}: [prior] fraction must be a number in [0, 1), got {excerpt(fraction)}"
         )
     overrides = prior.get("overrides", {})
-    if not isinstance(overrides, dict) or not all(_is_number(v) for v in overrides.values()):
+    if not isinstance(overrides, dict) or not all(is_number(v) for v in overrides.values()):
         raise VehicleFileError(
             f"{where}: [prior] overrides must be a table of name = fraction in [0, 1), "
-            f"got {overrides!r}"
+            f"got {excerpt(overrides)}"
         )
     models = doc.get("models", {})
     if not isinstance(models, dict) or not all(isinstance(v, dict) for v in models.values()):
         raise VehicleFileError(
             f"{where}: [models] must hold one table per model ([models.sway], "
-            f"[models.6dof]), got {models!r}"
+            f"[models.6dof]), got {excerpt(models)}"
         )
     identified = {}
     for kind, table in models.items():
         names = table.get("identified", [])  # absent: build_model says what is missing
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise VehicleFileError(
-                f"{where}: [models.{kind}] identified must be a list of parameter names, "
-                f"got {names!r}"
+                f"{where}: [models.{_key(kind)}] identified must be a list of parameter names, "
+                f"got {excerpt(names)}"
             )
         # An identified parameter with nominal 0 has an empty prior box (a fraction of |0|)
         # and no relative CRLB; refused here, where the file is known (Vehicle.replace may
@@ -325,10 +321,10 @@ def _parse(doc: dict, where: str) -> Vehicle:
             entry = params.get(n)
             if entry is not None and entry.value == 0.0:
                 raise VehicleFileError(
-                    f"{where}: parameter {n!r} is identified in [models.{kind}] but has "
-                    "nominal value 0; the prior box (a fraction of |nominal|) would be "
+                    f"{where}: parameter {excerpt(n)} is identified in [models.{_key(kind)}] "
+                    "but has nominal value 0; the prior box (a fraction of |nominal|) would be "
                     "empty and the relative CRLB undefined. Give it a non-zero nominal "
-                    f"value, or leave it out of [models.{kind}] identified"
+                    f"value, or leave it out of [models.{_key(kind)}] identified"
                 )
         identified[kind] = tuple(names)
     try:
@@ -345,8 +341,26 @@ def _parse(doc: dict, where: str) -> Vehicle:
         raise VehicleFileError(f"{where}: {exc}") from None
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+def _key(key: str) -> str:
+    """A table or key name of the file as written in a message: as is when short and
+    printable, else as :func:`~auv_excite.documents.excerpt` shows it."""
+    return key if key.isprintable() and len(key) <= 40 else excerpt(key)
+
+
+def _names(names) -> str:
+    """Names of the file, comma separated, the first 10 of them."""
+    names = list(names)
+    more = f" and {len(names) - 10} more" if len(names) > 10 else ""
+    return ", ".join(_key(n) for n in names[:10]) + more
+
+
+def vehicle_file(name_or_path: str | Path) -> str:
+    """The file :func:`load_vehicle` reads for ``name_or_path``: a shipped vehicle's own
+    file, or the path itself (an input no command may write over)."""
+    from .vehicles import shipped_path, shipped_vehicles
+
+    text = str(name_or_path)
+    return str(shipped_path(text)) if text in shipped_vehicles() else text
 
 
 def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:
@@ -364,28 +378,26 @@ def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:
         If the file is not found, is not TOML, or has a missing, unknown or non-finite
         parameter, or a unit other than the expected one; the message names it.
     """
+    from .files import is_file
     from .vehicles import shipped_path, shipped_vehicles
 
     if isinstance(name_or_path, Vehicle):
         return name_or_path
     text = str(name_or_path)
-    if text in shipped_vehicles():
-        where = f"shipped vehicle {text!r}"
-        data = shipped_path(text).read_text(encoding="utf-8")
-    else:
-        path = Path(text)
-        if not path.is_file():
-            raise VehicleFileError(
-                f"vehicle {text!r} is neither a shipped vehicle "
-                f"({', '.join(shipped_vehicles())}) nor an existing file"
-            )
-        where = str(path)
-        try:
-            data = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise VehicleFileError(f"{where}: cannot be read as UTF-8 text: {exc}") from None
     try:
-        doc = tomllib.loads(data)
-    except tomllib.TOMLDecodeError as exc:
-        raise VehicleFileError(f"{where}: not valid TOML: {exc}") from None
+        if text in shipped_vehicles():
+            where = f"shipped vehicle {excerpt(text)}"
+            doc = loads_toml(shipped_path(text).read_bytes(), what=where)
+        else:
+            path = Path(text)
+            if not is_file(path):
+                raise VehicleFileError(
+                    f"vehicle {excerpt(text)} is neither a shipped vehicle "
+                    f"({', '.join(shipped_vehicles())}) nor an existing file"
+                )
+            where = str(path)
+            doc = read_toml_file(path, what=where)
+    except DocumentError as exc:
+        hint = "; vehicle files are UTF-8 TOML" if exc.kind == "utf8" else ""
+        raise VehicleFileError(f"{exc}{hint}") from None
     return _parse(doc, where)

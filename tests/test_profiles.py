@@ -50,7 +50,7 @@ def test_round_trip(tmp_path):
     [
         (lambda d: d.update(format="auv-excite.profile/2"), "format tag"),
         (lambda d: d.update(model="4dof"), "model '4dof'"),
-        (lambda d: d["u"].__setitem__(2, [float("nan")]), r"u\[2\]\[0\].*not finite"),
+        (lambda d: d["u"].__setitem__(2, [float("nan")]), r"p\.json.*NaN.*not JSON"),
         (lambda d: d["u"].__setitem__(3, [0.0, 0.1]), r"u\[3\] has 2 values.*ragged"),
         (lambda d: d["t"].__setitem__(3, 0.1), "not increasing at index 3"),
         (lambda d: d["t"].__setitem__(4, 0.3), "uniform"),

@@ -468,3 +468,27 @@ def test_a_truncated_checkpoint_is_refused_by_name(tmp_path):
         cut.write_bytes(raw[:size])
         with pytest.raises(CheckpointError, match=r"cannot read PSO checkpoint '.*ckt\.npz'"):
             ParticleSwarm.load(cut, sphere, [(-1, 1)] * 2)
+
+
+def test_a_checkpoint_of_format_1_with_integer_random_state_still_resumes(tmp_path):
+    """Format /1 held the 128-bit generator state as JSON integers; it is still read."""
+    import json
+
+    bounds = [(-1, 1)] * 3
+    full = PSOOptions(particles=10, iterations=20)
+    ref = minimize_pso(_noisy_objective(5), bounds, options=full, rng=9, pass_iteration=True)
+    ck = tmp_path / "swarm.npz"
+    part = PSOOptions(particles=10, iterations=8)
+    minimize_pso(_noisy_objective(5), bounds, options=part, rng=9, pass_iteration=True,
+                 checkpoint=ck)  # fmt: skip
+    with np.load(ck, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    meta = json.loads(str(data["meta"]))
+    meta["format"] = "auv-excite-pso-checkpoint/1"
+    meta["rng"]["state"] = {k: int(v) for k, v in meta["rng"]["state"].items()}
+    assert max(meta["rng"]["state"].values()) >= 2**63  # wider than the documents' integers
+    data["meta"] = np.array(json.dumps(meta))
+    np.savez(ck, **data)
+    resumed = minimize_pso(_noisy_objective(5), bounds, options=full, pass_iteration=True,
+                           checkpoint=ck, resume=True)  # fmt: skip
+    assert np.array_equal(resumed.x, ref.x) and resumed.fun == ref.fun

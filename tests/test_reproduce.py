@@ -305,7 +305,9 @@ def test_quick_report_reproduces_what_a_small_budget_must(quick_report):
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("{not json", "not valid UTF-8 JSON"),
+        ("{not json", "its text: not valid JSON"),
+        ("[" * 100_000, "its text: nested deeper than 64 levels"),
+        ('{"seed": ' + "9" * 400 + "}", "its text: integer of 400 digits"),
         ("{}", r"missing key\(s\) \['command'"),
         ("[1, 2]", "a JSON list"),
         (

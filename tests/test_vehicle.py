@@ -90,7 +90,7 @@ def test_unknown_parameter_is_named(tmp_path):
 def test_non_finite_parameter_is_named(tmp_path, bad):
     line = _line_of("Nrdot")
     text = SHIPPED.replace(line, line.replace("value = -92.56", f"value = {bad}"))
-    with pytest.raises(VehicleFileError, match=r"'Nrdot'.*finite"):
+    with pytest.raises(VehicleFileError, match=rf"number {bad};.*finite"):
         load_vehicle(_write(tmp_path, text))
 
 
@@ -167,7 +167,7 @@ def test_physical_ranges_are_checked(name, value):
 def test_a_file_that_is_not_utf8_is_named(tmp_path):
     path = tmp_path / "latin1.toml"
     path.write_bytes(b"name = '\xe4'\n" + SHIPPED.encode())
-    with pytest.raises(VehicleFileError, match="cannot be read as UTF-8"):
+    with pytest.raises(VehicleFileError, match=r"latin1\.toml.*not UTF-8 text.*UTF-8 TOML"):
         load_vehicle(path)
 
 

@@ -173,8 +173,21 @@ class Model:
         raise NotImplementedError
 
     def prepare(self, theta):
-        """Per-parameter-set work done once (traced): returns the ``aux`` of :meth:`rhs`."""
-        return self._prepare(self.full_parameters(theta))
+        """Per-parameter-set work done once (traced): returns the ``aux`` of :meth:`rhs`.
+
+        Raises :class:`~auv_excite.errors.ModelError` where the vehicle's values leave the
+        floating-point range in this work (``U ** 2`` of ``U = 1e300``, a zero divisor).
+        """
+        try:
+            return self._prepare(self.full_parameters(theta))
+        except ArithmeticError as exc:  # Python floats raise where arrays give inf
+            from ..documents import excerpt
+
+            raise ModelError(
+                f"the {self.kind} model of vehicle {excerpt(self.vehicle.name)}: its parameter "
+                f"values leave the floating-point range ({type(exc).__name__}: {exc}); give "
+                "values of physical size"
+            ) from None
 
     def rhs(self, x, u, aux):
         """State derivative ẋ for input ``u`` of the model's channels (traced)."""

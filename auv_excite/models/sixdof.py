@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._jax import fence, jnp
+from ..errors import ModelError
 from .base import Model
 
 __all__ = ["SixDofModel", "mass_matrices", "mass_matrices_rows", "skew"]
@@ -116,7 +117,11 @@ def _spd_inverse(A):
     a = [list(row) + [1.0 if i == j else 0.0 for j in range(n)] for i, row in enumerate(A)]
     for k in range(n):
         if _zero(a[k][k]):
-            raise ValueError("mass matrix has a structurally zero diagonal entry")
+            raise ModelError(
+                "the mass matrix M_RB + M_A of the vehicle is singular (a zero pivot, e.g. m = "
+                "Xudot); give a positive-definite one: m above Xudot, Yvdot and Zwdot, Ix, Iy "
+                "and Iz above Kpdot, Mqdot and Nrdot"
+            )
         inv = 1.0 / a[k][k]
         a[k] = [_mul(e, inv) for e in a[k]]
         a[k][k] = 1.0
