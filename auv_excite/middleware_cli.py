@@ -18,6 +18,7 @@ import threading
 from dataclasses import asdict
 
 from .errors import AuvExciteError
+from .nodes_impl.common import is_finite_number
 
 __all__ = [
     "register_cli",
@@ -99,6 +100,11 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--key-vehicle", default=None, help="vehicle name in the keys")
     p.add_argument("--max-ticks", type=int, default=None, help="stop after N steps (tests)")
+    p.add_argument(
+        "--command-timeout", type=float, default=1.0,
+        help="fins neutral and the trial released after this long without a command from "
+        "its player [s wall] (default 1.0)",
+    )  # fmt: skip
 
 
 def _add_player_arguments(p: argparse.ArgumentParser) -> None:
@@ -134,6 +140,16 @@ def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rolling-period", type=float, default=10.0, help="[s] vehicle time; 0=off")
     p.add_argument("--end-grace", type=float, default=3.0, help="wait for last samples [s]")
     p.add_argument("--keep-running", action="store_true", help="do not exit after the trial")
+    p.add_argument(
+        "--start-timeout", type=float, default=10.0,
+        help="a trial seen under way whose start its player does not give back within this "
+        "long ends the node with exit 4 [s] (default 10)",
+    )  # fmt: skip
+    p.add_argument(
+        "--disk-reserve-mb", type=float, default=64.0,
+        help="stop the .rrd when fewer MiB than this are free, so the MCAP keeps the disk; "
+        "0 never stops it (default 64)",
+    )  # fmt: skip
 
 
 def add_node_arguments(parser: argparse.ArgumentParser) -> None:
@@ -176,7 +192,7 @@ def _sim_config(args):
         model=args.model, vehicle=args.vehicle, channels=channels, dt=args.dt,
         rate_factor=args.rate_factor, sigma=sigma, true_params=args.true_params,
         seed=args.seed, rate_limit=rate, key_vehicle=args.key_vehicle, zenoh=zs,
-        max_ticks=args.max_ticks,
+        max_ticks=args.max_ticks, command_timeout=args.command_timeout,
     )  # fmt: skip
 
 
@@ -212,8 +228,15 @@ def _identifier_config(args):
         key_vehicle=args.key_vehicle, trial_id=args.trial_id, out_dir=args.out,
         rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
         rolling_period=args.rolling_period, end_grace=args.end_grace,
-        exit_after_trial=not args.keep_running, zenoh=_zenoh(args),
+        exit_after_trial=not args.keep_running, start_timeout=args.start_timeout,
+        disk_reserve=_mebibytes(args.disk_reserve_mb), zenoh=_zenoh(args),
     )  # fmt: skip
+
+
+def _mebibytes(mb) -> int:
+    if not (is_finite_number(mb) and mb >= 0):
+        raise AuvExciteError(f"--disk-reserve-mb must be a finite number >= 0 [MiB], got {mb!r}")
+    return int(mb * 2**20)
 
 
 def _zenoh(args):

@@ -592,3 +592,121 @@ def test_an_identifier_that_misses_the_start_and_gets_no_answer_exits_4_with_the
     assert summary.exit_code == NodeExit.NOT_READY, summary
     assert "never its start" in summary.message and "t-late" in summary.message
     assert summary.final is None
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 160 KiB tmpfs (root only; skipped where mounting is not allowed)."""
+    import subprocess
+
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(mnt)],
+                       capture_output=True)  # fmt: skip
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+@pytest.mark.realtime
+def test_a_full_disk_stops_the_review_first_then_exits_6_and_the_player_aborts(small_disk):
+    z_id, z_sim, z_play = mesh(free_tcp_ports(3))
+    ident = Node(run_identifier, IdentifierConfig(
+        trial_id="t-disk", out_dir=small_disk, rrd=True, rolling_period=0,
+        disk_reserve=100 * 1024, chunk_size=4096, flush_period=0.1, zenoh=z_id,
+    ))  # fmt: skip
+    sim = Node(run_sim, SimConfig(rate_factor=10.0, sigma=SIGMA, zenoh=z_sim))
+    ident.start()
+    sim.start()
+    try:
+        player = run_player(
+            PlayerConfig(sway_plan(duration=300.0), "t-disk", rate_factor=10.0,
+                         require=("sim", "identifier"), envelope={}, zenoh=z_play),
+            threading.Event(),
+        )  # fmt: skip
+        ident.join(60)
+        summary = ident.finish()
+    finally:
+        sim.finish()
+    assert summary.exit_code == NodeExit.STORAGE, summary
+    assert "cannot write the log" in summary.message and "t-disk.mcap" in summary.message
+    assert summary.review_stopped.startswith("review stopped")  # the .rrd gave way first
+    assert player.exit_code == NodeExit.ABORTED and "identifier" in player.reason, player
+    log = read_log(small_disk / "t-disk.mcap")  # what reached the disk reads back
+    assert log.counts()[KEYS.meas] > 0
+
+
+@pytest.mark.realtime
+def test_a_second_player_cannot_take_over_a_running_trial(tmp_path):
+    """Player B starts while A's trial runs: the vehicle refuses B's start and B's commands,
+    B aborts (the vehicle never joins its trial), A's trial ends normally and identifies."""
+    z_id, z_sim, z_a, z_b = mesh(free_tcp_ports(4))
+    ident = Node(run_identifier, IdentifierConfig(trial_id="t-a", out_dir=tmp_path, rrd=False,
+                                                  rolling_period=0, zenoh=z_id))  # fmt: skip
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    ident.start()
+    sim.start()
+    plan = sway_plan(duration=24.0)
+    a = Node(run_player, PlayerConfig(plan, "t-a", rate_factor=4.0,
+                                      require=("sim", "identifier"), zenoh=z_a))  # fmt: skip
+    a.start()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (tmp_path / "t-a.mcap").exists():
+            time.sleep(0.05)
+        time.sleep(2.0)  # A's trial is under way
+        b = run_player(PlayerConfig(sway_plan(duration=24.0, seed=7), "t-b", rate_factor=4.0,
+                                    envelope={}, zenoh=z_b), threading.Event())  # fmt: skip
+        a.join(60)
+        a_summary = a.summary
+        ident.join(60)
+        id_summary = ident.finish()
+    finally:
+        sim_summary = sim.finish()
+    assert b.exit_code == NodeExit.ABORTED and "did not join trial 't-b'" in b.reason, b
+    assert a_summary.exit_code == NodeExit.OK and a_summary.event == "end", a_summary
+    assert a_summary.commands_sent == len(plan.u)
+    assert sim_summary.refused_starts >= 1
+    assert sum(sim_summary.refused.get(KEYS.cmd, {}).values()) >= 1  # B's commands
+    assert id_summary.exit_code == 0 and id_summary.final is not None
+    assert id_summary.final["n_samples"] == round((plan.duration + 0.25) / plan.sample_period)
+
+
+@pytest.mark.realtime
+def test_an_identifier_that_joins_late_recovers_the_start_from_the_player(tmp_path):
+    """Started mid-trial, the identifier queries the player for the start it missed; with
+    the first samples gone it cannot estimate, and says so with exit 1 (not 0, no hang)."""
+    z_id, z_sim, z_play, z_probe = mesh(free_tcp_ports(4))
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    sim.start()
+    player = Node(run_player, PlayerConfig(sway_plan(duration=40.0), "t-late2", rate_factor=4.0,
+                                           envelope={}, zenoh=z_play))  # fmt: skip
+    player.start()
+    probe = Probe(z_probe, [KEYS.meas])
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if any(m.trial_id == "t-late2" for m in probe.messages(KEYS.meas, "meas")):
+                break
+            time.sleep(0.05)
+        ident = Node(
+            run_identifier,
+            IdentifierConfig(
+                trial_id="t-late2", out_dir=tmp_path, rrd=False, rolling_period=0, zenoh=z_id
+            ),
+        )
+        ident.start()  # fmt: skip
+        ident.join(60)
+        summary = ident.finish()
+        player.join(60)
+    finally:
+        probe.close()
+        sim.finish()
+    assert summary.trial_id == "t-late2"
+    log = read_log(tmp_path / "t-late2.mcap")
+    assert log.metadata["trial"]["trial_id"] == "t-late2"  # the start, recovered
+    assert summary.exit_code == NodeExit.FAILED and "k = 0" in summary.message, summary
+    assert player.summary.event == "end"

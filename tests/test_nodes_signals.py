@@ -203,7 +203,8 @@ def test_identifier_sigkilled_mid_trial_leaves_a_log_replay_recovers(tmp_path):
         sim.join(30)
         if proc.poll() is None:
             proc.kill()
-    assert result["p"].event == "end"  # the trial itself went on
+    # a required node failed: the player stops the trial the safe way
+    assert result["p"].event == "aborted" and "'identifier'" in result["p"].reason
     log = read_log(path)
     assert not log.finished and "not finished" in log.report()
     meas = [m.decode() for m in log.messages if m.kind == "meas"]

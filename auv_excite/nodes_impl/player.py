@@ -368,7 +368,7 @@ class _Watcher(threading.Thread):
             while (live := self.live_inbox.get_nowait()) is not None:
                 name = live.key.rpartition("/")[2]
                 if live.payload == b"DELETE" and self.armed and name in self.required:
-                    self._abort(f"required node {name!r} lost its liveliness ({live.key})")
+                    self._abort(f"required node {name!r}: liveliness lost ({live.key})")
             now = time.monotonic_ns()
             if self.armed and now - self.last_rx > self.timeout_ns:
                 self._abort(
