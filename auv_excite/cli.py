@@ -13,6 +13,7 @@ import json
 import math
 import sys
 
+from . import __version__
 from .errors import AuvExciteError
 
 __all__ = ["main", "build_parser"]
@@ -94,6 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Robust input design and identification of AUV hydrodynamics "
         "(Nouri & Valadi 2017).",
     )
+    parser.add_argument(
+        "--version", action="version", version=f"auv-excite {__version__}",
+        help="print the installed version and exit",
+    )  # fmt: skip
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("run", help="the main job on embedded defaults (quick start)")

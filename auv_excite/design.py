@@ -818,6 +818,18 @@ def design(
         CPU threads for the batched evaluation; default min(4, os.cpu_count()).
     x_init : array_like [n0, d], optional
         Positions to seed the swarm with.
+
+    Examples
+    --------
+    A tiny run (the paper's is 40 particles × 200 iterations):
+
+    >>> from auv_excite.pso import PSOOptions
+    >>> res = design(DesignProblem(model="sway", robustness="none", horizon=20.0),
+    ...              pso=PSOOptions(particles=6, iterations=3), rng=0)
+    >>> res.u.shape  # 20 s at 0.05 s, one rudder channel [rad]
+    (400, 1)
+    >>> res.criterion_nominal > 0
+    True
     """
     problem = DesignProblem() if problem is None else problem
     if not isinstance(problem, DesignProblem):

@@ -350,6 +350,22 @@ def estimate(
     EstimationError
         On NaN or inf in the data, mismatched lengths or shapes, too few samples, or a bad
         ``theta0`` or ``sigma``.
+
+    Examples
+    --------
+    Thirty seconds of a random APRBS on the sway model, with measurement noise:
+
+    >>> import numpy as np
+    >>> from auv_excite.models import build_model
+    >>> from auv_excite.signals import time_grid
+    >>> from auv_excite.signals.aprbs import random_aprbs
+    >>> from auv_excite.simulation import simulate
+    >>> m = build_model("sway")
+    >>> u = random_aprbs(time_grid(30.0, 0.05), -0.17, 0.17, 0.5, channels=1, rng=1)
+    >>> z = simulate(m, u, 0.05).y + np.random.default_rng(0).normal(0, [1e-3, 3e-3], (600, 2))
+    >>> r = estimate(m, u, z, 0.05)
+    >>> r.converged, bool(np.all(np.abs(r.theta - m.theta_nominal) < 3 * r.crlb_std))
+    (True, True)
     """
     u, z, dt, theta0, sigma = _check_data(model, u, z, dt, theta0, sigma)
     p = model.n_parameters

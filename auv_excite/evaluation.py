@@ -731,6 +731,16 @@ def monte_carlo(
     MonteCarloResult
         Identical, bit for bit, for the same experiment, configuration and seed, whatever
         the executor.
+
+    Examples
+    --------
+    >>> from concurrent.futures import ThreadPoolExecutor
+    >>> from auv_excite.profiles_data import robust_design
+    >>> with ThreadPoolExecutor(1) as ex:
+    ...     mc = monte_carlo(robust_design("sway"), MonteCarloConfig(runs=4, seed=0),
+    ...                      executor=ex, progress=False)
+    >>> mc.runs, mc.converged, [p.name for p in mc.parameters]
+    (4, 4, ['Yvdot', 'Yv', 'Yvv'])
     """
     if not isinstance(experiment, Experiment):
         experiment = Experiment.from_profile(experiment)

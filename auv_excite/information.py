@@ -234,6 +234,17 @@ def analyse(
         Noise level from the noise-free output (default SNR 30, amplitude ratio).
     sigma : array_like [ny], optional
         Absolute noise standard deviation per channel [SI]; overrides ``noise``.
+
+    Examples
+    --------
+    The relative CRLB [% of nominal] of the shipped robust sway design:
+
+    >>> from auv_excite.profiles import load_profile
+    >>> from auv_excite.profiles_data import robust_design
+    >>> p = load_profile(robust_design("sway"))
+    >>> r = analyse(p.build_model(), p.u, p.sample_period)
+    >>> [round(float(x), 2) for x in r.relative_crlb_percent]
+    [0.24, 0.21, 7.85]
     """
     theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
     y, S = output_sensitivities(model, u, dt, theta, substeps=substeps)

@@ -18,7 +18,7 @@ import threading
 from dataclasses import asdict
 
 from .errors import AuvExciteError
-from .nodes_impl.common import is_finite_number
+from .nodes_impl.common import is_finite_number, parse_assignments, parse_envelope
 
 __all__ = [
     "register_cli",
@@ -28,45 +28,6 @@ __all__ = [
     "main",
     "parse_assignments",
 ]
-
-
-def parse_assignments(items, what: str) -> dict[str, float]:
-    """``["v=0.01", "vdot=2e-3,w=1"]`` -> ``{"v": 0.01, "vdot": 0.002, "w": 1.0}``."""
-    out: dict[str, float] = {}
-    for item in items or ():
-        for part in str(item).split(","):
-            if not part.strip():
-                continue
-            name, sep, value = part.partition("=")
-            try:
-                if not sep:
-                    raise ValueError
-                v = float(value)
-                if not math.isfinite(v):
-                    raise ValueError
-            except ValueError:
-                raise AuvExciteError(
-                    f"{what}: {part!r} is not NAME=NUMBER (a finite number in SI units)"
-                ) from None
-            out[name.strip()] = v
-    return out
-
-
-def parse_envelope(items) -> dict[str, float] | None:
-    """``--envelope`` arguments: None (none given: the player's default envelope), ``{}``
-    (``none``: no envelope check) or the ``OUT=LIMIT`` limits; ``none`` together with limits
-    is refused (which was meant?). The launcher and the player node both parse with this."""
-    items = list(items or ())
-    if not items:
-        return None
-    if any(str(e).strip().lower() == "none" for e in items):
-        if len(items) > 1:
-            raise AuvExciteError(
-                f"--envelope {' --envelope '.join(map(str, items))}: 'none' switches the "
-                "envelope off and cannot be given with limits; give either limits or none"
-            )
-        return {}
-    return parse_assignments(items, "--envelope")
 
 
 def _setup_logging(verbose: bool) -> None:

@@ -260,7 +260,15 @@ def profile_from_json(doc: dict, *, name: str = "profile", check_bounds: bool = 
 
 
 def load_profile(path, *, check_bounds: bool = True) -> Profile:
-    """Read and validate a profile file (JSON, format ``auv-excite.profile/1``)."""
+    """Read and validate a profile file (JSON, format ``auv-excite.profile/1``).
+
+    Examples
+    --------
+    >>> from auv_excite.profiles_data import robust_design
+    >>> p = load_profile(robust_design("sway"))
+    >>> p.model, p.channels, p.u.shape, p.sample_period
+    ('sway', ('delta_r',), (1200, 1), 0.05)
+    """
     from .documents import DocumentError, read_json_file
 
     path = Path(path)

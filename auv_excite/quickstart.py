@@ -17,18 +17,16 @@ import numpy as np
 from .information import analyse
 from .models import build_model
 from .profiles import load_profile
+from .profiles_data import robust_design
 from .signals import time_grid
 from .signals.standard import standard_input
 
 __all__ = ["run_quickstart", "shipped_profile", "compare_inputs"]
 
-_PROFILES = Path(__file__).resolve().parent / "profiles_data"
-
 
 def shipped_profile(model: str) -> Path | None:
     """The shipped robust design for ``model`` ("sway" or "6dof"), if there is one."""
-    path = _PROFILES / f"{model}-robust.json"
-    return path if path.is_file() else None
+    return robust_design(model)
 
 
 def compare_inputs(kind: str, *, seed: int = 1) -> str:

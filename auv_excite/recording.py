@@ -443,6 +443,18 @@ def read_log(path: str | Path, *, validate_crcs: bool = True) -> LogContents:
     Returns
     -------
     LogContents
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from auv_excite.contract import Keys, Measurement, encode
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "t.mcap"
+    >>> with McapRecorder(path, Keys()) as rec:
+    ...     m = Measurement(0, 1, "t", 0, 0.0, 0.05, {"v": 0.0}, {"delta_r": 0.0})
+    ...     rec.write(Keys().meas, encode(m), log_time_ns=1, publish_time_ns=1, seq=0)
+    >>> log = read_log(path)
+    >>> log.finished, log.counts()
+    (True, {'auv/hydrolab300/meas': 1})
     """
     from mcap.records import Channel, Footer, Message, Metadata, Schema
     from mcap.stream_reader import CRCValidationError, StreamReader

@@ -102,6 +102,22 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
         The log already decoded (:meth:`LogContents.decoded_messages`, with at least the
         trial, measurement, estimate and truth kinds), so a caller that also reviews it
         decodes it once.
+
+    Examples
+    --------
+    A log without a trial start has nothing to estimate, and says so:
+
+    >>> import pathlib, tempfile
+    >>> from auv_excite.contract import Keys, Measurement, encode
+    >>> from auv_excite.recording import McapRecorder
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "t.mcap"
+    >>> with McapRecorder(path, Keys()) as rec:
+    ...     m = Measurement(0, 1, "t", 0, 0.0, 0.05, {"v": 0.0}, {"delta_r": 0.0})
+    ...     rec.write(Keys().meas, encode(m), log_time_ns=1, publish_time_ns=1, seq=0)
+    >>> replay_log(path)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    auv_excite.errors.AuvExciteError: ...: no trial start message in the log; nothing to estimate
     """
     from .nodes_impl.estimating import assemble, estimate_message, identify, model_for_trial
 

@@ -220,6 +220,19 @@ def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1, x0=No
     x0 : array_like [n], optional
         Initial state [SI] (order ``model.state_names``); default ``model.x0`` (rest
         or trim). The same for every member of a batch.
+
+    Examples
+    --------
+    Ten seconds of 5° rudder on the sway model:
+
+    >>> import numpy as np
+    >>> from auv_excite.models import build_model
+    >>> m = build_model("sway")
+    >>> tr = simulate(m, np.full((200, 1), np.deg2rad(5.0)), 0.05)
+    >>> tr.y.shape
+    (200, 2)
+    >>> round(float(tr.y[-1, 0]), 4)  # sway speed v [m/s]
+    0.0125
     """
     dt = _check_dt(dt)
     ub, thb, batched = broadcast_batch(model, u, theta)

@@ -28,7 +28,14 @@ from pathlib import Path
 
 from .contract import check_trial_id
 from .errors import AuvExciteError
-from .nodes_impl.common import SUMMARY_PREFIX, NodeExit, check_rate_factor, is_finite_number
+from .nodes_impl.common import (
+    SUMMARY_PREFIX,
+    NodeExit,
+    check_rate_factor,
+    is_finite_number,
+    parse_envelope,
+)
+from .profiles_data import robust_design
 
 __all__ = [
     "TrialSpec",
@@ -166,7 +173,6 @@ def _summary(path: Path) -> dict | None:
 
 def _check_envelope(items, plan) -> None:
     """Refuse an ``OUT=LIMIT`` override the player would refuse, before the nodes start."""
-    from .middleware_cli import parse_envelope
     from .nodes_impl.player import PlayerConfig
 
     envelope = parse_envelope(items)
@@ -189,6 +195,16 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     spec : TrialSpec
     stop : threading.Event, optional
         Set (e.g. by a signal handler) to stop the nodes early.
+
+    Examples
+    --------
+    >>> from auv_excite.profiles_data import robust_design
+    >>> spec = TrialSpec(profile=robust_design("sway"), rate_factor=4.0, out_dir="logs")
+    >>> spec.rate_factor, spec.true_params
+    (4.0, 'nominal')
+
+    ``launch_trial(spec)`` then runs the three nodes (about 16 s at 4x real time) and returns
+    a :class:`TrialOutcome` with the exit code, the logs' paths and the estimate table.
     """
     from .files import check_not_input
     from .models import build_model
@@ -364,10 +380,8 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _shipped_profile(model: str | None) -> Path:
     """The shipped robust design of ``model`` (sway when not given)."""
-    from .quickstart import shipped_profile
-
     name = "sway" if model is None else model.lower()
-    path = shipped_profile(name)
+    path = robust_design(name)
     if path is None:
         raise AuvExciteError(
             f"no shipped robust profile for model {name!r} (shipped: sway, 6dof); "

@@ -377,6 +377,12 @@ def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:
     VehicleFileError
         If the file is not found, is not TOML, or has a missing, unknown or non-finite
         parameter, or a unit other than the expected one; the message names it.
+
+    Examples
+    --------
+    >>> v = load_vehicle("hydrolab300")
+    >>> v.name
+    'hydrolab300'
     """
     from .files import is_file
     from .vehicles import shipped_path, shipped_vehicles

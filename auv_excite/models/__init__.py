@@ -45,6 +45,12 @@ def build_model(
         and feeds back into nothing, so identification leaves it out.
     identified : sequence of str, optional
         Parameters to identify; default the vehicle file's ``[models.<kind>]`` list.
+
+    Examples
+    --------
+    >>> m = build_model("sway")
+    >>> m.parameter_names, m.input_names, m.output_names
+    (('Yvdot', 'Yv', 'Yvv'), ('delta_r',), ('v', 'vdot'))
     """
     if kind not in MODEL_KINDS:
         raise ModelError(f"model kind {kind!r} is not known; choose one of {list(MODEL_KINDS)}")

@@ -24,10 +24,13 @@ from collections import defaultdict, deque
 from typing import Any
 
 from ..contract import ContractError, ErrorReport, Keys, decode, encode
+from ..errors import AuvExciteError
 
 __all__ = [
     "SUMMARY_PREFIX",
     "check_rate_factor",
+    "parse_assignments",
+    "parse_envelope",
     "is_finite_number",
     "NodeExit",
     "install_stop_handlers",
@@ -63,13 +66,50 @@ def is_finite_number(v) -> bool:
 def check_rate_factor(rate_factor, what: str = "rate_factor") -> None:
     """Refuse a speed outside :data:`RATE_FACTOR_RANGE` (every node and the trial launcher
     use this one check, so a trial is refused before its processes start)."""
-    from ..errors import AuvExciteError
-
     lo, hi = RATE_FACTOR_RANGE
     if not (is_finite_number(rate_factor) and lo <= rate_factor <= hi):
         raise AuvExciteError(
             f"{what} must be a number in [{lo:g}, {hi:g}] [x real time], got {rate_factor!r}"
         )
+
+
+def parse_assignments(items, what: str) -> dict[str, float]:
+    """``["v=0.01", "vdot=2e-3,w=1"]`` -> ``{"v": 0.01, "vdot": 0.002, "w": 1.0}``."""
+    out: dict[str, float] = {}
+    for item in items or ():
+        for part in str(item).split(","):
+            if not part.strip():
+                continue
+            name, sep, value = part.partition("=")
+            try:
+                if not sep:
+                    raise ValueError
+                v = float(value)
+                if not math.isfinite(v):
+                    raise ValueError
+            except ValueError:
+                raise AuvExciteError(
+                    f"{what}: {part!r} is not NAME=NUMBER (a finite number in SI units)"
+                ) from None
+            out[name.strip()] = v
+    return out
+
+
+def parse_envelope(items) -> dict[str, float] | None:
+    """``--envelope`` arguments: None (none given: the player's default envelope), ``{}``
+    (``none``: no envelope check) or the ``OUT=LIMIT`` limits; ``none`` together with limits
+    is refused (which was meant?). The launcher and the player node both parse with this."""
+    items = list(items or ())
+    if not items:
+        return None
+    if any(str(e).strip().lower() == "none" for e in items):
+        if len(items) > 1:
+            raise AuvExciteError(
+                f"--envelope {' --envelope '.join(map(str, items))}: 'none' switches the "
+                "envelope off and cannot be given with limits; give either limits or none"
+            )
+        return {}
+    return parse_assignments(items, "--envelope")
 
 
 class NodeExit:
