@@ -31,11 +31,16 @@ __all__ = [
 
 
 def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING,
-        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
-        stream=sys.stderr,
-    )
+    """Log the ``auv_excite`` loggers to stderr (INFO with ``-v``, else WARNING); other
+    libraries' loggers (JAX's backend chatter, say) stay at Python's default, WARNING."""
+    logger = logging.getLogger("auv_excite")
+    logger.setLevel(logging.INFO if verbose else logging.WARNING)
+    if not any(getattr(h, "_auv_excite", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s: %(message)s"))
+        handler._auv_excite = True  # one handler however often a node is set up
+        logger.addHandler(handler)
+        logger.propagate = False
 
 
 # --------------------------------------------------------------------------------------
