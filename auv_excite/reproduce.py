@@ -30,9 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .documents import is_number, lookup
+from .documents import DocumentError, is_number, lookup, read_json_file
 from .errors import AuvExciteError
 from .files import check_not_input, check_output_path, same_file, write_atomic
+from .paper import PAPER_TABLE2_STD, PAPER_TABLE5
+from .profiles_data import shipped_design, shipped_designs
 
 __all__ = [
     "FULL",
@@ -43,75 +45,23 @@ __all__ = [
     "reproduce",
     "rerender",
     "run_reproduce_cli",
+    "backed_off_input",
+    "compute_claims",
+    "design_problem",
+    "initial_positions",
+    "measured_vdot",
+    "measured_vdot_kept",
+    "paired_difference",
+    "prior_draws",
+    "trace_per_draw",
 ]
 
-_SHIPPED = Path(__file__).resolve().parent / "profiles_data"
 #: The designs a reproduction uses, each reused from ``<folder>/<key>.json`` when it matches.
 _DESIGN_KEYS = ("sway-optimal", "sway-robust", "sway-minimax", "6dof-robust")
 _DT, _T = 0.05, 60.0
 _VDOT_BOUND = 0.05  # [m/s²] sway constraint, Eq. 22
 _MAX_NFEV = 300  # per 6-DOF fit; converged fits need ~25, the rest are counted as failed
 _QUADRATIC = ("Xuu", "Yvv", "Yrr", "Zww", "Zqq", "Kpp", "Mww", "Mqq", "Nvv", "Nrr")
-
-# --- the paper's numbers (MODEL.md §9; Table 4 as extracted from the paper's text) -------
-PAPER_TABLE2_STD = {
-    "optimal": {"Yvdot": 4.31, "Yv": 3.11, "Yvv": 151.1},
-    "robust": {"Yvdot": 3.53, "Yv": 3.22, "Yvv": 157.06},
-}
-PAPER_TABLE3_RU = {
-    "optimal": {"Yvdot": (2.341, 0.160), "Yv": (0.316, 0.002), "Yvv": (14.942, 4.961)},
-    "robust": {"Yvdot": (1.845, 0.167), "Yv": (0.287, 0.003), "Yvv": (14.110, 4.433)},
-}
-PAPER_CONSTRAINT_KEPT = {"optimal": 667, "robust": 1000, "runs": 1000}
-PAPER_TABLE4_STD = {  # the extraction scrambles the layout; pairings follow the row order
-    "Xudot": 4.5712,
-    "Yvdot": 0.8768,
-    "Yrdot": 2.7607,
-    "Zwdot": 7.2018,
-    "Zqdot": 0.6080,
-    "Kpdot": 0.0003,
-    "Mwdot": 1.624,
-    "Mqdot": 0.0827,
-    "Nvdot": 0.2197,
-    "Nrdot": 0.4784,
-    "Xu": 4.1851,
-    "Yv": 25.8660,
-    "Yr": 49.0000,
-    "Zw": 39.3984,
-    "Zq": 41.8916,
-    "Kp": 0.0046,
-    "Mw": 16.9185,
-    "Mq": 6.0746,
-    "Nv": 19.9342,
-    "Nr": 11.1071,
-    "Xuu": 0.1066,
-    "Yvv": 68.2901,
-    "Yrr": 0.5254,
-    "Zww": 42.0113,
-    "Zqq": 6.5657,
-    "Kpp": 0.0257,
-    "Mww": 10.4591,
-    "Mqq": 0.2654,
-    "Nvv": 16.6919,
-    "Nrr": 12.6974,
-}
-PAPER_TABLE5 = {  # relative CRLB [%]: (zigzag, designed robust)
-    "Xudot": (10.7198, 1.0563),
-    "Yvdot": (0.4860, 0.0048),
-    "Yrdot": (1.8185, 0.2147),
-    "Nvdot": (3.8829, 0.0160),
-    "Nrdot": (0.1000, 0.0051),
-    "Xu": (0.2321, 0.0229),
-    "Yv": (0.3157, 0.0132),
-    "Yr": (0.2441, 0.0243),
-    "Nv": (0.4798, 0.0207),
-    "Nr": (0.0613, 0.0047),
-    "Xuu": (0.278, 0.0232),
-    "Yvv": (0.4879, 0.3651),
-    "Yrr": (131.6082, 32.7524),
-    "Nvv": (0.0775, 0.0588),
-    "Nrr": (0.3687, 0.0761),
-}
 
 
 class ReproduceError(AuvExciteError):
@@ -237,7 +187,25 @@ def _num(x):
 # --- designs -------------------------------------------------------------------------------
 
 
-def _problem(key: str, b: Budget):
+def design_problem(key: str, b: Budget):
+    """The design problem the reproduction solves (or reuses a profile for) under ``key``.
+
+    Parameters
+    ----------
+    key : str
+        ``"sway-optimal"`` (robustness none), ``"sway-robust"`` (Bayesian),
+        ``"sway-minimax"`` or ``"6dof-robust"`` (four fins [rad] and X_prop [N], D-optimal,
+        Bayesian, noise from each input's own RMS).
+    b : Budget
+        The prior sample counts k [-] and the re-scoring and check draws [-] come from it;
+        the PSO budget does not (it is an option of the design run).
+
+    Returns
+    -------
+    DesignProblem
+        ``studies/design_6dof_xprop.py`` designs ``design_problem("6dof-robust", FULL)``,
+        the shipped 6-DOF design.
+    """
     from .design import DesignProblem
 
     if key.startswith("sway"):
@@ -257,7 +225,7 @@ def _problem(key: str, b: Budget):
     # well (A-optimal: 27-28 of 30 better than the zigzag); log det is invariant to the
     # parameters' scaling and improves all of them. The noise is each input's own RMS/30,
     # the convention Table 5 compares with (MODEL.md §8). The shipped design
-    # (bench/design_6dof_xprop.py) is this problem with the FULL budget.
+    # (studies/design_6dof_xprop.py) is this problem with the FULL budget.
     from .design import ChannelSpec
     from .vehicle import load_vehicle
 
@@ -277,6 +245,11 @@ def _problem(key: str, b: Budget):
         rescore_samples=max(10, b.rescore // 5),
         check_samples=b.check,
     )
+
+
+def _shipped(key: str) -> Path | None:
+    """The shipped design profile ``key`` (:data:`_DESIGN_KEYS`), None if none is shipped."""
+    return shipped_design(key) if key in shipped_designs() else None
 
 
 def _matches(profile, problem) -> bool:
@@ -301,9 +274,26 @@ def _matches(profile, problem) -> bool:
     )
 
 
-def _x_init(problem, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Seed positions: random holds with levels in ±30 % of each bound (small steps keep
-    the output constraints, so the swarm starts with feasible particles)."""
+def initial_positions(problem, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Seed positions of a PSO swarm: random holds, levels within ±30 % of each bound.
+
+    Small steps keep the output constraints, so the swarm starts with feasible particles.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+        Its channels give the bounds [rad] [N] and the number of segments.
+    n : int
+        Particles to seed [-].
+    rng : numpy.random.Generator
+        Where the positions are drawn from.
+
+    Returns
+    -------
+    numpy.ndarray
+        Positions [n, 2 · Σ segments]: per channel its levels [rad] [N], then its hold
+        fractions [-] in [0, 1).
+    """
     cols = []
     for spec in problem.channels:
         cols.append(rng.uniform(-0.3 * spec.bound, 0.3 * spec.bound, (n, spec.segments)))
@@ -323,16 +313,15 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
     from .pso import PenaltySchedule, PSOOptions
 
     b = opts.budget
-    problem = _problem(key, b)
+    problem = design_problem(key, b)
     target = opts.out / "designs" / f"{key}.json"
     if not opts.redesign:
         places = [
-            ("--designs", opts.designs_dir),
-            ("shipped", _SHIPPED),
-            ("earlier run in the output folder", target.parent),
+            ("--designs", None if opts.designs_dir is None else opts.designs_dir / f"{key}.json"),
+            ("shipped", _shipped(key)),
+            ("earlier run in the output folder", target),
         ]
-        for source, folder in places:
-            path = None if folder is None else Path(folder) / f"{key}.json"
+        for source, path in places:
             if path is None or not path.is_file():
                 continue
             prof = load_profile(path)
@@ -363,7 +352,9 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
         penalty=PenaltySchedule(scale=10.0),
     )
     seed = opts.seed + {"sway-optimal": 0, "sway-robust": 1, "sway-minimax": 2}.get(key, 3)
-    x0 = _x_init(problem, max(1, pso.particles // 4), np.random.default_rng([opts.seed, 99]))
+    x0 = initial_positions(
+        problem, max(1, pso.particles // 4), np.random.default_rng([opts.seed, 99])
+    )
     for prof in seeds:
         try:
             x0 = np.concatenate([warm_start_positions([prof], problem), x0])[: pso.particles]
@@ -399,14 +390,28 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
 def _expected_criterion(model, u, thetas, noise) -> tuple[float, float]:
     """Mean and max of tr(M_rel⁻¹) over parameter draws ``thetas`` [K, p] (relative to
     each draw) for the input u [N, m]."""
-    v = _traces(model, u, thetas, noise)
+    v = trace_per_draw(model, u, thetas, noise)
     return float(np.mean(v)), float(np.max(v))
 
 
-def _paired(a, b) -> dict:
-    """Means of two per-draw arrays [K] over the draws where both are finite, and the mean
-    of the paired difference b − a with its standard error (the draws are common, so the
-    difference is far better resolved than either mean)."""
+def paired_difference(a, b) -> dict:
+    """Means of two per-draw arrays and of their paired difference, with its standard error.
+
+    The draws are common to both, so the difference is far better resolved than either mean.
+
+    Parameters
+    ----------
+    a, b : array_like
+        One value per draw [K], in any unit (the same for both); a draw where either is not
+        finite is left out of every number.
+
+    Returns
+    -------
+    dict
+        ``a`` and ``b`` (the means), ``diff`` (mean of b − a), ``diff_se`` (its standard
+        error, None for fewer than 2 draws), all in the unit of the inputs (None without a
+        draw), and ``n``, the draws used [-].
+    """
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     ok = np.isfinite(a) & np.isfinite(b)
     d = b[ok] - a[ok]
@@ -420,10 +425,27 @@ def _paired(a, b) -> dict:
     }
 
 
-def _traces(model, u, thetas, noise) -> np.ndarray:
-    """tr(M_rel⁻¹) [-] at each draw of ``thetas`` [K, p] for the input u [N, m]; ``noise``
-    is a :class:`~auv_excite.noise.NoiseModel` (σ from each draw's own outputs, as the Monte
-    Carlo adds it) or a fixed σ [ny] (the design's known R, as the designer scores)."""
+def trace_per_draw(model, u, thetas, noise) -> np.ndarray:
+    """The A-criterion tr(M_rel⁻¹) of an input at each parameter draw.
+
+    Parameters
+    ----------
+    model : Model
+        The model (``build_model("sway")``, ...); sample period 0.05 s.
+    u : numpy.ndarray
+        The input [N, m] [rad] [N].
+    thetas : numpy.ndarray
+        Parameter draws [K, p] (SI units); M_rel is relative to each draw.
+    noise : NoiseModel or array_like
+        A :class:`~auv_excite.noise.NoiseModel` (σ from each draw's own outputs, as the
+        Monte Carlo adds it) or a fixed σ [ny] in the outputs' units (the design's known R,
+        as the designer scores).
+
+    Returns
+    -------
+    numpy.ndarray
+        tr(M_rel⁻¹) [K] [-].
+    """
     from .information import criterion
     from .noise import NoiseModel
     from .sensitivity import output_gram
@@ -437,10 +459,28 @@ def _traces(model, u, thetas, noise) -> np.ndarray:
     return np.array([criterion(M[j], thetas[j], "trace") for j in range(thetas.shape[0])])
 
 
-def _measured_vdot(model, u, thetas, noise_draws) -> np.ndarray:
-    """The sway model's *measured* v̇ [K, N] [m/s²] for the input u [N, 1] at each draw of
-    ``thetas`` [K, p]: ``noise_draws`` [K, N] standard normal, scaled to SNR 30 on each
-    run's own RMS, as the Monte Carlo adds the noise it checks the constraint on."""
+def measured_vdot(model, u, thetas, noise_draws) -> np.ndarray:
+    """The sway model's *measured* v̇ for an input at each parameter draw.
+
+    The noise is the Monte Carlo's, on which it checks the constraint: standard normal
+    draws scaled to SNR 30 on each run's own RMS.
+
+    Parameters
+    ----------
+    model : Model
+        The sway model (``build_model("sway")``); sample period 0.05 s.
+    u : numpy.ndarray
+        The rudder input [N, 1] [rad].
+    thetas : numpy.ndarray
+        Parameter draws [K, p] (SI units).
+    noise_draws : numpy.ndarray
+        Standard normal draws [K, N] [-], one per run and sample.
+
+    Returns
+    -------
+    numpy.ndarray
+        Measured v̇ [K, N] [m/s²].
+    """
     from .noise import NoiseModel
     from .simulation import simulate
 
@@ -449,24 +489,57 @@ def _measured_vdot(model, u, thetas, noise_draws) -> np.ndarray:
     return y[..., iv] + noise_draws * NoiseModel(snr=30.0).sigma(y)[:, iv, None]
 
 
-def _measured_kept(model, u, thetas, noise_draws, bound: float = _VDOT_BOUND) -> np.ndarray:
-    """Per draw of ``thetas`` [K, p]: does the measured v̇ (:func:`_measured_vdot`) keep
-    |v̇| <= ``bound`` [m/s²] at every sample? [K] bool."""
-    return np.all(np.abs(_measured_vdot(model, u, thetas, noise_draws)) <= bound, axis=1)
+def measured_vdot_kept(model, u, thetas, noise_draws, bound: float = _VDOT_BOUND) -> np.ndarray:
+    """Whether the measured v̇ keeps its envelope at every sample, per parameter draw.
+
+    Parameters
+    ----------
+    model, u, thetas, noise_draws
+        As for :func:`measured_vdot`: the sway model, the input [N, 1] [rad], the draws
+        [K, p] and the standard normal noise draws [K, N] [-].
+    bound : float
+        The envelope |v̇| <= ``bound`` [m/s²] (Eq. 22: 0.05).
+
+    Returns
+    -------
+    numpy.ndarray
+        [K] bool: True where the measured v̇ stays within the bound at every sample.
+    """
+    return np.all(np.abs(measured_vdot(model, u, thetas, noise_draws)) <= bound, axis=1)
 
 
-def _backed_off(model, u, thetas, noise_draws, kept: float) -> tuple[float, float, np.ndarray]:
-    """The scaling s in [0.5, 1] for which u0 + s · (u − u0) keeps the measured v̇ on at least
-    ``kept`` of the draws: what a test engineer without a robust design would fly. Found by
-    bisection to 0.001, so it is the largest such s where the kept share falls with s (which
-    it does in practice, not by construction). Returns (s, share kept, the scaled input);
-    a :class:`ReproduceError` where even s = 0.5 does not keep it."""
+def backed_off_input(model, u, thetas, noise_draws, kept: float) -> tuple[float, float, np.ndarray]:
+    """An input scaled down about the neutral input until it keeps the envelope on enough draws.
+
+    What a test engineer without a robust design would fly: u0 + s · (u − u0) with the
+    scaling s in [0.5, 1] found by bisection to 0.001, so it is the largest such s where the
+    kept share falls with s (which it does in practice, not by construction). The envelope
+    is that of :func:`measured_vdot_kept` (|v̇| <= 0.05 m/s² on the measured v̇).
+
+    Parameters
+    ----------
+    model, u, thetas, noise_draws
+        The sway model and the input to scale [N, 1] [rad]; the parameter draws [K, p] and
+        the noise draws [K, N] [-] on which the share is counted (:func:`measured_vdot`).
+    kept : float
+        The share of draws [-] that must keep the envelope, in (0, 1].
+
+    Returns
+    -------
+    tuple of (float, float, numpy.ndarray)
+        s [-], the share of draws kept at s [-], and the scaled input [N, 1] [rad].
+
+    Raises
+    ------
+    ReproduceError
+        Where even s = 0.5 does not keep the envelope on ``kept`` of the draws.
+    """
     u0 = np.asarray(model.u0, dtype=float)
     shares: dict[float, float] = {}  # each scaling simulated once
 
     def share(s: float) -> float:
         if s not in shares:
-            kept_s = _measured_kept(model, u0 + s * (u - u0), thetas, noise_draws)
+            kept_s = measured_vdot_kept(model, u0 + s * (u - u0), thetas, noise_draws)
             shares[s] = float(np.mean(kept_s))
         return shares[s]
 
@@ -484,7 +557,23 @@ def _backed_off(model, u, thetas, noise_draws, kept: float) -> tuple[float, floa
     return lo, share(lo), u0 + lo * (u - u0)
 
 
-def _prior_draws(model, k: int, rng) -> np.ndarray:
+def prior_draws(model, k: int, rng) -> np.ndarray:
+    """Parameter draws uniform in the model's prior box.
+
+    Parameters
+    ----------
+    model : Model
+        Its ``prior_bounds()`` give the box (±25 % of |nominal| for the shipped vehicle).
+    k : int
+        Draws [-].
+    rng : numpy.random.Generator
+        Where they are drawn from.
+
+    Returns
+    -------
+    numpy.ndarray
+        θ [k, p] (SI units of each parameter).
+    """
     lo, hi = model.prior_bounds()
     return rng.uniform(lo, hi, (k, lo.size))
 
@@ -527,7 +616,7 @@ def _claim(cid: str, claim: str, paper: str, reproduced: bool, sentence: str) ->
 
 
 def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
-    from . import reproduce_figures as F
+    from . import reproduce_figures as F  # loads matplotlib (heavy): only when drawing
     from .evaluation import Experiment, MonteCarloConfig, monte_carlo
     from .information import analyse
     from .models import build_model
@@ -607,7 +696,7 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     res["sway"]["table3_paired_ru"] = {
         "paired": bool(same_theta),
         "parameters": {
-            n: _paired(
+            n: paired_difference(
                 np.where(both, ru["optimal"][:, j], np.nan),
                 np.where(both, ru["robust"][:, j], np.nan),
             )
@@ -619,16 +708,16 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     if all(
         isinstance(v, list) and len(v) == len(sig[0]) and all(map(is_number, v)) for v in sig
     ) and np.allclose(sig[0], sig[1], rtol=1e-12):
-        common = _prior_draws(model, b.rescore, np.random.default_rng([opts.seed, 22]))
-        tr = {k: _traces(model, u[k], common, sig[0]) for k in ("optimal", "robust")}
-        res["sway"]["expected_criterion_common"] = _paired(tr["optimal"], tr["robust"])
+        common = prior_draws(model, b.rescore, np.random.default_rng([opts.seed, 22]))
+        tr = {k: trace_per_draw(model, u[k], common, sig[0]) for k in ("optimal", "robust")}
+        res["sway"]["expected_criterion_common"] = paired_difference(tr["optimal"], tr["robust"])
         # What flying the optimal design safely would take: its deflections scaled down until
         # the measured v̇ keeps the bound on 99 % of the same draws (one noise draw each).
         noise_draws = np.random.default_rng([opts.seed, 23]).standard_normal(
             (common.shape[0], u["optimal"].shape[0])
         )
         try:
-            scale, share, u_back = _backed_off(model, u["optimal"], common, noise_draws, 0.99)
+            scale, share, u_back = backed_off_input(model, u["optimal"], common, noise_draws, 0.99)
         except ReproduceError as exc:  # an optimal design that cannot be flown safely at all
             log(f"sway: no backed-off optimal design: {exc}")
             scale = None
@@ -638,12 +727,12 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
                 "scale": scale,
                 "kept": share,
                 "kept_unscaled": float(
-                    np.mean(_measured_kept(model, u["optimal"], common, noise_draws))
+                    np.mean(measured_vdot_kept(model, u["optimal"], common, noise_draws))
                 ),
                 "kept_robust": float(
-                    np.mean(_measured_kept(model, u["robust"], common, noise_draws))
+                    np.mean(measured_vdot_kept(model, u["robust"], common, noise_draws))
                 ),
-            } | _paired(_traces(model, u_back, common, sig[0]), tr["robust"])
+            } | paired_difference(trace_per_draw(model, u_back, common, sig[0]), tr["robust"])
     res["sway"]["table3_peak_vdot_quantiles"] = {
         k: [float(q) for q in np.percentile(v, [50, 90, 99, 100])] for k, v in peaks.items()
     }
@@ -654,7 +743,7 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     inputs = {"optimal": u["optimal"], "robust": u["robust"], "minimax": u["minimax"]}
     for kind in ("aprbs", "prbs", "multisine", "3211", "zigzag"):
         inputs[kind] = standard_input(kind, model, t, rng=opts.seed + 20)
-    thetas = _prior_draws(model, b.prior_draws * 10, np.random.default_rng([opts.seed, 21]))
+    thetas = prior_draws(model, b.prior_draws * 10, np.random.default_rng([opts.seed, 21]))
     comp = {}
     for k, uk in inputs.items():
         a = analyse(model, uk, _DT, noise=noise)
@@ -682,7 +771,7 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
 
 
 def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
-    from . import reproduce_figures as F
+    from . import reproduce_figures as F  # loads matplotlib (heavy): only when drawing
     from .evaluation import Experiment, MonteCarloConfig, monte_carlo
     from .information import analyse
     from .noise import NoiseModel
@@ -716,7 +805,7 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     inputs = {"robust": prof.u, "zigzag": uz}
     for kind in ("aprbs", "prbs", "multisine", "3211"):
         inputs[kind] = standard_input(kind, model, t, rng=opts.seed + 30)
-    thetas = _prior_draws(model, b.prior_draws, np.random.default_rng([opts.seed, 31]))
+    thetas = prior_draws(model, b.prior_draws, np.random.default_rng([opts.seed, 31]))
     comp = {}
     iphi, ith = model.output_names.index("phi"), model.output_names.index("theta")
     for k, uk in inputs.items():
@@ -818,7 +907,22 @@ def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
 # --- claims ------------------------------------------------------------------------------
 
 
-def _claims(res: dict) -> list[dict]:
+def compute_claims(res: dict) -> list[dict]:
+    """The paper's claims and their verdicts, computed from the numbers of a reproduction.
+
+    Parameters
+    ----------
+    res : dict
+        The results of :func:`reproduce` (the content of results.json; the claims
+        already in it are not read).
+
+    Returns
+    -------
+    list of dict
+        One per claim, in the report's order: ``id``, ``claim`` (the paper's claim),
+        ``paper`` (what the paper reports), ``reproduced`` (bool) and ``sentence`` (the
+        verdict with the numbers it was computed from).
+    """
     claims = []
     sw = res["sway"]
     t2, t3 = sw["table2"], sw["table3"]
@@ -1034,11 +1138,12 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
     for name in ("results.json", "report.md"):
         check_output_path(opts.out / name, f"--out {name}")
     if not opts.redesign:  # the profiles it may reuse are inputs that no output may replace
-        folders = {"--designs profile": opts.designs_dir, "shipped design": _SHIPPED}
+        given = opts.designs_dir
         inputs = {
-            what: [Path(folder) / f"{key}.json" for key in _DESIGN_KEYS]
-            for what, folder in folders.items()
-            if folder is not None
+            "--designs profile": None
+            if given is None
+            else [given / f"{k}.json" for k in _DESIGN_KEYS],
+            "shipped design": [_shipped(k) for k in _DESIGN_KEYS],
         }
         for name in ("results.json", "report.md", *(f"designs/{k}.json" for k in _DESIGN_KEYS)):
             check_not_input(opts.out / name, inputs, f"--out {name}")
@@ -1058,8 +1163,8 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
         t0 = time.perf_counter()
         part(opts, log, res)
         res["timings_s"][name] = time.perf_counter() - t0
-    res["claims"] = _claims(res)
-    from .reproduce_figures import render_report
+    res["claims"] = compute_claims(res)
+    from .reproduce_figures import render_report  # loads matplotlib (heavy): only here
 
     res["wall_time_s"] = log.elapsed()
     _write_results(opts.out, res, render_report(res))
@@ -1084,13 +1189,11 @@ def rerender(out) -> dict:
         ``auv-excite reproduce`` (an object missing what the report needs); nothing is
         rewritten then.
     """
-    from .reproduce_figures import render_report
+    from .reproduce_figures import render_report  # loads matplotlib (heavy): only here
 
     out = Path(out)
     path = out / "results.json"
     rerun = "rerun `auv-excite reproduce` without --report-only to write it"
-    from .documents import DocumentError, read_json_file
-
     try:
         res = read_json_file(path, what="its text")
     except DocumentError as exc:
@@ -1106,7 +1209,7 @@ def rerender(out) -> dict:
             f"({got}); {rerun}"
         )
     try:
-        res["claims"] = _claims(res)
+        res["claims"] = compute_claims(res)
         report = render_report(res)
     except (KeyError, IndexError, TypeError, AttributeError, ValueError, ArithmeticError) as exc:
         raise ReproduceError(

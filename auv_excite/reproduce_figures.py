@@ -17,8 +17,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .files import write_atomic  # noqa: E402
+from .paper import PAPER_TABLE2_STD, PAPER_TABLE3_RU, PAPER_TABLE4_STD, PAPER_TABLE5  # noqa: E402
 
 __all__ = [
+    "coverage_sentence",
     "plot_constraint",
     "plot_crlb_bars",
     "plot_estimate_distributions",
@@ -29,14 +31,34 @@ __all__ = [
     "plot_sway_responses",
     "plot_zigzag",
     "render_report",
+    "save_figure",
 ]
 
 _DEG = 180.0 / math.pi
 _COLOURS = {"optimal": "tab:blue", "robust": "tab:orange", "zigzag": "tab:green"}
 
 
-def _save(fig, path: Path) -> Path:
-    """The figure as a PNG at ``path``, written whole or not at all (:func:`write_atomic`)."""
+def save_figure(fig, path: Path) -> Path:
+    """Write a matplotlib figure as a PNG (110 dpi), whole or not at all, and close it.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure; closed afterwards, also when rendering fails.
+    path : Path
+        The PNG to write (through :func:`~auv_excite.files.write_atomic`: a temporary file
+        beside it, then a rename; a file already there stays as it was on failure).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    OutputPathError
+        If ``path`` cannot be written as a file (a directory, for one).
+    """
     fig.tight_layout()
     buf = io.BytesIO()
     try:
@@ -68,7 +90,7 @@ def plot_inputs(t, inputs: dict, channels, path: Path, title: str) -> Path:
     axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_sway_responses(t, responses: dict, vdot_bound: float, path: Path) -> Path:
@@ -97,7 +119,7 @@ def plot_sway_responses(t, responses: dict, vdot_bound: float, path: Path) -> Pa
         for ax in axes[:, k]:
             ax.grid(alpha=0.3)
     fig.suptitle("Fig. 5 — sway response to the designed inputs (nominal derivatives)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_constraint(kept: dict, total: dict, peaks: dict, bound: float, path: Path) -> Path:
@@ -131,7 +153,7 @@ def plot_constraint(kept: dict, total: dict, peaks: dict, bound: float, path: Pa
     b.set_title("peak sway acceleration, θ drawn from ±25 %")
     b.legend(fontsize=8)
     fig.suptitle("Fig. 6 — output constraint under parameter uncertainty")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_ru(ru: dict, names, path: Path) -> Path:
@@ -154,7 +176,7 @@ def plot_ru(ru: dict, names, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Fig. 7 — relative uncertainty RU = 100·CRLB(θ̂)/|θ̂|, θ drawn from ±25 %")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_normalised_errors(z: dict, names, path: Path, title: str) -> Path:
@@ -186,7 +208,7 @@ def plot_normalised_errors(z: dict, names, path: Path, title: str) -> Path:
         ax.legend(fontsize=7, loc="upper left")
         ax.grid(alpha=0.3)
     fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_coverage(coverage: dict, runs: dict, names, path: Path, title: str) -> Path:
@@ -216,7 +238,7 @@ def plot_coverage(coverage: dict, runs: dict, names, path: Path, title: str) -> 
     ax.legend(fontsize=8, loc="lower left")
     ax.grid(alpha=0.3, axis="y")
     ax.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_zigzag(t, u, y, input_names, output_names, path: Path) -> Path:
@@ -240,7 +262,7 @@ def plot_zigzag(t, u, y, input_names, output_names, path: Path) -> Path:
     for ax in (a, b):
         ax.grid(alpha=0.3)
     fig.suptitle("Fig. 9 — 10°/10° zigzag manoeuvre, closed loop on the nominal vehicle")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_crlb_bars(names, values: dict, path: Path, title: str) -> Path:
@@ -257,7 +279,7 @@ def plot_crlb_bars(names, values: dict, path: Path, title: str) -> Path:
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=8, ncol=min(k, 4))
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_estimate_distributions(names, nominal, estimates: dict, path: Path) -> Path:
@@ -296,7 +318,7 @@ def plot_estimate_distributions(names, nominal, estimates: dict, path: Path) -> 
         ax.tick_params(labelsize=7)
     axes[0, 0].legend(fontsize=8, loc="upper right")
     fig.suptitle("Fig. 10 — Monte Carlo estimates of the nonlinear damping derivatives (nominal)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _fmt(x, spec=".4g") -> str:
@@ -308,13 +330,24 @@ def _coverage_band(n: int) -> float:
     return 3.0 * math.sqrt(0.95 * 0.05 / max(n, 1))
 
 
-def _coverage(tables) -> str:
-    """A sentence on the reported uncertainties of Monte Carlo ``tables`` [(label, table)].
+def coverage_sentence(tables) -> str:
+    """The report's sentence on how honest the uncertainties each Monte Carlo run reports are.
 
     The share of runs whose reported 95 % interval θ̂ ± 1.96 · CRLB(θ̂) holds the truth
     (``coverage_95`` of :class:`~auv_excite.evaluation.ParameterSummary`), per table, and
-    which parameters lie outside 3 binomial standard errors of 95 %. Empty for results
-    written before the coverage was recorded.
+    which parameters lie outside 3 binomial standard errors of 95 %.
+
+    Parameters
+    ----------
+    tables : sequence of (str, dict)
+        (label, Monte Carlo table as in results.json: ``converged`` [-] and ``parameters``
+        mapping each name to its summary with ``coverage_95`` [-] and ``z_std`` [-]).
+
+    Returns
+    -------
+    str
+        The sentence (coverages in [%], band widths in [percentage points]); empty for
+        results written before the coverage was recorded.
     """
     parts, outside, widths = [], [], []
     estimated = any(table.get("estimate_noise") for _, table in tables)
@@ -363,8 +396,6 @@ def _cell(text: str) -> str:
 
 def render_report(res: dict) -> str:
     """report.md from the results of :func:`auv_excite.reproduce.reproduce`."""
-    from .reproduce import PAPER_TABLE2_STD, PAPER_TABLE3_RU, PAPER_TABLE4_STD, PAPER_TABLE5
-
     sw, sx = res["sway"], res["sixdof"]
     L = [
         f"# Reproduction of Nouri & Valadi (2017), {'quick' if res['quick'] else 'full'} run",
@@ -438,7 +469,7 @@ def render_report(res: dict) -> str:
         "",
         f"Converged: optimal {t2['optimal']['converged']}, robust {t2['robust']['converged']}.",
         "",
-        *_paragraph(_coverage((("optimal", t2["optimal"]), ("robust", t2["robust"])))),
+        *_paragraph(coverage_sentence((("optimal", t2["optimal"]), ("robust", t2["robust"])))),
     ]
     t3 = sw["table3"]
     L += [
@@ -461,7 +492,9 @@ def render_report(res: dict) -> str:
         f"{t3['robust']['constraint_checked']} (paper 667/1000 and 1000/1000).",
         "",
         # the figures of the coverage come with it (not in results from before it)
-        *_paragraph(cov3 := _coverage((("optimal", t3["optimal"]), ("robust", t3["robust"])))),
+        *_paragraph(
+            cov3 := coverage_sentence((("optimal", t3["optimal"]), ("robust", t3["robust"])))
+        ),
         *_paragraph(
             "![Reported uncertainty, sway](fig_sway_normalised_errors.png)" if cov3 else ""
         ),
@@ -495,7 +528,7 @@ def render_report(res: dict) -> str:
         f"{sx['table4']['zigzag']['converged']} of {sx['table4']['zigzag']['runs']}.",
         "",
         *_paragraph(
-            cov4 := _coverage(
+            cov4 := coverage_sentence(
                 (("robust", sx["table4"]["robust"]), ("zigzag", sx["table4"]["zigzag"]))
             )
         ),

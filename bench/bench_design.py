@@ -1,4 +1,4 @@
-"""Benchmarks of the robust input design (issue 4).
+"""Benchmarks of the robust input design.
 
 Prints, in one run, with a baseline measured in the same run:
 
@@ -12,7 +12,7 @@ Prints, in one run, with a baseline measured in the same run:
 - with ``--sixdof``: the 6-DOF robust design (k = 8, 30 particles, 100 iterations);
   ``--sixdof-iterations`` runs fewer iterations and also prints the per-iteration cost.
 
-Targets (issue 4): sway < 10 s, 6-DOF < 5 min on the 2-core CI machine. The figures
+Targets: sway < 10 s, 6-DOF < 5 min on the 2-core CI machine. The figures
 depend on what else the machine runs; the ratios do not.
 
     python bench/bench_design.py [--sixdof] [--sixdof-iterations 100] [--json out.json]

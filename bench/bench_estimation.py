@@ -1,4 +1,4 @@
-"""Benchmarks of the output-error estimator and the Monte Carlo evaluation (issue 3).
+"""Benchmarks of the output-error estimator and the Monte Carlo evaluation.
 
 Prints, in one run, with a baseline measured in the same run:
 
@@ -9,9 +9,9 @@ Prints, in one run, with a baseline measured in the same run:
 - a 1000-run sway Monte Carlo at nominal on ``--workers`` processes (spawn), wall time
   with start-up, against the per-run cost of one process measured on ``--serial-runs``;
 - with ``--sixdof-runs N``: an N-run 6-DOF Monte Carlo at nominal, each parameter's
-  std / CRLB and the count within +-25 % (issue 3: N = 200, at least 27 of 30).
+  std / CRLB and the count within +-25 % (target: N = 200, at least 27 of 30).
 
-Targets (issue 3): sway 1000-run Monte Carlo < 60 s on 2 cores; one 6-DOF fit < 30 s.
+Targets: sway 1000-run Monte Carlo < 60 s on 2 cores; one 6-DOF fit < 30 s.
 
     python bench/bench_estimation.py [--runs 1000] [--workers 2] [--sixdof-runs 200]
 """

@@ -162,7 +162,7 @@ def main(argv=None):
     if six:
         r = six[0]
         print(
-            "\ntargets (issue 2): 6-DOF FIM <= 10 ms batched: "
+            "\ntargets: 6-DOF FIM <= 10 ms batched: "
             f"wall {1e3 * r['exact_wall']:.1f} ms, "
             f"cpu {1e3 * r['exact_cpu']:.1f} ms; >= 200x the paper's way: "
             f"{r['paper_wall'] / r['exact_wall']:.0f}x (wall)"

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -31,14 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from auv_excite.models import build_model  # noqa: E402
-from auv_excite.nodes_impl.common import SUMMARY_PREFIX  # noqa: E402
-from auv_excite.nodes_impl.player import PlayerConfig, PlayPlan, run_player  # noqa: E402
-from auv_excite.signals.aprbs import random_aprbs  # noqa: E402
-from auv_excite.zenoh_config import free_tcp_ports, mesh  # noqa: E402
+from auv_excite.models import build_model
+from auv_excite.nodes_impl.common import SUMMARY_PREFIX
+from auv_excite.nodes_impl.player import PlayerConfig, PlayPlan, run_player
+from auv_excite.signals.aprbs import random_aprbs
+from auv_excite.zenoh_config import free_tcp_ports, mesh
 
 
 def naive_loop(period: float, n: int) -> dict:
@@ -77,9 +73,7 @@ def run_rate(rate: float, duration: float, seed: int) -> dict:
     cmd = [sys.executable, "-m", "auv_excite.middleware_cli", "node", "sim", "--dt", repr(dt),
            "--sigma", "v=1e-4,vdot=1e-4", "--listen", z_sim.listen[0],
            "--connect", z_sim.connect[0]]  # fmt: skip
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                           env=env)  # fmt: skip
+    sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         cfg = PlayerConfig(plan, f"bench-{rate:g}", envelope={}, silence_timeout=5.0,
                            wait_timeout=120.0, zenoh=z_play)  # fmt: skip

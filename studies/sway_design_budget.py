@@ -1,11 +1,11 @@
 """Does a bigger PSO budget let the robust sway design beat the optimal one under the prior?
 
-    .venv/bin/python bench/sway_design_budget.py [--particles 100] [--iterations 600]
-                                                 [--seeds 1,2,3] [--draws 1000]
+    .venv/bin/python studies/sway_design_budget.py [--particles 100] [--iterations 600]
+                                                   [--seeds 1,2,3] [--draws 1000]
 
-Issue 4 asks that, under the ±25 % prior, the robust (Bayesian) design's expected tr(M_rel⁻¹)
-be lower than the optimal (nominal) design's. With the shipped designs (40 × 200) it is 2 %
-higher. This runs, per seed, the reproduction's continuation at the given budget — minimax,
+Under the ±25 % prior the robust (Bayesian) design's expected tr(M_rel⁻¹) should be lower
+than the optimal (nominal) design's; with the shipped designs (40 × 200) it is 2 % higher.
+This runs, per seed, the reproduction's continuation at the given budget — minimax,
 then Bayesian seeded with it, then optimal seeded with both — and scores the three designs on
 one common set of prior draws with the designs' known R, printing the expected criterion,
 the paired difference robust − optimal with two standard errors, the criterion at nominal
@@ -22,13 +22,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _sway_prior import shipped_design  # bench/, on sys.path as a script
+from _sway_prior import sway_design  # a sibling module (see its docstring)
 
 from auv_excite.design import DesignProblem, design, save_design_profile, warm_start_positions
 from auv_excite.models import build_model
 from auv_excite.profiles import load_profile
 from auv_excite.pso import PenaltySchedule, PSOOptions
-from auv_excite.reproduce import _paired, _traces, _x_init
+from auv_excite.reproduce import initial_positions, paired_difference, trace_per_draw
 from auv_excite.simulation import simulate
 
 SEED_OFFSET = {"optimal": 0, "robust": 1, "minimax": 2}  # as reproduce seeds them
@@ -37,8 +37,8 @@ KEYS = (("minimax", "minimax", ()), ("robust", "bayesian", ("minimax",)),
 
 
 def _score(model, u, draws, sigma):
-    tr = _traces(model, u, draws, sigma)
-    nominal = float(_traces(model, u, model.theta_nominal[None, :], sigma)[0])
+    tr = trace_per_draw(model, u, draws, sigma)
+    nominal = float(trace_per_draw(model, u, model.theta_nominal[None, :], sigma)[0])
     peak = np.max(np.abs(simulate(model, u, 0.05, draws).y[..., 1]), axis=1)
     return tr, nominal, float(np.mean(peak <= 0.05))
 
@@ -48,7 +48,7 @@ def _report(label, scored):
         tr, nominal, kept = scored[key]
         print(f"  {label:10s} {key:8s} E[tr] {tr.mean():.5f}  nominal {nominal:.5f}  "
               f"|vdot| <= 0.05 on {100 * kept:5.1f} %")  # fmt: skip
-    d = _paired(scored["optimal"][0], scored["robust"][0])
+    d = paired_difference(scored["optimal"][0], scored["robust"][0])
     print(f"  {label:10s} robust - optimal: {100 * d['diff'] / d['a']:+.2f} "
           f"± {200 * d['diff_se'] / d['a']:.2f} % of the optimal's E[tr]", flush=True)  # fmt: skip
 
@@ -63,8 +63,8 @@ def main() -> None:
     model = build_model("sway")
     lo, hi = model.prior_bounds()
     draws = np.random.default_rng(2017).uniform(lo, hi, (a.draws, lo.size))
-    sigma = shipped_design("robust")[1].tolist()
-    shipped = {k: _score(model, np.asarray(shipped_design(k)[0].u), draws, sigma)
+    sigma = sway_design("robust")[1].tolist()
+    shipped = {k: _score(model, np.asarray(sway_design(k)[0].u), draws, sigma)
                for k in ("optimal", "robust", "minimax")}  # fmt: skip
     print(f"{a.draws} common prior draws (seed 2017), R known (the designs' sigma {sigma})")
     _report("shipped", shipped)
@@ -75,7 +75,9 @@ def main() -> None:
         found, scored, t0 = {}, {}, time.perf_counter()
         for key, robustness, seeded_with in KEYS:
             problem = DesignProblem(robustness=robustness)
-            x0 = _x_init(problem, max(1, a.particles // 4), np.random.default_rng([seed, 99]))
+            x0 = initial_positions(
+                problem, max(1, a.particles // 4), np.random.default_rng([seed, 99])
+            )
             for k in seeded_with:
                 x0 = np.concatenate([warm_start_positions([found[k]], problem), x0])
             x0 = x0[: a.particles]

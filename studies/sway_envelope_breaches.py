@@ -1,6 +1,6 @@
 """How the shipped sway designs break |v̇| ≤ 0.05 m/s² under the ±25 % prior, when they do.
 
-    .venv/bin/python bench/sway_envelope_breaches.py [--draws 1000] [--seed 0]
+    .venv/bin/python studies/sway_envelope_breaches.py [--draws 1000] [--seed 0]
 
 For prior draws θ and one noise draw each (SNR 30 on the run's own RMS, the Monte Carlo's
 convention), the share of draws whose *measured* v̇ stays inside the bound, and for the
@@ -13,9 +13,9 @@ a breach of the design's constraint would stop the trial at all. Not a timing.
 from __future__ import annotations
 
 import numpy as np
-from _sway_prior import shipped_design, sway_prior_draws  # bench/, on sys.path as a script
+from _sway_prior import sway_design, sway_prior_draws  # a sibling module (see its docstring)
 
-from auv_excite.reproduce import _measured_vdot
+from auv_excite.reproduce import measured_vdot
 
 BOUND = 0.05  # [m/s²], the designs' constraint on v̇
 
@@ -36,9 +36,9 @@ def main() -> None:
     print(f"{'design':<8} {'kept':>6} {'longest run outside [samples]':>30} "
           f"{'outside/draw':>12} {'peak/bound p50 p99 max':>24}")  # fmt: skip
     for k in ("optimal", "robust", "minimax"):
-        u = np.asarray(shipped_design(k)[0].u, dtype=float)
+        u = np.asarray(sway_design(k)[0].u, dtype=float)
         noise = np.random.default_rng([a.seed, 1]).standard_normal((a.draws, u.shape[0]))
-        z = _measured_vdot(m, u, th, noise)  # as the Monte Carlo measures it
+        z = measured_vdot(m, u, th, noise)  # as the Monte Carlo measures it
         over = np.abs(z) > BOUND
         hit = over.any(axis=1)
         runs = np.bincount(longest_run(over[hit]), minlength=3)[1:] if hit.any() else []

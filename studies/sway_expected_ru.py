@@ -1,9 +1,9 @@
 """Expected relative CRLB of the shipped sway designs under the ±25 % prior, both noise conventions.
 
-    .venv/bin/python bench/sway_expected_ru.py [--draws 1000] [--seed 0]
+    .venv/bin/python studies/sway_expected_ru.py [--draws 1000] [--seed 0]
 
-The question behind issue 4's "under the prior the robust design's expected tr(M⁻¹) is lower
-than the optimal's" and issue 6's Table 3 (mean RU): for prior draws θ, the mean over draws
+Whether, under the prior, the robust design's expected uncertainty is lower than the
+optimal's (the paper's Table 3, mean RU): for prior draws θ, the mean over draws
 of the relative CRLB 100·sqrt(diag M⁻¹)/|θ| [%] of (Yv̇, Yv, Yv|v|) for the shipped optimal,
 robust (Bayesian) and minimax designs, with
 
@@ -16,7 +16,7 @@ and the fraction of draws whose noise-free |v̇| stays within 0.05 m/s². Not a 
 from __future__ import annotations
 
 import numpy as np
-from _sway_prior import shipped_design, sway_prior_draws  # bench/, on sys.path as a script
+from _sway_prior import sway_design, sway_prior_draws  # a sibling module (see its docstring)
 
 from auv_excite.information import crlb_std
 from auv_excite.sensitivity import output_gram
@@ -27,7 +27,7 @@ def main() -> None:
     names = ", ".join(m.parameter_names)
     print(f"mean relative CRLB [%] of ({names}) over {a.draws} prior draws (seed {a.seed})")
     for name in ("optimal", "robust", "minimax"):
-        p, sigma_known = shipped_design(name)
+        p, sigma_known = sway_design(name)
         u = np.asarray(p.u)
         y, G = output_gram(m, np.broadcast_to(u, (a.draws, *u.shape)), p.sample_period, th)
         own = np.sqrt(np.mean(y**2, axis=1)) / 30.0

@@ -12,22 +12,20 @@ import copy
 import json
 import math
 import re
-from pathlib import Path
 
 import pytest
 
+from auv_excite.paper import PAPER_TABLE5
+from auv_excite.profiles_data import shipped_design
 from auv_excite.reproduce import (
     FULL,
-    PAPER_TABLE5,
     QUICK,
     Budget,
     ReproduceError,
     ReproduceOptions,
-    _claims,
+    compute_claims,
 )
-from auv_excite.reproduce_figures import _coverage
-
-_SHIPPED = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
+from auv_excite.reproduce_figures import coverage_sentence
 
 FIGURES = (
     "fig4_sway_designs.png",
@@ -97,7 +95,7 @@ def _results():
 
 def test_claims_follow_the_numbers():
     res = _results()
-    verdict = {c["id"]: c["reproduced"] for c in _claims(res)}
+    verdict = {c["id"]: c["reproduced"] for c in compute_claims(res)}
     assert verdict == dict.fromkeys(CLAIMS, True)
 
     worse = copy.deepcopy(res)  # the optimal design loses its constraint advantage
@@ -108,7 +106,7 @@ def test_claims_follow_the_numbers():
     worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std"] = 400.0
     worse["sixdof"]["table4"]["robust"]["parameters"]["Yv"]["std_over_crlb"] = None
     worse["designs"]["sway-optimal"]["criterion_expected"] = 0.0140
-    verdict = {c["id"]: c for c in _claims(worse)}
+    verdict = {c["id"]: c for c in compute_claims(worse)}
     assert not any(c["reproduced"] for c in verdict.values())
     assert "robust 980/1000 (98.0 %)" in verdict["fig6_robust_keeps_constraint"]["sentence"]
     assert "not on Yrr" in verdict["table5_robust_beats_zigzag"]["sentence"]
@@ -121,13 +119,13 @@ def test_claims_follow_the_numbers():
 def test_paired_comparisons_decide_and_are_reported():
     import numpy as np
 
-    from auv_excite.reproduce import _paired
+    from auv_excite.reproduce import paired_difference
 
     rng = np.random.default_rng(0)
     a = rng.uniform(1.0, 2.0, 400)
     b = a + 0.01 + 1e-3 * rng.standard_normal(400)  # b is worse by 0.01 on every draw
     b[3] = np.nan  # a failed run is left out of both means
-    d = _paired(a, b)
+    d = paired_difference(a, b)
     assert d["n"] == 399 and abs(d["diff"] - 0.01) < 3e-4 and d["diff_se"] < 1e-4
     assert d["a"] == np.mean(np.delete(a, 3))
 
@@ -138,7 +136,7 @@ def test_paired_comparisons_decide_and_are_reported():
         "paired": True,
         "parameters": {"Yvv": {"a": 8.0, "b": 8.1, "diff": 0.1, "diff_se": 0.01, "n": 1000}},
     }
-    verdict = {c["id"]: c for c in _claims(res)}
+    verdict = {c["id"]: c for c in compute_claims(res)}
     # ... but on common draws it is not: the common draws decide.
     assert not verdict["design_criteria_sway"]["reproduced"]
     assert "on 1000 common draws" in verdict["design_criteria_sway"]["sentence"]
@@ -150,7 +148,7 @@ def test_paired_comparisons_decide_and_are_reported():
                                          "kept_unscaled": 0.552, "kept_robust": 1.0, "a": 0.024,
                                          "b": 0.0153, "diff": -0.00872, "diff_se": 0.00023,
                                          "n": 1000}  # fmt: skip
-    line = {c["id"]: c for c in _claims(res)}["design_criteria_sway"]["sentence"]
+    line = {c["id"]: c for c in compute_claims(res)}["design_criteria_sway"]["sentence"]
     assert "scaled by 0.885 so that the measured v̇ keeps the bound on 99.4 %" in line
     assert "(unscaled 55.2 %, robust 100.0 %)" in line
     assert line.endswith("robust − backed-off optimal -36.3 ± 1.9 %.")
@@ -161,19 +159,20 @@ def test_backed_off_design_is_the_largest_scaling_that_keeps_the_envelope():
 
     from auv_excite.models import build_model
     from auv_excite.profiles import load_profile
-    from auv_excite.reproduce import _backed_off, _measured_kept, _prior_draws
+    from auv_excite.reproduce import backed_off_input, measured_vdot_kept, prior_draws
 
     model = build_model("sway")
-    u = np.asarray(load_profile(_SHIPPED / "sway-optimal.json").u)
+    u = np.asarray(load_profile(shipped_design("sway-optimal")).u)
     rng = np.random.default_rng(5)
-    theta = _prior_draws(model, 200, rng)
+    theta = prior_draws(model, 200, rng)
     noise = rng.standard_normal((200, u.shape[0]))
-    s, share, u_back = _backed_off(model, u, theta, noise, 0.99)
+    s, share, u_back = backed_off_input(model, u, theta, noise, 0.99)
     assert 0.5 < s < 1.0 and np.allclose(u_back, model.u0 + s * (u - model.u0))
-    assert share >= 0.99 and share == np.mean(_measured_kept(model, u_back, theta, noise))
+    assert share >= 0.99 and share == np.mean(measured_vdot_kept(model, u_back, theta, noise))
     # 0.001 more deflection no longer keeps it (the bisection's resolution)
     assert (
-        np.mean(_measured_kept(model, model.u0 + (s + 1e-3) * (u - model.u0), theta, noise)) < 0.99
+        np.mean(measured_vdot_kept(model, model.u0 + (s + 1e-3) * (u - model.u0), theta, noise))
+        < 0.99
     )
     # The noise is the Monte Carlo's: SNR 30 on each run's own RMS (NoiseModel), added to v̇.
     from auv_excite.noise import NoiseModel
@@ -182,16 +181,16 @@ def test_backed_off_design_is_the_largest_scaling_that_keeps_the_envelope():
     y = simulate(model, np.broadcast_to(u, (200, *u.shape)), 0.05, theta).y
     z = y[..., 1] + noise * NoiseModel(snr=30.0).sigma(y)[:, 1, None]
     assert model.output_names[1] == "vdot"
-    kept = _measured_kept(model, u, theta, noise)
+    kept = measured_vdot_kept(model, u, theta, noise)
     assert np.array_equal(kept, np.all(np.abs(z) <= 0.05, axis=1))
-    assert not np.array_equal(kept, _measured_kept(model, u, theta, 0 * noise))
+    assert not np.array_equal(kept, measured_vdot_kept(model, u, theta, 0 * noise))
     # an unscaled design that keeps it already is flown as it is
-    rob = np.asarray(load_profile(_SHIPPED / "sway-robust.json").u)
-    s, share, same = _backed_off(model, rob, theta, noise, 0.99)
+    rob = np.asarray(load_profile(shipped_design("sway-robust")).u)
+    s, share, same = backed_off_input(model, rob, theta, noise, 0.99)
     assert s == 1.0 and share == 1.0 and np.array_equal(same, rob)
     # one that cannot be flown safely even at half its deflections says so
     with pytest.raises(ReproduceError, match=r"scaled by 0.5, .* on only 0.0 % of the draws"):
-        _backed_off(model, u, theta, 1000 * noise, 0.99)
+        backed_off_input(model, u, theta, 1000 * noise, 0.99)
 
 
 def test_options_and_budgets_are_validated():
@@ -242,23 +241,25 @@ def test_coverage_sentence_names_the_parameters_outside_the_binomial_band():
     def table(n, **cov):
         return {"converged": n, "parameters": {k: {"coverage_95": c} for k, c in cov.items()}}
 
-    ok = _coverage((("optimal", table(1000, Yv=0.944, Yvv=0.957)),))
+    ok = coverage_sentence((("optimal", table(1000, Yv=0.944, Yvv=0.957)),))
     assert "optimal 94.4–95.7 %" in ok
     assert "every parameter within 3 binomial standard errors (±2.1 points for 1000 runs)" in ok
-    bad = _coverage((("robust", table(1000, Yv=0.95, Kpp=0.90)), ("zigzag", table(100, Yv=0.9))))
+    bad = coverage_sentence(
+        (("robust", table(1000, Yv=0.95, Kpp=0.90)), ("zigzag", table(100, Yv=0.9)))
+    )
     assert (
         "outside 3 binomial standard errors (±2.1 points for 1000 runs, ±6.5 points for 100" in bad
     )
     assert "robust Kpp 90.0 %" in bad and "robust Yv" not in bad and "zigzag Yv" not in bad
     # results written before the coverage was recorded: no sentence rather than a wrong one
-    assert _coverage((("robust", {"converged": 5, "parameters": {"Yv": {}}}),)) == ""
+    assert coverage_sentence((("robust", {"converged": 5, "parameters": {"Yv": {}}}),)) == ""
 
 
 @pytest.mark.slow
 def test_quick_report_verdicts_agree_with_its_numbers(quick_report):
     _, res, report = quick_report
     assert [c["id"] for c in res["claims"]] == list(CLAIMS)
-    assert _claims(res) == res["claims"]  # recomputed from the stored numbers
+    assert compute_claims(res) == res["claims"]  # recomputed from the stored numbers
     for c in res["claims"]:
         assert c["sentence"] in report
         assert c["sentence"].startswith("Reproduced" if c["reproduced"] else "Not reproduced")
@@ -350,7 +351,7 @@ def test_a_designs_folder_that_is_not_there_is_refused_before_any_work(tmp_path,
 def test_a_figure_is_written_whole_or_not_at_all(tmp_path):
     import matplotlib.pyplot as plt
 
-    from auv_excite.reproduce_figures import _save
+    from auv_excite.reproduce_figures import save_figure
 
     target = tmp_path / "fig.png"
     target.write_bytes(b"the figure of an earlier run")
@@ -363,14 +364,14 @@ def test_a_figure_is_written_whole_or_not_at_all(tmp_path):
 
     fig.savefig = broken
     with pytest.raises(RuntimeError, match="half way"):
-        _save(fig, target)
+        save_figure(fig, target)
     assert target.read_bytes() == b"the figure of an earlier run"  # left as it was
     assert not plt.fignum_exists(fig.number)  # and the figure closed
     assert [p.name for p in tmp_path.iterdir()] == ["fig.png"]  # no temporary file left
 
     fig, ax = plt.subplots()
     ax.plot([0, 1], [1, 0])
-    assert _save(fig, target) == target
+    assert save_figure(fig, target) == target
     assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="directory"):
-        _save(plt.figure(), tmp_path)
+        save_figure(plt.figure(), tmp_path)

@@ -1,7 +1,7 @@
 """The shipped sway designs, checked from outside the package's own simulator.
 
-Issue 4 says the sway envelope claim will be checked "from outside with our own simulator".
-This test is that check: the vehicle's sway equation (MODEL.md §6),
+The envelope claim (|v̇| ≤ 0.05 m/s² under the ±25 % prior) is checked with the vehicle's
+sway equation (MODEL.md §6),
 
     (m − Y_v̇) v̇ = Y_v v + Y_{v|v|} v|v| + 2 Y_{uuδr} U² δr,
 
@@ -10,21 +10,22 @@ zero-order-held input, for 1000 draws of (Y_v̇, Y_v, Y_{v|v|}) from the ±25 % 
 v̇ at each sample from the equation with the input held from that sample; white noise at SNR
 30 (σ = RMS of the run's own noise-free v̇ / 30, MODEL.md §8) on v̇; the envelope
 |v̇| ≤ 0.05 m/s² must hold at every sample of the measured v̇. Only the profile JSON and the
-vehicle file's constants are read; nothing of the package's models or integrators is used.
+vehicle file's constants are read (the profile found through
+:func:`auv_excite.profiles_data.shipped_design`); nothing of the package's models or
+integrators is used.
 """
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from auv_excite.profiles_data import shipped_design
 from auv_excite.vehicle import load_vehicle
 
-DATA = Path(__file__).resolve().parents[1] / "auv_excite" / "profiles_data"
 BOUND = 0.05  # [m/s²] the paper's sway-acceleration envelope
 DRAWS = 1000
 
@@ -59,7 +60,7 @@ def _sway_outside(u: np.ndarray, dt: float, theta: np.ndarray) -> tuple[np.ndarr
 
 
 def _profile(name: str) -> tuple[np.ndarray, float, dict]:
-    doc = json.loads((DATA / f"sway-{name}.json").read_text())
+    doc = json.loads(shipped_design(f"sway-{name}").read_text())
     u = np.asarray(doc["u"], dtype=float)[:, 0]
     return u, float(doc["sample_period"]), doc["design"]
 
