@@ -113,7 +113,12 @@ def same_file(a, b) -> bool:
 
 
 def _is_stream_name(path) -> bool:
-    return os.path.abspath(path).startswith(("/dev/", "/proc/"))
+    """A name for a process's own streams (``/dev/stdout``, ``/dev/fd/1``, ...): under a
+    redirection it names the file the shell opened (and already truncated) for it."""
+    p = os.path.abspath(path)
+    return p in ("/dev/stdout", "/dev/stderr", "/dev/null") or p.startswith(
+        ("/dev/fd/", "/proc/self/fd/")
+    )
 
 
 def check_not_input(output, inputs: Mapping[str, object], what: str = "output file") -> None:

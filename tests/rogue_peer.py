@@ -5,7 +5,8 @@ and connect endpoints on loopback, scouting off), waits until measurements of th
 ``trial_id`` flow, then tries, in this order, everything a peer on an open bus can try:
 
 1. a payload with a 400-digit integer in every field of every key;
-2. a start for another trial, an ``end`` and commands for the running trial (hijack);
+2. a start for another trial, an ``end`` and commands for the running trial (hijack), and
+   measurements of the running trial far outside its envelope;
 3. a forged final estimate of the running trial;
 4. a flood of invalid payloads on ``cmd``, ``trial`` and ``meas`` for ``flood_s`` seconds,
    as fast as one zenoh-python peer can publish.
@@ -80,6 +81,13 @@ def main(path: str) -> int:
         time.sleep(0.005)
     pubs["trial"].put(c.encode(c.Trial(1, time.time_ns(), trial_id, "end", n_commands=5)))
     sent["hijack"] = 22
+    # forged measurements of the running trial: if taken, they break the envelope and the fit
+    for i in range(20):
+        m = c.Measurement(i, time.time_ns(), trial_id, 1000 + i, 50.0 + 0.05 * i, 0.05,
+                          {"v": 5.0, "vdot": 5.0}, {"delta_r": 0.3})  # fmt: skip
+        pubs["meas"].put(c.encode(m))
+        time.sleep(0.005)
+    sent["forged_meas"] = 20
     # 3. a forged final estimate of the running trial
     forged = c.Estimate(0, time.time_ns(), trial_id, True, 0.0, 1.0, 10,
                         [c.ParameterEstimate("Yv", 1.0, 0.1)], True, "forged")  # fmt: skip

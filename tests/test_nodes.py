@@ -710,3 +710,29 @@ def test_an_identifier_that_joins_late_recovers_the_start_from_the_player(tmp_pa
     assert log.metadata["trial"]["trial_id"] == "t-late2"  # the start, recovered
     assert summary.exit_code == NodeExit.FAILED and "k = 0" in summary.message, summary
     assert player.summary.event == "end"
+
+
+@pytest.mark.realtime
+def test_the_vehicle_is_neutral_and_untagged_after_a_trial():
+    """The neutral command and the end arrive in one tick: the vehicle must not keep the
+    profile's last deflection, nor tag its samples with the finished trial."""
+    z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    sim.start()
+    plan = sway_plan(duration=6.0)
+    assert abs(plan.u[-1, 0]) > 1e-3  # the profile ends deflected
+    probe = Probe(z_probe, [KEYS.meas])
+    try:
+        player = run_player(PlayerConfig(plan, "t-end", rate_factor=4.0, envelope={},
+                                         zenoh=z_play), threading.Event())  # fmt: skip
+        time.sleep(0.5)  # eight vehicle periods after the end
+        probe.messages(KEYS.meas, "meas")  # drop what came before
+        time.sleep(0.5)
+        after = probe.messages(KEYS.meas, "meas")
+    finally:
+        probe.close()
+        sim.finish()
+    assert player.exit_code == NodeExit.OK and player.event == "end", player
+    assert after, "no measurement after the trial"
+    assert all(m.u_applied == {"delta_r": 0.0} for m in after), after[-1]
+    assert all(m.trial_id == "" and m.cmd_seq == -1 for m in after), after[-1]

@@ -216,3 +216,16 @@ def test_a_different_file_with_the_same_bytes_is_no_clash(tmp_path):
     shutil.copyfile(p, copy)
     check_not_input(copy, {"profile input": p}, "--json")
     assert not same_file(copy, p)
+
+
+def test_a_regular_file_under_dev_shm_is_still_compared():
+    import tempfile
+
+    from auv_excite.errors import AuvExciteError
+    from auv_excite.files import check_not_input
+
+    if not Path("/dev/shm").is_dir():
+        pytest.skip("no /dev/shm here")
+    with tempfile.NamedTemporaryFile(dir="/dev/shm", suffix=".json") as f:
+        with pytest.raises(AuvExciteError, match="same file"):
+            check_not_input(f.name, {"profile input": f.name}, "--json")

@@ -1,7 +1,8 @@
 """A trial nobody can crash, hijack or fool: the three nodes as separate processes on a
 loopback mesh (scouting off), and a fourth, rogue peer (tests/rogue_peer.py) that sends
-400-digit integers on every key, a start for another trial, forged commands and an end
-for the running one, a forged final estimate, and a 3 s flood of invalid payloads."""
+400-digit integers on every key, a start for another trial, forged commands, an end and
+measurements for the running one, a forged final estimate, and a 3 s flood of invalid
+payloads."""
 
 import json
 import subprocess
@@ -87,8 +88,14 @@ def test_a_rogue_peer_neither_crashes_nor_hijacks_nor_fools_the_trial(tmp_path, 
     assert procs["sim"].returncode == 0, err["sim"]
     assert summaries["player"]["event"] == "end", summaries["player"]
     assert summaries["sim"]["refused_starts"] >= 1
-    ownership = sum(r.get("ownership", 0) for r in summaries["sim"]["refused"].values())
-    assert ownership >= 21  # the forged commands and end
+    # the forged commands (delta_r 0.3 rad) were never applied
+    log = read_log(tmp_path / f"{tid}.mcap")
+    meas = [m for m in log.decoded("meas") if m.trial_id == tid]
+    assert all(abs(m.u_applied["delta_r"] - 0.3) > 1e-9 for m in meas)
+    # the forged measurements were refused by the player (source) and the identifier
+    assert summaries["player"]["refused"][c.Keys().meas].get("source", 0) >= 20
+    assert summaries["identify"]["refused"][c.Keys().meas].get("ownership", 0) >= 20
+    assert all(m.k < 1000 for m in meas)
     # the identifier was not fooled: its own final, on >= 99 % of the planned samples
     final = summaries["identify"]["final"]
     assert final["message"] != "forged" and final["source"] == "live"
@@ -98,8 +105,6 @@ def test_a_rogue_peer_neither_crashes_nor_hijacks_nor_fools_the_trial(tmp_path, 
         truth = dict(zip(model.parameter_names, model.theta_nominal, strict=True))[p["name"]]
         assert abs(p["estimate"] - truth) <= 3 * p["crlb_std"], p
     # the vehicle kept publishing: no gap longer than 2 sample periods in its stamps
-    log = read_log(tmp_path / f"{tid}.mcap")
-    meas = [m for m in log.decoded("meas") if m.trial_id == tid]
     stamps = np.array([m.stamp_ns for m in meas]) / 1e9
     gaps = np.diff(stamps)
     limit = 2 * plan.sample_period / RATE

@@ -23,7 +23,7 @@ import time
 from collections import defaultdict, deque
 from typing import Any
 
-from ..contract import ContractError, ErrorReport, Keys, decode, encode
+from ..contract import MAX_PAYLOAD_BYTES, ContractError, ErrorReport, Keys, decode, encode
 from ..errors import AuvExciteError
 
 __all__ = [
@@ -211,15 +211,39 @@ class Inbox:
         Capacity of each ``(key, publisher)`` ring [items].
     max_streams : int
         Rings kept before new publishers share the overflow ring of their key [-].
+    keys : collection of str, optional
+        The keys the node reads: a payload on any other key (the identifier subscribes
+        to ``auv/<vehicle>/*``) goes to one ring per publisher for all such keys, so that
+        a publisher on many made-up keys cannot take up the rings.
+    max_payload : int
+        Largest payload copied [bytes]; a larger one is dropped and counted before it is
+        copied out of Zenoh (the contract refuses it anyway).
+    max_ring_bytes : int
+        Most payload bytes a ring holds; its oldest items go first beyond that [bytes].
+
+    Empty rings are removed, so a pop looks only at the rings that hold something.
     """
 
     OVERFLOW = "*overflow*"
+    OTHER_KEYS = "*other keys*"
 
-    def __init__(self, ring_size: int = 4096, max_streams: int = 256):
+    def __init__(
+        self,
+        ring_size: int = 4096,
+        max_streams: int = 64,
+        *,
+        keys=None,
+        max_payload: int = MAX_PAYLOAD_BYTES,
+        max_ring_bytes: int = 64 * 2**20,
+    ):
         if ring_size < 1 or max_streams < 1:
             raise ValueError("ring_size and max_streams must be >= 1")
         self.ring_size = ring_size
         self.max_streams = max_streams
+        self.keys = None if keys is None else frozenset(keys)
+        self.max_payload = max_payload
+        self.max_ring_bytes = max_ring_bytes
+        self._bytes: dict[tuple[str, str], int] = defaultdict(int)
         self._rings: dict[tuple[str, str], deque] = {}
         self._arrivals = itertools.count()
         self._lock = threading.Lock()  # callbacks may run concurrently
@@ -234,27 +258,39 @@ class Inbox:
         return sum(self.dropped_by.values())
 
     def _put(self, item: Item, *, bounded: bool = True) -> None:
-        stream = (item.key, item.source)
+        key = item.key if self.keys is None or item.key in self.keys else self.OTHER_KEYS
+        stream = (key, item.source)
         with self._lock:
             self.received += 1
             ring = self._rings.get(stream)
             if ring is None:
-                if len(self._rings) >= self.max_streams:
-                    stream = (item.key, self.OVERFLOW)
+                if bounded and len(self._rings) >= self.max_streams:
+                    stream = (key, self.OVERFLOW)
                     ring = self._rings.get(stream)
                 if ring is None:
                     ring = self._rings[stream] = deque(maxlen=self.ring_size if bounded else None)
             if ring.maxlen is not None and len(ring) == ring.maxlen:
                 self.dropped_by[stream] += 1  # the append below drops the oldest
+                self._bytes[stream] -= len(ring[0][1].payload)
                 self._pending -= 1
             ring.append((next(self._arrivals), item))
+            self._bytes[stream] += len(item.payload)
             self._pending += 1
+            while bounded and self._bytes[stream] > self.max_ring_bytes and len(ring) > 1:
+                _, old = ring.popleft()
+                self._bytes[stream] -= len(old.payload)
+                self.dropped_by[stream] += 1
+                self._pending -= 1
             if not self._ready.is_set():  # set() takes a lock: only on the first item
                 self._ready.set()
 
     def callback(self, sample) -> None:
         """The Zenoh subscriber callback: enqueue without blocking, never raise."""
         try:
+            if len(sample.payload) > self.max_payload:  # not copied out of Zenoh at all
+                with self._lock:
+                    self.dropped_by[(self.OTHER_KEYS, "oversize")] += 1
+                return
             self._put(
                 Item(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(),
                      source_of(sample))
@@ -270,14 +306,20 @@ class Inbox:
     def _pop(self) -> Item | None:
         with self._lock:
             best = None
-            for ring in self._rings.values():
-                if ring and (best is None or ring[0][0] < best[0][0]):
-                    best = ring
+            for stream, ring in self._rings.items():
+                if best is None or ring[0][0] < best[1][0][0]:
+                    best = (stream, ring)
             if best is None:
                 self._ready.clear()
                 return None
+            stream, ring = best
             self._pending -= 1
-            return best.popleft()[1]
+            item = ring.popleft()[1]
+            self._bytes[stream] -= len(item.payload)
+            if not ring:  # only rings that hold something are kept (and scanned)
+                del self._rings[stream]
+                del self._bytes[stream]
+            return item
 
     def get(self, timeout: float) -> Item | None:
         """Oldest item, or None after ``timeout`` [s]."""
@@ -302,16 +344,22 @@ class Inbox:
         with self._lock:
             return self._pending
 
+    def count_drop(self, key: str, source: str, n: int = 1) -> None:
+        """Count ``n`` items of ``(key, source)`` as dropped (taken but never handled)."""
+        with self._lock:
+            self.dropped_by[(key, source)] += n
+
     def discard_pending(self, count: bool = True) -> int:
         """Drop what is waiting (a node that stops), counted as dropped if ``count``;
         returns how many."""
         with self._lock:
             n = 0
             for stream, ring in self._rings.items():
-                if ring and count:
+                if count:
                     self.dropped_by[stream] += len(ring)
-                    n += len(ring)
-                    ring.clear()
+                n += len(ring)
+            self._rings.clear()
+            self._bytes.clear()
             self._pending = 0
             self._ready.clear()
             return n

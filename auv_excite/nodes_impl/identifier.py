@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..contract import (
+    KINDS,
     Command,
     ContractError,
     Estimate,
@@ -78,6 +79,9 @@ class IdentifierConfig:
     start_timeout : float
         Longest wait for the start of a trial seen under way (its measurements, commands
         or end on the bus) while its player is queried for it; then exit 4 [s].
+    player_timeout : float
+        Longest wall time without a command from a running trial's player, and no end
+        message, before its window is closed at the last command [s].
     disk_reserve : int
         Free bytes under which the review (``.rrd``) stops so that the MCAP log keeps the
         disk [bytes]; 0 never stops it.
@@ -99,11 +103,16 @@ class IdentifierConfig:
     flush_period: float = 0.5
     drain_timeout: float = 10.0
     start_timeout: float = 10.0
+    player_timeout: float = 3.0
     disk_reserve: int = 64 * 2**20
     ring_size: int = 8192
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self):
+        for name in ("player_timeout", "end_grace"):
+            v = getattr(self, name)
+            if not (is_finite_number(v) and v > 0):
+                raise AuvExciteError(f"{name} must be a finite time > 0 [s], got {v!r}")
         if not (is_finite_number(self.start_timeout) and self.start_timeout > 0):
             raise AuvExciteError(
                 f"start_timeout must be a finite time > 0 [s], got {self.start_timeout!r}"
@@ -180,8 +189,11 @@ class _Estimator(threading.Thread):
                 msg = estimate_message(result, data, trial.trial_id, final=final, seq=self.seq)
                 payload = encode(msg)
                 self.seq += 1
-                self.pub.put(payload)
-                self.inbox.put_local(self.keys.estimate, payload)
+                self.inbox.put_local(self.keys.estimate, payload)  # recorded whatever happens
+                try:
+                    self.pub.put(payload)
+                except Exception:  # the bus may be going away; the log has the estimate
+                    log.exception("identifier: publishing an estimate failed")
             except (AuvExciteError, ContractError, ArithmeticError, ValueError) as exc:
                 self._failed(final, f"{exc}")
             except Exception as exc:  # a bug: say so, keep the worker (and the node) alive
@@ -239,7 +251,7 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
     summary = IdentifierSummary(trial_id=config.trial_id or "", mcap=str(out / f"{stem}.mcap"))
     refusals = Refusals("identifier")
     seqs = SequenceTracker()
-    inbox = Inbox(ring_size=config.ring_size)
+    inbox = Inbox(ring_size=config.ring_size, keys=[keys.key(k) for k in KINDS])
     # The session (listen endpoints) and the review (viewer URL) first: a setting that fails
     # leaves no log behind.
     recorder = review = None
@@ -290,7 +302,9 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                     summary.message = "; ".join([*estimator.failures, summary.message]).strip("; ")
                 if summary.exit_code == NodeExit.OK and state.stopped_reason:
                     summary.exit_code = state.stopped_code
-                    summary.message = state.stopped_reason
+                    summary.message = "; ".join(
+                        m for m in (state.stopped_reason, summary.message) if m
+                    )
     finally:
         # received but never recorded: lost when the node stopped with a backlog; what comes
         # in after the work is done (final estimate recorded, or the drain caught up) is not
@@ -343,8 +357,12 @@ class _State:
     last_query: float = 0.0
     stopped_reason: str = ""
     stopped_code: int = NodeExit.OK
-    early: list = field(default_factory=list)  # samples of a trial whose start is missing
+    early: list = field(default_factory=list)  # (zid, sample) of a trial whose start is missing
     drain_cut: bool = False
+    idle_vehicle: str = ""  # Zenoh id of the publisher of samples outside any trial
+    vehicle_left: bool = False  # after the end: the vehicle's samples no longer carry it
+    last_cmd_wall: float | None = None  # monotonic time of the owner's last command [s]
+    final_submitted: bool = False
 
 
 #: Samples of a trial kept while its start is being recovered [-] (an hour at 20 Hz).
@@ -394,7 +412,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
         if drain_until is not None and (item is None or time.monotonic() > drain_until):
             state.drain_cut = item is not None  # stopped with a backlog: what is left is lost
             if item is not None:  # taken from its ring, never recorded: lost too
-                inbox.dropped_by[(item.key, item.source)] += 1
+                inbox.count_drop(item.key, item.source)
             return
         now = time.monotonic()
         if now >= next_disk_check:
@@ -417,8 +435,22 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
             trial = state.trial
             if trial is not None and measurements and state.window_end is not None:
                 last = measurements[-1]
-                if last.t >= state.window_end - last.dt / 2:
+                if last.t >= state.window_end - last.dt / 2 or state.vehicle_left:
                     window_complete = True
+        # -- a player that falls silent without a word (killed while another player's token
+        # keeps the liveliness key alive, cut off): the window ends at its last command
+        if (
+            state.trial is not None
+            and state.window_end is None
+            and state.last_cmd_wall is not None
+            and time.monotonic() - state.last_cmd_wall > config.player_timeout
+        ):
+            state.window_end = state.trial.lead + state.last_cmd_t + state.trial.sample_period
+            state.window_reason = (
+                f"player silent: no command for {config.player_timeout:g} s, no end message"
+            )
+            log.warning("identifier: trial %s: %s", state.trial.trial_id, state.window_reason)
+            end_wall = time.monotonic()
         # -- a trial seen without its start: ask the player, then give up with the reason
         if state.trial is None and state.orphan and drain_until is None:
             now = time.monotonic()
@@ -450,7 +482,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 {"trial_id": trial.trial_id, "t_end_s": repr(state.window_end),
                  "reason": state.window_reason},
             )  # fmt: skip
-            final_submitted = _submit(
+            final_submitted = state.final_submitted = _submit(
                 estimator, state.model, trial, measurements, final=True,
                 window_end=state.window_end, cut=state.window_reason,
             )  # fmt: skip
@@ -527,6 +559,8 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
     """Record one item and update the trial state; returns ``"final"`` when the node is
     done, ``"end"`` when its trial ended, else None."""
     if item.source == "local" and "/@node/" in item.key:  # the player's liveliness
+        if item.payload == b"DELETE" and state.trial is None:
+            log.info("identifier: a player went away before this node saw its trial start")
         if item.payload == b"DELETE" and state.trial is not None and state.window_end is None:
             lead = state.trial.lead
             t_last = state.last_cmd_t
@@ -554,9 +588,20 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
                 f"{kind} of trial {trial.trial_id!r} from {item.source or 'unknown'}, not from "
                 "the player that started it")  # fmt: skip
         return None
+    if kind == "meas" and trial is None and not getattr(msg, "trial_id", ""):
+        state.idle_vehicle = item.zid  # who publishes samples outside any trial
+    if (
+        kind == "meas"
+        and trial is not None
+        and not ours
+        and state.window_end is not None
+        and item.zid == state.vehicle
+    ):
+        state.vehicle_left = True  # its samples no longer carry the trial: none will come
     if ours and kind in ("meas", "truth"):
         if state.vehicle is None and kind == "meas":
-            state.vehicle = item.zid
+            # the vehicle that published outside the trial before it, else the first
+            state.vehicle = state.idle_vehicle or item.zid
         if state.vehicle is not None and item.zid != state.vehicle:
             _refuse(recorder, refusals, item, "ownership",
                     f"{kind} of trial {trial.trial_id!r} from {item.source or 'unknown'}, not "
@@ -588,8 +633,12 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
                 state.trial = trial = msg
                 state.owner = item.zid
                 state.orphan, state.orphan_since = "", None
-                # samples recorded before a recovered start belong to the window too
-                measurements.extend(m for m in state.early if m.trial_id == msg.trial_id)
+                # samples recorded before a recovered start belong to the window too: those
+                # of the vehicle that published first
+                early = [(z, m) for z, m in state.early if m.trial_id == msg.trial_id]
+                if early:
+                    state.vehicle = state.idle_vehicle or early[0][0]
+                    measurements.extend(m for z, m in early if z == state.vehicle)
                 state.early.clear()
                 summary.trial_id = msg.trial_id
                 recorder.add_metadata("trial", _trial_metadata(msg))
@@ -598,7 +647,7 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
                     # there was a trial to review
                     state.review.true_parameters(summary.theta_true)
                 log.info("identifier: trial %s started", msg.trial_id)
-        elif ours and msg.event in ("end", "aborted") and state.window_end is None:
+        elif ours and msg.event in ("end", "aborted") and not state.final_submitted:
             summary.trial_event = msg.event
             state.window_end = window_end(trial, msg)
             state.window_reason = "" if msg.event == "end" else f"trial aborted: {msg.reason}"
@@ -607,8 +656,9 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
         elif trial is None and msg.event in ("end", "aborted") and _wanted(config, msg):
             _orphan(state, msg.trial_id)
     elif isinstance(msg, Command):
-        if ours:
+        if ours and not msg.neutral:  # the neutral command after the last is no profile
             state.last_cmd_t = msg.t if state.last_cmd_t is None else max(state.last_cmd_t, msg.t)
+            state.last_cmd_wall = time.monotonic()
         elif trial is None and msg.trial_id and _wanted(config, msg):
             _orphan(state, msg.trial_id)
     elif isinstance(msg, Measurement):
@@ -617,7 +667,7 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
         elif trial is None and msg.trial_id and _wanted(config, msg):
             _orphan(state, msg.trial_id)
             if len(state.early) < _MAX_EARLY:
-                state.early.append(msg)
+                state.early.append((item.zid, msg))
     elif isinstance(msg, Truth) and msg.theta and (ours or not msg.trial_id or trial is None):
         summary.theta_true = dict(msg.theta)
     elif isinstance(msg, Estimate) and msg.final and ours:  # this node's own final estimate

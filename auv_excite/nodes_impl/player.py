@@ -18,8 +18,12 @@ reason itself.
 
 Measurements are taken from one vehicle: the publisher of the first valid measurement
 (Zenoh source info), to which the player binds before announcing the trial. Measurements
-from any other publisher are refused (reason ``source``) without being decoded, and once
-the trial runs only those carrying its ``trial_id`` are checked against the envelope. While
+from any other publisher are refused (reason ``source``) without being decoded. Once the
+trial runs, the vehicle has joined it when a measurement carrying its ``trial_id`` applies
+one of this player's commands (its ``cmd_stamp_ns`` is one the player sent); only those
+are checked against the envelope, the trial aborts when none comes within the lead plus
+``max(silence_timeout, 1 s)``, and again when they stop for ``silence_timeout`` (the
+vehicle released the trial, or applies another player's commands). While
 the trial runs the player answers queries on ``trial`` with its start message, so that an
 identifier that missed the announcement can recover it.
 """
@@ -330,7 +334,9 @@ class _Watcher(threading.Thread):
         self.armed = False  # silence and liveliness watched once the trial started
         self.trial_id = ""
         self.join_deadline_ns = 0  # the vehicle must report the trial's id by then
-        self.joined = False
+        self.joined = False  # the vehicle applies this player's commands (it echoes one)
+        self.sent_stamps: set[int] = set()  # stamp_ns of every command sent (added by play)
+        self.last_echo_ns = 0
         self.vehicle = None  # the source of the measurements taken (bound on the first)
         self.last_rx = 0
         self.beat_ns = time.monotonic_ns()
@@ -376,8 +382,14 @@ class _Watcher(threading.Thread):
                 )
             if self.armed and not self.joined and now > self.join_deadline_ns:
                 self._abort(
-                    f"the vehicle did not join trial {self.trial_id!r} (its measurements "
-                    f"report trial {self.last_other_trial!r}; another trial may be running)"
+                    f"the vehicle did not join trial {self.trial_id!r}: no measurement "
+                    f"applies this player's commands (they report trial "
+                    f"{self.last_other_trial!r}; another trial may be running)"
+                )
+            if self.armed and self.joined and now - self.last_echo_ns > self.timeout_ns:
+                self._abort(
+                    f"the vehicle stopped applying this player's commands for more than "
+                    f"{self.timeout_ns / 1e9:.3f} s (trial released or taken over)"
                 )
 
     def _measurement(self, item) -> None:
@@ -404,7 +416,12 @@ class _Watcher(threading.Thread):
             self.other_trial += 1
             self.last_other_trial = msg.trial_id
             return
-        self.joined = True
+        if msg.cmd_stamp_ns in self.sent_stamps:  # it applies a command of this player
+            self.joined = True
+            self.last_echo_ns = self.last_rx
+        elif not self.joined:
+            self.last_other_trial = msg.trial_id
+            return  # tagged with this trial id, applying someone else's command
         if msg.cmd_seq >= 0 and msg.cmd_seq != self.last_cmd_seq and msg.cmd_stamp_ns > 0:
             self.last_cmd_seq = msg.cmd_seq
             cmd_transit = msg.cmd_recv_ns - msg.cmd_stamp_ns
@@ -466,7 +483,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
     neutral = dict(zip(plan.channels, model.u0.tolist(), strict=True))
     summary = PlayerSummary(trial_id=config.trial_id, envelope=envelope)
     refusals = Refusals("player")
-    inbox, live_inbox = Inbox(ring_size=1024), _LiveInbox()
+    inbox, live_inbox = Inbox(ring_size=1024, keys=[keys.meas]), _LiveInbox()
     u = np.clip(plan.u, plan.lower, plan.upper)
     summary.commands_clipped = int(np.sum(np.any(u != plan.u, axis=1)))
     period_ns = int(round(plan.sample_period / config.rate_factor * 1e9))
@@ -528,6 +545,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
 
         def send_neutral(t: float) -> None:
             seq, stamp = cmd_pub.stamp()
+            watcher.sent_stamps.add(stamp)
             cmd_pub.put(Command(seq, stamp, config.trial_id, t, neutral, True))
 
         try:
@@ -542,10 +560,22 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
                 summary.reason = f"nodes not alive after {config.wait_timeout} s: {missing}"
                 log.error("player: %s", summary.reason)
                 return summary
-            if not watcher.first_meas.wait(config.wait_timeout):
-                summary.exit_code = NodeExit.NOT_READY
-                summary.reason = f"no measurement within {config.wait_timeout} s"
-                log.error("player: %s", summary.reason)
+            first_deadline = time.monotonic() + config.wait_timeout
+            while not watcher.first_meas.wait(0.05):
+                if stop.is_set():  # a clean stop, nothing played
+                    summary.exit_code = NodeExit.OK
+                    summary.reason = "stopped by signal before the trial started"
+                    log.info("player: %s", summary.reason)
+                    return summary
+                if time.monotonic() > first_deadline:
+                    summary.exit_code = NodeExit.NOT_READY
+                    summary.reason = f"no measurement within {config.wait_timeout} s"
+                    log.error("player: %s", summary.reason)
+                    return summary
+            if stop.is_set() or watcher.halt.is_set():
+                summary.exit_code = NodeExit.OK
+                summary.reason = "stopped by signal before the trial started"
+                log.info("player: %s", summary.reason)
                 return summary
             # A full collection of the heap JAX and zenoh leave behind takes tens of ms:
             # move it out of the collector's reach before playing on deadlines.
@@ -567,6 +597,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
                     break
                 woke = time.monotonic_ns()
                 seq, stamp = cmd_pub.stamp()
+                watcher.sent_stamps.add(stamp)  # before the put: the echo may come first
                 cmd_pub.put(
                     Command(
                         seq, stamp, config.trial_id, k * plan.sample_period,

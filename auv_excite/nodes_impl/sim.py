@@ -17,10 +17,12 @@ Per tick ``k`` (period ``dt / rate_factor`` of wall time, on absolute deadlines)
 One trial at a time. The session that published a trial's start owns it (Zenoh source
 info): while it runs, a start for another trial, an end from another publisher, and
 commands from any other publisher or for any other trial id are refused, counted (reason
-``ownership``) and reported on ``errors``; the owner's ``end``/``aborted`` releases it. A
-trial whose player falls silent for ``command_timeout`` seconds (killed, cut off) is
-released too, with the fins put to neutral: the vehicle never holds a dead player's last
-command. Commands that name a released trial are refused afterwards.
+``ownership``) and reported on ``errors``; a start without source info is refused (it
+names no owner). The owner's ``end``/``aborted`` releases the trial, as does a player that
+falls silent for ``command_timeout`` seconds (killed, cut off): the fins go to neutral,
+no command is held (``cmd_seq`` -1) and the samples carry no trial id, so the vehicle never
+holds a finished or dead player's last command. Commands that name a released trial are
+refused afterwards.
 """
 
 from __future__ import annotations
@@ -172,6 +174,10 @@ class SimSummary:
     message: str = ""
 
 
+#: Longest lead before a trial's first command the simulator waits for [s, vehicle time].
+_MAX_LEAD = 60.0
+
+
 @dataclass
 class _Owned:
     """The running trial and who owns it."""
@@ -274,6 +280,16 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
         owned: _Owned | None = None
         released: set[str] = set()  # trials that ended: their commands are refused
 
+        def release(why: str) -> None:
+            """End the running trial: fins neutral, no command held, samples untagged."""
+            nonlocal owned, held, held_cmd, trial_id
+            log.info("trial %s: %s", owned.trial_id, why)
+            released.add(owned.trial_id)
+            owned = None
+            held = u0.copy()
+            held_cmd = (-1, 0, 0)
+            trial_id = ""
+
         def refuse(item: Item, detail) -> None:
             refusals.add(item.key, "ownership", detail)
             reporter.report(item.key, "ownership", detail, item.payload)
@@ -281,7 +297,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
         foreign_decodes = [0]  # payloads of other publishers decoded in this tick
 
         def handle(item: Item) -> None:
-            nonlocal trial_id, k, send_theta, x, u_prev, owned, held_cmd
+            nonlocal trial_id, k, send_theta, x, u_prev, owned, held_cmd, held
             if owned is not None and owned.zid and item.zid != owned.zid:
                 # While a trial runs nothing another publisher sends on cmd or trial can be
                 # accepted: refused on the source alone, a flood costs a comparison each.
@@ -330,7 +346,15 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                     refuse(item, f"start of trial {msg.trial_id!r} refused: trial "
                            f"{owned.trial_id!r} runs (one trial at a time)")  # fmt: skip
                     return
-                lead_ns = int(msg.lead / max(msg.rate_factor, 1e-3) * 1e9)
+                if not item.zid:
+                    refuse(item, f"start of trial {msg.trial_id!r} without Zenoh source info "
+                           "refused: a trial's owner is the session that starts it, so a "
+                           "start must name it (every auv-excite publisher does)")  # fmt: skip
+                    return
+                # the first command is due after the lead (capped: a hostile lead of 1e300 s
+                # must not keep the trial from ever timing out)
+                lead = min(msg.lead, msg.duration, _MAX_LEAD)
+                lead_ns = int(lead / max(msg.rate_factor, 1e-3) * 1e9)
                 owned = _Owned(msg.trial_id, item.zid, time.monotonic_ns() + lead_ns + timeout_ns)
                 released.discard(msg.trial_id)
                 trial_id, k, send_theta = msg.trial_id, 0, True
@@ -344,9 +368,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                            f"{item.source or 'an unknown publisher'} refused: trial "
                            f"{owned.trial_id!r} is owned by another player")  # fmt: skip
                     return
-                released.add(owned.trial_id)
-                log.info("trial %s: %s", owned.trial_id, msg.event)
-                owned = None
+                release(msg.event)
 
         next_tick = time.monotonic_ns()
         try:
@@ -385,9 +407,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                     log.warning("sim: %s", detail)
                     reporter.report(keys.cmd, "timeout", detail)
                     summary.command_timeouts += 1
-                    released.add(owned.trial_id)
-                    owned = None
-                    held = u0.copy()
+                    release("released (command timeout)")
                 # 2. actuators
                 u = np.clip(held, lower, upper)
                 clipped = u != held
