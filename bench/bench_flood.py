@@ -2,12 +2,13 @@
 
 A publisher process floods ``--keys`` (default ``cmd,trial``) of a simulated AUV, running
 as its own process at 20 Hz, with invalid payloads for ``--seconds`` while a trial (owned
-by this process) runs; the same is measured without a flood in the same run (the
-baseline). Printed: the flood's rate [payloads/s], what the simulator refused and dropped,
-and the largest gap between its measurement stamps [ms] with and without the flood, their
-ratio, and the target (no gap over 2 sample periods, 100 ms).
+by this process) runs, at each of ``--rates`` per key; the same is measured without a
+flood in the same run (the baseline). Printed per rate: the flood's rate [payloads/s],
+what the simulator refused and dropped, and the largest gap between its measurement
+stamps [ms] with and without the flood, their ratio, and the target (no gap over 2
+sample periods, 100 ms).
 
-Run: ``python bench/bench_flood.py [--seconds 5]``.
+Run: ``python bench/bench_flood.py [--seconds 5] [--rates 36000,0]``.
 """
 
 from __future__ import annotations
@@ -30,13 +31,17 @@ FLOODER = r"""
 import sys, time, zenoh
 from auv_excite.zenoh_config import ZenohSettings, open_session
 listen, connect, keys = sys.argv[1], sys.argv[2].split(","), sys.argv[3].split(",")
-seconds = float(sys.argv[4])
+seconds, rate = float(sys.argv[4]), float(sys.argv[5])  # rate: per key [1/s], 0 = flat out
 s = open_session(ZenohSettings(listen=(listen,), connect=tuple(connect)))
 pubs = [s.declare_publisher(k) for k in keys]
 time.sleep(1.0)
 junk = b'{"seq": 0, "stamp_ns": 0, "trial_id": "x", "t": "x"}'
-n, end = 0, time.monotonic() + seconds
-while time.monotonic() < end:
+n, start = 0, time.monotonic()
+end = start + seconds
+while (now := time.monotonic()) < end:
+    if rate and n >= rate * len(pubs) * (now - start):
+        time.sleep(0.001)
+        continue
     for p in pubs:
         p.put(junk)
     n += len(pubs)
@@ -45,7 +50,7 @@ s.close()
 """
 
 
-def _run(seconds: float, keys: list[str], flood: bool) -> dict:
+def _run(seconds: float, keys: list[str], flood: bool, rate: float = 0.0) -> dict:
     z_sim, z_me, z_flood = mesh(free_tcp_ports(3))
     cmd = node_command("sim", "--rate-factor", "1", *_zenoh_args(z_sim))
     sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -73,14 +78,14 @@ def _run(seconds: float, keys: list[str], flood: bool) -> dict:
     player.start()
     time.sleep(1.0)
     n0 = len(stamps)
-    rate = 0.0
+    achieved = 0.0
     if flood:
         keys_ = ",".join(k.key(x) for x in keys)
         out = subprocess.run(
             [sys.executable, "-c", FLOODER, z_flood.listen[0], ",".join(z_flood.connect), keys_,
-             str(seconds)], capture_output=True, text=True, check=True,
+             str(seconds), str(rate)], capture_output=True, text=True, check=True,
         )  # fmt: skip
-        rate = float(out.stdout.strip())
+        achieved = float(out.stdout.strip())
     else:
         time.sleep(seconds + 1.0)
     window = np.array(stamps[n0:]) / 1e6
@@ -92,7 +97,7 @@ def _run(seconds: float, keys: list[str], flood: bool) -> dict:
     summary = next(json.loads(line[len(SUMMARY_PREFIX):]) for line in text.splitlines()
                    if line.startswith(SUMMARY_PREFIX))  # fmt: skip
     refused = sum(sum(r.values()) for r in summary["refused"].values())
-    return {"rate": rate, "max_gap_ms": float(np.max(np.diff(window))), "refused": refused,
+    return {"rate": achieved, "max_gap_ms": float(np.max(np.diff(window))), "refused": refused,
             "full_pulls": summary["dropped"], "late_ticks": summary["late_ticks"]}  # fmt: skip
 
 
@@ -100,19 +105,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="flood length [s] (default 5)")
     ap.add_argument("--keys", default="cmd,trial", help="keys flooded (default cmd,trial)")
+    ap.add_argument(
+        "--rates", default="36000,0",
+        help="flood rates per key to run [1/s], 0 = as fast as the flooder goes (default "
+        "36000,0: the rate of one zenoh-python peer in the hardening issue, then flat out)",
+    )  # fmt: skip
     args = ap.parse_args()
     keys = args.keys.split(",")
     base = _run(args.seconds, keys, flood=False)
-    fl = _run(args.seconds, keys, flood=True)
-    print(
-        f"flood on {keys}: {fl['rate']:.0f} payloads/s for {args.seconds:g} s; the simulator "
-        f"refused {fl['refused']} (the rest dropped in Zenoh's rings; "
-        f"{fl['full_pulls']} pulls found a ring full), {fl['late_ticks']} late ticks"
-    )
-    ratio = fl["max_gap_ms"] / base["max_gap_ms"]
-    print(f"largest meas gap: {fl['max_gap_ms']:.1f} ms under the flood, "
-          f"{base['max_gap_ms']:.1f} ms without (ratio {ratio:.2f}); "
-          f"target <= 100 ms (2 sample periods)")  # fmt: skip
+    for rate in (float(r) for r in args.rates.split(",")):
+        fl = _run(args.seconds, keys, flood=True, rate=rate)
+        ratio = fl["max_gap_ms"] / base["max_gap_ms"]
+        how = "flat out" if not rate else f"{rate:.0f}/s per key"
+        print(f"flood on {keys}, {how}: {fl['rate']:.0f} payloads/s in all for "
+              f"{args.seconds:g} s; the simulator refused {fl['refused']} (the rest dropped in "
+              f"Zenoh's rings; {fl['full_pulls']} pulls found a ring full), "
+              f"{fl['late_ticks']} late ticks; largest meas gap {fl['max_gap_ms']:.1f} ms, "
+              f"{base['max_gap_ms']:.1f} ms without (ratio {ratio:.2f}); target <= 100 ms "
+              "(2 sample periods)")  # fmt: skip
 
 
 if __name__ == "__main__":
