@@ -67,6 +67,16 @@ class Node(threading.Thread):
         return self.summary
 
 
+def wait_for_commands(probe, trial_id: str, n: int, timeout: float = 90.0) -> int:
+    """Wait until the probe has seen ``n`` commands of ``trial_id``; returns how many."""
+    seen, deadline = 0, time.monotonic() + timeout
+    while seen < n and time.monotonic() < deadline:
+        seen += sum(m.trial_id == trial_id for m in probe.messages(KEYS.cmd, "cmd"))
+        time.sleep(0.02)
+    assert seen >= n, f"only {seen} commands of {trial_id!r} within {timeout} s"
+    return seen
+
+
 class Probe:
     """A plain session that listens on keys and can publish raw payloads."""
 
@@ -517,7 +527,7 @@ def test_replay_equals_live_for_an_aborted_and_a_killed_trial(tmp_path, ending):
     from auv_excite.profiles import Profile, save_profile
     from auv_excite.trial import _zenoh_args, node_command
 
-    z_id, z_sim, z_play = mesh(free_tcp_ports(3))
+    z_id, z_sim, z_play, z_probe = mesh(free_tcp_ports(4))
     tid = f"t-{ending}"
     ident = Node(run_identifier, IdentifierConfig(trial_id=tid, out_dir=tmp_path, rrd=False,
                                                   rolling_period=0, zenoh=z_id))  # fmt: skip
@@ -544,10 +554,11 @@ def test_replay_equals_live_for_an_aborted_and_a_killed_trial(tmp_path, ending):
                              "--envelope", "none", *_zenoh_args(z_play)),
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )  # fmt: skip
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline and not (tmp_path / f"{tid}.mcap").exists():
-                time.sleep(0.05)
-            time.sleep(6.0)  # about 20 vehicle seconds into the trial
+            probe = Probe(z_probe, [KEYS.cmd])
+            try:
+                wait_for_commands(probe, tid, 200)  # ten vehicle seconds into the trial
+            finally:
+                probe.close()
             proc.send_signal(signal.SIGKILL)
             proc.wait(10)
         ident.join(60)
@@ -643,7 +654,7 @@ def test_a_full_disk_stops_the_review_first_then_exits_6_and_the_player_aborts(s
 def test_a_second_player_cannot_take_over_a_running_trial(tmp_path):
     """Player B starts while A's trial runs: the vehicle refuses B's start and B's commands,
     B aborts (the vehicle never joins its trial), A's trial ends normally and identifies."""
-    z_id, z_sim, z_a, z_b = mesh(free_tcp_ports(4))
+    z_id, z_sim, z_a, z_b, z_probe = mesh(free_tcp_ports(5))
     ident = Node(run_identifier, IdentifierConfig(trial_id="t-a", out_dir=tmp_path, rrd=False,
                                                   rolling_period=0, zenoh=z_id))  # fmt: skip
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
@@ -654,10 +665,11 @@ def test_a_second_player_cannot_take_over_a_running_trial(tmp_path):
                                       require=("sim", "identifier"), zenoh=z_a))  # fmt: skip
     a.start()
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (tmp_path / "t-a.mcap").exists():
-            time.sleep(0.05)
-        time.sleep(2.0)  # A's trial is under way
+        probe = Probe(z_probe, [KEYS.cmd])
+        try:
+            wait_for_commands(probe, "t-a", 40)  # A's trial is under way
+        finally:
+            probe.close()
         b = run_player(PlayerConfig(sway_plan(duration=24.0, seed=7), "t-b", rate_factor=4.0,
                                     envelope={}, zenoh=z_b), threading.Event())  # fmt: skip
         a.join(60)
