@@ -1,4 +1,4 @@
-"""What a flood costs a node: the rate each of the simulator's two inputs absorbs.
+"""What a flood costs a node: the rate the simulator's two inputs and the identifier absorb.
 
 A publisher process floods ``--keys`` (default ``cmd,trial``) of a simulated AUV, running
 as its own process at 20 Hz, with invalid payloads for ``--seconds`` while a trial (owned
@@ -6,7 +6,9 @@ by this process) runs, at each of ``--rates`` per key; the same is measured with
 flood in the same run (the baseline). Printed per rate: the flood's rate [payloads/s],
 what the simulator refused and dropped, and the largest gap between its measurement
 stamps [ms] with and without the flood, their ratio, and the target (no gap over 2
-sample periods, 100 ms).
+sample periods, 100 ms). Then every key of an identifier node (no trial running) is
+flooded the same way: printed, how many payloads it kept raw as refusals in its log, at
+what rate, and how many its rings dropped.
 
 Run: ``python bench/bench_flood.py [--seconds 5] [--rates 36000,0]``.
 """
@@ -101,6 +103,34 @@ def _run(seconds: float, keys: list[str], flood: bool, rate: float = 0.0) -> dic
             "full_pulls": summary["dropped"], "late_ticks": summary["late_ticks"]}  # fmt: skip
 
 
+def _run_identifier(seconds: float, rate: float) -> dict:
+    """Flood every key of an identifier node (no trial) and read what it recorded."""
+    import signal
+    import tempfile
+
+    z_id, z_flood = mesh(free_tcp_ports(2))
+    with tempfile.TemporaryDirectory() as out:
+        cmd = node_command("identify", "--out", out, "--no-rrd", "--keep-running",
+                           "--rolling-period", "0", *_zenoh_args(z_id))  # fmt: skip
+        ident = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                 text=True)  # fmt: skip
+        time.sleep(3.0)  # the node is up (it compiles nothing until a trial)
+        keys_ = ",".join(c.Keys().key(x) for x in c.KINDS)
+        t0 = time.monotonic()
+        flooded = subprocess.run(
+            [sys.executable, "-c", FLOODER, z_flood.listen[0], ",".join(z_flood.connect), keys_,
+             str(seconds), str(rate)], capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        ident.send_signal(signal.SIGINT)
+        text, _ = ident.communicate(timeout=60)
+        wall = time.monotonic() - t0
+    summary = next(json.loads(line[len(SUMMARY_PREFIX):]) for line in text.splitlines()
+                   if line.startswith(SUMMARY_PREFIX))  # fmt: skip
+    refused = sum(sum(r.values()) for r in summary["refused"].values())
+    return {"rate": float(flooded.stdout.strip()), "refused": refused,
+            "dropped": summary["dropped"], "wall": wall}  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="flood length [s] (default 5)")
@@ -123,6 +153,13 @@ def main() -> None:
               f"{fl['late_ticks']} late ticks; largest meas gap {fl['max_gap_ms']:.1f} ms, "
               f"{base['max_gap_ms']:.1f} ms without (ratio {ratio:.2f}); target <= 100 ms "
               "(2 sample periods)")  # fmt: skip
+    for rate in (float(r) for r in args.rates.split(",")):
+        r = _run_identifier(args.seconds, rate)
+        how = "flat out" if not rate else f"{rate:.0f}/s per key"
+        print(f"identifier, every key flooded, {how}: {r['rate']:.0f} payloads/s in all for "
+              f"{args.seconds:g} s; it recorded {r['refused']} refusals raw in its log "
+              f"({r['refused'] / r['wall']:.0f}/s over the {r['wall']:.1f} s to the end of its "
+              f"drain) and dropped {r['dropped']} (rings full)")  # fmt: skip
 
 
 if __name__ == "__main__":
