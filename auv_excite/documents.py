@@ -212,22 +212,30 @@ def loads_json(
     """
     text = _text(data, what, max_bytes)
     parse_int = _parse_int if int_bits == 64 else _int_parser(int_bits)
-    try:
-        doc = json.loads(
+    doc = _parse(
+        lambda: json.loads(
             text, parse_int=parse_int, parse_float=_parse_float, parse_constant=_parse_constant
-        )
+        ),
+        what, max_depth, "json", "JSON",
+    )  # fmt: skip
+    _check_depth(doc, what, max_depth, check_ints=False)  # parse_int checked them
+    return doc
+
+
+def _parse(parse, what: str, max_depth: int, kind: str, language: str) -> Any:
+    """Run ``parse()`` and turn whatever it raises into a :class:`DocumentError`."""
+    try:
+        return parse()
     except _NumberError as exc:
         raise DocumentError("number", f"{what}: {exc}; {_NUMBER_RULE}") from None
     except _ConstantError as exc:
-        raise DocumentError("json", f"{what}: not valid JSON: {exc}") from None
+        raise DocumentError(kind, f"{what}: not valid {language}: {exc}") from None
     except RecursionError:
         raise DocumentError("depth", f"{what}: nested deeper than {max_depth} levels") from None
     except MemoryError:
         raise
-    except Exception as exc:  # JSONDecodeError and anything else the parser may raise
-        raise DocumentError("json", f"{what}: not valid JSON: {str(exc)[:300]}") from None
-    _check_depth(doc, what, max_depth, check_ints=False)  # parse_int checked them
-    return doc
+    except Exception as exc:  # the parser's own error, and anything else it may raise
+        raise DocumentError(kind, f"{what}: not valid {language}: {str(exc)[:300]}") from None
 
 
 def loads_toml(
@@ -235,16 +243,8 @@ def loads_toml(
 ) -> dict:
     """Parse TOML text under the rules of this module (see :func:`loads_json`)."""
     text = _text(data, what, max_bytes)
-    try:
-        doc = tomllib.loads(text, parse_float=_parse_float)
-    except _NumberError as exc:
-        raise DocumentError("number", f"{what}: {exc}; {_NUMBER_RULE}") from None
-    except RecursionError:
-        raise DocumentError("depth", f"{what}: nested deeper than {max_depth} levels") from None
-    except MemoryError:
-        raise
-    except Exception as exc:  # TOMLDecodeError and anything else the parser may raise
-        raise DocumentError("toml", f"{what}: not valid TOML: {str(exc)[:300]}") from None
+    doc = _parse(lambda: tomllib.loads(text, parse_float=_parse_float), what, max_depth,
+                 "toml", "TOML")  # fmt: skip
     _check_depth(doc, what, max_depth)
     return doc
 

@@ -127,13 +127,18 @@ JSON_VALUES = st.recursive(
 @given(kind=st.sampled_from(c.KINDS), doc=JSON_VALUES, junk=st.binary(max_size=64))
 def test_fuzzed_payloads_either_decode_or_raise_contract_error(kind, doc, junk):
     for payload in (json.dumps(doc).encode(), junk, json.dumps(doc).encode()[:-1]):
-        try:
-            msg = c.decode(kind, payload)
-        except c.ContractError as exc:
-            assert exc.kind in {"utf8", "json", "schema", "size"}
-        else:
-            assert isinstance(msg, c.MESSAGE_TYPES[kind])
-            assert c.decode(kind, c.encode(msg)) == msg
+        _decodes_or_is_refused(kind, payload)
+
+
+def _decodes_or_is_refused(kind: str, payload: bytes) -> None:
+    """A message of ``kind`` that round-trips, or a ContractError of a documented kind."""
+    try:
+        msg = c.decode(kind, payload)
+    except c.ContractError as exc:
+        assert exc.kind in {"utf8", "json", "schema", "size"}
+    else:
+        assert isinstance(msg, c.MESSAGE_TYPES[kind])
+        assert c.decode(kind, c.encode(msg)) == msg  # what is accepted round-trips
 
 
 def _valid(kind: str) -> dict:
@@ -211,13 +216,7 @@ def test_hostile_json_on_every_key_decodes_or_is_refused_never_raises(kind, data
     else:
         marker = "__HOSTILE__"
         payload = json.dumps(_put(doc, path, marker)).replace(f'"{marker}"', value).encode()
-    try:
-        msg = c.decode(kind, payload)
-    except c.ContractError as exc:
-        assert exc.kind in {"utf8", "json", "schema", "size"}
-    else:
-        assert isinstance(msg, c.MESSAGE_TYPES[kind])
-        assert c.decode(kind, c.encode(msg)) == msg  # what is accepted round-trips
+    _decodes_or_is_refused(kind, payload)
 
 
 def test_an_integer_written_as_a_float_is_an_integer_as_in_json_schema_2020_12():

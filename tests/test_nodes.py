@@ -77,6 +77,19 @@ def wait_for_commands(probe, trial_id: str, n: int, timeout: float = 90.0) -> in
     return seen
 
 
+def _play_and_listen(config, z_probe, sim):
+    """Run the player to its end with a probe on ``cmd`` and ``trial``; stops ``sim``.
+    Returns the player's summary and the commands and trial messages the probe got."""
+    probe = Probe(z_probe, [KEYS.cmd, KEYS.trial])
+    try:
+        player = run_player(config, threading.Event())
+        time.sleep(0.3)
+        return player, probe.messages(KEYS.cmd, "cmd"), probe.messages(KEYS.trial, "trial")
+    finally:
+        probe.close()
+        sim.finish()
+
+
 class Probe:
     """A plain session that listens on keys and can publish raw payloads."""
 
@@ -184,18 +197,10 @@ def test_envelope_breach_aborts_with_neutral_fins_and_the_reason():
     z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
     sim.start()
-    probe = Probe(z_probe, [KEYS.cmd, KEYS.trial])
-    try:
-        player = run_player(
-            PlayerConfig(sway_plan(), "t-env", rate_factor=4.0, envelope={"v": 1e-3}, zenoh=z_play),
-            threading.Event(),
-        )
-        time.sleep(0.3)
-        cmds = probe.messages(KEYS.cmd, "cmd")
-        trials = probe.messages(KEYS.trial, "trial")
-    finally:
-        probe.close()
-        sim.finish()
+    player, cmds, trials = _play_and_listen(
+        PlayerConfig(sway_plan(), "t-env", rate_factor=4.0, envelope={"v": 1e-3}, zenoh=z_play),
+        z_probe, sim,
+    )  # fmt: skip
     assert player.exit_code == NodeExit.ABORTED and player.event == "aborted"
     assert "envelope breached" in player.reason and "|v" in player.reason
     assert player.commands_sent < len(sway_plan().u)
@@ -497,18 +502,10 @@ def test_a_player_whose_supervisor_dies_stops_the_trial_the_safe_way(monkeypatch
     z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
     sim.start()
-    probe = Probe(z_probe, [KEYS.cmd, KEYS.trial])
-    try:
-        player = run_player(
-            PlayerConfig(sway_plan(duration=20.0), "t-sup", rate_factor=4.0, zenoh=z_play),
-            threading.Event(),
-        )
-        time.sleep(0.3)
-        cmds = probe.messages(KEYS.cmd, "cmd")
-        trials = probe.messages(KEYS.trial, "trial")
-    finally:
-        probe.close()
-        sim.finish()
+    player, cmds, trials = _play_and_listen(
+        PlayerConfig(sway_plan(duration=20.0), "t-sup", rate_factor=4.0, zenoh=z_play),
+        z_probe, sim,
+    )  # fmt: skip
     assert player.exit_code == NodeExit.ABORTED and player.event == "aborted", player
     assert "supervisor" in player.reason, player.reason
     assert player.commands_sent < len(sway_plan(duration=20.0).u)
