@@ -550,32 +550,23 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
 
         try:
             missing = wait_for_nodes(session, keys, config.require, config.wait_timeout, stop)
-            if stop.is_set():  # SIGINT/SIGTERM while waiting: a clean stop, nothing played
-                summary.exit_code = NodeExit.OK
-                summary.reason = "stopped by signal before the trial started"
-                log.info("player: %s", summary.reason)
-                return summary
-            if missing:
-                summary.exit_code = NodeExit.NOT_READY
-                summary.reason = f"nodes not alive after {config.wait_timeout} s: {missing}"
-                log.error("player: %s", summary.reason)
-                return summary
             first_deadline = time.monotonic() + config.wait_timeout
-            while not watcher.first_meas.wait(0.05):
-                if stop.is_set():  # a clean stop, nothing played
-                    summary.exit_code = NodeExit.OK
-                    summary.reason = "stopped by signal before the trial started"
-                    log.info("player: %s", summary.reason)
-                    return summary
-                if time.monotonic() > first_deadline:
-                    summary.exit_code = NodeExit.NOT_READY
-                    summary.reason = f"no measurement within {config.wait_timeout} s"
-                    log.error("player: %s", summary.reason)
-                    return summary
-            if stop.is_set() or watcher.halt.is_set():
-                summary.exit_code = NodeExit.OK
-                summary.reason = "stopped by signal before the trial started"
-                log.info("player: %s", summary.reason)
+            while not (missing or stop.is_set() or watcher.halt.is_set()):
+                if watcher.first_meas.wait(0.05) or time.monotonic() > first_deadline:
+                    break
+            ready = not missing and watcher.first_meas.is_set()
+            if stop.is_set() or watcher.halt.is_set() or not ready:
+                if stop.is_set():  # SIGINT/SIGTERM while waiting: a clean stop, nothing played
+                    code, why = NodeExit.OK, "stopped by signal before the trial started"
+                elif watcher.halt.is_set():  # the supervisor failed before the trial
+                    code, why = NodeExit.FAILED, watcher.reason
+                elif missing:
+                    code = NodeExit.NOT_READY
+                    why = f"nodes not alive after {config.wait_timeout} s: {missing}"
+                else:
+                    code, why = NodeExit.NOT_READY, f"no measurement within {config.wait_timeout} s"
+                summary.exit_code, summary.reason = code, why
+                (log.info if code == NodeExit.OK else log.error)("player: %s", why)
                 return summary
             # A full collection of the heap JAX and zenoh leave behind takes tens of ms:
             # move it out of the collector's reach before playing on deadlines.
