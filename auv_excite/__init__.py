@@ -12,7 +12,7 @@ its docstring, run by ``python -m pytest tests/test_api.py``:
 ``robust_design``         the shipped robust design of a model (a profile path)
 ``analyse``               Fisher information, CRLB and criteria of an input
 ``DesignProblem``,        a robust APRBS design by constraint-robust PSO
-``design_input``          (``auv_excite.design.design``; the submodule holds the name)
+``design_input``          (``auv_excite.design.problem.design``; the submodule holds the name)
 ``estimate``              output-error fit of measured outputs, with CRLB
 ``MonteCarloConfig``,     Monte Carlo of noise and estimation
 ``monte_carlo``
@@ -36,21 +36,21 @@ except PackageNotFoundError:  # run from a source tree that was never installed
 
 #: Where each entry point lives: module relative to the package, or (module, name there).
 _ENTRY_POINTS = {
-    "load_vehicle": ".vehicle",
+    "load_vehicle": ".models.vehicle",
     "build_model": ".models",
-    "simulate": ".simulation",
-    "load_profile": ".profiles",
-    "robust_design": ".profiles_data",
-    "analyse": ".information",
-    "DesignProblem": ".design",
-    "design_input": (".design", "design"),
-    "estimate": ".estimation",
-    "MonteCarloConfig": ".evaluation",
-    "monte_carlo": ".evaluation",
-    "TrialSpec": ".trial",
-    "launch_trial": ".trial",
-    "read_log": ".recording",
-    "replay_log": ".replay",
+    "simulate": ".models.simulation",
+    "load_profile": ".signals.profiles",
+    "robust_design": ".signals.designs",
+    "analyse": ".design.information",
+    "DesignProblem": ".design.problem",
+    "design_input": (".design.problem", "design"),
+    "estimate": ".identification.estimation",
+    "MonteCarloConfig": ".identification.evaluation",
+    "monte_carlo": ".identification.evaluation",
+    "TrialSpec": ".middleware.trial",
+    "launch_trial": ".middleware.trial",
+    "read_log": ".middleware.recording",
+    "replay_log": ".middleware.replay",
 }
 
 __all__ = ["__version__", *_ENTRY_POINTS]

@@ -1,5 +1,5 @@
 import sys
 
-from .cli import main
+from auv_excite.cli.main import main
 
 sys.exit(main())

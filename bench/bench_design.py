@@ -27,11 +27,11 @@ import time
 
 import numpy as np
 
-from auv_excite.design import DesignProblem, _reference_cost, _Setup, aprbs_input, design
-from auv_excite.information import criterion, fisher_information
-from auv_excite.noise import NoiseModel
-from auv_excite.pso import PenaltySchedule, PSOOptions
-from auv_excite.sensitivity import output_sensitivities
+from auv_excite.design.information import criterion, fisher_information
+from auv_excite.design.problem import DesignProblem, _reference_cost, _Setup, aprbs_input, design
+from auv_excite.design.pso import PenaltySchedule, PSOOptions
+from auv_excite.models.noise import NoiseModel
+from auv_excite.models.sensitivity import output_sensitivities
 
 
 def population_ratio(problem: DesignProblem, particles: int) -> dict:
@@ -58,7 +58,7 @@ def population_ratio(problem: DesignProblem, particles: int) -> dict:
         return criterion(M, th, kind=problem.criterion)
 
     def gram():
-        from auv_excite.sensitivity import output_gram
+        from auv_excite.models.sensitivity import output_gram
 
         y, G = output_gram(s.model, u, problem.sample_period, th)
         M = np.einsum("bc,bcpq->bpq", 1.0 / noise_sigma(y) ** 2, G)
@@ -107,7 +107,7 @@ def main() -> None:
     ap.add_argument("--sixdof-iterations", type=int, default=100)
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
-    from auv_excite._jax import jax
+    from auv_excite.core.jaxtools import jax
 
     out = {
         "cpu_count": os.cpu_count(),

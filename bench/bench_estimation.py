@@ -27,11 +27,16 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from scipy.optimize import least_squares
 
-from auv_excite.estimation import estimate
-from auv_excite.evaluation import Experiment, MonteCarloConfig, format_result, monte_carlo
+from auv_excite.identification.estimation import estimate
+from auv_excite.identification.evaluation import (
+    Experiment,
+    MonteCarloConfig,
+    format_result,
+    monte_carlo,
+)
 from auv_excite.models import build_model
+from auv_excite.models.simulation import simulate
 from auv_excite.signals import random_aprbs, time_grid
-from auv_excite.simulation import simulate
 
 DT = 0.05
 DEG = np.pi / 180

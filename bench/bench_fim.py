@@ -32,10 +32,10 @@ import time
 
 import numpy as np
 
-from auv_excite._jax import jax
-from auv_excite.information import fisher_information
+from auv_excite.core.jaxtools import jax
+from auv_excite.design.information import fisher_information
 from auv_excite.models import build_model
-from auv_excite.sensitivity import (
+from auv_excite.models.sensitivity import (
     _solve_ivp_outputs,
     output_gram,
     output_sensitivities,

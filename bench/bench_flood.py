@@ -24,14 +24,14 @@ import time
 
 import numpy as np
 
-from auv_excite import contract as c
-from auv_excite.nodes_impl.common import SUMMARY_PREFIX, SeqPublisher
-from auv_excite.trial import _zenoh_args, node_command
-from auv_excite.zenoh_config import free_tcp_ports, mesh, open_session
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.nodes.common import SUMMARY_PREFIX, SeqPublisher
+from auv_excite.middleware.trial import _zenoh_args, node_command
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
 
 FLOODER = r"""
 import sys, time, zenoh
-from auv_excite.zenoh_config import ZenohSettings, open_session
+from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
 listen, connect, keys = sys.argv[1], sys.argv[2].split(","), sys.argv[3].split(",")
 seconds, rate = float(sys.argv[4]), float(sys.argv[5])  # rate: per key [1/s], 0 = flat out
 s = open_session(ZenohSettings(listen=(listen,), connect=tuple(connect)))

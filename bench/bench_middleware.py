@@ -30,11 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
+from auv_excite.middleware.nodes.common import SUMMARY_PREFIX
+from auv_excite.middleware.nodes.player import PlayerConfig, PlayPlan, run_player
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models import build_model
-from auv_excite.nodes_impl.common import SUMMARY_PREFIX
-from auv_excite.nodes_impl.player import PlayerConfig, PlayPlan, run_player
 from auv_excite.signals.aprbs import random_aprbs
-from auv_excite.zenoh_config import free_tcp_ports, mesh
 
 
 def naive_loop(period: float, n: int) -> dict:
@@ -70,7 +70,7 @@ def run_rate(rate: float, duration: float, seed: int) -> dict:
         m.parameter_names, dt, u, m.input_lower, m.input_upper,
     )  # fmt: skip
     z_sim, z_play = mesh(free_tcp_ports(2))
-    cmd = [sys.executable, "-m", "auv_excite.middleware_cli", "node", "sim", "--dt", repr(dt),
+    cmd = [sys.executable, "-m", "auv_excite.cli.middleware", "node", "sim", "--dt", repr(dt),
            "--sigma", "v=1e-4,vdot=1e-4", "--listen", z_sim.listen[0],
            "--connect", z_sim.connect[0]]  # fmt: skip
     sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)

@@ -2,12 +2,12 @@
 """The player node as a program: `python nodes/player.py --help`.
 
 Thin on purpose: arguments, config and the typed run() live in
-:mod:`auv_excite.middleware_cli` and :mod:`auv_excite.nodes_impl`.
+:mod:`auv_excite.cli.middleware` and :mod:`auv_excite.middleware.nodes`.
 """
 
 import sys
 
-from auv_excite.middleware_cli import node_main
+from auv_excite.cli.middleware import node_main
 
 if __name__ == "__main__":
     sys.exit(node_main("player"))

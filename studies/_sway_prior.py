@@ -13,8 +13,8 @@ import json
 import numpy as np
 
 from auv_excite.models import build_model
-from auv_excite.profiles import load_profile
-from auv_excite.profiles_data import shipped_design
+from auv_excite.signals.designs import shipped_design
+from auv_excite.signals.profiles import load_profile
 
 
 def sway_design(name: str):

@@ -2,11 +2,11 @@
 
     .venv/bin/python studies/design_6dof_xprop.py [ITERATIONS] [OUT]
 
-The problem is ``auv_excite.reproduce.design_problem("6dof-robust", FULL)`` (one definition
+The problem is ``auv_excite.reproduce.report.design_problem("6dof-robust", FULL)`` (one definition
 for the shipped profile and the reproduction): 20 levels held >= 1 s per channel,
 D-optimal, Bayesian over k = 8 prior samples (64 more for the envelope), noise at each
 input's own SNR 30; 30 particles, seed 1. 100 iterations give the shipped
-``auv_excite/profiles_data/6dof-robust.json`` bit for bit (261 s on the 2-core machine):
+``auv_excite/signals/designs/6dof-robust.json`` bit for bit (261 s on the 2-core machine):
 its input and PSO position; the criteria recorded in it were computed before the Gram
 kernel (``sensitivity.gram_function``) and differ from a fresh run's in the 13th digit.
 Fins alone barely excite surge (MODEL.md §7), so the thrust is designed too, within ±50 N
@@ -16,9 +16,9 @@ of trim.
 import argparse
 import time
 
-from auv_excite.design import design, save_design_profile
-from auv_excite.pso import PSOOptions
-from auv_excite.reproduce import FULL, design_problem
+from auv_excite.design.problem import design, save_design_profile
+from auv_excite.design.pso import PSOOptions
+from auv_excite.reproduce.report import FULL, design_problem
 
 
 def main(iterations: int = 100, out: str = "6dof-robust.json") -> None:

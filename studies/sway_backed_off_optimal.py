@@ -14,7 +14,7 @@ Carlo checks it) keeps the bound on at least ``--kept`` of the draws, and compar
 backed-off design with the robust one on the same draws: constraint rate, expected
 tr(M_rel⁻¹) with the designs' known R, and the paired difference with two standard errors.
 The search and the constraint check are the reproduction's
-(`auv_excite.reproduce.backed_off_input`), which reports the same comparison on its own
+(`auv_excite.reproduce.report.backed_off_input`), which reports the same comparison on its own
 draws. Not a timing.
 """
 
@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from _sway_prior import sway_design, sway_prior_draws  # a sibling module (see its docstring)
 
-from auv_excite.reproduce import (
+from auv_excite.reproduce.report import (
     ReproduceError,
     backed_off_input,
     measured_vdot_kept,

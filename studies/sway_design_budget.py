@@ -24,12 +24,17 @@ from pathlib import Path
 import numpy as np
 from _sway_prior import sway_design  # a sibling module (see its docstring)
 
-from auv_excite.design import DesignProblem, design, save_design_profile, warm_start_positions
+from auv_excite.design.problem import (
+    DesignProblem,
+    design,
+    save_design_profile,
+    warm_start_positions,
+)
+from auv_excite.design.pso import PenaltySchedule, PSOOptions
 from auv_excite.models import build_model
-from auv_excite.profiles import load_profile
-from auv_excite.pso import PenaltySchedule, PSOOptions
-from auv_excite.reproduce import initial_positions, paired_difference, trace_per_draw
-from auv_excite.simulation import simulate
+from auv_excite.models.simulation import simulate
+from auv_excite.reproduce.report import initial_positions, paired_difference, trace_per_draw
+from auv_excite.signals.profiles import load_profile
 
 SEED_OFFSET = {"optimal": 0, "robust": 1, "minimax": 2}  # as reproduce seeds them
 KEYS = (("minimax", "minimax", ()), ("robust", "bayesian", ("minimax",)),

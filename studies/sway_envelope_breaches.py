@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from _sway_prior import sway_design, sway_prior_draws  # a sibling module (see its docstring)
 
-from auv_excite.reproduce import measured_vdot
+from auv_excite.reproduce.report import measured_vdot
 
 BOUND = 0.05  # [m/s²], the designs' constraint on v̇
 

@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 from _sway_prior import sway_design, sway_prior_draws  # a sibling module (see its docstring)
 
-from auv_excite.information import crlb_std
-from auv_excite.sensitivity import output_gram
+from auv_excite.design.information import crlb_std
+from auv_excite.models.sensitivity import output_gram
 
 
 def main() -> None:

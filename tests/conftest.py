@@ -21,11 +21,11 @@ def sixdof():
 
 @pytest.fixture
 def review_spy(tmp_path, monkeypatch):
-    """A real :class:`auv_excite.review.ReviewLog` (also where code imports it from
-    ``auv_excite.review``) that keeps what it accepted: ``events`` (the text of trial and
+    """A real :class:`auv_excite.middleware.review.ReviewLog` (also where code imports it from
+    ``auv_excite.middleware.review``) that keeps what it accepted: ``events`` (the text of trial and
     estimate events) and ``samples`` (entity path -> [(t, value)]). ``review_spy.made``
     lists the instances."""
-    import auv_excite.review as review_module
+    import auv_excite.middleware.review as review_module
 
     base = review_module.ReviewLog
 

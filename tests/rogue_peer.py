@@ -23,8 +23,8 @@ import time
 
 import zenoh
 
-from auv_excite import contract as c
-from auv_excite.zenoh_config import ZenohSettings, open_session
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
 
 BIG = "9" * 400
 

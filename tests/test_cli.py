@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from auv_excite.cli import main
-from auv_excite.profiles import load_profile
+from auv_excite.cli.main import main
+from auv_excite.signals.profiles import load_profile
 
 
 @pytest.mark.parametrize("kind", ["aprbs", "prbs", "multisine", "3211", "zigzag"])
@@ -42,7 +42,7 @@ def test_crlb_table_and_bad_profile(tmp_path, capsys):
 
 
 def test_main_job_comparison_uses_the_shipped_design():
-    from auv_excite.quickstart import compare_inputs, shipped_profile
+    from auv_excite.reproduce.quickstart import compare_inputs, shipped_profile
 
     assert shipped_profile("sway") is not None and shipped_profile("6dof") is not None
     table = compare_inputs("sway", seed=1)
@@ -72,7 +72,7 @@ def test_signal_with_bad_arguments_is_exit_2_with_what_is_allowed(tmp_path, caps
 
 def test_crlb_json_writes_non_finite_numbers_as_null(tmp_path, capsys):
     # At U = 0 the fins produce no force: no information, no bound, NaN in the result.
-    from auv_excite.vehicles import shipped_path
+    from auv_excite.models.vehicles import shipped_path
 
     text = shipped_path("hydrolab300").read_text(encoding="utf-8")
     vehicle = tmp_path / "u0.toml"

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from auv_excite import contract as c
+from auv_excite.middleware import contract as c
 
 NAMES = st.from_regex(r"\A[A-Za-z][A-Za-z0-9_]{0,10}\Z")
 FINITE = st.floats(allow_nan=False, allow_infinity=False, width=64)

@@ -15,7 +15,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from auv_excite.design import (
+from auv_excite.cli.design import add_design_arguments
+from auv_excite.design.information import criterion, fisher_information
+from auv_excite.design.problem import (
     ChannelSpec,
     DesignError,
     DesignProblem,
@@ -28,14 +30,12 @@ from auv_excite.design import (
     design,
     reference_input,
 )
-from auv_excite.design_cli import add_design_arguments
-from auv_excite.information import criterion, fisher_information
+from auv_excite.design.pso import PenaltySchedule, PSOOptions
 from auv_excite.models import build_model
-from auv_excite.noise import NoiseModel
-from auv_excite.pso import PenaltySchedule, PSOOptions
-from auv_excite.sensitivity import output_sensitivities
+from auv_excite.models.noise import NoiseModel
+from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.models.simulation import simulate
 from auv_excite.signals import aprbs_from_levels
-from auv_excite.simulation import simulate
 
 D10 = math.radians(10.0)
 
@@ -325,7 +325,7 @@ def test_design_resumes_from_checkpoint(tmp_path):
     assert np.array_equal(resumed.x, full.x)
     assert np.array_equal(resumed.pso.history.best_fun, full.pso.history.best_fun)
     # A resume under another problem or seed would continue bests scored by the old one.
-    from auv_excite.pso import CheckpointError
+    from auv_excite.design.pso import CheckpointError
 
     for other, seed in ((_short_sway(resample=True, robustness="minimax"), 2), (pr, 3)):
         with pytest.raises(CheckpointError, match="different objective"):
@@ -334,8 +334,8 @@ def test_design_resumes_from_checkpoint(tmp_path):
 
 
 def test_warm_start_from_a_robust_design_makes_the_optimal_one_no_worse_at_nominal(tmp_path):
-    from auv_excite.design import save_design_profile, warm_start_positions
-    from auv_excite.profiles import load_profile
+    from auv_excite.design.problem import save_design_profile, warm_start_positions
+    from auv_excite.signals.profiles import load_profile
 
     opt = PSOOptions(particles=6, iterations=4, penalty=PenaltySchedule(scale=10.0))
     robust = design(_short_sway(), pso=opt, rng=5)
@@ -357,7 +357,7 @@ def test_warm_start_from_a_robust_design_makes_the_optimal_one_no_worse_at_nomin
 
 
 def test_cli_channel_arguments_build_the_channels():
-    from auv_excite.design_cli import channels_from_arguments
+    from auv_excite.cli.design import channels_from_arguments
 
     assert channels_from_arguments("6dof", None, None, None) is None  # the paper's default
     ch = channels_from_arguments("6dof", "delta_sR,delta_sL,X_prop", 20, 1.5, 8.0)
@@ -411,8 +411,8 @@ def test_sway_robust_design_keeps_the_measured_constraint_under_the_prior():
 
 @pytest.mark.slow
 def test_cli_writes_a_loadable_profile_with_the_design_block(tmp_path):
-    from auv_excite.design_cli import run_design_cli
-    from auv_excite.profiles import load_profile
+    from auv_excite.cli.design import run_design_cli
+    from auv_excite.signals.profiles import load_profile
 
     p = argparse.ArgumentParser()
     add_design_arguments(p)
@@ -450,8 +450,8 @@ def test_cli_writes_a_loadable_profile_with_the_design_block(tmp_path):
     ],
 )
 def test_cli_refuses_files_it_would_lose_work_on_before_designing(tmp_path, argv, message):
-    from auv_excite.design_cli import _check_files
-    from auv_excite.errors import AuvExciteError
+    from auv_excite.cli.design import _check_files
+    from auv_excite.core.errors import AuvExciteError
 
     (tmp_path / "old.npz").write_bytes(b"an earlier run")
     p = argparse.ArgumentParser()
@@ -468,7 +468,7 @@ def test_population_statistics_do_not_depend_on_how_the_batch_is_split():
     # The designer splits each population over min(4, cores) threads; a seed must give
     # the same design on a 2-core CI runner and a 16-core workstation, so the rows' numbers
     # must not depend on the chunk shape (batch 80 in 1, 2 or 4 calls of 80, 40, 24 rows).
-    from auv_excite.design import aprbs_input
+    from auv_excite.design.problem import aprbs_input
 
     pr = DesignProblem()
     out = {}

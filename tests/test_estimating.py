@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from auv_excite.contract import Measurement, Trial
-from auv_excite.errors import AuvExciteError
+from auv_excite.core.errors import AuvExciteError
+from auv_excite.middleware.contract import Measurement, Trial
+from auv_excite.middleware.nodes.estimating import assemble
 from auv_excite.models import build_model
-from auv_excite.nodes_impl.estimating import assemble
 
 MODEL = build_model("sway")
 TRIAL = Trial(seq=0, stamp_ns=0, trial_id="w", event="start", duration=3.0, sample_period=0.05)

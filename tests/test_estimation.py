@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from auv_excite.estimation import (
+from auv_excite.identification.estimation import (
     EstimationError,
     _Problem,
     add_estimate_arguments,
@@ -16,9 +16,9 @@ from auv_excite.estimation import (
     save_measurement,
 )
 from auv_excite.models import build_model
-from auv_excite.sensitivity import output_sensitivities
+from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.models.simulation import simulate
 from auv_excite.signals import random_aprbs, time_grid
-from auv_excite.simulation import simulate
 
 DT = 0.05
 DEG = np.pi / 180
@@ -87,7 +87,7 @@ def test_crlb_is_that_of_the_fisher_information_at_the_estimate(sway):
     np.testing.assert_allclose(res.fim, M, rtol=1e-9)
     np.testing.assert_allclose(res.crlb_std, np.sqrt(np.diag(np.linalg.inv(M))), rtol=1e-8)
     # ... and the core's information module gives the same bound from the same FIM.
-    from auv_excite.information import crlb_std, fisher_information
+    from auv_excite.design.information import crlb_std, fisher_information
 
     np.testing.assert_allclose(fisher_information(S, sigma), M, rtol=1e-10)
     np.testing.assert_allclose(res.crlb_std, crlb_std(M), rtol=1e-8)
@@ -197,7 +197,7 @@ def test_a_measurement_file_without_an_output_is_refused(tmp_path, sway):
 
 
 def test_estimate_cli_fits_a_profile_and_a_measurement(tmp_path, sway, capsys):
-    profiles = pytest.importorskip("auv_excite.profiles")
+    profiles = pytest.importorskip("auv_excite.signals.profiles")
     Profile, save_profile = profiles.Profile, profiles.save_profile
 
     model, t, u, y, sigma = sway

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from auv_excite.estimation import estimate
-from auv_excite.evaluation import (
+from auv_excite.cli.evaluation import add_evaluate_arguments, run_evaluate_cli
+from auv_excite.identification.estimation import estimate
+from auv_excite.identification.evaluation import (
     Z_95,
     EvaluationError,
     Experiment,
@@ -19,7 +20,6 @@ from auv_excite.evaluation import (
     format_result,
     monte_carlo,
 )
-from auv_excite.evaluation_cli import add_evaluate_arguments, run_evaluate_cli
 from auv_excite.models import build_model
 from auv_excite.signals import random_aprbs, time_grid
 
@@ -205,7 +205,7 @@ def test_coverage_is_of_the_intervals_each_run_reports_around_its_estimate(sway)
 
 
 def test_a_run_without_a_finite_bound_is_a_miss_and_has_no_normalised_error(sway):
-    from auv_excite.evaluation import RunRecord, _summarise
+    from auv_excite.identification.evaluation import RunRecord, _summarise
 
     model = sway.build_model()
     th = list(model.theta_nominal)
@@ -320,7 +320,7 @@ def test_six_dof_most_parameters_are_efficient_small_run():
 
 def _save_sway_profile(path, sway, **extra):
     """The sway experiment's input as a 60 s profile file (``extra``: e.g. ``design``)."""
-    from auv_excite.profiles import Profile, save_profile
+    from auv_excite.signals.profiles import Profile, save_profile
 
     profile = Profile(
         model="sway",
@@ -420,7 +420,7 @@ _CALLS = {"n": 0}
 
 
 def _fit_interrupted_at_the_fourth_run(*args, **kwargs):
-    from auv_excite.estimation import estimate
+    from auv_excite.identification.estimation import estimate
 
     _CALLS["n"] += 1
     if _CALLS["n"] == 4:
@@ -429,7 +429,7 @@ def _fit_interrupted_at_the_fourth_run(*args, **kwargs):
 
 
 def test_an_interrupted_campaign_keeps_the_runs_that_finished(sway, tmp_path, monkeypatch):
-    from auv_excite.evaluation import CampaignInterrupted, format_result
+    from auv_excite.identification.evaluation import CampaignInterrupted, format_result
 
     _CALLS["n"] = 0
     cfg = MonteCarloConfig(runs=10, uncertainty=0.0, seed=3)
@@ -449,8 +449,8 @@ def test_an_interrupted_campaign_keeps_the_runs_that_finished(sway, tmp_path, mo
     assert part.to_dict()["runs_requested"] == 10
     assert "10 runs" not in format_result(part) and "of 10 asked for" in format_result(part)
     # `auv-excite evaluate` reports and writes them, and exits 130
-    import auv_excite.evaluation_cli as cli
-    from auv_excite.profiles import profile_from_input, save_profile
+    import auv_excite.cli.evaluation as cli
+    from auv_excite.signals.profiles import profile_from_input, save_profile
 
     def interrupted(*a, **kw):
         raise CampaignInterrupted(part)

@@ -6,7 +6,12 @@ import os
 
 import pytest
 
-from auv_excite.files import OutputPathError, check_output_path, write_atomic, write_json_result
+from auv_excite.core.files import (
+    OutputPathError,
+    check_output_path,
+    write_atomic,
+    write_json_result,
+)
 
 
 def test_write_atomic_writes_and_replaces_keeping_the_files_mode(tmp_path):

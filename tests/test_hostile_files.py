@@ -1,5 +1,5 @@
 """Hostile input files: whatever a profile, vehicle or measurement file holds, reading it
-gives the object or an :class:`~auv_excite.errors.AuvExciteError` (exit 2, one line), never
+gives the object or an :class:`~auv_excite.core.errors.AuvExciteError` (exit 2, one line), never
 another exception.
 
 The documents are generated (hypothesis): random JSON values, deep nesting, integers far
@@ -20,12 +20,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from auv_excite.cli import main
-from auv_excite.errors import AuvExciteError, ProfileError
-from auv_excite.estimation import MEASUREMENT_FORMAT, load_measurement
-from auv_excite.profiles import FORMAT, Profile, load_profile
-from auv_excite.vehicle import Vehicle, load_vehicle
-from auv_excite.vehicles import shipped_path
+from auv_excite.cli.main import main
+from auv_excite.core.errors import AuvExciteError, ProfileError
+from auv_excite.identification.estimation import MEASUREMENT_FORMAT, load_measurement
+from auv_excite.models.vehicle import Vehicle, load_vehicle
+from auv_excite.models.vehicles import shipped_path
+from auv_excite.signals.profiles import FORMAT, Profile, load_profile
 
 SHIPPED_TOML = shipped_path("hydrolab300").read_text(encoding="utf-8")
 N = 8  # samples of the generated profiles
@@ -388,7 +388,7 @@ def _sphere(x):
 @functools.cache
 def _checkpoint() -> dict:
     """The arrays of a real checkpoint (2 dimensions, 6 particles), ``meta`` its JSON."""
-    from auv_excite.pso import PSOOptions, minimize_pso
+    from auv_excite.design.pso import PSOOptions, minimize_pso
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "swarm.npz"
@@ -408,7 +408,7 @@ def _checkpoint_meta() -> dict:
     key=st.sampled_from(["", "x", "v", "f", "checked", "hist_nfev", "lb"]),
 )
 def test_a_checkpoint_with_a_hostile_value_resumes_or_is_refused(tmp_path, meta, key):
-    from auv_excite.pso import CheckpointError, ParticleSwarm, PSOOptions
+    from auv_excite.design.pso import CheckpointError, ParticleSwarm, PSOOptions
 
     data = dict(_checkpoint(), meta=np.array(meta))
     if key:  # and one array of another shape
@@ -424,7 +424,7 @@ def test_a_checkpoint_with_a_hostile_value_resumes_or_is_refused(tmp_path, meta,
 
 
 def test_the_real_checkpoint_resumes(tmp_path):
-    from auv_excite.pso import ParticleSwarm, PSOOptions
+    from auv_excite.design.pso import ParticleSwarm, PSOOptions
 
     path = tmp_path / "ck.npz"
     np.savez(path, **_checkpoint())

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from auv_excite.information import (
+from auv_excite.design.information import (
     analyse,
     criterion,
     crlb_covariance,
@@ -14,7 +14,7 @@ from auv_excite.information import (
     relative_crlb,
 )
 from auv_excite.models import build_model
-from auv_excite.noise import NoiseModel, add_noise
+from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.signals import random_aprbs, time_grid
 
 

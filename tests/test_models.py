@@ -7,12 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from auv_excite._jax import jax, jnp
-from auv_excite.errors import ModelError
+from auv_excite.core.errors import ModelError
+from auv_excite.core.jaxtools import jax, jnp
 from auv_excite.models import build_model
+from auv_excite.models.simulation import simulate
 from auv_excite.models.sixdof import mass_matrices
-from auv_excite.simulation import simulate
-from auv_excite.vehicle import HYDRODYNAMIC_DERIVATIVES, load_vehicle
+from auv_excite.models.vehicle import HYDRODYNAMIC_DERIVATIVES, load_vehicle
 
 DT = 0.05  # [s], MODEL.md §6-7
 DAMPING = [n for n in HYDRODYNAMIC_DERIVATIVES if not n.endswith("dot")]

@@ -9,11 +9,11 @@ import threading
 import numpy as np
 import pytest
 
-from auv_excite.errors import AuvExciteError
-from auv_excite.nodes_impl.identifier import IdentifierConfig, run_identifier
-from auv_excite.nodes_impl.player import PlayerConfig, PlayPlan, default_envelope
-from auv_excite.nodes_impl.sim import SimConfig
-from auv_excite.zenoh_config import ZenohSettings, free_tcp_ports
+from auv_excite.core.errors import AuvExciteError
+from auv_excite.middleware.nodes.identifier import IdentifierConfig, run_identifier
+from auv_excite.middleware.nodes.player import PlayerConfig, PlayPlan, default_envelope
+from auv_excite.middleware.nodes.sim import SimConfig
+from auv_excite.middleware.zenoh_config import ZenohSettings, free_tcp_ports
 
 
 def _plan() -> PlayPlan:
@@ -52,7 +52,7 @@ def test_wellformed_endpoints_pass(endpoint):
 
 @pytest.mark.parametrize("trial_id", ["../escaped", "a/b", ".hidden", "", "x" * 129, "sp ace"])
 def test_trial_ids_that_are_not_a_file_stem_are_refused(trial_id, tmp_path):
-    from auv_excite.trial import TrialSpec
+    from auv_excite.middleware.trial import TrialSpec
 
     with pytest.raises(AuvExciteError, match="letters, digits"):
         IdentifierConfig(trial_id=trial_id, out_dir=tmp_path)
@@ -102,11 +102,11 @@ def test_sim_settings_are_refused_before_the_node_starts(kwargs, message):
 
 
 def test_cli_refusals_say_what_the_user_typed(capsys, tmp_path):
-    from auv_excite.cli import main
+    from auv_excite.cli.main import main
 
     assert main(["node", "sim", "--rate-limit-deg", "-1"]) == 2
     assert "--rate-limit-deg must be > 0 [deg/s], got -1.0" in capsys.readouterr().err
-    prof = "auv_excite/profiles_data/sway-robust.json"
+    prof = "auv_excite/signals/designs/sway-robust.json"
     assert main(["node", "player", "--profile", prof, "--envelope", "v=0.1", "--envelope",
                  "none"]) == 2  # fmt: skip
     assert "cannot be given with limits" in capsys.readouterr().err
@@ -115,7 +115,7 @@ def test_cli_refusals_say_what_the_user_typed(capsys, tmp_path):
                  "--out", str(tmp_path / "logs")]) == 2  # fmt: skip
     assert "cannot be given with limits" in capsys.readouterr().err
     assert not (tmp_path / "logs").exists()
-    assert main(["trial", "--profile", "auv_excite/profiles_data/6dof-robust.json",
+    assert main(["trial", "--profile", "auv_excite/signals/designs/6dof-robust.json",
                  "--model", "sway"]) == 2  # fmt: skip
     assert "is a '6dof' profile" in capsys.readouterr().err
 
@@ -144,7 +144,7 @@ def test_identifier_whose_listen_port_is_taken_leaves_no_log(tmp_path):
 
 
 def test_replay_publish_needs_somewhere_to_publish(tmp_path, capsys):
-    from auv_excite.cli import main
+    from auv_excite.cli.main import main
 
     log = tmp_path / "x.mcap"
     log.write_bytes(b"")  # never read: the options are refused first
@@ -164,8 +164,8 @@ def test_a_trial_whose_identifier_dies_at_once_ends_without_waiting_and_without_
     # the player (a clean stop before the trial) once the grace period has passed.
     import json
 
-    from auv_excite.cli import main
-    from auv_excite.nodes_impl.common import SUMMARY_PREFIX
+    from auv_excite.cli.main import main
+    from auv_excite.middleware.nodes.common import SUMMARY_PREFIX
 
     code = main(["trial", "--rate-factor", "4", "--rerun-connect", "notaurl", "--out",
                  str(tmp_path), "--trial-id", "RC"])  # fmt: skip

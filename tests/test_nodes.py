@@ -11,9 +11,8 @@ import time
 import numpy as np
 import pytest
 
-from auv_excite import contract as c
-from auv_excite.models import build_model
-from auv_excite.nodes_impl import (
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.nodes import (
     IdentifierConfig,
     NodeExit,
     PlayerConfig,
@@ -23,9 +22,10 @@ from auv_excite.nodes_impl import (
     run_player,
     run_sim,
 )
-from auv_excite.recording import read_log
-from auv_excite.replay import replay_log
-from auv_excite.zenoh_config import free_tcp_ports, mesh, open_session
+from auv_excite.middleware.recording import read_log
+from auv_excite.middleware.replay import replay_log
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
+from auv_excite.models import build_model
 
 KEYS = c.Keys("hydrolab300")
 SIGMA = {"v": 2e-4, "vdot": 5e-4}
@@ -341,8 +341,8 @@ def test_ten_thousand_malformed_payloads_per_key_are_counted_and_stall_nothing(t
 
 
 def test_replay_publish_republishes_the_log_on_its_timing_faster(tmp_path):
-    from auv_excite.recording import McapRecorder
-    from auv_excite.replay import publish_log
+    from auv_excite.middleware.recording import McapRecorder
+    from auv_excite.middleware.replay import publish_log
 
     path = tmp_path / "pub.mcap"
     with McapRecorder(path, KEYS) as rec:
@@ -393,7 +393,7 @@ def test_six_dof_sim_truth_carries_the_ned_position_for_the_review():
 def test_an_unexpected_estimator_error_fails_the_final_estimate_and_keeps_the_worker(monkeypatch):
     # A bug in the estimator must not leave the identifier waiting for an estimate that
     # will never come (it waited until the launcher's deadline).
-    import auv_excite.nodes_impl.identifier as ident
+    import auv_excite.middleware.nodes.identifier as ident
 
     class Session:
         def declare_publisher(self, *args, **kwargs):
@@ -423,7 +423,7 @@ def test_an_unexpected_estimator_error_fails_the_final_estimate_and_keeps_the_wo
 
 def test_a_misspelt_output_in_sigma_or_envelope_is_refused():
     # Silently skipped, a typo left an output noise-free or the run without envelope.
-    from auv_excite.errors import AuvExciteError
+    from auv_excite.core.errors import AuvExciteError
 
     with pytest.raises(AuvExciteError, match=r"unknown output\(s\) \['vdt'\].*\['v', 'vdot'\]"):
         SimConfig(sigma={"vdt": 1e-3})
@@ -435,7 +435,7 @@ def test_a_misspelt_output_in_sigma_or_envelope_is_refused():
 
 
 def test_default_envelope_leaves_out_outputs_the_plan_does_not_move():
-    from auv_excite.nodes_impl.player import default_envelope
+    from auv_excite.middleware.nodes.player import default_envelope
 
     plan = sway_plan()
     quiet = dataclasses.replace(plan, u=np.zeros_like(plan.u))  # at rest nothing moves:
@@ -446,7 +446,7 @@ def test_default_envelope_leaves_out_outputs_the_plan_does_not_move():
 
 def test_identifier_reviews_only_its_trial_and_survives_error_reports(review_spy):
     # An error report carries no trial_id; reading one crashed the identifier's loop.
-    from auv_excite.nodes_impl.identifier import _log_review
+    from auv_excite.middleware.nodes.identifier import _log_review
 
     review = review_spy()
     trial = c.Trial(0, 1, "tr", "start", channels=["delta_r"], identified=["Yv"])
@@ -483,7 +483,7 @@ def test_a_player_whose_supervisor_dies_stops_the_trial_the_safe_way(monkeypatch
     """The watcher thread is killed on purpose mid-trial: the player must not play on."""
     import ctypes
 
-    from auv_excite.nodes_impl import player as player_module
+    from auv_excite.middleware.nodes import player as player_module
 
     original = player_module._Watcher._measurement
     calls = []
@@ -521,8 +521,8 @@ def test_replay_equals_live_for_an_aborted_and_a_killed_trial(tmp_path, ending):
     import signal
     import subprocess
 
-    from auv_excite.profiles import Profile, save_profile
-    from auv_excite.trial import _zenoh_args, node_command
+    from auv_excite.middleware.trial import _zenoh_args, node_command
+    from auv_excite.signals.profiles import Profile, save_profile
 
     z_id, z_sim, z_play, z_probe = mesh(free_tcp_ports(4))
     tid = f"t-{ending}"

@@ -10,8 +10,13 @@ import time
 import pytest
 from test_nodes_tls import SETTLE, doc_acl, drain, wait_until
 
-from auv_excite import contract as c
-from auv_excite.zenoh_config import ZenohConfigError, ZenohSettings, free_tcp_ports, open_session
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.zenoh_config import (
+    ZenohConfigError,
+    ZenohSettings,
+    free_tcp_ports,
+    open_session,
+)
 
 KEYS = c.Keys("hydrolab300")
 

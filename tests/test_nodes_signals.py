@@ -14,13 +14,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from auv_excite import contract as c
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.nodes import (
+    NodeExit,
+    PlayerConfig,
+    PlayPlan,
+    SimConfig,
+    run_player,
+    run_sim,
+)
+from auv_excite.middleware.nodes.common import SUMMARY_PREFIX
+from auv_excite.middleware.recording import read_log
+from auv_excite.middleware.replay import replay_log
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
 from auv_excite.models import build_model
-from auv_excite.nodes_impl import NodeExit, PlayerConfig, PlayPlan, SimConfig, run_player, run_sim
-from auv_excite.nodes_impl.common import SUMMARY_PREFIX
-from auv_excite.recording import read_log
-from auv_excite.replay import replay_log
-from auv_excite.zenoh_config import free_tcp_ports, mesh, open_session
 
 KEYS = c.Keys("hydrolab300")
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,7 +47,7 @@ def sway_plan(duration: float) -> PlayPlan:
 
 
 def start_node(name, settings, *args, out=None):
-    cmd = [sys.executable, "-m", "auv_excite.middleware_cli", "node", name, *args]
+    cmd = [sys.executable, "-m", "auv_excite.cli.middleware", "node", name, *args]
     for ep in settings.listen:
         cmd += ["--listen", ep]
     for ep in settings.connect:
@@ -106,7 +113,7 @@ def test_node_exits_cleanly_on_signal(node, sig, tmp_path):
 @pytest.mark.realtime
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_player_stopped_mid_trial_aborts_it_cleanly(sig, tmp_path):
-    from auv_excite.profiles import profile_from_input, save_profile
+    from auv_excite.signals.profiles import profile_from_input, save_profile
 
     plan = sway_plan(30.0)  # far longer than the test: the signal lands mid-trial
     profile = save_profile(

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from auv_excite.cli import main
-from auv_excite.files import OutputPathError, check_not_input, same_file
-from auv_excite.profiles import FORMAT
-from auv_excite.vehicles import shipped_path
+from auv_excite.cli.main import main
+from auv_excite.core.files import OutputPathError, check_not_input, same_file
+from auv_excite.models.vehicles import shipped_path
+from auv_excite.signals.profiles import FORMAT
 
 N = 20  # samples of the test profile
 
@@ -161,7 +161,9 @@ def test_reproduce_out_over_its_designs_is_refused(tmp_path, capsys, kind):
     designs = tmp_path / "designs-in"
     designs.mkdir()
     robust = designs / "sway-robust.json"
-    shutil.copyfile(Path(__file__).parents[1] / "auv_excite/profiles_data/sway-robust.json", robust)
+    shutil.copyfile(
+        Path(__file__).parents[1] / "auv_excite/signals/designs/sway-robust.json", robust
+    )
     out = tmp_path / "report"
     if kind == "same-folder":  # --out DIR with DIR/designs the --designs folder itself
         out.mkdir()
@@ -221,8 +223,8 @@ def test_a_different_file_with_the_same_bytes_is_no_clash(tmp_path):
 def test_a_regular_file_under_dev_shm_is_still_compared():
     import tempfile
 
-    from auv_excite.errors import AuvExciteError
-    from auv_excite.files import check_not_input
+    from auv_excite.core.errors import AuvExciteError
+    from auv_excite.core.files import check_not_input
 
     if not Path("/dev/shm").is_dir():
         pytest.skip("no /dev/shm here")

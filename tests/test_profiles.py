@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from auv_excite.errors import ProfileError, VehicleFileError
+from auv_excite.core.errors import ProfileError, VehicleFileError
 from auv_excite.models import build_model
-from auv_excite.profiles import FORMAT, load_profile, profile_from_input, save_profile
+from auv_excite.signals.profiles import FORMAT, load_profile, profile_from_input, save_profile
 
 
 def _doc(n=5, channels=("delta_r",), model="sway"):
@@ -96,7 +96,7 @@ def test_thrust_channel_bounds(tmp_path):
 
 
 def test_a_profile_is_refused_when_it_could_not_be_used_again(tmp_path):
-    from auv_excite.vehicle import Vehicle, load_vehicle
+    from auv_excite.models.vehicle import Vehicle, load_vehicle
 
     u = np.zeros((20, 1))
     v = load_vehicle("hydrolab300")
@@ -121,7 +121,7 @@ def test_a_profile_is_refused_when_it_could_not_be_used_again(tmp_path):
 
 
 def _shipped_toml() -> str:
-    from auv_excite.vehicles import shipped_path
+    from auv_excite.models.vehicles import shipped_path
 
     return shipped_path("hydrolab300").read_text(encoding="utf-8")
 

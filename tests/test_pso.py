@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from auv_excite.pso import (
+from auv_excite.design.pso import (
     CheckpointError,
     LazyViolation,
     ParticleSwarm,

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from auv_excite import contract as c
-from auv_excite.recording import McapRecorder, RecordingError, SequenceTracker, read_log
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.recording import McapRecorder, RecordingError, SequenceTracker, read_log
 
 KEYS = c.Keys("testbot")
 
@@ -124,8 +124,8 @@ def test_sigkilled_recorder_loses_at_most_the_flush_period(tmp_path):
     script = textwrap.dedent(
         f"""
         import time, sys
-        from auv_excite import contract as c
-        from auv_excite.recording import McapRecorder
+        from auv_excite.middleware import contract as c
+        from auv_excite.middleware.recording import McapRecorder
         keys = c.Keys("testbot")
         rec = McapRecorder({str(path)!r}, keys, flush_period=0.1)
         k = 0
@@ -176,7 +176,7 @@ def test_recorder_never_overwrites_a_log(tmp_path):
 
 
 def test_free_log_stem_counts_up_past_existing_logs(tmp_path):
-    from auv_excite.recording import free_log_stem
+    from auv_excite.middleware.recording import free_log_stem
 
     assert free_log_stem(tmp_path, "t1") == "t1"
     (tmp_path / "t1.mcap").write_bytes(b"")

@@ -15,9 +15,9 @@ import re
 
 import pytest
 
-from auv_excite.paper import PAPER_TABLE5
-from auv_excite.profiles_data import shipped_design
-from auv_excite.reproduce import (
+from auv_excite.reproduce.figures import coverage_sentence
+from auv_excite.reproduce.paper import PAPER_TABLE5
+from auv_excite.reproduce.report import (
     FULL,
     QUICK,
     Budget,
@@ -25,7 +25,7 @@ from auv_excite.reproduce import (
     ReproduceOptions,
     compute_claims,
 )
-from auv_excite.reproduce_figures import coverage_sentence
+from auv_excite.signals.designs import shipped_design
 
 FIGURES = (
     "fig4_sway_designs.png",
@@ -119,7 +119,7 @@ def test_claims_follow_the_numbers():
 def test_paired_comparisons_decide_and_are_reported():
     import numpy as np
 
-    from auv_excite.reproduce import paired_difference
+    from auv_excite.reproduce.report import paired_difference
 
     rng = np.random.default_rng(0)
     a = rng.uniform(1.0, 2.0, 400)
@@ -158,8 +158,8 @@ def test_backed_off_design_is_the_largest_scaling_that_keeps_the_envelope():
     import numpy as np
 
     from auv_excite.models import build_model
-    from auv_excite.profiles import load_profile
-    from auv_excite.reproduce import backed_off_input, measured_vdot_kept, prior_draws
+    from auv_excite.reproduce.report import backed_off_input, measured_vdot_kept, prior_draws
+    from auv_excite.signals.profiles import load_profile
 
     model = build_model("sway")
     u = np.asarray(load_profile(shipped_design("sway-optimal")).u)
@@ -175,8 +175,8 @@ def test_backed_off_design_is_the_largest_scaling_that_keeps_the_envelope():
         < 0.99
     )
     # The noise is the Monte Carlo's: SNR 30 on each run's own RMS (NoiseModel), added to v̇.
-    from auv_excite.noise import NoiseModel
-    from auv_excite.simulation import simulate
+    from auv_excite.models.noise import NoiseModel
+    from auv_excite.models.simulation import simulate
 
     y = simulate(model, np.broadcast_to(u, (200, *u.shape)), 0.05, theta).y
     z = y[..., 1] + noise * NoiseModel(snr=30.0).sigma(y)[:, 1, None]
@@ -208,7 +208,7 @@ def test_options_and_budgets_are_validated():
 
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
-    from auv_excite.cli import main
+    from auv_excite.cli.main import main
 
     out = tmp_path_factory.mktemp("reproduce")
     assert main(["reproduce", "--quick", "--out", str(out), "--seed", "0"]) == 0
@@ -325,7 +325,7 @@ def test_quick_report_reproduces_what_a_small_budget_must(quick_report):
     ],
 )
 def test_report_only_refuses_a_results_json_it_did_not_write(tmp_path, capsys, text, message):
-    from auv_excite.cli import main
+    from auv_excite.cli.main import main
 
     (tmp_path / "results.json").write_text(text, encoding="utf-8")
     assert main(["reproduce", "--quick", "--report-only", "--out", str(tmp_path)]) == 2
@@ -337,7 +337,7 @@ def test_report_only_refuses_a_results_json_it_did_not_write(tmp_path, capsys, t
 
 
 def test_a_designs_folder_that_is_not_there_is_refused_before_any_work(tmp_path, capsys):
-    from auv_excite.cli import main
+    from auv_excite.cli.main import main
 
     out = tmp_path / "rep"
     for designs, what in ((tmp_path / "none", "does not exist"), (__file__, "is not a directory")):
@@ -351,7 +351,7 @@ def test_a_designs_folder_that_is_not_there_is_refused_before_any_work(tmp_path,
 def test_a_figure_is_written_whole_or_not_at_all(tmp_path):
     import matplotlib.pyplot as plt
 
-    from auv_excite.reproduce_figures import save_figure
+    from auv_excite.reproduce.figures import save_figure
 
     target = tmp_path / "fig.png"
     target.write_bytes(b"the figure of an earlier run")

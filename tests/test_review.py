@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from auv_excite import contract as c
-from auv_excite.review import ReviewError, ReviewLog, euler_to_quaternion
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.review import ReviewError, ReviewLog, euler_to_quaternion
 
 
 def test_quaternion_of_zyx_euler_angles():
@@ -127,8 +127,8 @@ def test_review_keeps_only_the_trials_samples_on_its_timeline(tmp_path):
 def test_replay_review_follows_the_logs_first_trial(review_spy):
     # write_review sends the first trial's messages (start, samples, estimates) and nothing
     # recorded between trials or of a later one.
-    from auv_excite.recording import LogContents, LogMessage
-    from auv_excite.replay import write_review
+    from auv_excite.middleware.recording import LogContents, LogMessage
+    from auv_excite.middleware.replay import write_review
 
     start = c.Trial(1, 1, "A", "start", model="sway", vehicle="hydrolab300",
                     channels=["delta_r"], identified=["Yvdot", "Yv", "Yvv"])  # fmt: skip
@@ -153,9 +153,9 @@ def test_replay_review_follows_the_logs_first_trial(review_spy):
 def _synthetic_sway_log(path, n=200, dt=0.05):
     """A recorded sway trial without the nodes: 10 s of the nominal vehicle under a rudder
     doublet, lightly noisy. Returns the model."""
+    from auv_excite.middleware.recording import McapRecorder
     from auv_excite.models import build_model
-    from auv_excite.recording import McapRecorder
-    from auv_excite.simulation import simulate
+    from auv_excite.models.simulation import simulate
 
     keys = c.Keys("hydrolab300")
     model = build_model("sway")
@@ -178,8 +178,8 @@ def test_replay_with_review_decodes_the_log_once(tmp_path, monkeypatch, capsys):
     # `replay LOG --rrd R` estimates and reviews from one decoding of the log.
     import json
 
-    from auv_excite.cli import main
-    from auv_excite.recording import LogMessage
+    from auv_excite.cli.main import main
+    from auv_excite.middleware.recording import LogMessage
 
     path = tmp_path / "syn.mcap"
     model = _synthetic_sway_log(path)
@@ -204,7 +204,7 @@ def test_replay_with_review_decodes_the_log_once(tmp_path, monkeypatch, capsys):
     ],
 )
 def test_replay_refuses_bad_options_before_reading_the_log(tmp_path, capsys, extra, message):
-    from auv_excite.cli import main
+    from auv_excite.cli.main import main
 
     path = tmp_path / "syn.mcap"
     _synthetic_sway_log(path)
@@ -218,8 +218,8 @@ def test_replay_refuses_bad_options_before_reading_the_log(tmp_path, capsys, ext
 def test_replay_prints_the_estimate_even_if_the_review_cannot_be_written(
     tmp_path, monkeypatch, capsys
 ):
-    import auv_excite.replay as replay
-    from auv_excite.cli import main
+    import auv_excite.middleware.replay as replay
+    from auv_excite.cli.main import main
 
     path = tmp_path / "syn.mcap"
     _synthetic_sway_log(path)
@@ -234,8 +234,8 @@ def test_replay_prints_the_estimate_even_if_the_review_cannot_be_written(
 
 
 def test_replay_of_a_log_without_a_trial_names_the_file(tmp_path, capsys):
-    from auv_excite.cli import main
-    from auv_excite.recording import McapRecorder
+    from auv_excite.cli.main import main
+    from auv_excite.middleware.recording import McapRecorder
 
     path = tmp_path / "empty.mcap"
     with McapRecorder(path, c.Keys("hydrolab300")):

@@ -1,13 +1,13 @@
-"""The one rule for random state (auv_excite.rng), and that the entry points use it."""
+"""The one rule for random state (auv_excite.core.rng), and that the entry points use it."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from auv_excite.noise import add_noise
-from auv_excite.pso import PSOOptions, minimize_pso
-from auv_excite.rng import RandomStateError, as_generator
+from auv_excite.core.rng import RandomStateError, as_generator
+from auv_excite.design.pso import PSOOptions, minimize_pso
+from auv_excite.models.noise import add_noise
 from auv_excite.signals import random_aprbs
 
 

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from auv_excite import contract as c
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.nodes.player import plan_from_profile
+from auv_excite.middleware.nodes.sim import noise_sigma_for_profile
+from auv_excite.middleware.recording import read_log
+from auv_excite.middleware.replay import replay_log
+from auv_excite.middleware.trial import _summary, _zenoh_args, node_command
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models import build_model
-from auv_excite.nodes_impl.player import plan_from_profile
-from auv_excite.nodes_impl.sim import noise_sigma_for_profile
-from auv_excite.recording import read_log
-from auv_excite.replay import replay_log
-from auv_excite.trial import _summary, _zenoh_args, node_command
-from auv_excite.zenoh_config import free_tcp_ports, mesh
 
 ROGUE = Path(__file__).with_name("rogue_peer.py")
 RATE = 1.0
@@ -29,7 +29,7 @@ RATE = 1.0
 def profile(tmp_path_factory):
     path = tmp_path_factory.mktemp("profile") / "p.json"
     subprocess.run(
-        [sys.executable, "-m", "auv_excite.cli", "signal", "aprbs", "--model", "sway",
+        [sys.executable, "-m", "auv_excite.cli.main", "signal", "aprbs", "--model", "sway",
          "--duration", "14", "--seed", "5", "--out", str(path)],
         check=True, capture_output=True,
     )  # fmt: skip

@@ -1,6 +1,7 @@
 """Exact sensitivities agree with the paper's finite differences; FIM properties.
 
-FIM = Σ_i S_iᵀ diag(1/σ²) S_i (paper Eq. 5), from :func:`auv_excite.information.fisher_information`.
+FIM = Σ_i S_iᵀ diag(1/σ²) S_i (paper Eq. 5), from
+:func:`auv_excite.design.information.fisher_information`.
 """
 
 from __future__ import annotations
@@ -11,15 +12,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from auv_excite._jax import jax, jnp
-from auv_excite.information import fisher_information
-from auv_excite.sensitivity import (
+from auv_excite.core.jaxtools import jax, jnp
+from auv_excite.design.information import fisher_information
+from auv_excite.models.sensitivity import (
     gram_function,
     output_gram,
     output_sensitivities,
     output_sensitivities_fd,
 )
-from auv_excite.simulation import simulate, trajectory_function
+from auv_excite.models.simulation import simulate, trajectory_function
 
 DT = 0.05  # [s]
 N_SWAY = 400  # 20 s

@@ -11,7 +11,7 @@ v̇ at each sample from the equation with the input held from that sample; white
 30 (σ = RMS of the run's own noise-free v̇ / 30, MODEL.md §8) on v̇; the envelope
 |v̇| ≤ 0.05 m/s² must hold at every sample of the measured v̇. Only the profile JSON and the
 vehicle file's constants are read (the profile found through
-:func:`auv_excite.profiles_data.shipped_design`); nothing of the package's models or
+:func:`auv_excite.signals.designs.shipped_design`); nothing of the package's models or
 integrators is used.
 """
 
@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from auv_excite.profiles_data import shipped_design
-from auv_excite.vehicle import load_vehicle
+from auv_excite.models.vehicle import load_vehicle
+from auv_excite.signals.designs import shipped_design
 
 BOUND = 0.05  # [m/s²] the paper's sway-acceleration envelope
 DRAWS = 1000
@@ -85,7 +85,7 @@ def test_outside_simulator_agrees_with_the_package_at_nominal():
     # The check below is only as good as its simulator: at nominal it must reproduce the
     # package's RK4 outputs to within RK4's own discretisation error (h = 0.05 s, τ ≈ 0.19 s).
     from auv_excite.models import build_model
-    from auv_excite.simulation import simulate
+    from auv_excite.models.simulation import simulate
 
     u, dt, _ = _profile("robust")
     theta = load_vehicle("hydrolab300").values(["Yvdot", "Yv", "Yvv"])[None, :]

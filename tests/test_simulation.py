@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from auv_excite.errors import ModelError
-from auv_excite.simulation import broadcast_batch, make_stepper, simulate
+from auv_excite.core.errors import ModelError
+from auv_excite.models.simulation import broadcast_batch, make_stepper, simulate
 
 DT = 0.05  # [s]
 
@@ -103,8 +103,8 @@ def test_stepper_matches_scan(sixdof):
 def test_reduce_folds_the_outputs_the_scan_would_stack(sixdof):
     # The designer's constraint check folds Σy² and max|y| into the scan instead of
     # stacking y; the fold must see exactly the outputs simulate() returns.
-    from auv_excite._jax import jax, jnp
-    from auv_excite.simulation import trajectory_function
+    from auv_excite.core.jaxtools import jax, jnp
+    from auv_excite.models.simulation import trajectory_function
 
     rng = np.random.default_rng(11)
     u = _steps(rng, 80, 4, 10, np.deg2rad(10))

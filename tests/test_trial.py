@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from auv_excite import contract as c
+from auv_excite.middleware import contract as c
+from auv_excite.middleware.nodes.common import SUMMARY_PREFIX
+from auv_excite.middleware.recording import read_log
+from auv_excite.middleware.trial import TrialSpec, launch_trial
 from auv_excite.models import build_model
-from auv_excite.nodes_impl.common import SUMMARY_PREFIX
-from auv_excite.profiles import profile_from_input, save_profile
-from auv_excite.recording import read_log
 from auv_excite.signals import time_grid
+from auv_excite.signals.profiles import profile_from_input, save_profile
 from auv_excite.signals.standard import standard_input
-from auv_excite.trial import TrialSpec, launch_trial
 
 ROOT = Path(__file__).resolve().parent.parent
 KEYS = c.Keys("hydrolab300")
@@ -30,7 +30,7 @@ def _rerun() -> str:
 def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     """``auv-excite {trial,replay} ...`` in a fresh interpreter."""
     return subprocess.run(
-        [sys.executable, "-m", "auv_excite.middleware_cli", *map(str, args)],
+        [sys.executable, "-m", "auv_excite.cli.middleware", *map(str, args)],
         capture_output=True, text=True, timeout=timeout, cwd=ROOT,
     )  # fmt: skip
 
@@ -258,14 +258,14 @@ def test_sixdof_replay_cli_reproduces_the_live_final_estimate(sixdof_trial):
     ],
 )
 def test_trial_spec_refuses_bad_settings_before_any_node_starts(field, value, message):
-    from auv_excite.errors import AuvExciteError
+    from auv_excite.core.errors import AuvExciteError
 
     with pytest.raises(AuvExciteError, match=message):
         TrialSpec(profile="p.json", **{field: value})
 
 
 def test_default_profile_is_the_shipped_robust_design_of_the_model():
-    from auv_excite.trial import _shipped_profile
+    from auv_excite.middleware.trial import _shipped_profile
 
     assert _shipped_profile(None).name == "sway-robust.json"
     assert _shipped_profile("sway").name == "sway-robust.json"
@@ -288,8 +288,8 @@ def test_replay_of_a_missing_or_foreign_file_is_exit_2(tmp_path):
 
 
 def test_a_misspelt_envelope_is_refused_before_any_node_starts(tmp_path):
-    from auv_excite.errors import AuvExciteError
-    from auv_excite.trial import _shipped_profile
+    from auv_excite.core.errors import AuvExciteError
+    from auv_excite.middleware.trial import _shipped_profile
 
     spec = TrialSpec(profile=_shipped_profile("sway"), out_dir=tmp_path, envelope=("vdt=0.1",))
     with pytest.raises(AuvExciteError, match=r"unknown output\(s\) \['vdt'\]"):
@@ -298,7 +298,7 @@ def test_a_misspelt_envelope_is_refused_before_any_node_starts(tmp_path):
 
 
 def test_a_trial_id_whose_log_exists_is_refused_before_any_node_starts(sway_profile, tmp_path):
-    from auv_excite.errors import AuvExciteError
+    from auv_excite.core.errors import AuvExciteError
 
     old = tmp_path / "t1.mcap"
     old.write_bytes(b"the first trial's log")
@@ -311,7 +311,7 @@ def test_a_trial_id_whose_log_exists_is_refused_before_any_node_starts(sway_prof
 def test_default_trial_ids_of_one_second_do_not_collide(tmp_path, monkeypatch):
     import time
 
-    from auv_excite.trial import _new_trial_id
+    from auv_excite.middleware.trial import _new_trial_id
 
     monkeypatch.setattr(time, "gmtime", lambda *a: time.struct_time((2026, 1, 2, 3, 4, 5, 0, 2, 0)))
     assert _new_trial_id(tmp_path) == "trial-20260102T030405Z"
@@ -320,7 +320,7 @@ def test_default_trial_ids_of_one_second_do_not_collide(tmp_path, monkeypatch):
 
 
 def test_main_job_checks_the_trial_options_before_the_crlb_comparison(capsys):
-    from auv_excite.cli import main
+    from auv_excite.cli.main import main
 
     assert main(["run", "--rate-factor", "0"]) == 2
     cap = capsys.readouterr()

@@ -8,9 +8,9 @@ import re
 import numpy as np
 import pytest
 
-from auv_excite.errors import VehicleFileError
-from auv_excite.vehicle import EXPECTED_UNITS, HYDRODYNAMIC_DERIVATIVES, load_vehicle
-from auv_excite.vehicles import shipped_path
+from auv_excite.core.errors import VehicleFileError
+from auv_excite.models.vehicle import EXPECTED_UNITS, HYDRODYNAMIC_DERIVATIVES, load_vehicle
+from auv_excite.models.vehicles import shipped_path
 
 # MODEL.md §7 table (paper Table 4, rounded) and the assumed constants of §6-7.
 TABLE4 = {
@@ -190,7 +190,7 @@ def test_every_expected_unit_is_in_the_shipped_file():
 
 def test_a_models_table_without_an_identified_list_still_loads(tmp_path):
     # Only the model without a list is refused, when it is built.
-    from auv_excite.errors import AuvExciteError
+    from auv_excite.core.errors import AuvExciteError
     from auv_excite.models import build_model
 
     start = SHIPPED.index("identified = [\n")

@@ -13,7 +13,7 @@ import sys
 import pytest
 import zenoh
 
-from auv_excite.zenoh_config import (
+from auv_excite.middleware.zenoh_config import (
     SAFE_DEFAULTS,
     ZenohSettings,
     build_config,
@@ -39,7 +39,7 @@ def warnings(caplog) -> list[str]:
     return [
         r.getMessage()
         for r in caplog.records
-        if r.name == "auv_excite.zenoh_config" and r.levelno == logging.WARNING
+        if r.name == "auv_excite.middleware.zenoh_config" and r.levelno == logging.WARNING
     ]
 
 
@@ -143,7 +143,7 @@ def test_a_node_says_the_warning_on_stderr(tmp_path):
     path = tmp_path / "wide.json5"
     path.write_text('{mode: "peer", listen: {endpoints: ["tcp/0.0.0.0:0"]}}')
     run = subprocess.run(
-        [sys.executable, "-m", "auv_excite.cli", "node", "sim", "--max-ticks", "1",
+        [sys.executable, "-m", "auv_excite.cli.main", "node", "sim", "--max-ticks", "1",
          "--zenoh-config", str(path)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -159,7 +159,7 @@ def test_the_router_entry_runs_until_a_signal_and_refuses_a_bad_file(tmp_path):
     good.write_text(f'{{listen: {{endpoints: ["tcp/127.0.0.1:{port}"]}}}}')
     bad = tmp_path / "bad.json5"
     bad.write_text("{ this is not json5")
-    cmd = [sys.executable, "-m", "auv_excite.zenoh_config"]
+    cmd = [sys.executable, "-m", "auv_excite.middleware.zenoh_config"]
     run = subprocess.run([*cmd, str(bad)], capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "could not be loaded" in run.stderr
     env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}

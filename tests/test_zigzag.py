@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from auv_excite.models import build_model
+from auv_excite.models.simulation import simulate
 from auv_excite.signals import SignalError, time_grid, zigzag
-from auv_excite.simulation import simulate
 
 DEG = np.pi / 180
 

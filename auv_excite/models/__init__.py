@@ -6,11 +6,11 @@
 
 from __future__ import annotations
 
-from ..errors import ModelError
-from ..vehicle import Vehicle, load_vehicle
-from .base import Model
-from .sixdof import SixDofModel
-from .sway import SwayModel
+from auv_excite.core.errors import ModelError
+from auv_excite.models.base import Model
+from auv_excite.models.sixdof import SixDofModel
+from auv_excite.models.sway import SwayModel
+from auv_excite.models.vehicle import Vehicle, load_vehicle
 
 __all__ = ["MODEL_KINDS", "Model", "SixDofModel", "SwayModel", "build_model"]
 

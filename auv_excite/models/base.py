@@ -19,9 +19,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .._jax import jnp
-from ..errors import ModelError
-from ..vehicle import Vehicle
+from auv_excite.core.errors import ModelError
+from auv_excite.core.jaxtools import jnp
+from auv_excite.models.vehicle import Vehicle
 
 __all__ = ["Model"]
 
@@ -175,13 +175,13 @@ class Model:
     def prepare(self, theta):
         """Per-parameter-set work done once (traced): returns the ``aux`` of :meth:`rhs`.
 
-        Raises :class:`~auv_excite.errors.ModelError` where the vehicle's values leave the
+        Raises :class:`~auv_excite.core.errors.ModelError` where the vehicle's values leave the
         floating-point range in this work (``U ** 2`` of ``U = 1e300``, a zero divisor).
         """
         try:
             return self._prepare(self.full_parameters(theta))
         except ArithmeticError as exc:  # Python floats raise where arrays give inf
-            from ..documents import excerpt
+            from auv_excite.core.documents import excerpt
 
             raise ModelError(
                 f"the {self.kind} model of vehicle {excerpt(self.vehicle.name)}: its parameter "

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._jax import fence, jnp
-from ..errors import ModelError
-from .base import Model
+from auv_excite.core.errors import ModelError
+from auv_excite.core.jaxtools import fence, jnp
+from auv_excite.models.base import Model
 
 __all__ = ["SixDofModel", "mass_matrices", "mass_matrices_rows", "skew"]
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._jax import jnp
-from .base import Model
+from auv_excite.core.jaxtools import jnp
+from auv_excite.models.base import Model
 
 __all__ = ["SwayModel"]
 

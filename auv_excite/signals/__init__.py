@@ -7,12 +7,17 @@ thrust), held over each sample period (zero-order hold). Stochastic generators t
 grid are snapped to it, as each generator documents.
 """
 
-from ._common import SignalError, time_grid
-from .aprbs import AprbsSchedule, aprbs_from_levels, random_aprbs, random_aprbs_schedule
-from .doublet import doublet, pulse_sequence, three_two_one_one
-from .multisine import multisine, multisine_harmonics
-from .prbs import MLS_TAPS, mls, prbs
-from .zigzag import zigzag
+from auv_excite.signals._common import SignalError, time_grid
+from auv_excite.signals.aprbs import (
+    AprbsSchedule,
+    aprbs_from_levels,
+    random_aprbs,
+    random_aprbs_schedule,
+)
+from auv_excite.signals.doublet import doublet, pulse_sequence, three_two_one_one
+from auv_excite.signals.multisine import multisine, multisine_harmonics
+from auv_excite.signals.prbs import MLS_TAPS, mls, prbs
+from auv_excite.signals.zigzag import zigzag
 
 __all__ = [
     "MLS_TAPS",

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import SignalError, _as_rng, _bounds, _per_channel, _time_grid
+from auv_excite.signals._common import SignalError, _as_rng, _bounds, _per_channel, _time_grid
 
 __all__ = ["AprbsSchedule", "aprbs_from_levels", "random_aprbs", "random_aprbs_schedule"]
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import brentq
 
-from ._common import SignalError, _bounds, _time_grid
+from auv_excite.signals._common import SignalError, _bounds, _time_grid
 
 __all__ = ["multisine", "multisine_harmonics"]
 

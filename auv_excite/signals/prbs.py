@@ -14,7 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import SignalError, _channel_count, _per_channel, _samples, _time_grid
+from auv_excite.signals._common import (
+    SignalError,
+    _channel_count,
+    _per_channel,
+    _samples,
+    _time_grid,
+)
 
 __all__ = ["MLS_TAPS", "mls", "prbs"]
 

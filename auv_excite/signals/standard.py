@@ -21,13 +21,13 @@ import math
 
 import numpy as np
 
-from ..models import Model
-from ._common import SignalError, _check_fin_angle, _time_grid
-from .aprbs import random_aprbs
-from .doublet import three_two_one_one
-from .multisine import multisine
-from .prbs import prbs
-from .zigzag import zigzag
+from auv_excite.models import Model
+from auv_excite.signals._common import SignalError, _check_fin_angle, _time_grid
+from auv_excite.signals.aprbs import random_aprbs
+from auv_excite.signals.doublet import three_two_one_one
+from auv_excite.signals.multisine import multisine
+from auv_excite.signals.prbs import prbs
+from auv_excite.signals.zigzag import zigzag
 
 __all__ = ["SIGNAL_KINDS", "standard_input", "channel_bounds"]
 

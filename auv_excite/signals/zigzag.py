@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
-from .._jax import jax, jnp
-from ..models import Model, build_model
-from ..simulation import rk4_step
-from ._common import SignalError, _check_fin_angle, _time_grid
+from auv_excite.core.jaxtools import jax, jnp
+from auv_excite.models import Model, build_model
+from auv_excite.models.simulation import rk4_step
+from auv_excite.signals._common import SignalError, _check_fin_angle, _time_grid
 
 __all__ = ["zigzag"]
 

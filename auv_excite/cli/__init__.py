@@ -1,0 +1,1 @@
+"""The command-line layer: the only part of the package that knows argparse."""

@@ -1,0 +1,105 @@
+"""``auv-excite evaluate``: the command line of :mod:`auv_excite.identification.evaluation`.
+
+``auv-excite evaluate PROFILE --runs N [--uncertainty F] [--snr S] ...`` runs the Monte Carlo
+protocol of MODEL.md §8 on a profile and prints
+:func:`~auv_excite.identification.evaluation.format_result`'s table (and the result as
+JSON with ``--json``); the campaign itself is the library's.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from auv_excite.core.files import (
+    check_json_destination,
+    check_not_input,
+    table_stream,
+    write_json_result,
+)
+from auv_excite.identification.evaluation import (
+    _STARTS,
+    CampaignInterrupted,
+    EvaluationError,
+    Experiment,
+    MonteCarloConfig,
+    format_result,
+    monte_carlo,
+)
+from auv_excite.signals.profiles import input_files, load_profile
+
+__all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
+
+
+def add_evaluate_arguments(parser) -> None:
+    """Add the arguments of ``auv-excite evaluate PROFILE --runs N ...`` to ``parser``."""
+    parser.add_argument("profile", help="profile JSON (model, vehicle, inputs, time grid)")
+    parser.add_argument("--runs", type=int, required=True, help="number of Monte Carlo runs")
+    parser.add_argument(
+        "--uncertainty",
+        type=float,
+        default=0.25,
+        help="draw the true parameters from nominal +/- this fraction of |nominal| "
+        "(0.25, the default, is Table 3 and the paper's prior; 0 runs at nominal, Table 2)",
+    )
+    parser.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio (30)")
+    parser.add_argument(
+        "--snr-db", action="store_true", help="--snr is in dB (20 log10 of the amplitude ratio)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
+    parser.add_argument(
+        "--start",
+        choices=_STARTS,
+        default="nominal",
+        help="estimator start: nominal, the true values, or random in the box the truth is "
+        "drawn from (the vehicle's prior box at --uncertainty 0)",
+    )
+    parser.add_argument(
+        "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
+    )
+    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    parser.add_argument(
+        "--json",
+        metavar="OUT",
+        help="write the result as JSON ('-': stdout, the table then on stderr)",
+    )
+    parser.add_argument(
+        "--include-runs", action="store_true", help="add every run's record to the JSON"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def run_evaluate_cli(args) -> int:
+    """Run ``auv-excite evaluate``; returns 0 on success, 2 on bad input, 130 when
+    interrupted (after reporting the runs that finished)."""
+    try:
+        config = MonteCarloConfig(
+            runs=args.runs,
+            uncertainty=args.uncertainty,
+            snr=args.snr,
+            snr_unit="db" if args.snr_db else "amplitude",
+            seed=args.seed,
+            start=args.start,
+            estimate_noise=args.estimate_noise,
+        )
+        if args.workers is not None and args.workers < 1:
+            raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
+        check_json_destination(args.json)  # before the campaign, not after it
+        profile = load_profile(args.profile)
+        check_not_input(args.json, input_files(args.profile, profile.vehicle), "--json")
+        experiment = Experiment.from_profile(profile)
+        status = 0
+        try:
+            result = monte_carlo(
+                experiment, config, workers=args.workers, progress=not args.no_progress
+            )
+        except CampaignInterrupted as stop:  # Ctrl-C: the finished runs are still reported
+            result, status = stop.partial, 130
+            print(f"auv-excite evaluate: {stop}; reporting those", file=sys.stderr)
+    except (ValueError, OSError) as exc:
+        print(f"auv-excite evaluate: {exc}", file=sys.stderr)
+        return 2
+    # with the JSON on stdout the table goes to stderr, so that stdout parses
+    print(format_result(result), file=table_stream(args.json))
+    if args.json:
+        write_json_result(args.json, result.to_dict(include_runs=args.include_runs), "--json")
+    return status

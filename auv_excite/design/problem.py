@@ -1,0 +1,1008 @@
+"""Robust input design: APRBS inputs by constraint-robust PSO (MODEL.md §3–5, Table 1).
+
+The design variables Ξ are, per designed channel c with n_c APRBS segments, n_c level
+coordinates and n_c duration weights w_i ∈ [0, 1]. The level coordinates are either the
+level changes d_i of Eq. 13 (``encoding="increments"``, default: a_i = clip(a_{i−1} + d_i,
+±κ_c), a_{−1} = 0) or the levels a_i themselves (``"levels"``), all relative to the
+neutral input u0 and inside ±κ_c (Eq. 3). A position vector is mapped to the sampled
+input (Eq. 13) so that every hold lasts at least the minimum hold *on the sample grid*:
+
+    k_min = ceil(min_hold / dt),   free = N − n k_min,   W_i = (w_0 + … + w_i) / Σ w,
+    k_0 = 0,   k_i = i k_min + floor(free · W_{i−1})   (i = 1 … n−1),
+
+so the switch times t_i = k_i dt are snapped to the grid (floor of the cumulative free
+samples), consecutive switches are ≥ k_min samples apart and the last segment ends at T.
+The sampled input is built by :func:`auv_excite.signals.aprbs_from_levels` (switch times
+already on the grid).
+
+Cost of a candidate Ξ over parameter samples θ_1 … θ_k of the prior box:
+
+- criterion (Eq. 8, 11–12): F(M⁻¹(θ_j, Ξ)) by :func:`auv_excite.design.information.criterion`,
+  M the Fisher information of the discretised model for *relative* parameters,
+  M_rel = D M D, D = diag(|θ_j|) (each sample's own θ_j, as RU of Eq. 25), so that
+  tr(M_rel⁻¹) = Σ_l CRLB_l² / θ_l² (the squared relative CRLBs) and no parameter's unit
+  dominates. The noise R of Eq. 5 is *known* (the paper: "assumed to be known"): by
+  default (``noise="reference"``) σ_c = RMS_c / snr of the noise-free outputs of a fixed
+  reference input (levels ±κ/2 alternating, equal holds) at θN, the same σ for every
+  candidate and sample, so that exciting the vehicle harder is worth something and the
+  output constraints bind. ``noise="own"`` instead sets σ_c = RMS(y_c(θ_j, Ξ)) / snr
+  from each candidate's own outputs (SNR held at ``snr`` for every input, as the Monte
+  Carlo protocol of MODEL.md §8 adds noise): the information is then nearly invariant to
+  the input's amplitude, and the nominal optimum of the sway case sits well inside
+  |v̇| ≤ 0.05, so the "optimal" design keeps the constraint under the prior too.
+  Aggregated by the mean over samples (``bayesian``), the maximum (``minimax``) or taken
+  at θN alone (``none``, the paper's "optimal" design). "trace" and "maxeig" are divided
+  by the value of a reference input (so the cost is ~1), "det" is used as
+  (log det M_rel⁻¹ − reference) / p.
+- violation (Eq. 17, 19): per sample, max over constrained outputs and samples of
+  max(0, |y_c − y0_c| − (λ_c − margin_sigmas · σ_c)) / λ_c — the output constraint
+  tightened by a multiple of the noise σ so that it holds on *measured* outputs (σ_c
+  here is the candidate's own RMS / snr, the noise the evaluation adds) —
+  averaged over samples (``bayesian``), maximised (``minimax``) or at θN (``none``).
+  The constraint is checked on the criterion samples *and* on ``constraint_samples``
+  further samples (plus the box's corners when p ≤ 10), which need simulation only.
+  Criterion and violation use one sample set for the whole run (common random numbers)
+  unless ``resample``; the final design is re-scored on an independent sample.
+
+Population evaluation is batched: every iteration evaluates P × k sensitivity
+trajectories in one jitted, vmapped forward-mode pass through
+:func:`auv_excite.models.sensitivity.gram_function` (exact sensitivities, the same RK4
+discretisation as :func:`auv_excite.models.sensitivity.output_sensitivities`, the Gram matrices
+accumulated inside the scan and the output statistics folded into it, so neither S
+[B, N, ny, p] nor y is stored), split across CPU threads. ``tests/test_design.py`` checks
+the fused FIM against ``output_sensitivities`` → ``fisher_information`` to 1e-10.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from auv_excite.core.documents import excerpt, is_number, lookup
+from auv_excite.core.errors import AuvExciteError
+from auv_excite.design.pso import PenaltySchedule, PSOOptions, PSOResult, minimize_pso
+from auv_excite.models.noise import NoiseModel
+
+__all__ = [
+    "ChannelSpec",
+    "DesignError",
+    "DesignProblem",
+    "DesignResult",
+    "OutputConstraint",
+    "aprbs_input",
+    "design",
+    "warm_start_positions",
+]
+
+_CRITERIA = ("trace", "maxeig", "det")
+_ROBUST = ("none", "bayesian", "minimax")
+_SAMPLING = ("random", "lhs", "sobol")
+_NOISE = ("reference", "own")
+
+
+class DesignError(AuvExciteError):
+    """A design problem or option is malformed."""
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """One designed input channel (Eq. 3 and 13).
+
+    Parameters
+    ----------
+    name : str
+        Model input channel, e.g. ``"delta_r"``.
+    bound : float
+        κ: the input stays in u0 ± bound [SI: rad for fins, N for thrust], > 0.
+    segments : int
+        Number of APRBS levels n (>= 1).
+    min_hold : float
+        Minimum hold time between switches [s], > 0.
+    encoding : {"increments", "levels"}
+        What the PSO coordinates of the levels are: the level changes a_i − a_{i−1} of
+        Eq. 13 within ±bound, accumulated with saturation at ±bound (a_i = clip(a_{i−1} +
+        d_i), a_{−1} = 0; default), or the levels a_i themselves within ±bound. Increments
+        make a step-size-limited output constraint (sway v̇) a box in the search space,
+        which the swarm explores far better than the diagonal band it is in level space.
+    """
+
+    name: str
+    bound: float
+    segments: int = 20
+    min_hold: float = 1.0
+    encoding: str = "increments"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.bound) and self.bound > 0):
+            raise DesignError(f"channel {self.name!r}: bound must be > 0 [SI], got {self.bound!r}")
+        if not (isinstance(self.segments, int) and self.segments >= 1):
+            raise DesignError(f"channel {self.name!r}: segments must be an int >= 1")
+        if not (np.isfinite(self.min_hold) and self.min_hold > 0):
+            raise DesignError(f"channel {self.name!r}: min_hold must be > 0 [s]")
+        if self.encoding not in ("increments", "levels"):
+            raise DesignError(
+                f"channel {self.name!r}: encoding must be 'increments' or 'levels', "
+                f"got {self.encoding!r}"
+            )
+
+
+@dataclass(frozen=True)
+class OutputConstraint:
+    """|y − y0| <= bound on a model output at every sample (Eq. 3, λ).
+
+    Parameters
+    ----------
+    output : str
+        Model output name, e.g. ``"vdot"`` or ``"theta"``.
+    bound : float
+        λ [output unit, SI], > 0; y0 is the output at the initial (trim) state.
+    """
+
+    output: str
+    bound: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.bound) and self.bound > 0):
+            raise DesignError(f"constraint on {self.output!r}: bound must be > 0 [SI]")
+
+
+def _default_channels(model: str) -> tuple[ChannelSpec, ...]:
+    d10 = math.radians(10.0)
+    if model == "sway":
+        # 15 levels held >= 1 s: with 30 levels held >= 0.5 s the 40 x 200 swarm ends far
+        # from the optimum (mean tr over the prior 0.0063 against 0.0045, seed 1).
+        return (ChannelSpec("delta_r", d10, segments=15, min_hold=1.0),)
+    return tuple(
+        ChannelSpec(c, d10, segments=12, min_hold=2.0)
+        for c in ("delta_rT", "delta_rB", "delta_sR", "delta_sL")
+    )
+
+
+def _default_constraints(model: str) -> tuple[OutputConstraint, ...]:
+    if model == "sway":
+        return (OutputConstraint("vdot", 0.05),)
+    d25 = math.radians(25.0)
+    return (OutputConstraint("phi", d25), OutputConstraint("theta", d25))
+
+
+@dataclass(frozen=True)
+class DesignProblem:
+    """A robust APRBS input-design problem. Every field has the paper's default.
+
+    Parameters
+    ----------
+    model : {"sway", "6dof"}
+    vehicle : str
+        Shipped vehicle name or vehicle TOML path.
+    channels : tuple of ChannelSpec, optional
+        Designed channels; default sway: δr ±10°, 15 segments, 1 s hold; 6-DOF: four fins
+        ±10°, 12 segments, 2 s hold.
+    constraints : tuple of OutputConstraint, optional
+        Default sway: |v̇| ≤ 0.05 m/s²; 6-DOF: |φ|, |θ| ≤ 25°.
+    horizon : float
+        Experiment length T [s], default 60.
+    sample_period : float
+        dt [s], default 0.05.
+    criterion : {"trace", "maxeig", "det"}
+        F of M_rel⁻¹ (A-, E-, D-optimal); default "trace" (the paper's).
+    robustness : {"none", "bayesian", "minimax"}
+    samples : int
+        k, criterion samples of the prior (ignored for "none").
+    sampling : {"random", "lhs", "sobol"}
+        How the k samples are drawn in the box (scipy.stats.qmc for lhs/sobol; a Sobol set
+        takes the first k points of 2^ceil(log2 k)).
+    resample : bool
+        Redraw the samples every iteration (the paper's Table 1) instead of one fixed set
+        (common random numbers, default: a deterministic objective).
+    prior_fraction : float, optional
+        Half-width of the uniform box as a fraction of |θN|; default the vehicle's (0.25).
+    prior_overrides : mapping name -> fraction, optional
+        Per-parameter half-widths on top of the vehicle's own overrides.
+    constraint_samples : int, optional
+        Extra prior samples on which only the constraint is checked (>= 0); default 0 when
+        the box's corners are checked (p <= 10: the sway case, whose worst case sits at a
+        corner), else 64.
+    corners : bool
+        Also check the 2^p corners of the box when p <= 10.
+    snr : float
+        Noise σ_c = RMS(y_c) / snr [-] (amplitude ratio), default 30.
+    noise : {"reference", "own"}
+        Whose RMS sets σ_c in the Fisher information: the reference input's at θN (a
+        known, fixed R; default) or each candidate's own (see the module docstring).
+    margin_sigmas : float
+        Tighten λ by this many σ_c so the constraint holds on measured outputs (>= 0).
+    rescore_samples : int, optional
+        Independent prior draws to re-score the final design's expected criterion; default
+        1000 (sway) or 200 (6-DOF).
+    check_samples : int
+        Fresh prior draws (with noise draws) for the reported constraint-satisfaction rate.
+    """
+
+    model: str = "sway"
+    vehicle: str = "hydrolab300"
+    channels: tuple[ChannelSpec, ...] | None = None
+    constraints: tuple[OutputConstraint, ...] | None = None
+    horizon: float = 60.0
+    sample_period: float = 0.05
+    criterion: str = "trace"
+    robustness: str = "bayesian"
+    samples: int = 20
+    sampling: str = "lhs"
+    resample: bool = False
+    prior_fraction: float | None = None
+    prior_overrides: Mapping[str, float] = field(default_factory=dict)
+    constraint_samples: int | None = None
+    corners: bool = True
+    snr: float = 30.0
+    noise: str = "reference"
+    margin_sigmas: float = 4.0
+    rescore_samples: int | None = None
+    check_samples: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.model not in ("sway", "6dof"):
+            raise DesignError(f"model must be 'sway' or '6dof', got {self.model!r}")
+        chans = _default_channels(self.model) if self.channels is None else tuple(self.channels)
+        cons = (
+            _default_constraints(self.model)
+            if self.constraints is None
+            else tuple(self.constraints)
+        )
+        if not chans or not all(isinstance(c, ChannelSpec) for c in chans):
+            raise DesignError("channels must be a non-empty sequence of ChannelSpec")
+        if len({c.name for c in chans}) != len(chans):
+            raise DesignError("channels must have distinct names")
+        if not all(isinstance(c, OutputConstraint) for c in cons):
+            raise DesignError("constraints must be a sequence of OutputConstraint")
+        object.__setattr__(self, "channels", chans)
+        object.__setattr__(self, "constraints", cons)
+        object.__setattr__(self, "prior_overrides", dict(self.prior_overrides))
+        for name, lo, hi in (
+            ("horizon", 0.0, math.inf),
+            ("sample_period", 0.0, math.inf),
+            ("snr", 0.0, math.inf),
+        ):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and lo < v < hi):
+                raise DesignError(f"{name} must be finite and > 0, got {v!r}")
+        if self.criterion not in _CRITERIA:
+            raise DesignError(f"criterion must be one of {_CRITERIA}, got {self.criterion!r}")
+        if self.robustness not in _ROBUST:
+            raise DesignError(f"robustness must be one of {_ROBUST}, got {self.robustness!r}")
+        if self.noise not in _NOISE:
+            raise DesignError(f"noise must be one of {_NOISE}, got {self.noise!r}")
+        if self.sampling not in _SAMPLING:
+            raise DesignError(f"sampling must be one of {_SAMPLING}, got {self.sampling!r}")
+        if not (isinstance(self.samples, int) and self.samples >= 1):
+            raise DesignError(f"samples must be an int >= 1, got {self.samples!r}")
+        if self.constraint_samples is None:
+            object.__setattr__(self, "constraint_samples", 0 if self.model == "sway" else 64)
+        if not (isinstance(self.constraint_samples, int) and self.constraint_samples >= 0):
+            raise DesignError(
+                f"constraint_samples must be an int >= 0, got {self.constraint_samples!r}"
+            )
+        if not (isinstance(self.check_samples, int) and self.check_samples >= 1):
+            raise DesignError(f"check_samples must be an int >= 1, got {self.check_samples!r}")
+        if self.rescore_samples is None:
+            object.__setattr__(self, "rescore_samples", 1000 if self.model == "sway" else 200)
+        if not (isinstance(self.rescore_samples, int) and self.rescore_samples >= 1):
+            raise DesignError(f"rescore_samples must be an int >= 1, got {self.rescore_samples!r}")
+        if not (np.isfinite(self.margin_sigmas) and self.margin_sigmas >= 0):
+            raise DesignError(f"margin_sigmas must be >= 0, got {self.margin_sigmas!r}")
+        if self.prior_fraction is not None and not (0 < self.prior_fraction < 1):
+            raise DesignError(f"prior_fraction must be in (0, 1), got {self.prior_fraction!r}")
+        for n, f in self.prior_overrides.items():
+            if not (np.isfinite(f) and 0 <= f < 1):
+                raise DesignError(f"prior_overrides[{n!r}] must be in [0, 1), got {f!r}")
+        n = self.n_samples
+        for c in chans:
+            if c.segments * max(1, math.ceil(c.min_hold / self.sample_period - 1e-9)) > n:
+                raise DesignError(
+                    f"channel {c.name!r}: {c.segments} segments of >= {c.min_hold} s do not fit "
+                    f"in T = {self.horizon} s"
+                )
+
+    @property
+    def n_samples(self) -> int:
+        """N = round(T / dt) samples on the grid t = dt · arange(N)."""
+        return int(round(self.horizon / self.sample_period))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["channels"] = [dataclasses.asdict(c) for c in self.channels]
+        d["constraints"] = [dataclasses.asdict(c) for c in self.constraints]
+        return d
+
+
+# ----------------------------------------------------------------------------- APRBS
+
+
+def _hold_samples(spec: ChannelSpec, dt: float) -> int:
+    return max(1, math.ceil(spec.min_hold / dt - 1e-9))
+
+
+def _switch_samples(w: np.ndarray, n_total: int, kmin: int) -> np.ndarray:
+    """Switch sample indices [P, n] from duration weights w [P, n] (see the module doc)."""
+    p, n = w.shape
+    free = n_total - n * kmin
+    tot = w.sum(axis=1, keepdims=True)
+    frac = np.where(tot > 0, np.cumsum(w, axis=1) / np.where(tot > 0, tot, 1.0), 0.0)
+    frac = np.where(tot > 0, frac, np.arange(1, n + 1) / n)  # all-zero weights: equal holds
+    k = np.zeros((p, n), dtype=np.int64)
+    k[:, 1:] = np.arange(1, n) * kmin + np.floor(free * frac[:, :-1] + 1e-9).astype(np.int64)
+    return k
+
+
+def _levels(spec: ChannelSpec, a: np.ndarray) -> np.ndarray:
+    """Levels [P, n] [SI, relative to u0] from the PSO coordinates a [P, n]."""
+    if spec.encoding == "levels":
+        return a
+    out = np.empty_like(a)
+    level = np.zeros(a.shape[0])
+    for i in range(a.shape[1]):
+        level = np.clip(level + a[:, i], -spec.bound, spec.bound)
+        out[:, i] = level
+    return out
+
+
+def aprbs_input(problem: DesignProblem, x: np.ndarray, u0: np.ndarray) -> np.ndarray:
+    """Sampled inputs [P, N, m] [SI] for positions x [P, d] (or [d] -> [N, m])."""
+    x = np.asarray(x, dtype=float)
+    single = x.ndim == 1
+    x = np.atleast_2d(x)
+    n_total, dt = problem.n_samples, problem.sample_period
+    u = np.empty((x.shape[0], n_total, len(problem.channels)))
+    off = 0
+    for c, spec in enumerate(problem.channels):
+        n = spec.segments
+        a, w = _levels(spec, x[:, off : off + n]), x[:, off + n : off + 2 * n]
+        off += 2 * n
+        k = _switch_samples(w, n_total, _hold_samples(spec, dt))
+        # segment index of every sample: the number of switches k_1 … k_{n-1} at or
+        # before it (k_0 = 0 < k_1 < … < N), by a running count of the switch marks
+        marks = np.zeros((x.shape[0], n_total + 1), dtype=np.int64)
+        np.add.at(marks, (np.arange(x.shape[0])[:, None], k[:, 1:]), 1)
+        idx = np.cumsum(marks[:, :n_total], axis=1)
+        u[:, :, c] = u0[c] + np.take_along_axis(a, idx, axis=1)
+    return u[0] if single else u
+
+
+def _schedule(problem: DesignProblem, x: np.ndarray, u0: np.ndarray):
+    """The AprbsSchedule (levels, grid switch times) of one position vector."""
+    from auv_excite.signals import AprbsSchedule
+
+    levels, times, off = [], [], 0
+    for spec in problem.channels:
+        n = spec.segments
+        a, w = _levels(spec, x[None, off : off + n])[0], x[off + n : off + 2 * n]
+        off += 2 * n
+        k = _switch_samples(w[None], problem.n_samples, _hold_samples(spec, problem.sample_period))
+        levels.append(a.copy())
+        times.append(k[0] * problem.sample_period)
+    return AprbsSchedule(levels, times, u0)
+
+
+def _bounds(problem: DesignProblem) -> tuple[np.ndarray, np.ndarray]:
+    lb, ub = [], []
+    for spec in problem.channels:
+        lb += [-spec.bound] * spec.segments + [0.0] * spec.segments
+        ub += [spec.bound] * spec.segments + [1.0] * spec.segments
+    return np.array(lb), np.array(ub)
+
+
+# ----------------------------------------------------------------------------- kernels
+
+
+class _Evaluator:
+    """Jitted, vmapped trajectory statistics, split over worker threads.
+
+    ``sens(theta [B, p], u [B, N, m]) -> (G [B, ny, p, p], ss [B, ny], dev [B, nc])`` with
+    G_c = Σ_i (∂y_ic/∂θ)(∂y_ic/∂θ)ᵀ, ss_c = Σ_i y_ic², dev = max_i |y_i − y0| on the
+    constrained outputs; ``sim`` returns (ss, dev) without sensitivities.
+    """
+
+    def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
+        from auv_excite.core.jaxtools import jax, jnp
+        from auv_excite.models.sensitivity import gram_function
+        from auv_excite.models.simulation import trajectory_function
+
+        self.workers = max(1, int(workers))
+        cidx = np.asarray(cidx, dtype=int)
+        y0c = jnp.asarray(np.asarray(y0, dtype=float)[cidx])
+        ny = model.n_outputs
+
+        def statistics(acc, y):
+            ss, dev = acc
+            return ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c))
+
+        init = (jnp.zeros(ny), jnp.zeros(cidx.size))
+        gram = gram_function(model, dt, reduce=(init, statistics))
+
+        def sens_one(theta, u):
+            (ss, dev), G = gram(theta, u)
+            return G, ss, dev
+
+        self._sens = jax.jit(jax.vmap(sens_one))
+        self._sim = jax.jit(jax.vmap(trajectory_function(model, dt, reduce=(init, statistics))))
+
+    def sens(self, theta, u, chunk: int | None = None):
+        from auv_excite.models.simulation import call_split
+
+        return call_split(self._sens, theta, u, workers=self.workers, chunk=chunk)
+
+    def sim(self, theta, u, chunk: int | None = None):
+        from auv_excite.models.simulation import call_split
+
+        return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
+
+
+# ----------------------------------------------------------------------------- problem setup
+
+
+_EVALUATORS: dict[tuple, _Evaluator] = {}
+
+
+class _Setup:
+    """Everything derived from a DesignProblem once: model, bounds, prior, kernels."""
+
+    def __init__(self, problem: DesignProblem, workers: int):
+        from auv_excite.models import build_model
+
+        self.problem = problem
+        names = [c.name for c in problem.channels]
+        self.model = m = build_model(problem.model, problem.vehicle, channels=names)
+        self.u0 = m.u0
+        for j, spec in enumerate(problem.channels):
+            room = min(m.input_upper[j] - m.u0[j], m.u0[j] - m.input_lower[j])
+            if spec.bound > room * (1 + 1e-12):
+                unit = m.channel_units[spec.name]
+
+                def say(v, unit=unit):
+                    return f"{v:.6g} {unit}" + (
+                        f" ({math.degrees(v):.4g}°)" if unit == "rad" else ""
+                    )
+
+                raise DesignError(
+                    f"channel {spec.name!r}: bound {say(spec.bound)} around the neutral "
+                    f"{m.u0[j]:.6g} {unit} exceeds the actuator limits [{m.input_lower[j]:.6g}, "
+                    f"{m.input_upper[j]:.6g}] {unit} of vehicle {m.vehicle.name!r}; allowed up "
+                    f"to {say(room)}"
+                )
+        self.theta_nominal = m.theta_nominal
+        v = m.vehicle
+        frac = v.prior_fraction if problem.prior_fraction is None else problem.prior_fraction
+        fr = np.array(
+            [
+                problem.prior_overrides.get(n, v.prior_overrides.get(n, frac))
+                for n in m.parameter_names
+            ]
+        )
+        unknown = sorted(set(problem.prior_overrides) - set(m.parameter_names))
+        if unknown:
+            raise DesignError(f"prior_overrides names unknown parameters {unknown}")
+        half = fr * np.abs(self.theta_nominal)
+        self.prior_lo, self.prior_hi = self.theta_nominal - half, self.theta_nominal + half
+        outs = list(m.output_names)
+        bad = [c.output for c in problem.constraints if c.output not in outs]
+        if bad:
+            raise DesignError(f"constraints on unknown outputs {bad}; model outputs are {outs}")
+        self.cidx = np.array([outs.index(c.output) for c in problem.constraints], dtype=int)
+        self.lam = np.array([c.bound for c in problem.constraints])
+        y0 = np.asarray(m.outputs(m.x0, m.u0, self.theta_nominal))
+        self.y0 = y0
+        self.noise = NoiseModel(snr=problem.snr)
+        key = (
+            problem.model,
+            str(problem.vehicle),
+            tuple(names),
+            problem.sample_period,
+            tuple(self.cidx),
+            int(workers),
+        )
+        # Compiled kernels are reused by every problem with the same model, channels, grid
+        # and constrained outputs (a cache of compiled code, not of results).
+        if key not in _EVALUATORS:
+            _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers)
+        self.ev = _EVALUATORS[key]
+        self.lb, self.ub = _bounds(problem)
+        self.sigma_known = None  # [ny] σ of the information when noise="reference"
+        if problem.noise == "reference":
+            ss, _ = self.ev.sim(self.theta_nominal[None], reference_input(self)[None])
+            self.sigma_known = self.sigma(ss)[0]
+
+    def draw(self, k: int, method: str, rng: np.random.Generator) -> np.ndarray:
+        p = self.theta_nominal.size
+        if method == "random":
+            unit = rng.random((k, p))
+            return self.prior_lo + unit * (self.prior_hi - self.prior_lo)
+        from scipy.stats import qmc  # ~2 s to import: only when asked for
+
+        if method == "lhs":
+            unit = qmc.LatinHypercube(d=p, rng=rng).random(k)
+        else:
+            m = max(0, math.ceil(math.log2(k)))
+            unit = qmc.Sobol(d=p, scramble=True, rng=rng).random_base2(m)[:k]
+        return self.prior_lo + unit * (self.prior_hi - self.prior_lo)
+
+    def corners(self) -> np.ndarray:
+        p = self.theta_nominal.size
+        if not self.problem.corners or p > 10:
+            return np.empty((0, p))
+        c = np.array(list(itertools.product((0.0, 1.0), repeat=p)))
+        return self.prior_lo + c * (self.prior_hi - self.prior_lo)
+
+    def sigma(self, ss: np.ndarray) -> np.ndarray:
+        """σ_c [output unit] as NoiseModel.sigma gives it, from Σ_i y_ic² instead of y."""
+        nm = self.noise
+        rms = np.sqrt(ss / self.problem.n_samples)
+        return np.maximum(rms / nm.amplitude_ratio, nm.sigma_floor)
+
+    def criteria(self, G, ss, theta) -> np.ndarray:
+        """F(M_rel⁻¹) per batch entry, M = Σ_c G_c / σ_c², relative to each θ_j."""
+        from auv_excite.design.information import criterion
+
+        sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
+        M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
+        return np.asarray(criterion(M, theta, kind=self.problem.criterion), dtype=float)
+
+    def violation(self, ss, dev) -> np.ndarray:
+        s = self.sigma(ss)[:, self.cidx]
+        bound = self.lam - self.problem.margin_sigmas * s
+        return np.max(np.maximum(dev - bound, 0.0) / self.lam, axis=1)
+
+
+class _Objective:
+    """fun(X [P, d], iteration) -> (cost [P], violation [P]) for the PSO."""
+
+    def __init__(self, setup: _Setup, seed: int, ref: float):
+        self.s = setup
+        self.seed = seed
+        self.ref = ref
+        pr = setup.problem
+        first = self._samples(0)
+        self.fixed = None if pr.resample else first
+        # Trajectories per call of the constraint simulations: a few particles' worth
+        # (kc samples each: two), at least 64 rows, padded up to a multiple of 8.
+        kc = first[1].shape[0]
+        self.sim_chunk = 8 * -(-max(64, 2 * kc) // 8) if kc else None
+
+    def _samples(self, iteration: int) -> tuple[np.ndarray, np.ndarray]:
+        pr, s = self.s.problem, self.s
+        if pr.robustness == "none":
+            return s.theta_nominal[None], s.theta_nominal[None]
+        rng = np.random.default_rng([self.seed, 1, iteration])
+        crit = s.draw(pr.samples, pr.sampling, rng)
+        extra = s.draw(pr.constraint_samples, "random", rng) if pr.constraint_samples else crit[:0]
+        return crit, np.concatenate([s.corners(), extra])
+
+    def raw(self, U: np.ndarray, crit_th: np.ndarray, con_th: np.ndarray, lazy: bool = False):
+        """Per-particle aggregated criterion and violation (raw, unnormalised).
+
+        With ``lazy`` the violation is a :class:`~auv_excite.design.pso.LazyViolation`: bounded
+        from below by the criterion samples (whose trajectories the sensitivity pass has
+        already run), the extra constraint samples simulated only for the particles the
+        swarm asks about. Completed, it is the eager value bit for bit.
+        """
+        from auv_excite.design.pso import LazyViolation
+
+        s, pr = self.s, self.s.problem
+        P, k = U.shape[0], crit_th.shape[0]
+        th = np.tile(crit_th, (P, 1))
+        G, ss, dev = s.ev.sens(th, np.repeat(U, k, axis=0))
+        F = s.criteria(G, ss, th).reshape(P, k)
+        V = s.violation(ss, dev).reshape(P, k)
+        minimax = pr.robustness == "minimax"
+        agg = np.max if minimax else np.mean
+        kc = con_th.shape[0]
+        if not kc:
+            return agg(F, axis=1), agg(V, axis=1)
+
+        def complete(mask: np.ndarray) -> np.ndarray:
+            n = int(mask.sum())
+            if not n:
+                return np.empty(0)
+            # fixed-size calls (one compiled shape whatever the number of particles asked)
+            ss2, dev2 = s.ev.sim(
+                np.tile(con_th, (n, 1)), np.repeat(U[mask], kc, axis=0), chunk=self.sim_chunk
+            )
+            Vc = np.concatenate([V[mask], s.violation(ss2, dev2).reshape(n, kc)], axis=1)
+            return agg(Vc, axis=1)
+
+        if not lazy:
+            return agg(F, axis=1), complete(np.ones(P, dtype=bool))
+        # max over more samples >= max over these; mean >= their sum / all (1e-12 below,
+        # so that round-off in the mean cannot put the exact value under the bound).
+        lower = V.max(axis=1) if minimax else V.sum(axis=1) / (k + kc) * (1.0 - 1e-12)
+        return agg(F, axis=1), LazyViolation(lower, complete)
+
+    def normalise(self, F: np.ndarray) -> np.ndarray:
+        if self.s.problem.criterion == "det":
+            return (F - self.ref) / self.s.theta_nominal.size
+        return F / self.ref
+
+    def __call__(self, X: np.ndarray, iteration: int):
+        crit_th, con_th = self.fixed if self.fixed is not None else self._samples(iteration)
+        F, V = self.raw(aprbs_input(self.s.problem, X, self.s.u0), crit_th, con_th, lazy=True)
+        return self.normalise(F), V
+
+
+# ----------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class DesignResult:
+    """A designed input and how good it is.
+
+    Attributes
+    ----------
+    problem : DesignProblem
+    x : ndarray [d]
+        Best PSO position (levels [SI] and duration weights [-], channel by channel).
+    t : ndarray [N]
+        Sample times [s].
+    u : ndarray [N, m]
+        The designed input [SI], held over each sample period.
+    schedule : AprbsSchedule
+        Levels and switch times (on the grid) of ``u``.
+    pso : PSOResult
+        The optimiser's result (normalised cost; see the module docstring).
+    criterion_expected : float
+        Mean F(M_rel⁻¹) over ``rescore_samples`` independent prior draws [-].
+    criterion_nominal : float
+        F(M_rel⁻¹) at θN [-].
+    constraint_satisfaction : float
+        Fraction of ``check_samples`` fresh prior draws whose *measured* outputs (noise at
+        ``snr``) keep every output constraint at every sample [-].
+    seed : int
+        Entropy every random number of the run was derived from.
+    wall_time : float
+        Wall time of the optimisation [s].
+    design_block : dict
+        What the profile's ``design`` entry records.
+    """
+
+    problem: DesignProblem
+    x: np.ndarray
+    t: np.ndarray
+    u: np.ndarray
+    schedule: Any
+    pso: PSOResult
+    criterion_expected: float
+    criterion_nominal: float
+    constraint_satisfaction: float
+    seed: int
+    wall_time: float
+    design_block: dict
+
+
+def _software_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("auv-excite")
+    except Exception:  # not installed: read pyproject
+        pyproject = Path(__file__).resolve().parent.parent / "pyproject.toml"
+        for line in pyproject.read_text().splitlines() if pyproject.exists() else []:
+            if line.startswith("version"):
+                return line.split("=", 1)[1].strip().strip('"')
+        return "unknown"
+
+
+def rescore(setup: _Setup, u: np.ndarray, k: int, rng: np.random.Generator, chunk: int = 240):
+    """Criterion of input ``u`` [N, m] on k fresh prior draws and at θN -> (mean, nominal).
+
+    ``chunk`` trajectories per compiled call (``design`` passes the population's, so that
+    re-scoring compiles nothing new).
+    """
+    th = setup.draw(k, "random", rng)
+    vals = []
+    step = max(chunk, 1) * setup.ev.workers
+    for i in range(0, k, step):
+        part = th[i : i + step]
+        u_b = np.broadcast_to(u, (part.shape[0], *u.shape))
+        G, ss, _ = setup.ev.sens(part, u_b, chunk=chunk)
+        vals.append(setup.criteria(G, ss, part))
+    G, ss, _ = setup.ev.sens(setup.theta_nominal[None], u[None])
+    return float(np.mean(np.concatenate(vals))), float(
+        setup.criteria(G, ss, setup.theta_nominal[None])[0]
+    )
+
+
+def constraint_satisfaction(
+    setup: _Setup, u: np.ndarray, k: int, rng: np.random.Generator, chunk: int = 250
+) -> float:
+    """Fraction of k prior draws whose measured outputs keep every constraint [-].
+
+    Simulates with :func:`auv_excite.models.simulation.simulate` (independent of the design's
+    kernels), adds noise with σ from :class:`auv_excite.models.noise.NoiseModel` and checks
+    |z_c − y0_c| <= λ_c at every sample.
+    """
+    from auv_excite.models.noise import add_noise
+    from auv_excite.models.simulation import simulate
+
+    th = setup.draw(k, "random", rng)
+    ok = []
+    for i in range(0, k, chunk):
+        part = th[i : i + chunk]
+        y = simulate(setup.model, u, setup.problem.sample_period, part).y
+        z = add_noise(y, setup.noise.sigma(y), rng)
+        dev = np.abs(z[..., setup.cidx] - setup.y0[setup.cidx])
+        ok.append(np.all(dev <= setup.lam, axis=(1, 2)))
+    return float(np.mean(np.concatenate(ok)))
+
+
+def reference_input(setup: _Setup) -> np.ndarray:
+    """The fixed reference input [N, m]: levels ±κ/2 alternating, equal holds."""
+    x = []
+    for spec in setup.problem.channels:
+        lv = 0.5 * spec.bound * (-1.0) ** np.arange(spec.segments)
+        coords = lv if spec.encoding == "levels" else np.diff(lv, prepend=0.0)
+        x += list(coords) + [1.0] * spec.segments
+    return aprbs_input(setup.problem, np.array(x), setup.u0)
+
+
+def _reference_cost(setup: _Setup) -> float:
+    """Raw criterion at θN of the reference input (the cost's normalisation)."""
+    u = reference_input(setup)
+    G, ss, _ = setup.ev.sens(setup.theta_nominal[None], u[None])
+    ref = float(setup.criteria(G, ss, setup.theta_nominal[None])[0])
+    if not np.isfinite(ref):
+        return 0.0 if setup.problem.criterion == "det" else 1.0
+    return ref
+
+
+def _progress_printer(stream, total: int) -> Callable[[PSOResult], None]:
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    t0 = time.perf_counter()
+
+    def show(r: PSOResult) -> None:
+        if not tty and r.nit % 10 and r.nit != total:
+            return
+        frac = r.nit / max(total, 1)
+        bar = "#" * int(30 * frac)
+        # feasible share of the particles whose envelope was checked this move (all of
+        # them at start; later only those that could still beat their best)
+        ff = r.history.feasible_fraction[-1]
+        feas = "    –" if np.isnan(ff) else f"{100 * ff:5.1f}%"
+        line = (
+            f"[{bar:<30}] it {r.nit:4d}/{total}  best cost {r.fun:.5g}  criterion "
+            f"{r.criterion:.5g}  violation {r.maxcv:.3g}  feasible (checked) "
+            f"{feas}  {time.perf_counter() - t0:6.1f} s"
+        )
+        stream.write(("\r" + line) if tty else (line + "\n"))
+        if tty and r.nit == total:
+            stream.write("\n")
+        stream.flush()
+
+    return show
+
+
+def design(
+    problem: DesignProblem | None = None,
+    *,
+    pso: PSOOptions | None = None,
+    rng: int | np.random.Generator | None = 0,
+    progress: bool | Callable[[PSOResult], Any] = False,
+    checkpoint: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    workers: int | None = None,
+    x_init: Any = None,
+) -> DesignResult:
+    """Design a (robust) APRBS input by constraint-robust PSO (Table 1).
+
+    Parameters
+    ----------
+    problem : DesignProblem, optional
+        Default: the paper's sway case, Bayesian over ±25 %, trace.
+    pso : PSOOptions, optional
+        Default 40 particles, 200 iterations, penalty h(t) = 10 (0.5 (t + 1))² on the
+        relative violation (cost normalised to ~1 by a reference input).
+    rng : int, numpy.random.Generator or None
+        Seed; a seed reproduces the run bit for bit (all draws derive from one entropy).
+    progress : bool or callable
+        True prints a progress bar (iteration, best cost, violation) to stderr; a callable
+        receives the intermediate PSOResult every iteration.
+    checkpoint, resume
+        PSO checkpoint file and whether to continue from it (see :func:`minimize_pso`).
+    workers : int, optional
+        CPU threads for the batched evaluation; default min(4, os.cpu_count()).
+    x_init : array_like [n0, d], optional
+        Positions to seed the swarm with.
+
+    Examples
+    --------
+    A tiny run (the paper's is 40 particles × 200 iterations):
+
+    >>> from auv_excite.design.pso import PSOOptions
+    >>> res = design(DesignProblem(model="sway", robustness="none", horizon=20.0),
+    ...              pso=PSOOptions(particles=6, iterations=3), rng=0)
+    >>> res.u.shape  # 20 s at 0.05 s, one rudder channel [rad]
+    (400, 1)
+    >>> res.criterion_nominal > 0
+    True
+    """
+    problem = DesignProblem() if problem is None else problem
+    if not isinstance(problem, DesignProblem):
+        raise DesignError(f"problem must be a DesignProblem, got {type(problem).__name__}")
+    pso = PSOOptions(penalty=PenaltySchedule(scale=10.0)) if pso is None else pso
+    if isinstance(rng, np.random.Generator):
+        seed = int(rng.integers(0, 2**63 - 1))
+    elif rng is None:
+        seed = int(np.random.SeedSequence().entropy % (2**63 - 1))
+    elif isinstance(rng, int | np.integer) and rng >= 0:
+        seed = int(rng)
+    else:
+        raise DesignError(f"rng must be a non-negative int, a numpy Generator or None, got {rng!r}")
+    workers = min(4, os.cpu_count() or 1) if workers is None else workers
+    setup = _Setup(problem, workers)
+    ref = _reference_cost(setup)
+    objective = _Objective(setup, seed, ref)
+    callback = None
+    if progress is True:
+        callback = _progress_printer(sys.stderr, pso.iterations)
+    elif callable(progress):
+        callback = progress
+    t0 = time.perf_counter()
+    res = minimize_pso(
+        objective,
+        (setup.lb, setup.ub),
+        options=pso,
+        rng=np.random.default_rng([seed, 0]),
+        x_init=x_init,
+        pass_iteration=True,
+        callback=callback,
+        checkpoint=checkpoint,
+        resume=resume,
+        checkpoint_tag=_fingerprint(problem, seed),
+    )
+    wall = time.perf_counter() - t0
+    u = aprbs_input(problem, res.x, setup.u0)
+    schedule = _schedule(problem, res.x, setup.u0)
+    from auv_excite.models.simulation import split_chunk
+
+    rows = pso.particles * (1 if problem.robustness == "none" else problem.samples)
+    expected, nominal = rescore(
+        setup,
+        u,
+        problem.rescore_samples,
+        np.random.default_rng([seed, 2]),
+        chunk=split_chunk(rows, setup.ev.workers),
+    )
+    sat = constraint_satisfaction(setup, u, problem.check_samples, np.random.default_rng([seed, 3]))
+    block = {
+        "method": "constraint-robust PSO (Nouri & Valadi 2017, Table 1)",
+        "problem": problem.to_dict(),
+        "pso": pso.to_dict(),
+        "seed": seed,
+        "prior": {
+            "kind": "uniform box",
+            "parameters": list(setup.model.parameter_names),
+            "lower": setup.prior_lo.tolist(),
+            "upper": setup.prior_hi.tolist(),
+            "nominal": setup.theta_nominal.tolist(),
+        },
+        "criterion": {
+            "kind": problem.criterion,
+            "scaling": "relative to each sample's theta (M_rel = D M D)",
+            "noise": (
+                "known R: sigma = RMS of the reference input's outputs at nominal / snr"
+                if problem.noise == "reference"
+                else "sigma = RMS of each candidate's own outputs / snr"
+            ),
+            "sigma": None if setup.sigma_known is None else setup.sigma_known.tolist(),
+            "expected": expected,
+            "expected_samples": problem.rescore_samples,
+            "nominal": nominal,
+            "reference_input_value": ref,
+        },
+        "constraint_satisfaction": {
+            "fraction": sat,
+            "samples": problem.check_samples,
+            "measured": f"noise at snr {problem.snr} (amplitude ratio)",
+        },
+        "pso_result": {
+            "x": [float(v) for v in res.x],
+            "fun": res.fun,
+            "criterion_normalised": res.criterion,
+            "maxcv": res.maxcv,
+            "nit": res.nit,
+            "nfev": res.nfev,
+            "success": res.success,
+            "message": res.message,
+        },
+        "aprbs": schedule.to_dict(),
+        "wall_time_s": wall,
+        "software": {"name": "auv-excite", "version": _software_version()},
+    }
+    return DesignResult(
+        problem=problem,
+        x=res.x,
+        t=problem.sample_period * np.arange(problem.n_samples),
+        u=u,
+        schedule=schedule,
+        pso=res,
+        criterion_expected=expected,
+        criterion_nominal=nominal,
+        constraint_satisfaction=sat,
+        seed=seed,
+        wall_time=wall,
+        design_block=block,
+    )
+
+
+def _fingerprint(problem: DesignProblem, seed: int) -> str:
+    """The objective a checkpoint belongs to: the problem's settings and the seed its
+    prior samples derive from (a resume under any other is refused)."""
+    import hashlib
+    import json
+
+    text = json.dumps({"problem": problem.to_dict(), "seed": int(seed)}, sort_keys=True)
+    return "design:" + hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def save_design_profile(result: DesignResult, path: str | os.PathLike[str]) -> Path:
+    """Write the designed input as a profile (format /1) with its ``aprbs`` and ``design``."""
+    from auv_excite.models import build_model
+    from auv_excite.signals.profiles import profile_from_input, save_profile
+
+    pr = result.problem
+    model = build_model(pr.model, pr.vehicle, channels=[c.name for c in pr.channels])
+    prof = profile_from_input(
+        model,
+        result.u,
+        pr.sample_period,
+        name=f"{pr.model}-{pr.robustness}-design",
+        aprbs=result.schedule.to_dict(),
+        design=result.design_block,
+    )
+    return save_profile(prof, path)
+
+
+# ----------------------------------------------------------------------------- warm starts
+
+
+def warm_start_positions(profiles, problem: DesignProblem) -> np.ndarray:
+    """PSO positions [n, d] at which earlier designs ended, to seed a new swarm with.
+
+    Parameters
+    ----------
+    profiles : sequence of Profile or path
+        Designed profiles; each must record ``design.pso_result.x`` (profiles designed by
+        this version do) and have been designed with the same channels (names, bounds,
+        segments, holds, encoding) as ``problem``. The robustness, criterion and sample
+        counts may differ: seeding the nominal ("optimal") problem with the robust design
+        makes the optimal design at least as good at nominal, as it is by definition.
+    """
+    from auv_excite.signals.profiles import Profile, load_profile
+
+    want = [dataclasses.asdict(c) for c in problem.channels]
+    d = _bounds(problem)[0].size
+    rows = []
+    for item in profiles:
+        prof = item if isinstance(item, Profile) else load_profile(item)
+        where = excerpt(getattr(prof, "name", None) or str(item))
+        x = lookup(prof.design, "pso_result", "x")
+        if not (isinstance(x, list) and all(is_number(v) and math.isfinite(v) for v in x)):
+            raise DesignError(
+                f"warm start {where}: the profile records no design.pso_result.x, a list of "
+                f"numbers (only profiles designed by auv-excite >= this version do), got "
+                f"{excerpt(x)}"
+            )
+        got = lookup(prof.design, "problem", "channels")
+        if prof.model != problem.model or got != want or len(x) != d:
+            raise DesignError(
+                f"warm start {where}: designed for model {prof.model!r} with channels "
+                f"{excerpt(got, 200)}, not for this problem ({problem.model!r}, channels {want})"
+            )
+        rows.append(np.asarray(x, dtype=float))
+    return np.stack(rows) if rows else np.empty((0, d))

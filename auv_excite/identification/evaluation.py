@@ -1,0 +1,847 @@
+"""Monte Carlo evaluation of an input: the paper's Tables 2 and 3 protocol (MODEL.md §8).
+
+Each run ``i`` of a campaign:
+
+1. draws its own generator from ``SeedSequence(seed).spawn(runs)[i]``, so a run's numbers
+   depend only on the base seed and ``i`` — not on the executor, the worker or the order;
+2. takes the true θ: nominal (``uncertainty == 0``, Table 2) or uniform in the box
+   ``θN ± uncertainty · |θN|`` (Table 3);
+3. simulates the noise-free outputs y at the true θ, sets σ per channel by the noise model
+   (default RMS(y) / 30) and measures ``z = y + noise``;
+4. checks the output constraints on the *measured* outputs z (Eq. 3, noise included);
+5. estimates θ by output error from the start (nominal by default) with that σ;
+6. records θ̂, its own CRLB (for RU, Eq. 25) and the CRLB at the true θ.
+
+A run whose fit raises or does not converge is counted as not converged, its message
+kept; it never stops the campaign. Summaries use the converged runs.
+
+Runs are mapped through a :class:`concurrent.futures.Executor` in chunks: by default a
+``ProcessPoolExecutor`` with the ``spawn`` start method (JAX must not be forked); a
+``dask.distributed`` client's ``get_executor()`` works unchanged. Each worker process
+builds the model once and keeps it, with its compiled functions, for the chunks it gets
+(a per-process cache keyed by the experiment).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from auv_excite.core.documents import excerpt, is_number, lookup
+from auv_excite.core.errors import AuvExciteError
+from auv_excite.identification.estimation import estimate
+
+__all__ = [
+    "DEFAULT_OUTPUT_BOUNDS",
+    "EvaluationError",
+    "Experiment",
+    "CampaignInterrupted",
+    "MonteCarloConfig",
+    "MonteCarloResult",
+    "ParameterSummary",
+    "RunRecord",
+    "format_result",
+    "monte_carlo",
+]
+
+_DEG = math.pi / 180.0
+#: The two-sided 95 % quantile of the standard normal, Φ⁻¹(0.975) [-].
+Z_95 = 1.959963984540054
+
+# Output constraints of the paper's designs (MODEL.md §6-7), on the measured outputs:
+# sway |v̇| <= 0.05 m/s²; 6-DOF |φ|, |θ| <= 25° (all zero at rest / trim, so symmetric
+# about zero). Name -> (lower, upper) [output units]. Used when neither the configuration
+# nor the profile's design block gives constraints.
+DEFAULT_OUTPUT_BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
+    "sway": {"vdot": (-0.05, 0.05)},
+    "6dof": {"phi": (-25 * _DEG, 25 * _DEG), "theta": (-25 * _DEG, 25 * _DEG)},
+}
+
+
+class EvaluationError(AuvExciteError):
+    """A Monte Carlo campaign was configured with values it cannot use."""
+
+
+# --- what travels to the workers ---------------------------------------------------------
+
+
+def _vehicle_state(vehicle) -> tuple:
+    """A picklable, hashable description of a :class:`~auv_excite.models.vehicle.Vehicle`."""
+    params = tuple((n, p.value, p.unit, p.source) for n, p in sorted(vehicle.parameters.items()))
+    identified = tuple(sorted((k, tuple(v)) for k, v in vehicle.identified.items()))
+    return (
+        vehicle.name,
+        params,
+        identified,
+        float(vehicle.prior_fraction),
+        tuple(sorted(vehicle.prior_overrides.items())),
+        vehicle.description,
+        vehicle.source_path,
+    )
+
+
+def _vehicle_from_state(state):
+    from auv_excite.models.vehicle import Parameter, Vehicle
+
+    name, params, identified, fraction, overrides, description, source = state
+    return Vehicle(
+        name=name,
+        parameters={n: Parameter(n, v, u, s) for n, v, u, s in params},
+        identified=dict(identified),
+        prior_fraction=fraction,
+        prior_overrides=dict(overrides),
+        description=description,
+        source_path=source,
+    )
+
+
+def _check_bounds(output_bounds) -> tuple:
+    """Validate ``{name: (lower, upper)}`` and freeze it as sorted ``(name, (lo, hi))`` pairs."""
+    bounds = {}
+    items = output_bounds.items() if hasattr(output_bounds, "items") else output_bounds
+    for name, lu in items:
+        lo, hi = (float(b) for b in lu)
+        if not lo < hi:
+            raise EvaluationError(f"output_bounds[{name!r}]: lower {lo} must be below upper {hi}")
+        bounds[str(name)] = (lo, hi)
+    return tuple(sorted(bounds.items()))
+
+
+@dataclass(frozen=True, eq=False)
+class Experiment:
+    """A model and an input, in a form that pickles to any worker.
+
+    Build it with :meth:`from_model` or :meth:`from_profile`.
+
+    Attributes
+    ----------
+    kind : str
+        Model kind (``"sway"``, ``"6dof"``).
+    vehicle_state : tuple
+        The vehicle parameter set, flattened.
+    channels, identified : tuple of str
+        Input channels and identified parameters of the model.
+    u : ndarray [N, m]
+        Inputs [SI].
+    dt : float
+        Sample period [s].
+    substeps : int
+        RK4 steps per sample period.
+    output_bounds : tuple of (name, (lower, upper)), optional
+        Output constraints that came with the input (a designed profile's
+        ``design.problem.constraints``) [output units]; None: the model kind's default.
+    """
+
+    kind: str
+    vehicle_state: tuple
+    channels: tuple[str, ...]
+    identified: tuple[str, ...]
+    u: np.ndarray
+    dt: float
+    substeps: int = 1
+    output_bounds: tuple | None = None
+
+    @classmethod
+    def from_model(
+        cls, model, u, dt: float, *, substeps: int = 1, output_bounds=None
+    ) -> Experiment:
+        """From a built model, inputs ``u`` [N, m] [SI] and sample period ``dt`` [s].
+
+        ``output_bounds`` maps output names to ``(lower, upper)`` [output units].
+        """
+        u = np.asarray(u, dtype=float)
+        if u.ndim == 1 and model.n_inputs == 1:
+            u = u[:, None]
+        if u.ndim != 2 or u.shape[1] != model.n_inputs:
+            raise EvaluationError(
+                f"u: expected shape [N, {model.n_inputs}] (channels "
+                f"{list(model.input_names)}), got {u.shape}"
+            )
+        if not np.all(np.isfinite(u)):
+            raise EvaluationError("u: contains NaN or infinite values")
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0):
+            raise EvaluationError(f"dt: expected a positive sample period [s], got {dt}")
+        return cls(
+            model.kind,
+            _vehicle_state(model.vehicle),
+            tuple(model.input_names),
+            tuple(model.parameter_names),
+            np.ascontiguousarray(u),
+            dt,
+            int(substeps),
+            None if output_bounds is None else _check_bounds(output_bounds),
+        )
+
+    @classmethod
+    def from_profile(cls, profile, *, substeps: int = 1) -> Experiment:
+        """From a :class:`~auv_excite.signals.profiles.Profile` (or the path of a profile file)."""
+        if not hasattr(profile, "build_model"):
+            from auv_excite.signals.profiles import load_profile
+
+            profile = load_profile(profile)
+        model = profile.build_model()
+        bounds = None
+        constraints = lookup(profile.design, "problem", "constraints")
+        if constraints:
+            # The designer's constraints |y_c - y0_c| <= bound, y0 = output at the initial
+            # (rest or trim) state with the neutral input (design.OutputConstraint).
+            from auv_excite.core.jaxtools import jnp
+
+            y0 = np.asarray(
+                model.outputs(jnp.asarray(model.x0), jnp.asarray(model.u0), model.theta_nominal)
+            )
+            bounds = {}
+            for c in constraints if isinstance(constraints, list) else [constraints]:
+                output, lam = lookup(c, "output"), lookup(c, "bound")
+                if not (
+                    isinstance(output, str)
+                    and output in model.output_names
+                    and is_number(lam)
+                    and math.isfinite(lam)
+                    and lam > 0
+                ):
+                    raise EvaluationError(
+                        f"profile design constraint {excerpt(c)}: expected {{'output': one of "
+                        f"{list(model.output_names)}, 'bound': a positive number}}"
+                    )
+                j = model.output_names.index(output)
+                bounds[output] = (float(y0[j]) - lam, float(y0[j]) + lam)
+        return cls.from_model(
+            model, profile.u, profile.sample_period, substeps=substeps, output_bounds=bounds
+        )
+
+    @property
+    def key(self) -> str:
+        """Digest identifying the experiment (for the per-process model cache)."""
+        h = hashlib.sha256()
+        h.update(repr((self.kind, self.vehicle_state, self.channels, self.identified)).encode())
+        h.update(repr((self.u.shape, self.dt, self.substeps, self.output_bounds)).encode())
+        h.update(self.u.tobytes())
+        return h.hexdigest()
+
+    def build_model(self):
+        """The model, rebuilt from the flattened description."""
+        from auv_excite.models import build_model
+
+        return build_model(
+            self.kind,
+            _vehicle_from_state(self.vehicle_state),
+            channels=self.channels,
+            identified=self.identified,
+        )
+
+
+# --- configuration and results ------------------------------------------------------------
+
+_STARTS = ("nominal", "truth", "random")
+
+
+@dataclass(frozen=True)
+class MonteCarloConfig:
+    """Settings of a campaign. Every field has a default except ``runs``.
+
+    Attributes
+    ----------
+    runs : int
+        Number of independent runs (paper: 1000).
+    uncertainty : float
+        Half-width of the box the true θ is drawn from, as a fraction of ``|θN|`` [-];
+        0 runs at nominal (Table 2), 0.25 is the paper's Table 3.
+    snr : float
+        Signal-to-noise ratio of the noise model [-, or dB with ``snr_unit="db"``,
+        20 log10 of the amplitude ratio].
+    snr_unit : {"amplitude", "db"}
+        How ``snr`` is given (MODEL.md §8: σ = RMS(y) / snr as an amplitude ratio).
+    seed : int
+        Base seed; run i uses ``SeedSequence(seed).spawn(runs)[i]``.
+    start : {"nominal", "truth", "random"}
+        Estimator start: nominal θN, the run's true θ, or uniform in the box the truth is
+        drawn from (θN ± uncertainty · |θN|; the vehicle's prior box when uncertainty is 0).
+    estimate_noise : bool
+        Estimate σ from the residuals instead of giving the true σ to the estimator.
+    max_nfev : int, optional
+        Evaluation limit per fit; default the estimator's.
+    output_bounds : mapping output name -> (lower, upper), optional
+        Constraints checked on the measured outputs [output units]; default
+        :data:`DEFAULT_OUTPUT_BOUNDS` of the model kind. An empty mapping checks nothing.
+    """
+
+    runs: int
+    uncertainty: float = 0.0
+    snr: float = 30.0
+    snr_unit: str = "amplitude"
+    seed: int = 0
+    start: str = "nominal"
+    estimate_noise: bool = False
+    max_nfev: int | None = None
+    output_bounds: Mapping[str, tuple[float, float]] | None = None
+
+    def __post_init__(self):
+        if isinstance(self.runs, bool) or not isinstance(self.runs, (int, np.integer)):
+            raise EvaluationError(f"runs: expected a positive integer, got {self.runs!r}")
+        if self.runs < 1:
+            raise EvaluationError(f"runs: expected at least 1, got {self.runs}")
+        if not (np.isfinite(self.uncertainty) and 0 <= self.uncertainty < 1):
+            raise EvaluationError(
+                f"uncertainty: expected a fraction in [0, 1) of |nominal|, got {self.uncertainty}"
+            )
+        unit = str(self.snr_unit).lower()
+        if unit not in ("amplitude", "db"):
+            raise EvaluationError(f"snr_unit: expected 'amplitude' or 'db', got {self.snr_unit!r}")
+        object.__setattr__(self, "snr_unit", unit)
+        if not np.isfinite(self.snr) or (self.snr_unit == "amplitude" and self.snr <= 0):
+            raise EvaluationError(f"snr: expected a positive finite ratio, got {self.snr}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise EvaluationError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        if self.seed < 0:
+            raise EvaluationError(f"seed: expected a non-negative integer, got {self.seed}")
+        if self.start not in _STARTS:
+            raise EvaluationError(f"start: expected one of {_STARTS}, got {self.start!r}")
+        if self.max_nfev is not None and self.max_nfev < 1:
+            raise EvaluationError(f"max_nfev: expected a positive integer, got {self.max_nfev}")
+        if self.output_bounds is not None:
+            object.__setattr__(self, "output_bounds", _check_bounds(self.output_bounds))
+
+    def bounds_for(self, kind: str, output_names, given=None) -> dict[str, tuple[float, float]]:
+        """The output constraints: this config's, else ``given`` (the experiment's), else
+        :data:`DEFAULT_OUTPUT_BOUNDS` of the model ``kind``."""
+        if self.output_bounds is not None:
+            bounds = dict(self.output_bounds)
+        elif given is not None:
+            bounds = dict(given)
+        else:
+            bounds = DEFAULT_OUTPUT_BOUNDS.get(kind, {})
+        unknown = [n for n in bounds if n not in output_names]
+        if unknown:
+            raise EvaluationError(
+                f"output_bounds name(s) {unknown} are not outputs of the {kind} model "
+                f"({list(output_names)})"
+            )
+        return bounds
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One run of a campaign (JSON-able: lists and plain numbers)."""
+
+    run: int
+    theta_true: list[float]
+    theta_hat: list[float] | None
+    crlb_std_hat: list[float] | None
+    crlb_std_true: list[float] | None
+    converged: bool
+    constraint_checked: bool
+    constraint_kept: bool | None
+    nfev: int
+    message: str
+
+    @classmethod
+    def failed(
+        cls,
+        run: int,
+        message: str,
+        theta_true=(),
+        constraint_checked: bool = False,
+        constraint_kept: bool | None = None,
+    ) -> RunRecord:
+        """A run that produced no estimate (an exception in the run or in its worker)."""
+        return cls(
+            run=run,
+            theta_true=list(theta_true),
+            theta_hat=None,
+            crlb_std_hat=None,
+            crlb_std_true=None,
+            converged=False,
+            constraint_checked=constraint_checked,
+            constraint_kept=constraint_kept,
+            nfev=0,
+            message=message,
+        )
+
+
+@dataclass(frozen=True)
+class ParameterSummary:
+    """Per-parameter statistics over the converged runs.
+
+    Attributes
+    ----------
+    name : str
+    nominal : float
+        θN [SI].
+    mean, std : float
+        Mean and standard deviation (n − 1) of θ̂ (Eq. 23–24) [SI]; under uncertainty they
+        include the spread of the true θ.
+    error_mean, error_std : float
+        Mean and std of θ̂ − θ_true [SI] (equal to ``mean − nominal`` and ``std`` at nominal).
+    crlb_std : float
+        The CRLB std at the true θ [SI]: at nominal, the bound at θN; under uncertainty, the
+        RMS over runs of the bound at each run's θ.
+    std_over_crlb : float
+        ``error_std / crlb_std`` [-]; 1 for an efficient estimator.
+    ru_mean, ru_std : float
+        Mean and std of RU = 100 · CRLB(θ̂) / |θ̂| [%] (Eq. 25), from each estimate's own bound.
+    coverage_95 : float
+        Fraction of the converged runs whose reported 95 % interval θ̂ ± 1.96 · CRLB(θ̂)
+        contains the true θ [-]. CRLB(θ̂) is the std the estimator reports with its estimate
+        (the bound at θ̂, not at the unknown truth), with the true σ or, with
+        ``estimate_noise``, σ estimated from that run's residuals as ``auv-excite estimate``
+        does; 0.95 means the reported uncertainties are honest. A run without a finite bound
+        counts as a miss. The binomial standard error over n runs is sqrt(0.95 · 0.05 / n).
+    z_std : float
+        Std of the normalised errors (θ̂ − θ_true) / CRLB(θ̂) over the runs with a finite,
+        non-zero bound [-]; 1 when the reported uncertainties are honest.
+    """
+
+    name: str
+    nominal: float
+    mean: float | None
+    std: float | None
+    error_mean: float | None
+    error_std: float | None
+    crlb_std: float | None
+    std_over_crlb: float | None
+    ru_mean: float | None
+    ru_std: float | None
+    coverage_95: float | None = None
+    z_std: float | None = None
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGINT) during :func:`monte_carlo`: a ``KeyboardInterrupt`` that carries
+    the runs finished so far as ``partial`` (a :class:`MonteCarloResult` whose ``runs`` is
+    how many finished and ``runs_requested`` how many were asked for)."""
+
+    def __init__(self, partial: MonteCarloResult):
+        super().__init__(f"interrupted after {partial.runs} of {partial.runs_requested} runs")
+        self.partial = partial
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """Outcome of a campaign; :meth:`to_dict` gives the JSON of ``auv-excite evaluate``."""
+
+    parameters: list[ParameterSummary]
+    runs: int
+    converged: int
+    constraint_kept: int
+    constraint_checked: int
+    seed: int
+    uncertainty: float
+    snr: float
+    snr_unit: str
+    start: str
+    estimate_noise: bool
+    model: str
+    output_bounds: dict
+    records: list[RunRecord] = field(repr=False)
+    runs_requested: int | None = None  # the configured runs, when fewer were completed
+
+    def to_dict(self, *, include_runs: bool = False) -> dict:
+        """JSON-able form; ``include_runs`` adds every run's record under ``"run_records"``."""
+        out = {
+            "parameters": [asdict(p) for p in self.parameters],
+            "runs": self.runs,
+            "runs_requested": self.runs if self.runs_requested is None else self.runs_requested,
+            "converged": self.converged,
+            "constraint_kept": self.constraint_kept,
+            "constraint_checked": self.constraint_checked,
+            "seed": self.seed,
+            "uncertainty": self.uncertainty,
+            "snr": self.snr,
+            "snr_unit": self.snr_unit,
+            "start": self.start,
+            "estimate_noise": self.estimate_noise,
+            "model": self.model,
+            "output_bounds": {k: list(v) for k, v in self.output_bounds.items()},
+            "failures": [
+                {"run": r.run, "message": r.message} for r in self.records if not r.converged
+            ][:50],
+        }
+        if include_runs:
+            out["run_records"] = [asdict(r) for r in self.records]
+        return out
+
+    def array(self, name: str) -> np.ndarray:
+        """A per-run field as an array [runs, p] (NaN where a run has none)."""
+        p = len(self.parameters)
+        rows = [getattr(r, name) for r in self.records]
+        return np.array([np.full(p, np.nan) if v is None else v for v in rows], dtype=float)
+
+
+# --- the work of one run ------------------------------------------------------------------
+
+# Per-process cache: experiment key -> (model, nominal y, nominal CRLB inputs). It holds the
+# compiled functions (in ``model._cache``) so that every chunk a worker gets reuses them.
+_MODELS: dict[str, object] = {}
+
+
+def _model_for(experiment: Experiment):
+    model = _MODELS.get(experiment.key)
+    if model is None:
+        if len(_MODELS) > 8:
+            _MODELS.clear()
+        model = _MODELS[experiment.key] = experiment.build_model()
+    return model
+
+
+def _crlb_at(model, S, sigma) -> np.ndarray:
+    from auv_excite.identification.estimation import _crlb
+
+    nominal = model.theta_nominal
+    scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
+    J = (S / sigma[None, :, None] * scale).reshape(-1, scale.size)
+    return _crlb(J, scale)[1]
+
+
+def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, bounds, fit):
+    from auv_excite.models.noise import NoiseModel, add_noise
+    from auv_excite.models.sensitivity import output_sensitivities
+
+    rng = np.random.default_rng(seed_seq)
+    nominal = model.theta_nominal
+    half = config.uncertainty * np.abs(nominal)
+    theta_true = nominal if config.uncertainty == 0 else rng.uniform(nominal - half, nominal + half)
+    if config.start == "nominal":
+        theta0 = nominal
+    elif config.start == "truth":
+        theta0 = theta_true
+    elif config.uncertainty > 0:  # the same box as the truth's
+        theta0 = rng.uniform(nominal - half, nominal + half)
+    else:
+        lo, hi = model.prior_bounds()
+        theta0 = rng.uniform(lo, hi)
+    checked, kept = False, None
+    try:
+        y, S = output_sensitivities(
+            model, experiment.u, experiment.dt, theta_true, substeps=experiment.substeps
+        )
+        if not np.all(np.isfinite(y)):
+            raise FloatingPointError("the simulation at the true θ is not finite")
+        noise = NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
+        sigma = np.asarray(noise.sigma(y), dtype=float)
+        z = add_noise(y, sigma, rng)
+        checked = True
+        kept = True
+        for name, (lo_b, hi_b) in bounds.items():
+            c = model.output_names.index(name)
+            kept = kept and bool(np.all((z[:, c] >= lo_b) & (z[:, c] <= hi_b)))
+        crlb_true = _crlb_at(model, S, sigma)
+        res = fit(
+            model,
+            experiment.u,
+            z,
+            experiment.dt,
+            theta0=theta0,
+            sigma=None if config.estimate_noise else sigma,
+            estimate_noise=config.estimate_noise,
+            max_nfev=config.max_nfev,
+            substeps=experiment.substeps,
+        )
+        return RunRecord(
+            run=index,
+            theta_true=theta_true.tolist(),
+            theta_hat=res.theta.tolist(),
+            crlb_std_hat=res.crlb_std.tolist(),
+            crlb_std_true=crlb_true.tolist(),
+            converged=bool(res.converged),
+            constraint_checked=checked,
+            constraint_kept=kept,
+            nfev=int(res.nfev),
+            message=res.message,
+        )
+    except Exception as exc:  # one failed run never stops the campaign
+        return RunRecord.failed(
+            index, f"{type(exc).__name__}: {exc}", theta_true.tolist(), checked, kept
+        )
+
+
+def _run_chunk(experiment: Experiment, config: MonteCarloConfig, indices, seeds, fit=None):
+    """Worker entry point: the runs ``indices`` with their seed sequences."""
+    model = _model_for(experiment)
+    bounds = config.bounds_for(model.kind, model.output_names, experiment.output_bounds)
+    fit = estimate if fit is None else fit
+    return [
+        _one_run(experiment, model, config, int(i), s, bounds, fit)
+        for i, s in zip(indices, seeds, strict=True)
+    ]
+
+
+# --- the campaign -------------------------------------------------------------------------
+
+
+class _Progress:
+    """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
+
+    def __init__(self, total: int, enabled: bool, label: str = "evaluate"):
+        self.total, self.enabled, self.label = total, enabled, label
+        self.done = 0
+        self.t0 = time.perf_counter()
+        self.tty = sys.stderr.isatty()
+        self._last_decile = -1
+
+    def update(self, n: int):
+        self.done += n
+        if not self.enabled:
+            return
+        frac = self.done / self.total
+        elapsed = time.perf_counter() - self.t0
+        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
+        bar = "#" * int(30 * frac)
+        line = (
+            f"{self.label}: [{bar:<30}] {self.done}/{self.total} runs, "
+            f"{elapsed:.1f} s elapsed, {eta:.1f} s left"
+        )
+        if self.tty:
+            end = "\n" if self.done >= self.total else ""
+            print("\r" + line, end=end, file=sys.stderr, flush=True)
+        elif int(10 * frac) > self._last_decile:
+            self._last_decile = int(10 * frac)
+            print(line, file=sys.stderr, flush=True)
+
+
+def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloResult:
+    ok = [r for r in records if r.converged]
+    nominal = model.theta_nominal
+    names = model.parameter_names
+    n = len(ok)
+
+    def stats(rows):
+        if n == 0:
+            return np.full(len(names), np.nan), np.full(len(names), np.nan)
+        a = np.array(rows, dtype=float)
+        return a.mean(axis=0), (a.std(axis=0, ddof=1) if n > 1 else np.full(len(names), np.nan))
+
+    th = [r.theta_hat for r in ok]
+    mean, std = stats(th)
+    err_mean, err_std = stats([np.subtract(r.theta_hat, r.theta_true) for r in ok])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ru_mean, ru_std = stats(
+            [100.0 * np.asarray(r.crlb_std_hat) / np.abs(r.theta_hat) for r in ok]
+        )
+        z = np.array(
+            [np.subtract(r.theta_hat, r.theta_true) / np.asarray(r.crlb_std_hat) for r in ok],
+            dtype=float,
+        ).reshape(n, len(names))
+        # a run whose reported std is NaN (no bound: U = 0) covers nothing, and has no z
+        coverage = np.mean(np.abs(z) <= Z_95, axis=0) if n else np.full(len(names), np.nan)
+        finite = np.isfinite(z)
+        z_std = np.array(
+            [
+                np.std(z[finite[:, j], j], ddof=1) if finite[:, j].sum() > 1 else np.nan
+                for j in range(len(names))
+            ]
+        )
+        crlb = (
+            np.sqrt(np.mean(np.square([r.crlb_std_true for r in ok]), axis=0))
+            if n
+            else np.full(len(names), np.nan)
+        )
+        ratio = err_std / crlb
+
+    def num(x):
+        x = float(x)
+        return x if np.isfinite(x) else None
+
+    params = [
+        ParameterSummary(
+            name=names[j],
+            nominal=float(nominal[j]),
+            mean=num(mean[j]),
+            std=num(std[j]),
+            error_mean=num(err_mean[j]),
+            error_std=num(err_std[j]),
+            crlb_std=num(crlb[j]),
+            std_over_crlb=num(ratio[j]),
+            ru_mean=num(ru_mean[j]),
+            ru_std=num(ru_std[j]),
+            coverage_95=num(coverage[j]),
+            z_std=num(z_std[j]),
+        )
+        for j in range(len(names))
+    ]
+    return MonteCarloResult(
+        parameters=params,
+        runs=len(records),
+        converged=n,
+        constraint_kept=sum(1 for r in records if r.constraint_kept),
+        constraint_checked=sum(1 for r in records if r.constraint_checked),
+        seed=int(config.seed),
+        uncertainty=float(config.uncertainty),
+        snr=float(config.snr),
+        snr_unit=config.snr_unit,
+        start=config.start,
+        estimate_noise=bool(config.estimate_noise),
+        model=model.kind,
+        output_bounds={k: tuple(v) for k, v in bounds.items()},
+        records=records,
+    )
+
+
+def _default_executor(workers: int | None, runs: int) -> ProcessPoolExecutor:
+    workers = workers or os.cpu_count() or 1
+    return ProcessPoolExecutor(
+        max_workers=max(1, min(workers, runs)), mp_context=multiprocessing.get_context("spawn")
+    )
+
+
+def monte_carlo(
+    experiment,
+    config: MonteCarloConfig,
+    *,
+    executor: Executor | None = None,
+    workers: int | None = None,
+    chunk_size: int | None = None,
+    progress: bool = True,
+    fit: Callable | None = None,
+) -> MonteCarloResult:
+    """Run a Monte Carlo campaign of noise + estimation (Tables 2 and 3).
+
+    Parameters
+    ----------
+    experiment : Experiment or Profile or path
+        The model and input; a profile is converted with :meth:`Experiment.from_profile`.
+    config : MonteCarloConfig
+        Runs, uncertainty, SNR, seed and estimator settings.
+    executor : concurrent.futures.Executor, optional
+        Where the runs go. Default: a ``ProcessPoolExecutor`` (spawn) of ``workers``
+        processes, shut down at the end. A given executor is used as is and left open
+        (e.g. ``dask.distributed.Client(...).get_executor()``).
+    workers : int, optional
+        Processes of the default executor; default ``os.cpu_count()``.
+    chunk_size : int, optional
+        Runs per task; default about a quarter of an even share per worker (at most 50).
+    progress : bool
+        Show a progress bar on stderr.
+    fit : callable, optional
+        The estimator, called like
+        :func:`~auv_excite.identification.estimation.estimate`; it must be picklable (a
+        module-level function) for process executors. Default ``estimate``.
+
+    Returns
+    -------
+    MonteCarloResult
+        Identical, bit for bit, for the same experiment, configuration and seed, whatever
+        the executor.
+
+    Examples
+    --------
+    >>> from concurrent.futures import ThreadPoolExecutor
+    >>> from auv_excite.signals.designs import robust_design
+    >>> with ThreadPoolExecutor(1) as ex:
+    ...     mc = monte_carlo(robust_design("sway"), MonteCarloConfig(runs=4, seed=0),
+    ...                      executor=ex, progress=False)
+    >>> mc.runs, mc.converged, [p.name for p in mc.parameters]
+    (4, 4, ['Yvdot', 'Yv', 'Yvv'])
+    """
+    if not isinstance(experiment, Experiment):
+        experiment = Experiment.from_profile(experiment)
+    if not isinstance(config, MonteCarloConfig):
+        raise EvaluationError(f"config: expected a MonteCarloConfig, got {type(config).__name__}")
+    model = _model_for(experiment)
+    bounds = config.bounds_for(model.kind, model.output_names, experiment.output_bounds)
+    # Settings that would fail every run are refused here, once, not recorded runs times.
+    from auv_excite.models.noise import NoiseModel
+
+    NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
+    seeds = np.random.SeedSequence(config.seed).spawn(config.runs)
+    own = executor is None
+    if own:
+        executor = _default_executor(workers, config.runs)
+    n_workers = getattr(executor, "_max_workers", None) or workers or os.cpu_count() or 1
+    if chunk_size is None:
+        chunk_size = max(1, min(50, math.ceil(config.runs / (4 * n_workers))))
+    chunks = [
+        (list(range(a, min(a + chunk_size, config.runs))), seeds[a : a + chunk_size])
+        for a in range(0, config.runs, chunk_size)
+    ]
+    bar = _Progress(config.runs, progress)
+    records: list[RunRecord] = []
+    interrupted = False
+    futures: dict = {}
+    try:
+        futures = {
+            executor.submit(_run_chunk, experiment, config, idx, ss, fit): idx for idx, ss in chunks
+        }
+        for fut in as_completed(futures):
+            idx = futures[fut]
+            try:
+                got = fut.result()
+            except Exception as exc:  # a lost worker loses its chunk, not the campaign
+                msg = f"worker failed: {type(exc).__name__}: {exc}"
+                got = [RunRecord.failed(i, msg) for i in idx]
+            records.extend(got)
+            bar.update(len(got))
+    except KeyboardInterrupt:  # Ctrl-C reaches the workers too; keep what has finished
+        interrupted = True
+        for fut in futures:  # also on an executor that is not ours
+            fut.cancel()
+    finally:
+        if own:
+            executor.shutdown(wait=True, cancel_futures=True)
+    records.sort(key=lambda r: r.run)
+    result = _summarise(model, config, records, bounds)
+    if interrupted:
+        raise CampaignInterrupted(replace(result, runs_requested=config.runs))
+    return result
+
+
+# --- the campaign's table -----------------------------------------------------------------
+
+
+def format_result(result: MonteCarloResult) -> str:
+    """The per-parameter table of a campaign, as ``auv-excite evaluate`` prints it."""
+
+    def f(x, spec):
+        return (
+            format(x, spec)
+            if x is not None
+            else format("-", spec[:-3] + "s" if "." in spec else spec)
+        )
+
+    head = (
+        f"{'parameter':<10} {'nominal':>11} {'mean':>11} {'std':>10} {'crlb std':>10} "
+        f"{'std/crlb':>8} {'RU mean %':>10} {'RU std %':>9} {'cover95 %':>9}"
+    )
+    lines = [head]
+    for p in result.parameters:
+        lines.append(
+            f"{p.name:<10} {p.nominal:>11.5g} {f(p.mean, '>11.5g')} {f(p.std, '>10.4g')} "
+            f"{f(p.crlb_std, '>10.4g')} {f(p.std_over_crlb, '>8.3f')} "
+            f"{f(p.ru_mean, '>10.4f')} {f(p.ru_std, '>9.4f')} "
+            f"{f(None if p.coverage_95 is None else 100 * p.coverage_95, '>9.1f')}"
+        )
+    where = "nominal" if result.uncertainty == 0 else f"+/-{100 * result.uncertainty:g} % box"
+    lines.append("")
+    lines.append(
+        f"{result.model} model, {result.runs} runs"
+        + (
+            f" (interrupted: of {result.runs_requested} asked for)"
+            if result.runs_requested is not None and result.runs_requested != result.runs
+            else ""
+        )
+        + f" at {where}, SNR {result.snr:g}"
+        f"{' dB' if result.snr_unit == 'db' else ''}, seed {result.seed}: "
+        f"{result.converged} converged; constraint kept in {result.constraint_kept} of "
+        f"{result.constraint_checked} runs checked"
+    )
+    lines.append(
+        "cover95: share of runs whose reported interval estimate +/- 1.96 crlb std (each "
+        "run's own) holds the true value; 95 when the reported uncertainties are honest"
+    )
+    failures = [r for r in result.records if not r.converged]
+    if failures:
+        lines.append(
+            f"{len(failures)} run(s) not converged; first: run {failures[0].run}: "
+            f"{failures[0].message}"
+        )
+    return "\n".join(lines)

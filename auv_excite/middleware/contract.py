@@ -1,0 +1,943 @@
+"""The wire contract: key expressions, message types and their JSON Schemas.
+
+Every node, the MCAP recorder and the replay import this module and nothing else to talk
+to each other; a real vehicle's driver would implement the same contract instead of the
+simulator (commands in on ``cmd``, measurements with fin feedback out on ``meas``).
+
+Conventions, stated once:
+
+- Keys live under one prefix per vehicle: ``auv/<vehicle>/<kind>`` with ``kind`` one of
+  :data:`KINDS`; a node's liveliness token is ``auv/<vehicle>/@node/<name>``.
+- Payloads are UTF-8 JSON objects. Each kind has a JSON Schema (:func:`schema_of`), also
+  registered in the MCAP files (schema encoding ``jsonschema``, message encoding ``json``).
+- Every message carries ``seq`` (per publisher, from 0) and ``stamp_ns`` (the publisher's
+  wall clock, ``time.time_ns()``, integer nanoseconds since the Unix epoch).
+- Values are SI units and radians; maps are keyed by the quantity's name (``delta_rT``,
+  ``v``, ``vdot``), as the model names its channels, states and outputs.
+- Non-finite numbers (NaN, inf) are not JSON and are refused on both sides.
+
+A payload that does not parse or does not match its schema raises :class:`ContractError`
+whose ``kind`` says which check failed (``size``, ``utf8``, ``json``, ``schema``); nodes
+count these, record them raw on the ``errors`` key and carry on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar
+
+from auv_excite.core.documents import DocumentError, loads_json
+from auv_excite.core.errors import AuvExciteError
+
+__all__ = [
+    "KINDS",
+    "MAX_PAYLOAD_BYTES",
+    "ContractError",
+    "Keys",
+    "check_trial_id",
+    "Command",
+    "Measurement",
+    "Truth",
+    "Trial",
+    "ParameterEstimate",
+    "Estimate",
+    "ErrorReport",
+    "MESSAGE_TYPES",
+    "schema_of",
+    "schema_json",
+    "encode",
+    "decode",
+    "validate",
+]
+
+#: The message kinds, one key per kind under the vehicle prefix.
+KINDS = ("cmd", "meas", "truth", "trial", "estimate", "errors")
+
+#: Largest payload accepted [bytes]; a trial-start message embeds its profile (~0.2 MB for
+#: a 60 s, 5-channel, 20 Hz profile), so this leaves room without inviting memory abuse.
+MAX_PAYLOAD_BYTES = 4 * 2**20
+
+_NAME = r"^[A-Za-z][A-Za-z0-9_]{0,63}$"
+_NAME_RE = re.compile(_NAME)
+_VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
+_INT64_MAX = 2**63 - 1
+#: Deepest nesting of a payload [levels]; the deepest message (an estimate) has 3.
+_MAX_DEPTH = 8
+
+
+class ContractError(AuvExciteError):
+    """A payload or message that breaks the wire contract.
+
+    Attributes
+    ----------
+    kind : str
+        Which check failed: ``"size"``, ``"utf8"``, ``"json"``, ``"schema"`` or ``"key"``.
+    """
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+# --------------------------------------------------------------------------------------
+# Key expressions
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions of one vehicle.
+
+    Parameters
+    ----------
+    vehicle : str
+        Vehicle name used as the key prefix ``auv/<vehicle>``: letters, digits, ``_`` and
+        ``-``, at most 64 characters, no ``/`` or wildcard.
+    """
+
+    vehicle: str = "hydrolab300"
+    root: ClassVar[str] = "auv"
+
+    def __post_init__(self):
+        if not isinstance(self.vehicle, str) or not _VEHICLE_RE.match(self.vehicle):
+            raise ContractError(
+                "key",
+                f"vehicle name {self.vehicle!r} is not allowed in a key expression; use "
+                "1-64 letters, digits, '_' or '-', starting with a letter or digit",
+            )
+
+    @property
+    def prefix(self) -> str:
+        """``auv/<vehicle>``."""
+        return f"{self.root}/{self.vehicle}"
+
+    def key(self, kind: str) -> str:
+        """The key of message kind ``kind`` (one of :data:`KINDS`)."""
+        if kind not in KINDS:
+            raise ContractError("key", f"unknown message kind {kind!r}; allowed: {KINDS}")
+        return f"{self.prefix}/{kind}"
+
+    @property
+    def cmd(self) -> str:
+        return self.key("cmd")
+
+    @property
+    def meas(self) -> str:
+        return self.key("meas")
+
+    @property
+    def truth(self) -> str:
+        return self.key("truth")
+
+    @property
+    def trial(self) -> str:
+        return self.key("trial")
+
+    @property
+    def estimate(self) -> str:
+        return self.key("estimate")
+
+    @property
+    def errors(self) -> str:
+        return self.key("errors")
+
+    @property
+    def all(self) -> str:
+        """Every data key of the vehicle (liveliness tokens are not data)."""
+        return f"{self.prefix}/*"
+
+    def node(self, name: str) -> str:
+        """Liveliness token of node ``name``: ``auv/<vehicle>/@node/<name>``."""
+        if not isinstance(name, str) or not _NAME_RE.match(name):
+            raise ContractError("key", f"node name {name!r} must match {_NAME}")
+        return f"{self.prefix}/@node/{name}"
+
+    @property
+    def nodes(self) -> str:
+        """Selector of every node token of the vehicle."""
+        return f"{self.prefix}/@node/*"
+
+    def kind_of(self, key: str) -> str | None:
+        """The message kind of a concrete key, or None if the key is not one of ours."""
+        head, _, tail = str(key).rpartition("/")
+        if head == self.prefix and tail in KINDS:
+            return tail
+        return None
+
+
+# --------------------------------------------------------------------------------------
+# A small JSON Schema validator for the subset the schemas below use
+
+_TYPES: dict[str, Any] = {
+    "object": lambda v: isinstance(v, dict),
+    "array": lambda v: isinstance(v, list),
+    "string": lambda v: isinstance(v, str),
+    "boolean": lambda v: isinstance(v, bool),
+    "null": lambda v: v is None,
+    # JSON Schema 2020-12: a number with a zero fractional part is an integer (1.0 too)
+    "integer": lambda v: (
+        (isinstance(v, int) and not isinstance(v, bool))
+        or (isinstance(v, float) and v.is_integer())
+    ),
+    "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+}
+
+
+def validate(instance: Any, schema: Mapping[str, Any], path: str = "$") -> None:
+    """Check ``instance`` against ``schema``, raising :class:`ContractError` on the first fault.
+
+    Supports the JSON Schema (2020-12) keywords used by this contract: ``type`` (a name or
+    a list), ``enum``, ``const``, ``properties``, ``required``, ``additionalProperties``
+    (bool or schema), ``propertyNames``, ``maxProperties``, ``items``, ``minItems``,
+    ``maxItems``, ``minimum``, ``maximum``, ``minLength``, ``maxLength``, ``pattern``.
+    Numbers must also be finite (JSON has no NaN or infinity).
+
+    Parameters
+    ----------
+    instance : any
+        A decoded JSON value.
+    schema : mapping
+        The schema.
+    path : str
+        Where ``instance`` sits in the document, for the message (JSONPath-like).
+    """
+    t = schema.get("type")
+    if t is not None:
+        names = [t] if isinstance(t, str) else list(t)
+        if not any(_TYPES[n](instance) for n in names):
+            raise ContractError(
+                "schema", f"{path}: expected {' or '.join(names)}, got {_describe(instance)}"
+            )
+    if isinstance(instance, float) and not math.isfinite(instance):
+        raise ContractError("schema", f"{path}: number {instance} is not finite")
+    if "const" in schema and instance != schema["const"]:
+        raise ContractError("schema", f"{path}: must be {schema['const']!r}")
+    if "enum" in schema and not any(
+        instance == e and type(instance) is type(e) for e in schema["enum"]
+    ):
+        raise ContractError("schema", f"{path}: {instance!r} is not one of {schema['enum']}")
+    if _TYPES["number"](instance):
+        if "minimum" in schema and instance < schema["minimum"]:
+            raise ContractError("schema", f"{path}: {instance} < minimum {schema['minimum']}")
+        if "maximum" in schema and instance > schema["maximum"]:
+            raise ContractError("schema", f"{path}: {instance} > maximum {schema['maximum']}")
+    if isinstance(instance, str):
+        if len(instance) < schema.get("minLength", 0):
+            raise ContractError("schema", f"{path}: string shorter than {schema['minLength']}")
+        if "maxLength" in schema and len(instance) > schema["maxLength"]:
+            raise ContractError("schema", f"{path}: string longer than {schema['maxLength']}")
+        if "pattern" in schema and not re.search(schema["pattern"], instance):
+            raise ContractError(
+                "schema", f"{path}: {instance!r} does not match {schema['pattern']}"
+            )
+    if isinstance(instance, list):
+        if len(instance) < schema.get("minItems", 0):
+            raise ContractError("schema", f"{path}: fewer than {schema['minItems']} items")
+        if "maxItems" in schema and len(instance) > schema["maxItems"]:
+            raise ContractError("schema", f"{path}: more than {schema['maxItems']} items")
+        if "items" in schema:
+            for i, item in enumerate(instance):
+                validate(item, schema["items"], f"{path}[{i}]")
+    if isinstance(instance, dict):
+        if "maxProperties" in schema and len(instance) > schema["maxProperties"]:
+            raise ContractError("schema", f"{path}: more than {schema['maxProperties']} properties")
+        for name in schema.get("required", ()):
+            if name not in instance:
+                raise ContractError("schema", f"{path}: missing required property {name!r}")
+        props = schema.get("properties", {})
+        extra = schema.get("additionalProperties", True)
+        names_schema = schema.get("propertyNames")
+        for name, value in instance.items():
+            if names_schema is not None:
+                validate(name, names_schema, f"{path}.<name {name!r}>")
+            if name in props:
+                validate(value, props[name], f"{path}.{name}")
+            elif extra is False:
+                raise ContractError(
+                    "schema",
+                    f"{path}: unexpected property {name!r}; allowed: {sorted(props)}",
+                )
+            elif isinstance(extra, Mapping):
+                validate(value, extra, f"{path}.{name}")
+
+
+def _describe(v: Any) -> str:
+    if isinstance(v, bool):
+        return "boolean"
+    if v is None:
+        return "null"
+    return type(v).__name__
+
+
+# --------------------------------------------------------------------------------------
+# Schema building blocks
+
+_SEQ = {
+    "type": "integer",
+    "minimum": 0,
+    "maximum": _INT64_MAX,
+    "description": "per publisher, from 0",
+}
+_STAMP = {
+    "type": "integer",
+    "minimum": 0,
+    "maximum": _INT64_MAX,
+    "description": "publisher wall clock [ns since Unix epoch]",
+}
+_NUMBER = {"type": "number"}
+_TIME = {"type": "number", "minimum": 0, "description": "[s]"}
+_TRIAL_ID = {"type": "string", "maxLength": 128, "description": "'' before any trial"}
+#: What a trial id given to a node may be: it is also the stem of the trial's log files, so
+#: no path separators and no leading dot (``../x`` would put the logs outside ``--out``).
+TRIAL_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+
+
+def check_trial_id(trial_id, what: str = "trial id") -> None:
+    """Refuse a trial id that cannot be a log file's stem (see :data:`TRIAL_ID_PATTERN`)."""
+    import re
+
+    if not (isinstance(trial_id, str) and re.match(TRIAL_ID_PATTERN, trial_id)):
+        raise AuvExciteError(
+            f"{what} {trial_id!r}: use 1–128 letters, digits, '.', '_' or '-', starting with a "
+            "letter or digit (it names the log files, so no '/' and no leading '.')"
+        )
+
+
+_NAME_SCHEMA = {"type": "string", "pattern": _NAME}
+
+
+def _map(description: str) -> dict:
+    """An object from quantity names to finite numbers."""
+    return {
+        "type": "object",
+        "propertyNames": _NAME_SCHEMA,
+        "maxProperties": 64,
+        "additionalProperties": _NUMBER,
+        "description": description,
+    }
+
+
+def _object(title: str, description: str, props: dict, required: list[str]) -> dict:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {"seq": _SEQ, "stamp_ns": _STAMP, **props},
+        "required": ["seq", "stamp_ns", *required],
+        "additionalProperties": False,
+    }
+
+
+def _floats(d: Mapping[str, Any]) -> dict[str, float]:
+    return {str(k): float(v) for k, v in d.items()}
+
+
+# --------------------------------------------------------------------------------------
+# Message types
+
+
+@dataclass(frozen=True)
+class Command:
+    """Actuator command from the player (key ``cmd``).
+
+    Parameters
+    ----------
+    seq : int
+        Per-publisher sequence number, from 0.
+    stamp_ns : int
+        Publication time [ns since Unix epoch].
+    trial_id : str
+        The trial this command belongs to.
+    t : float
+        Profile time of this sample [s].
+    u : dict of str to float
+        Commanded value per input channel [rad] for fins, [N] for ``X_prop``.
+    neutral : bool
+        True for the neutral command sent at the end or on an abort.
+    """
+
+    seq: int
+    stamp_ns: int
+    trial_id: str
+    t: float
+    u: dict
+    neutral: bool = False
+
+    kind: ClassVar[str] = "cmd"
+    schema: ClassVar[dict] = _object(
+        "auv_excite.Command",
+        "Actuator command; u in SI units and radians, keyed by channel name.",
+        {
+            "trial_id": _TRIAL_ID,
+            "t": _TIME,
+            "u": _map("commanded input per channel [rad] or [N]"),
+            "neutral": {"type": "boolean"},
+        },
+        ["trial_id", "t", "u"],
+    )
+
+    @classmethod
+    def _from(cls, d: dict) -> Command:
+        return cls(
+            int(d["seq"]),
+            int(d["stamp_ns"]),
+            d["trial_id"],
+            float(d["t"]),
+            _floats(d["u"]),
+            bool(d.get("neutral", False)),
+        )
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """Noisy outputs and fin feedback from the vehicle (key ``meas``).
+
+    Parameters
+    ----------
+    seq, stamp_ns : int
+        Sequence number and publication time [ns].
+    trial_id : str
+        Trial the vehicle was in when sampling ('' before any trial).
+    k : int
+        Sample index since the trial start (or since power-on before any trial).
+    t : float
+        Vehicle time of the sample since the trial start [s].
+    dt : float
+        Sample period of the measurement stream [s].
+    y : dict of str to float
+        Measured outputs, noise included [SI].
+    u_applied : dict of str to float
+        Actuator positions actually applied during this sample (fin feedback) [rad], [N].
+    clipped : list of str
+        Channels whose command was clipped to the actuator or rate limits in this sample.
+    cmd_seq : int
+        ``seq`` of the command being applied, -1 if none yet.
+    cmd_stamp_ns, cmd_recv_ns : int
+        That command's publication time and the vehicle's receive time [ns]; 0 if none.
+    """
+
+    seq: int
+    stamp_ns: int
+    trial_id: str
+    k: int
+    t: float
+    dt: float
+    y: dict
+    u_applied: dict
+    clipped: list = field(default_factory=list)
+    cmd_seq: int = -1
+    cmd_stamp_ns: int = 0
+    cmd_recv_ns: int = 0
+
+    kind: ClassVar[str] = "meas"
+    schema: ClassVar[dict] = _object(
+        "auv_excite.Measurement",
+        "Measured outputs (noise included) and the actuator positions applied.",
+        {
+            "trial_id": _TRIAL_ID,
+            "k": {"type": "integer", "minimum": 0, "maximum": _INT64_MAX},
+            "t": _TIME,
+            "dt": {"type": "number", "minimum": 1e-6, "maximum": 10.0, "description": "[s]"},
+            "y": _map("measured outputs [SI]"),
+            "u_applied": _map("applied inputs (fin feedback) [rad] or [N]"),
+            "clipped": {"type": "array", "items": _NAME_SCHEMA, "maxItems": 64},
+            "cmd_seq": {"type": "integer", "minimum": -1, "maximum": _INT64_MAX},
+            "cmd_stamp_ns": _STAMP,
+            "cmd_recv_ns": _STAMP,
+        },
+        ["trial_id", "k", "t", "dt", "y", "u_applied"],
+    )
+
+    @classmethod
+    def _from(cls, d: dict) -> Measurement:
+        return cls(
+            int(d["seq"]),
+            int(d["stamp_ns"]),
+            d["trial_id"],
+            int(d["k"]),
+            float(d["t"]),
+            float(d["dt"]),
+            _floats(d["y"]),
+            _floats(d["u_applied"]),
+            list(d.get("clipped", [])),
+            int(d.get("cmd_seq", -1)),
+            int(d.get("cmd_stamp_ns", 0)),
+            int(d.get("cmd_recv_ns", 0)),
+        )
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The simulator's hidden truth (key ``truth``); the identifier never uses it.
+
+    Parameters
+    ----------
+    seq, stamp_ns : int
+        Sequence number and publication time [ns].
+    trial_id : str
+        As in :class:`Measurement`.
+    k : int
+        Sample index, equal to the matching measurement's ``k``.
+    t : float
+        Vehicle time [s].
+    x : dict of str to float
+        True state [SI].
+    y : dict of str to float
+        Noise-free outputs [SI].
+    theta : dict of str to float or None
+        True parameter values [SI], sent once per trial (and at power-on).
+    sigma : dict of str to float or None
+        Standard deviation of the measurement noise per output [SI], sent with ``theta``.
+    """
+
+    seq: int
+    stamp_ns: int
+    trial_id: str
+    k: int
+    t: float
+    x: dict
+    y: dict
+    theta: dict | None = None
+    sigma: dict | None = None
+
+    kind: ClassVar[str] = "truth"
+    schema: ClassVar[dict] = _object(
+        "auv_excite.Truth",
+        "Simulator truth: state, noise-free outputs, and once per trial the true parameters.",
+        {
+            "trial_id": _TRIAL_ID,
+            "k": {"type": "integer", "minimum": 0, "maximum": _INT64_MAX},
+            "t": _TIME,
+            "x": _map("true state [SI]"),
+            "y": _map("noise-free outputs [SI]"),
+            "theta": _map("true parameter values [SI]"),
+            "sigma": _map("measurement noise standard deviation per output [SI]"),
+        },
+        ["trial_id", "k", "t", "x", "y"],
+    )
+
+    @classmethod
+    def _from(cls, d: dict) -> Truth:
+        return cls(
+            int(d["seq"]),
+            int(d["stamp_ns"]),
+            d["trial_id"],
+            int(d["k"]),
+            float(d["t"]),
+            _floats(d["x"]),
+            _floats(d["y"]),
+            _floats(d["theta"]) if "theta" in d else None,
+            _floats(d["sigma"]) if "sigma" in d else None,
+        )
+
+    def _dict(self) -> dict:
+        d = asdict(self)
+        for name in ("theta", "sigma"):
+            if d[name] is None:
+                del d[name]
+        return d
+
+
+TRIAL_EVENTS = ("start", "end", "aborted")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """Trial announcement from the player (key ``trial``).
+
+    Parameters
+    ----------
+    seq, stamp_ns : int
+        Sequence number and publication time [ns].
+    trial_id : str
+        Unique name of the trial (also the stem of its log files).
+    event : str
+        ``"start"``, ``"end"`` or ``"aborted"``.
+    profile_name : str
+        Name of the profile played.
+    profile_hash : str
+        SHA-256 of the profile file's canonical JSON, hex.
+    model : str
+        Model kind (``"sway"``, ``"6dof"``).
+    vehicle : str
+        Vehicle name.
+    channels : list of str
+        Input channels the profile drives, in order.
+    identified : list of str
+        Parameters to identify, in order.
+    sample_period : float
+        Profile sample period [s].
+    duration : float
+        Length of the trial's data window from the vehicle's trial start [s]: the lead
+        time plus the profile's length.
+    lead : float
+        Time from the start announcement to the first command, in vehicle time [s].
+    rate_factor : float
+        Playback speed relative to real time [-].
+    n_commands : int
+        Commands in the profile (start) or sent (end, aborted).
+    reason : str
+        Why the trial was aborted ('' otherwise).
+    design : dict
+        Design metadata carried by the profile (criterion, seed, ...): string, number or
+        boolean values.
+    profile : str
+        The profile document itself (JSON text) on ``start``, so a log is self-contained;
+        '' on other events.
+    """
+
+    seq: int
+    stamp_ns: int
+    trial_id: str
+    event: str
+    profile_name: str = ""
+    profile_hash: str = ""
+    model: str = ""
+    vehicle: str = ""
+    channels: list = field(default_factory=list)
+    identified: list = field(default_factory=list)
+    sample_period: float = 0.0
+    duration: float = 0.0
+    lead: float = 0.0
+    rate_factor: float = 1.0
+    n_commands: int = 0
+    reason: str = ""
+    design: dict = field(default_factory=dict)
+    profile: str = ""
+
+    kind: ClassVar[str] = "trial"
+    schema: ClassVar[dict] = _object(
+        "auv_excite.Trial",
+        "Trial start, end or abort, with what is played and how.",
+        {
+            "trial_id": {"type": "string", "minLength": 1, "maxLength": 128},
+            "event": {"type": "string", "enum": list(TRIAL_EVENTS)},
+            "profile_name": {"type": "string", "maxLength": 256},
+            "profile_hash": {"type": "string", "maxLength": 128},
+            "model": {"type": "string", "maxLength": 64},
+            "vehicle": {"type": "string", "maxLength": 256},
+            "channels": {"type": "array", "items": _NAME_SCHEMA, "maxItems": 64},
+            "identified": {"type": "array", "items": _NAME_SCHEMA, "maxItems": 256},
+            "sample_period": {"type": "number", "minimum": 0, "description": "[s]"},
+            "duration": {"type": "number", "minimum": 0, "description": "[s]"},
+            "lead": {"type": "number", "minimum": 0, "description": "[s]"},
+            "rate_factor": {"type": "number", "minimum": 1e-3, "maximum": 1e3},
+            "n_commands": {"type": "integer", "minimum": 0, "maximum": _INT64_MAX},
+            "reason": {"type": "string", "maxLength": 4096},
+            "design": {
+                "type": "object",
+                "maxProperties": 256,
+                "additionalProperties": {"type": ["string", "number", "boolean"]},
+            },
+            "profile": {"type": "string"},
+        },
+        ["trial_id", "event"],
+    )
+
+    @classmethod
+    def _from(cls, d: dict) -> Trial:
+        return cls(
+            int(d["seq"]),
+            int(d["stamp_ns"]),
+            d["trial_id"],
+            d["event"],
+            d.get("profile_name", ""),
+            d.get("profile_hash", ""),
+            d.get("model", ""),
+            d.get("vehicle", ""),
+            list(d.get("channels", [])),
+            list(d.get("identified", [])),
+            float(d.get("sample_period", 0.0)),
+            float(d.get("duration", 0.0)),
+            float(d.get("lead", 0.0)),
+            float(d.get("rate_factor", 1.0)),
+            int(d.get("n_commands", 0)),
+            d.get("reason", ""),
+            dict(d.get("design", {})),
+            d.get("profile", ""),
+        )
+
+
+@dataclass(frozen=True)
+class ParameterEstimate:
+    """One parameter's estimate.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name (``Yv`` ...).
+    estimate : float
+        Estimated value [the parameter's unit].
+    crlb_std : float
+        Cramér-Rao lower bound standard deviation at the estimate [same unit]; may be
+        ``inf`` inside Python when not identifiable, sent as ``null``.
+    """
+
+    name: str
+    estimate: float
+    crlb_std: float
+
+
+_PARAM_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "name": _NAME_SCHEMA,
+        "estimate": _NUMBER,
+        "crlb_std": {"type": ["number", "null"], "minimum": 0},
+    },
+    "required": ["name", "estimate", "crlb_std"],
+    "additionalProperties": False,
+}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Parameter estimates from the identifier or the replay (key ``estimate``).
+
+    The same shape is printed by ``auv-excite replay --json``.
+
+    Parameters
+    ----------
+    seq, stamp_ns : int
+        Sequence number and publication time [ns].
+    trial_id : str
+        Trial the data came from.
+    final : bool
+        True for the estimate on the whole trial, False for a rolling one.
+    t_start, t_end : float
+        Vehicle-time window of the data used [s].
+    n_samples : int
+        Measurement samples used.
+    parameters : list of ParameterEstimate
+        One entry per identified parameter, in the model's order.
+    converged : bool
+        Whether the estimator reported convergence.
+    message : str
+        The estimator's message.
+    source : str
+        ``"live"`` (identifier) or ``"replay"``.
+    """
+
+    seq: int
+    stamp_ns: int
+    trial_id: str
+    final: bool
+    t_start: float
+    t_end: float
+    n_samples: int
+    parameters: list
+    converged: bool
+    message: str = ""
+    source: str = "live"
+
+    kind: ClassVar[str] = "estimate"
+    schema: ClassVar[dict] = _object(
+        "auv_excite.Estimate",
+        "Output-error estimates with their CRLB standard deviations.",
+        {
+            "trial_id": _TRIAL_ID,
+            "final": {"type": "boolean"},
+            "t_start": _TIME,
+            "t_end": _TIME,
+            "n_samples": {"type": "integer", "minimum": 0, "maximum": _INT64_MAX},
+            "parameters": {"type": "array", "items": _PARAM_SCHEMA, "maxItems": 256},
+            "converged": {"type": "boolean"},
+            "message": {"type": "string", "maxLength": 4096},
+            "source": {"type": "string", "enum": ["live", "replay"]},
+        },
+        ["trial_id", "final", "t_start", "t_end", "n_samples", "parameters", "converged"],
+    )
+
+    @classmethod
+    def _from(cls, d: dict) -> Estimate:
+        params = [
+            ParameterEstimate(
+                p["name"],
+                float(p["estimate"]),
+                math.inf if p["crlb_std"] is None else float(p["crlb_std"]),
+            )
+            for p in d["parameters"]
+        ]
+        return cls(
+            int(d["seq"]),
+            int(d["stamp_ns"]),
+            d["trial_id"],
+            d["final"],
+            float(d["t_start"]),
+            float(d["t_end"]),
+            int(d["n_samples"]),
+            params,
+            d["converged"],
+            d.get("message", ""),
+            d.get("source", "live"),
+        )
+
+    def _dict(self) -> dict:
+        d = asdict(self)
+        for p in d["parameters"]:
+            if not math.isfinite(p["crlb_std"]):
+                p["crlb_std"] = None
+        return d
+
+    def as_dict(self) -> dict:
+        """The JSON shape shared with ``replay --json`` (``crlb_std`` null when infinite)."""
+        return self._dict()
+
+
+@dataclass(frozen=True)
+class ErrorReport:
+    """A payload a node refused, recorded raw (key ``errors`` and the MCAP ``errors`` channel).
+
+    Parameters
+    ----------
+    seq, stamp_ns : int
+        Sequence number and time the payload was refused [ns].
+    node : str
+        Node that refused it.
+    key : str
+        Key it arrived on.
+    reason : str
+        Which check failed (``size``, ``utf8``, ``json``, ``schema``, ``semantic``, ``key``).
+    detail : str
+        What exactly was wrong.
+    payload_b64 : str
+        The payload, base64 (truncated to 64 KiB).
+    payload_len : int
+        The payload's full length [bytes].
+    """
+
+    seq: int
+    stamp_ns: int
+    node: str
+    key: str
+    reason: str
+    detail: str
+    payload_b64: str
+    payload_len: int
+
+    kind: ClassVar[str] = "errors"
+    schema: ClassVar[dict] = _object(
+        "auv_excite.ErrorReport",
+        "A refused payload, kept raw (base64) with the reason it was refused.",
+        {
+            "node": {"type": "string", "maxLength": 64},
+            "key": {"type": "string", "maxLength": 1024},
+            "reason": {"type": "string", "maxLength": 32},
+            "detail": {"type": "string", "maxLength": 4096},
+            "payload_b64": {"type": "string"},
+            "payload_len": {"type": "integer", "minimum": 0, "maximum": _INT64_MAX},
+        },
+        ["node", "key", "reason", "detail", "payload_b64", "payload_len"],
+    )
+
+    @classmethod
+    def _from(cls, d: dict) -> ErrorReport:
+        return cls(
+            int(d["seq"]),
+            int(d["stamp_ns"]),
+            d["node"],
+            d["key"],
+            d["reason"],
+            d["detail"],
+            d["payload_b64"],
+            int(d["payload_len"]),
+        )
+
+
+#: Message class per kind.
+MESSAGE_TYPES: dict[str, type] = {
+    c.kind: c for c in (Command, Measurement, Truth, Trial, Estimate, ErrorReport)
+}
+
+
+def schema_of(kind: str) -> dict:
+    """The JSON Schema of message kind ``kind`` (one of :data:`KINDS`)."""
+    if kind not in MESSAGE_TYPES:
+        raise ContractError("key", f"unknown message kind {kind!r}; allowed: {KINDS}")
+    return MESSAGE_TYPES[kind].schema
+
+
+def schema_json(kind: str) -> bytes:
+    """The schema of ``kind`` as UTF-8 JSON bytes (what MCAP registers)."""
+    return json.dumps(schema_of(kind), sort_keys=True).encode()
+
+
+def _to_dict(msg: Any) -> dict:
+    return msg._dict() if hasattr(msg, "_dict") else asdict(msg)
+
+
+def encode(msg: Any) -> bytes:
+    """Serialise a message to its JSON payload, after checking it against its schema.
+
+    Parameters
+    ----------
+    msg : Command, Measurement, Truth, Trial, Estimate or ErrorReport
+        The message.
+
+    Returns
+    -------
+    bytes
+        Compact UTF-8 JSON.
+    """
+    kind = getattr(type(msg), "kind", None)
+    if kind not in MESSAGE_TYPES or not isinstance(msg, MESSAGE_TYPES[kind]):
+        raise ContractError("key", f"cannot encode {type(msg).__name__}; not a contract message")
+    d = _to_dict(msg)
+    validate(d, MESSAGE_TYPES[kind].schema)
+    try:
+        return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError as exc:  # a non-finite number slipped past the schema
+        raise ContractError("schema", f"{kind}: {exc}") from None
+
+
+def decode(kind: str, payload: bytes | bytearray | memoryview | str) -> Any:
+    """Parse and validate a payload of message kind ``kind``: the wire's decoding boundary.
+
+    Nothing a payload contains raises past this function except :class:`ContractError`:
+    the text rules are those of :mod:`auv_excite.core.documents` (size, UTF-8, JSON without
+    NaN/Infinity, nesting depth, integers within ±2^63, finite numbers), then the schema;
+    any other failure on the way is a refusal of kind ``"schema"`` too.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`KINDS`.
+    payload : bytes or str
+        The raw payload.
+
+    Returns
+    -------
+    The message dataclass of ``kind``.
+
+    Raises
+    ------
+    ContractError
+        With ``kind`` ``"size"`` (over :data:`MAX_PAYLOAD_BYTES`), ``"utf8"``, ``"json"``
+        (not JSON, NaN/Infinity, or nested too deeply) or ``"schema"`` (an integer beyond
+        ±2^63 or a number beyond the floats included).
+    """
+    cls = MESSAGE_TYPES.get(kind)
+    if cls is None:
+        raise ContractError("key", f"unknown message kind {kind!r}; allowed: {KINDS}")
+    try:
+        doc = loads_json(payload, what=kind, max_bytes=MAX_PAYLOAD_BYTES, max_depth=_MAX_DEPTH)
+    except DocumentError as exc:
+        # the contract's refusal kinds: too deep is not JSON we read, and a number beyond
+        # the range of its type breaks the schema
+        reason = {"depth": "json", "number": "schema"}.get(exc.kind, exc.kind)
+        raise ContractError(reason, str(exc)) from None
+    try:
+        validate(doc, cls.schema, f"{kind}")
+        return cls._from(doc)
+    except ContractError:
+        raise
+    except RecursionError:
+        raise ContractError("depth", f"{kind}: payload is nested too deeply") from None
+    except MemoryError:
+        raise
+    except Exception as exc:  # a value the schema let through that the message cannot hold
+        raise ContractError("schema", f"{kind}: {type(exc).__name__}: {str(exc)[:200]}") from None
