@@ -4,6 +4,8 @@ A module that needs something else under the same name (an experiment, say) defi
 own fixture, which takes precedence over these.
 """
 
+import sys
+
 import pytest
 
 from auv_excite.models import build_model
@@ -21,10 +23,12 @@ def sixdof():
 
 @pytest.fixture
 def review_spy(tmp_path, monkeypatch):
-    """A real :class:`auv_excite.middleware.review.ReviewLog` (also where code imports it from
-    ``auv_excite.middleware.review``) that keeps what it accepted: ``events`` (the text of trial and
+    """A real :class:`auv_excite.middleware.review.ReviewLog` (in every module that imported
+    it) that keeps what it accepted: ``events`` (the text of trial and
     estimate events) and ``samples`` (entity path -> [(t, value)]). ``review_spy.made``
     lists the instances."""
+    import auv_excite.middleware.nodes.identifier  # noqa: F401  (the users of ReviewLog
+    import auv_excite.middleware.replay  # noqa: F401  are imported before it is patched)
     import auv_excite.middleware.review as review_module
 
     base = review_module.ReviewLog
@@ -50,5 +54,8 @@ def review_spy(tmp_path, monkeypatch):
             self.samples.setdefault(path, []).append((t, value))
             super()._add(path, t, value)
 
-    monkeypatch.setattr(review_module, "ReviewLog", Spy)
+    # every module that bound the name at import (replay, the identifier node) gets the spy
+    for name, module in list(sys.modules.items()):
+        if name.startswith("auv_excite") and getattr(module, "ReviewLog", None) is base:
+            monkeypatch.setattr(module, "ReviewLog", Spy)
     return Spy

@@ -6,13 +6,12 @@ import json
 import numpy as np
 import pytest
 
+from auv_excite.cli.estimate import add_estimate_arguments, run_estimate_cli
 from auv_excite.identification.estimation import (
     EstimationError,
     _Problem,
-    add_estimate_arguments,
     estimate,
     load_measurement,
-    run_estimate_cli,
     save_measurement,
 )
 from auv_excite.models import build_model

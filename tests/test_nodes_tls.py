@@ -122,9 +122,9 @@ def drain(q: queue.Queue, n: int, timeout: float) -> list:
 
 @contextlib.contextmanager
 def router_process(config: Path, timeout: float = 15.0):
-    """``python -m auv_excite.middleware.zenoh_config CONFIG`` until the block ends (SIGTERM)."""
+    """``auv-excite router CONFIG`` until the block ends (SIGTERM)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "auv_excite.middleware.zenoh_config", str(config)],
+        [sys.executable, "-m", "auv_excite", "router", str(config)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={k: v for k, v in os.environ.items() if k != "RUST_LOG"},  # zenoh logs to stdout
     )  # fmt: skip
@@ -222,7 +222,7 @@ def test_the_tests_table_is_the_docs_and_the_doc_acl_names_each_role_once():
     rules = {r["id"] for r in acl["rules"]}
     assert all(set(policy["rules"]) <= rules for policy in acl["policies"])
     assert all(r["permission"] == "allow" for r in acl["rules"])
-    assert "python -m auv_excite.middleware.zenoh_config router.json5" in doc_section()
+    assert "auv-excite router router.json5" in doc_section()
 
 
 def wait_until(predicate, timeout: float = 15.0) -> bool:

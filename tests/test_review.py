@@ -218,7 +218,7 @@ def test_replay_refuses_bad_options_before_reading_the_log(tmp_path, capsys, ext
 def test_replay_prints_the_estimate_even_if_the_review_cannot_be_written(
     tmp_path, monkeypatch, capsys
 ):
-    import auv_excite.middleware.replay as replay
+    import auv_excite.cli.replay as replay
     from auv_excite.cli.main import main
 
     path = tmp_path / "syn.mcap"

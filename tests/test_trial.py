@@ -265,7 +265,7 @@ def test_trial_spec_refuses_bad_settings_before_any_node_starts(field, value, me
 
 
 def test_default_profile_is_the_shipped_robust_design_of_the_model():
-    from auv_excite.middleware.trial import _shipped_profile
+    from auv_excite.cli.trial import _shipped_profile
 
     assert _shipped_profile(None).name == "sway-robust.json"
     assert _shipped_profile("sway").name == "sway-robust.json"
@@ -288,8 +288,8 @@ def test_replay_of_a_missing_or_foreign_file_is_exit_2(tmp_path):
 
 
 def test_a_misspelt_envelope_is_refused_before_any_node_starts(tmp_path):
+    from auv_excite.cli.trial import _shipped_profile
     from auv_excite.core.errors import AuvExciteError
-    from auv_excite.middleware.trial import _shipped_profile
 
     spec = TrialSpec(profile=_shipped_profile("sway"), out_dir=tmp_path, envelope=("vdt=0.1",))
     with pytest.raises(AuvExciteError, match=r"unknown output\(s\) \['vdt'\]"):

@@ -159,7 +159,7 @@ def test_the_router_entry_runs_until_a_signal_and_refuses_a_bad_file(tmp_path):
     good.write_text(f'{{listen: {{endpoints: ["tcp/127.0.0.1:{port}"]}}}}')
     bad = tmp_path / "bad.json5"
     bad.write_text("{ this is not json5")
-    cmd = [sys.executable, "-m", "auv_excite.middleware.zenoh_config"]
+    cmd = [sys.executable, "-m", "auv_excite", "router"]
     run = subprocess.run([*cmd, str(bad)], capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "could not be loaded" in run.stderr
     env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}

@@ -14,6 +14,7 @@ import math
 import sys
 from pathlib import Path
 
+from auv_excite.core.files import check_not_input, check_output_path
 from auv_excite.design.problem import (
     _CRITERIA,
     _NOISE,
@@ -28,6 +29,8 @@ from auv_excite.design.problem import (
     warm_start_positions,
 )
 from auv_excite.design.pso import PenaltySchedule, PSOOptions
+from auv_excite.models import build_model
+from auv_excite.models.vehicle import vehicle_file
 
 __all__ = ["add_design_arguments", "channels_from_arguments", "run_design_cli"]
 
@@ -49,7 +52,6 @@ def channels_from_arguments(
     seg = defaults[0].segments if segments is None else segments
     hold = defaults[0].min_hold if min_hold is None else min_hold
     chosen = [c.name for c in defaults] if names is None else [n.strip() for n in names.split(",")]
-    from auv_excite.models import build_model
 
     built = build_model(model, vehicle)
     allowed = built.all_channels
@@ -132,8 +134,6 @@ def _warm_start_swarm(paths, problem: DesignProblem, particles: int):
 def _check_files(args: argparse.Namespace) -> None:
     """Refuse, before designing, an output or checkpoint the run could not write and a
     checkpoint it would overwrite; say so when --resume finds no checkpoint to continue."""
-    from auv_excite.core.files import check_not_input, check_output_path
-    from auv_excite.models.vehicle import vehicle_file
 
     check_output_path(args.out, "--out profile")
     inputs = {"--vehicle file": vehicle_file(args.vehicle), "--warm-start profile": args.warm_start}

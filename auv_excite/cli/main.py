@@ -14,7 +14,22 @@ import math
 import sys
 
 from auv_excite import __version__
+from auv_excite.cli.design import add_design_arguments, run_design_cli
+from auv_excite.cli.estimate import add_estimate_arguments, run_estimate_cli
+from auv_excite.cli.evaluation import add_evaluate_arguments, run_evaluate_cli
+from auv_excite.cli.middleware import register_cli
+from auv_excite.cli.reproduce import add_reproduce_arguments, run_reproduce_cli
+from auv_excite.cli.run import run_quickstart
+from auv_excite.cli.zenoh import add_router_arguments, run_router
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.core.files import check_not_input, check_output_path
+from auv_excite.design.information import analyse
+from auv_excite.models import build_model
+from auv_excite.models.noise import NoiseModel
+from auv_excite.models.vehicle import vehicle_file
+from auv_excite.signals import time_grid
+from auv_excite.signals.profiles import load_profile, profile_from_input, save_profile
+from auv_excite.signals.standard import SIGNAL_KINDS, standard_input
 
 __all__ = ["main", "build_parser"]
 
@@ -36,9 +51,6 @@ def _crlb_table(result, title: str = "") -> str:
 
 
 def _cmd_crlb(args) -> int:
-    from auv_excite.design.information import analyse
-    from auv_excite.models.noise import NoiseModel
-    from auv_excite.signals.profiles import load_profile
 
     profile = load_profile(args.profile)
     model = profile.build_model()
@@ -54,12 +66,6 @@ def _cmd_crlb(args) -> int:
 
 
 def _cmd_signal(args) -> int:
-    from auv_excite.core.files import check_not_input, check_output_path
-    from auv_excite.models import build_model
-    from auv_excite.models.vehicle import vehicle_file
-    from auv_excite.signals import time_grid
-    from auv_excite.signals.profiles import profile_from_input, save_profile
-    from auv_excite.signals.standard import standard_input
 
     check_output_path(args.out, "--out profile")  # before the input is built
     check_not_input(args.out, {"--vehicle file": vehicle_file(args.vehicle)}, "--out profile")
@@ -84,7 +90,6 @@ def _cmd_signal(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from auv_excite.reproduce.quickstart import run_quickstart
 
     return run_quickstart(args)
 
@@ -120,8 +125,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_crlb)
 
-    from auv_excite.signals.standard import SIGNAL_KINDS
-
     p = sub.add_parser("signal", help="write a profile of a standard input")
     p.add_argument("kind", choices=SIGNAL_KINDS)
     p.add_argument("--model", choices=("sway", "6dof"), required=True)
@@ -143,10 +146,6 @@ def build_parser() -> argparse.ArgumentParser:
 def _register_optional(sub) -> None:
     """Sub-commands implemented next to their modules (design, evaluation, middleware,
     reproduction)."""
-    from auv_excite.cli.design import add_design_arguments, run_design_cli
-    from auv_excite.cli.evaluation import add_evaluate_arguments, run_evaluate_cli
-    from auv_excite.cli.middleware import register_cli
-    from auv_excite.identification.estimation import add_estimate_arguments, run_estimate_cli
 
     p = sub.add_parser("design", help="robust APRBS design by constraint-robust PSO")
     add_design_arguments(p)
@@ -158,11 +157,13 @@ def _register_optional(sub) -> None:
     add_estimate_arguments(p)
     p.set_defaults(func=run_estimate_cli)
     register_cli(sub)
-    from auv_excite.reproduce.report import add_reproduce_arguments, run_reproduce_cli
 
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
     add_reproduce_arguments(p)
     p.set_defaults(func=run_reproduce_cli)
+    p = sub.add_parser("router", help="a Zenoh router from a JSON5 file (lab networks, ACL)")
+    add_router_arguments(p)
+    p.set_defaults(func=run_router)
 
 
 def main(argv=None) -> int:

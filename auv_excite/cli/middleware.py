@@ -15,10 +15,35 @@ import logging
 import math
 import sys
 import threading
+import time
 from dataclasses import asdict
 
+from auv_excite.cli.replay import add_replay_arguments, run_replay
+from auv_excite.cli.trial import add_trial_arguments, run_trial
+from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.middleware.nodes.common import is_finite_number, parse_assignments, parse_envelope
+from auv_excite.middleware.nodes.common import (
+    install_stop_handlers,
+    is_finite_number,
+    parse_assignments,
+    parse_envelope,
+    print_summary,
+)
+from auv_excite.middleware.nodes.identifier import IdentifierConfig, run_identifier
+from auv_excite.middleware.nodes.player import (
+    PlayerConfig,
+    default_envelope,
+    plan_from_profile,
+    run_player,
+)
+from auv_excite.middleware.nodes.sim import (
+    SimConfig,
+    noise_sigma_for_profile,
+    run_sim,
+    true_parameters,
+)
+from auv_excite.middleware.zenoh_config import ZenohSettings, free_tcp_ports
+from auv_excite.models import build_model
 
 __all__ = [
     "register_cli",
@@ -120,7 +145,6 @@ def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     """Sub-commands ``player``, ``sim``, ``identify`` of ``auv-excite node``."""
-    from auv_excite.middleware.zenoh_config import add_zenoh_arguments
 
     sub = parser.add_subparsers(dest="node", required=True)
     for name, adder, text in (
@@ -135,7 +159,6 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _sim_config(args):
-    from auv_excite.middleware.nodes.sim import SimConfig, noise_sigma_for_profile, true_parameters
 
     zs = _zenoh(args)
     sigma = parse_assignments(args.sigma, "--sigma")
@@ -143,8 +166,6 @@ def _sim_config(args):
     if args.snr is not None:
         if args.profile is None:
             raise AuvExciteError("--snr needs --profile (the response that sets the RMS)")
-        from auv_excite.middleware.nodes.player import plan_from_profile
-        from auv_excite.models import build_model
 
         plan = plan_from_profile(args.profile)
         model = build_model(args.model, args.vehicle, channels=channels or plan.channels)
@@ -163,15 +184,10 @@ def _sim_config(args):
 
 
 def _player_config(args):
-    import time
-
-    from auv_excite.middleware.nodes.player import PlayerConfig, plan_from_profile
 
     plan = plan_from_profile(args.profile)
     envelope = parse_envelope(args.envelope)
     if envelope is None:
-        from auv_excite.middleware.nodes.player import default_envelope
-
         envelope = default_envelope(plan, factor=args.envelope_factor, snr=args.envelope_snr)
     return PlayerConfig(
         plan=plan,
@@ -188,8 +204,6 @@ def _player_config(args):
 
 
 def _identifier_config(args):
-    from auv_excite.middleware.nodes.identifier import IdentifierConfig
-
     return IdentifierConfig(
         key_vehicle=args.key_vehicle, trial_id=args.trial_id, out_dir=args.out,
         rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
@@ -206,7 +220,6 @@ def _mebibytes(mb) -> int:
 
 
 def _zenoh(args):
-    from auv_excite.middleware.zenoh_config import ZenohSettings, free_tcp_ports, settings_from_args
 
     zs = settings_from_args(args)
     if not zs.listen and not zs.connect and zs.config_file is None:
@@ -217,23 +230,16 @@ def _zenoh(args):
 
 def run_node(args: argparse.Namespace) -> int:
     """Run the node named by ``args.node``; returns its exit code."""
-    from auv_excite.middleware.nodes.common import install_stop_handlers, print_summary
 
     _setup_logging(getattr(args, "verbose", False))
     stop = threading.Event()
     install_stop_handlers(stop)
     try:
         if args.node == "sim":
-            from auv_excite.middleware.nodes.sim import run_sim
-
             summary = run_sim(_sim_config(args), stop)
         elif args.node == "player":
-            from auv_excite.middleware.nodes.player import run_player
-
             summary = run_player(_player_config(args), stop)
         elif args.node == "identify":
-            from auv_excite.middleware.nodes.identifier import run_identifier
-
             summary = run_identifier(_identifier_config(args), stop)
         else:  # argparse's choices make this unreachable
             raise AuvExciteError(f"unknown node {args.node!r}; choose player, sim or identify")
@@ -259,8 +265,6 @@ def node_main(name: str, argv=None) -> int:
 def register_cli(subparsers) -> None:
     """Add ``node``, ``trial`` and ``replay`` to ``cli.py``'s sub-parsers; each sets
     ``func(args) -> int``."""
-    from auv_excite.middleware.replay import add_replay_arguments, run_replay
-    from auv_excite.middleware.trial import add_trial_arguments, run_trial
 
     p = subparsers.add_parser("node", help="run one node (player, sim, identify) on its own")
     add_node_arguments(p)

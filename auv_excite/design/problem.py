@@ -56,7 +56,9 @@ the fused FIM against ``output_sensitivities`` → ``fisher_information`` to 1e-
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
+import json
 import math
 import os
 import sys
@@ -67,11 +69,26 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import qmc
 
+from auv_excite import __version__
 from auv_excite.core.documents import excerpt, is_number, lookup
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.design.pso import PenaltySchedule, PSOOptions, PSOResult, minimize_pso
-from auv_excite.models.noise import NoiseModel
+from auv_excite.core.jaxtools import jax, jnp
+from auv_excite.design.information import criterion
+from auv_excite.design.pso import (
+    LazyViolation,
+    PenaltySchedule,
+    PSOOptions,
+    PSOResult,
+    minimize_pso,
+)
+from auv_excite.models import build_model
+from auv_excite.models.noise import NoiseModel, add_noise
+from auv_excite.models.sensitivity import gram_function
+from auv_excite.models.simulation import call_split, simulate, split_chunk, trajectory_function
+from auv_excite.signals import AprbsSchedule
+from auv_excite.signals.profiles import Profile, load_profile, profile_from_input, save_profile
 
 __all__ = [
     "ChannelSpec",
@@ -379,7 +396,6 @@ def aprbs_input(problem: DesignProblem, x: np.ndarray, u0: np.ndarray) -> np.nda
 
 def _schedule(problem: DesignProblem, x: np.ndarray, u0: np.ndarray):
     """The AprbsSchedule (levels, grid switch times) of one position vector."""
-    from auv_excite.signals import AprbsSchedule
 
     levels, times, off = [], [], 0
     for spec in problem.channels:
@@ -412,9 +428,6 @@ class _Evaluator:
     """
 
     def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
-        from auv_excite.core.jaxtools import jax, jnp
-        from auv_excite.models.sensitivity import gram_function
-        from auv_excite.models.simulation import trajectory_function
 
         self.workers = max(1, int(workers))
         cidx = np.asarray(cidx, dtype=int)
@@ -436,12 +449,10 @@ class _Evaluator:
         self._sim = jax.jit(jax.vmap(trajectory_function(model, dt, reduce=(init, statistics))))
 
     def sens(self, theta, u, chunk: int | None = None):
-        from auv_excite.models.simulation import call_split
 
         return call_split(self._sens, theta, u, workers=self.workers, chunk=chunk)
 
     def sim(self, theta, u, chunk: int | None = None):
-        from auv_excite.models.simulation import call_split
 
         return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
 
@@ -456,7 +467,6 @@ class _Setup:
     """Everything derived from a DesignProblem once: model, bounds, prior, kernels."""
 
     def __init__(self, problem: DesignProblem, workers: int):
-        from auv_excite.models import build_model
 
         self.problem = problem
         names = [c.name for c in problem.channels]
@@ -525,7 +535,6 @@ class _Setup:
         if method == "random":
             unit = rng.random((k, p))
             return self.prior_lo + unit * (self.prior_hi - self.prior_lo)
-        from scipy.stats import qmc  # ~2 s to import: only when asked for
 
         if method == "lhs":
             unit = qmc.LatinHypercube(d=p, rng=rng).random(k)
@@ -549,7 +558,6 @@ class _Setup:
 
     def criteria(self, G, ss, theta) -> np.ndarray:
         """F(M_rel⁻¹) per batch entry, M = Σ_c G_c / σ_c², relative to each θ_j."""
-        from auv_excite.design.information import criterion
 
         sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
         M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
@@ -593,7 +601,6 @@ class _Objective:
         already run), the extra constraint samples simulated only for the particles the
         swarm asks about. Completed, it is the eager value bit for bit.
         """
-        from auv_excite.design.pso import LazyViolation
 
         s, pr = self.s, self.s.problem
         P, k = U.shape[0], crit_th.shape[0]
@@ -685,19 +692,6 @@ class DesignResult:
     design_block: dict
 
 
-def _software_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("auv-excite")
-    except Exception:  # not installed: read pyproject
-        pyproject = Path(__file__).resolve().parent.parent / "pyproject.toml"
-        for line in pyproject.read_text().splitlines() if pyproject.exists() else []:
-            if line.startswith("version"):
-                return line.split("=", 1)[1].strip().strip('"')
-        return "unknown"
-
-
 def rescore(setup: _Setup, u: np.ndarray, k: int, rng: np.random.Generator, chunk: int = 240):
     """Criterion of input ``u`` [N, m] on k fresh prior draws and at θN -> (mean, nominal).
 
@@ -727,8 +721,6 @@ def constraint_satisfaction(
     kernels), adds noise with σ from :class:`auv_excite.models.noise.NoiseModel` and checks
     |z_c − y0_c| <= λ_c at every sample.
     """
-    from auv_excite.models.noise import add_noise
-    from auv_excite.models.simulation import simulate
 
     th = setup.draw(k, "random", rng)
     ok = []
@@ -868,7 +860,6 @@ def design(
     wall = time.perf_counter() - t0
     u = aprbs_input(problem, res.x, setup.u0)
     schedule = _schedule(problem, res.x, setup.u0)
-    from auv_excite.models.simulation import split_chunk
 
     rows = pso.particles * (1 if problem.robustness == "none" else problem.samples)
     expected, nominal = rescore(
@@ -922,7 +913,7 @@ def design(
         },
         "aprbs": schedule.to_dict(),
         "wall_time_s": wall,
-        "software": {"name": "auv-excite", "version": _software_version()},
+        "software": {"name": "auv-excite", "version": __version__},
     }
     return DesignResult(
         problem=problem,
@@ -943,8 +934,6 @@ def design(
 def _fingerprint(problem: DesignProblem, seed: int) -> str:
     """The objective a checkpoint belongs to: the problem's settings and the seed its
     prior samples derive from (a resume under any other is refused)."""
-    import hashlib
-    import json
 
     text = json.dumps({"problem": problem.to_dict(), "seed": int(seed)}, sort_keys=True)
     return "design:" + hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -952,8 +941,6 @@ def _fingerprint(problem: DesignProblem, seed: int) -> str:
 
 def save_design_profile(result: DesignResult, path: str | os.PathLike[str]) -> Path:
     """Write the designed input as a profile (format /1) with its ``aprbs`` and ``design``."""
-    from auv_excite.models import build_model
-    from auv_excite.signals.profiles import profile_from_input, save_profile
 
     pr = result.problem
     model = build_model(pr.model, pr.vehicle, channels=[c.name for c in pr.channels])
@@ -983,7 +970,6 @@ def warm_start_positions(profiles, problem: DesignProblem) -> np.ndarray:
         counts may differ: seeding the nominal ("optimal") problem with the robust design
         makes the optimal design at least as good at nominal, as it is by definition.
     """
-    from auv_excite.signals.profiles import Profile, load_profile
 
     want = [dataclasses.asdict(c) for c in problem.channels]
     d = _bounds(problem)[0].size

@@ -64,6 +64,7 @@ import io
 import json
 import math
 import os
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,7 +72,9 @@ from typing import Any
 
 import numpy as np
 
+from auv_excite.core.documents import excerpt, loads_json
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.core.files import write_atomic
 from auv_excite.core.rng import as_generator
 
 __all__ = [
@@ -672,7 +675,6 @@ class ParticleSwarm:
         The file is a NumPy ``.npz`` written atomically (temporary file, then rename), so an
         interrupted write never destroys the previous checkpoint.
         """
-        from auv_excite.core.files import write_atomic
 
         meta = {
             "format": _CHECKPOINT_FORMAT,
@@ -720,9 +722,6 @@ class ParticleSwarm:
         which may be raised to extend the run, and ``tag`` (what the objective is, as the
         caller names it) must equal the saved one. Raises :class:`CheckpointError` otherwise.
         """
-        import zipfile
-
-        from auv_excite.core.documents import excerpt, loads_json
 
         try:
             with np.load(Path(path), allow_pickle=False) as z:

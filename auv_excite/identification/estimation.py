@@ -25,13 +25,23 @@ channel c, and fit again until σ changes by less than ``noise_rtol``.
 
 from __future__ import annotations
 
+import io
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from auv_excite.core.documents import excerpt, is_number
+from auv_excite.core.documents import (
+    DocumentError,
+    excerpt,
+    is_number,
+    read_json_file,
+    read_text_file,
+)
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.core.files import is_file, write_atomic
 from auv_excite.models.sensitivity import output_sensitivities
 from auv_excite.models.simulation import simulate
 
@@ -39,10 +49,8 @@ __all__ = [
     "MEASUREMENT_FORMAT",
     "EstimationError",
     "EstimationResult",
-    "add_estimate_arguments",
     "estimate",
     "load_measurement",
-    "run_estimate_cli",
     "save_measurement",
 ]
 
@@ -485,11 +493,6 @@ def save_measurement(path, t, z, output_names) -> None:
     output_names : sequence of str
         Output channel names (the model's ``output_names``).
     """
-    import io
-    import json
-    from pathlib import Path
-
-    from auv_excite.core.files import write_atomic
 
     path = Path(path)
     t = np.asarray(t, dtype=float)
@@ -522,10 +525,6 @@ def load_measurement(path, output_names) -> tuple[np.ndarray | None, np.ndarray]
     z : array [N, ny]
         Outputs in the order of ``output_names`` [SI].
     """
-    from pathlib import Path
-
-    from auv_excite.core.documents import DocumentError, read_json_file, read_text_file
-    from auv_excite.core.files import is_file
 
     path = Path(path)
     if not is_file(path):
@@ -595,7 +594,6 @@ def _measurement_json(doc, path):
 
 def _measurement_csv(text: str, path):
     """Columns, times (or None) and data [N, len(columns)] of a measurement CSV text."""
-    import io
 
     header, _, body = text.partition("\n")
     cols = [c.strip() for c in header.strip().split(",")]
@@ -616,118 +614,3 @@ def _measurement_csv(text: str, path):
         )
     t = data[:, cols.index("t")] if "t" in cols else None
     return cols, t, data
-
-
-def add_estimate_arguments(parser) -> None:
-    """Add the arguments of ``auv-excite estimate PROFILE MEASUREMENT`` to ``parser``."""
-    parser.add_argument("profile", help="profile JSON (model, vehicle, inputs, time grid)")
-    parser.add_argument(
-        "measurement",
-        nargs="?",
-        help="measured outputs, CSV with a header (t and the model's output names) or "
-        f"JSON ({MEASUREMENT_FORMAT}); omit with --synthetic",
-    )
-    parser.add_argument(
-        "--synthetic",
-        type=int,
-        metavar="SEED",
-        help="instead of a file, simulate the measurement at nominal with noise (this seed)",
-    )
-    parser.add_argument("--snr", type=float, default=30.0, help="SNR of --synthetic (default 30)")
-    parser.add_argument(
-        "--sigma",
-        type=float,
-        nargs="+",
-        metavar="S",
-        help="noise std per output channel [output units]; default: estimated from residuals",
-    )
-    parser.add_argument(
-        "--start",
-        type=float,
-        nargs="+",
-        metavar="THETA",
-        help="start values of the identified parameters [SI]; default nominal",
-    )
-    parser.add_argument(
-        "--json",
-        metavar="OUT",
-        help="write the result as JSON ('-': stdout, the table then on stderr)",
-    )
-
-
-def _format_estimate(res: EstimationResult, nominal) -> str:
-    lines = [
-        f"{'parameter':<10} {'nominal':>12} {'estimate':>12} {'crlb std':>11} {'RU %':>8}",
-    ]
-    for n, th0, th, c, ru in zip(
-        res.parameter_names,
-        nominal,
-        res.theta,
-        res.crlb_std,
-        res.relative_crlb_percent,
-        strict=True,
-    ):
-        lines.append(f"{n:<10} {th0:>12.5g} {th:>12.5g} {c:>11.4g} {ru:>8.3f}")
-    lines.append("")
-    lines.append(f"{'output':<10} {'sigma':>12} {'residual rms':>13}")
-    for n, s, r in zip(res.output_names, res.sigma, res.residual_rms, strict=True):
-        lines.append(f"{n:<10} {s:>12.4g} {r:>13.4g}")
-    state = "converged" if res.converged else "NOT converged"
-    lines.append("")
-    lines.append(
-        f"{state}: {res.message} (cost {res.cost:.6g}, {res.nfev} evaluations, "
-        f"{res.njev} iterations{', sigma estimated' if res.noise_estimated else ''})"
-    )
-    return "\n".join(lines)
-
-
-def run_estimate_cli(args) -> int:
-    """Run ``auv-excite estimate``; returns 0 if the fit converged, 1 if not, 2 on bad input."""
-    import sys
-
-    from auv_excite.core.files import (
-        check_json_destination,
-        check_not_input,
-        table_stream,
-        write_json_result,
-    )
-
-    try:
-        from auv_excite.signals.profiles import input_files, load_profile
-
-        check_json_destination(args.json)  # before the fit, not after it
-        profile = load_profile(args.profile)
-        inputs = {
-            **input_files(args.profile, profile.vehicle),
-            "measurement input": args.measurement,
-        }
-        check_not_input(args.json, inputs, "--json")
-        model = profile.build_model()
-        u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
-        if (args.measurement is None) == (args.synthetic is None):
-            raise EstimationError("give either a MEASUREMENT file or --synthetic SEED, not both")
-        if args.synthetic is not None:
-            from auv_excite.models.noise import NoiseModel, add_noise
-            from auv_excite.models.simulation import simulate
-
-            y = simulate(model, u, dt).y
-            sigma_true = NoiseModel(snr=args.snr).sigma(y)
-            z = add_noise(y, sigma_true, args.synthetic)
-        else:
-            t, z = load_measurement(args.measurement, model.output_names)
-            if t is not None:
-                tp = np.asarray(profile.t, dtype=float)
-                if t.shape != tp.shape or np.max(np.abs(t - tp)) > 1e-6 * max(dt, 1.0):
-                    raise EstimationError(
-                        f"{args.measurement}: its time column does not match the profile's "
-                        f"grid ({tp.size} samples, dt = {dt} s)"
-                    )
-        res = estimate(model, u, z, dt, theta0=args.start, sigma=args.sigma)
-    except (ValueError, OSError) as exc:
-        print(f"auv-excite estimate: {exc}", file=sys.stderr)
-        return 2
-    # with the JSON on stdout the table goes to stderr, so that stdout parses
-    print(_format_estimate(res, model.theta_nominal), file=table_stream(args.json))
-    if args.json:
-        write_json_result(args.json, res.to_dict(), "--json")
-    return 0 if res.converged else 1

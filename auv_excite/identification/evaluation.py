@@ -38,7 +38,13 @@ import numpy as np
 
 from auv_excite.core.documents import excerpt, is_number, lookup
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.identification.estimation import estimate
+from auv_excite.core.jaxtools import jnp
+from auv_excite.identification.estimation import _crlb, estimate
+from auv_excite.models import build_model
+from auv_excite.models.noise import NoiseModel, add_noise
+from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.models.vehicle import Parameter, Vehicle
+from auv_excite.signals.profiles import load_profile
 
 __all__ = [
     "DEFAULT_OUTPUT_BOUNDS",
@@ -90,7 +96,6 @@ def _vehicle_state(vehicle) -> tuple:
 
 
 def _vehicle_from_state(state):
-    from auv_excite.models.vehicle import Parameter, Vehicle
 
     name, params, identified, fraction, overrides, description, source = state
     return Vehicle(
@@ -186,8 +191,6 @@ class Experiment:
     def from_profile(cls, profile, *, substeps: int = 1) -> Experiment:
         """From a :class:`~auv_excite.signals.profiles.Profile` (or the path of a profile file)."""
         if not hasattr(profile, "build_model"):
-            from auv_excite.signals.profiles import load_profile
-
             profile = load_profile(profile)
         model = profile.build_model()
         bounds = None
@@ -195,7 +198,6 @@ class Experiment:
         if constraints:
             # The designer's constraints |y_c - y0_c| <= bound, y0 = output at the initial
             # (rest or trim) state with the neutral input (design.OutputConstraint).
-            from auv_excite.core.jaxtools import jnp
 
             y0 = np.asarray(
                 model.outputs(jnp.asarray(model.x0), jnp.asarray(model.u0), model.theta_nominal)
@@ -231,7 +233,6 @@ class Experiment:
 
     def build_model(self):
         """The model, rebuilt from the flattened description."""
-        from auv_excite.models import build_model
 
         return build_model(
             self.kind,
@@ -495,7 +496,6 @@ def _model_for(experiment: Experiment):
 
 
 def _crlb_at(model, S, sigma) -> np.ndarray:
-    from auv_excite.identification.estimation import _crlb
 
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
@@ -504,8 +504,6 @@ def _crlb_at(model, S, sigma) -> np.ndarray:
 
 
 def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, bounds, fit):
-    from auv_excite.models.noise import NoiseModel, add_noise
-    from auv_excite.models.sensitivity import output_sensitivities
 
     rng = np.random.default_rng(seed_seq)
     nominal = model.theta_nominal
@@ -750,7 +748,6 @@ def monte_carlo(
     model = _model_for(experiment)
     bounds = config.bounds_for(model.kind, model.output_names, experiment.output_bounds)
     # Settings that would fail every run are refused here, once, not recorded runs times.
-    from auv_excite.models.noise import NoiseModel
 
     NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
     seeds = np.random.SeedSequence(config.seed).spawn(config.runs)

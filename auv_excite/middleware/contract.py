@@ -297,7 +297,6 @@ TRIAL_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
 
 def check_trial_id(trial_id, what: str = "trial id") -> None:
     """Refuse a trial id that cannot be a log file's stem (see :data:`TRIAL_ID_PATTERN`)."""
-    import re
 
     if not (isinstance(trial_id, str) and re.match(TRIAL_ID_PATTERN, trial_id)):
         raise AuvExciteError(

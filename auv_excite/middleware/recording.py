@@ -21,6 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.writer import CompressionType, Writer
+
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware import contract
 from auv_excite.middleware.contract import ContractError, ErrorReport, Keys
@@ -131,7 +135,6 @@ class McapRecorder:
         flush_period: float = 0.5,
         clock=time.monotonic_ns,
     ):
-        from mcap.writer import CompressionType, Writer
 
         if chunk_size < 1024:
             raise RecordingError(f"chunk_size must be >= 1024 bytes, got {chunk_size}")
@@ -456,8 +459,6 @@ def read_log(path: str | Path, *, validate_crcs: bool = True) -> LogContents:
     >>> log.finished, log.counts()
     (True, {'auv/hydrolab300/meas': 1})
     """
-    from mcap.records import Channel, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import CRCValidationError, StreamReader
 
     path = Path(path)
     if not path.is_file():

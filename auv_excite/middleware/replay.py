@@ -8,10 +8,7 @@ recorder was killed is read up to its last complete chunk; the loss is reported.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -19,15 +16,23 @@ from pathlib import Path
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.contract import Estimate, Measurement, Trial, Truth
+from auv_excite.middleware.nodes.common import check_rate_factor, sleep_until
+from auv_excite.middleware.nodes.estimating import (
+    assemble,
+    estimate_message,
+    identify,
+    model_for_trial,
+    window_end,
+)
 from auv_excite.middleware.recording import LogContents, read_log
+from auv_excite.middleware.review import ReviewLog
+from auv_excite.middleware.zenoh_config import open_session
 
 __all__ = [
     "ReplayResult",
     "replay_log",
     "write_review",
     "publish_log",
-    "add_replay_arguments",
-    "run_replay",
 ]
 
 
@@ -119,12 +124,6 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
     ...
     auv_excite.core.errors.AuvExciteError: ...: no trial start message in the log; nothing to ...
     """
-    from auv_excite.middleware.nodes.estimating import (
-        assemble,
-        estimate_message,
-        identify,
-        model_for_trial,
-    )
 
     log = path if isinstance(path, LogContents) else read_log(path)
     if messages is None:
@@ -161,7 +160,6 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
 def _final_window(log: LogContents, trial: Trial, end: Trial | None) -> tuple[float, str]:
     """The end of the final window [s] and why it is early: the ``trial_window`` the live
     identifier recorded (it saw who sent what), else the trial's end or abort message."""
-    from auv_excite.middleware.nodes.estimating import window_end
 
     rec = log.metadata.get("trial_window") or {}
     if rec.get("trial_id") == trial.trial_id:
@@ -192,7 +190,6 @@ def write_review(log: LogContents, rrd_path: str | Path, *, messages=None) -> Pa
     """Write the rerun review of a log's trial (see :func:`_identified_trial`) to ``rrd_path``
     (``messages``: the log as :meth:`LogContents.decoded_messages` gives it, if already
     decoded)."""
-    from auv_excite.middleware.review import ReviewLog
 
     if messages is None:
         messages = log.decoded_messages()
@@ -214,8 +211,6 @@ def publish_log(log: LogContents, settings, *, rate_factor: float = 1.0, stop=No
         Speed-up [-], > 0.
     stop : threading.Event, optional
     """
-    from auv_excite.middleware.nodes.common import check_rate_factor, sleep_until
-    from auv_excite.middleware.zenoh_config import open_session
 
     check_rate_factor(rate_factor)
     stop = stop or threading.Event()
@@ -236,90 +231,3 @@ def publish_log(log: LogContents, settings, *, rate_factor: float = 1.0, stop=No
             pub.put(m.data)
             n += 1
     return n
-
-
-def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``auv-excite replay``."""
-    from auv_excite.middleware.zenoh_config import add_zenoh_arguments
-
-    parser.add_argument("log", help="MCAP log of a trial")
-    parser.add_argument("--json", action="store_true", help="print the estimate as JSON")
-    parser.add_argument("--rrd", default=None, metavar="OUT.rrd", help="write a rerun review")
-    parser.add_argument(
-        "--publish", action="store_true", help="republish the log onto Zenoh on its timing"
-    )
-    parser.add_argument(
-        "--rate-factor", type=float, default=1.0, help="speed of --publish (x real time)"
-    )
-    parser.add_argument(
-        "--no-estimate", action="store_true", help="only --rrd / --publish, no re-estimate"
-    )
-    add_zenoh_arguments(parser)
-
-
-def run_replay(args: argparse.Namespace) -> int:
-    """Run ``auv-excite replay``; returns the exit code.
-
-    Options are checked before the log is read; the estimate is printed before the review
-    is written and the log republished, so that neither can lose it.
-    """
-    from auv_excite.core.files import check_not_input, check_output_path
-    from auv_excite.middleware.nodes.common import check_rate_factor
-    from auv_excite.middleware.nodes.identifier import format_table
-    from auv_excite.middleware.zenoh_config import settings_from_args
-
-    settings = None
-    try:
-        if args.publish:
-            from auv_excite.middleware.zenoh_config import build_config
-
-            check_rate_factor(args.rate_factor, "--rate-factor")
-            settings = settings_from_args(args)
-            if not (settings.listen or settings.connect or settings.config_file):
-                raise AuvExciteError(
-                    "--publish needs somewhere to publish: --connect ENDPOINT (a router or "
-                    "the nodes), --listen ENDPOINT, or --zenoh-config FILE"
-                )
-            build_config(settings)  # a config file zenoh cannot load: now, not after estimating
-        if args.rrd:
-            check_output_path(args.rrd, "--rrd review")
-            check_not_input(args.rrd, {"trial log": args.log}, "--rrd review")
-        log = read_log(args.log)
-    except AuvExciteError as exc:  # bad options; missing, unreadable or not an MCAP log
-        print(f"auv-excite replay: {exc}", file=sys.stderr)
-        return 2
-    try:
-        # decoded once for both the estimate and the review
-        messages = log.decoded_messages() if args.rrd else None
-        result = None if args.no_estimate else replay_log(log, messages=messages)
-    except AuvExciteError as exc:  # a log with nothing to estimate, a failed fit: failed
-        print(f"auv-excite replay: {exc}", file=sys.stderr)
-        return 1
-    if not log.finished:
-        print(log.report(), file=sys.stderr)
-    if result is not None:
-        if args.json:
-            print(json.dumps(result.as_dict(), indent=2), flush=True)
-        else:
-            print(format_table(result.estimate, result.truth))
-            if result.max_relative_difference is not None:
-                print(
-                    "largest relative difference to the live final estimate: "
-                    f"{result.max_relative_difference:.3g}"
-                )
-            sys.stdout.flush()
-    try:
-        if args.rrd:
-            review = write_review(log, args.rrd, messages=messages)
-            print(f"review written to {review}", file=sys.stderr)
-        if args.publish:
-            stop = threading.Event()
-            from auv_excite.middleware.nodes.common import install_stop_handlers
-
-            install_stop_handlers(stop)
-            n = publish_log(log, settings, rate_factor=args.rate_factor, stop=stop)
-            print(f"republished {n} messages", file=sys.stderr)
-    except (AuvExciteError, OSError, RuntimeError) as exc:  # rerun raises RuntimeError
-        print(f"auv-excite replay: {exc}", file=sys.stderr)
-        return 1
-    return 0

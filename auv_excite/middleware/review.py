@@ -29,6 +29,7 @@ import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.contract import Command, Estimate, Measurement, Trial, Truth
+from auv_excite.models import MODEL_KINDS
 
 __all__ = ["ReviewError", "ReviewLog", "build_blueprint", "euler_to_quaternion"]
 
@@ -85,7 +86,7 @@ def build_blueprint(channels: Sequence[str], outputs: Sequence[str], parameters:
     channels, outputs, parameters : sequence of str
         Input channels, output names and identified parameter names.
     """
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # rerun-sdk takes ~1.3 s to import: only where a review is drawn
 
     outputs_views = [
         rrb.TimeSeriesView(origin=f"outputs/{o}", name=f"{o}: measured vs true") for o in outputs
@@ -138,7 +139,7 @@ class ReviewLog:
         flush_period: float = 0.5,
         trial_id: str | None = None,
     ):
-        import rerun as rr
+        import rerun as rr  # rerun-sdk takes ~1.3 s to import: only where a review is drawn
 
         if rrd_path is None and connect is None:
             raise ReviewError(
@@ -223,8 +224,6 @@ class ReviewLog:
         if self._trial_id and msg.trial_id != self._trial_id:
             return
         if msg.event == "start":
-            from auv_excite.models import MODEL_KINDS  # (not at import: it brings JAX)
-
             self._trial_id, self._lead = msg.trial_id, msg.lead
             model = MODEL_KINDS.get(msg.model)
             outs = list(outputs) or (list(model.output_names) if model else self._outputs())

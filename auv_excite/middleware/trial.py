@@ -15,7 +15,6 @@ was recorded; otherwise the first failing node's code (3 for an aborted trial), 
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -26,8 +25,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from auv_excite.core.documents import DocumentError, loads_json
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.middleware.contract import check_trial_id
+from auv_excite.core.files import check_not_input
+from auv_excite.middleware.contract import check_trial_id, decode
 from auv_excite.middleware.nodes.common import (
     SUMMARY_PREFIX,
     NodeExit,
@@ -35,15 +36,18 @@ from auv_excite.middleware.nodes.common import (
     is_finite_number,
     parse_envelope,
 )
-from auv_excite.signals.designs import robust_design
+from auv_excite.middleware.nodes.identifier import format_table
+from auv_excite.middleware.nodes.player import PlayerConfig, plan_from_profile
+from auv_excite.middleware.nodes.sim import noise_sigma_for_profile, true_parameters
+from auv_excite.middleware.recording import free_log_stem
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
+from auv_excite.models import build_model
+from auv_excite.signals.profiles import input_files
 
 __all__ = [
     "TrialSpec",
     "TrialOutcome",
     "launch_trial",
-    "add_trial_arguments",
-    "run_trial",
-    "report_outcome",
     "node_command",
 ]
 
@@ -159,7 +163,6 @@ def _zenoh_args(settings) -> list[str]:
 def _summary(path: Path) -> dict | None:
     if not path.is_file():
         return None
-    from auv_excite.core.documents import DocumentError, loads_json
 
     found = None
     for line in path.read_text(errors="replace").splitlines():
@@ -173,7 +176,6 @@ def _summary(path: Path) -> dict | None:
 
 def _check_envelope(items, plan) -> None:
     """Refuse an ``OUT=LIMIT`` override the player would refuse, before the nodes start."""
-    from auv_excite.middleware.nodes.player import PlayerConfig
 
     envelope = parse_envelope(items)
     if envelope:  # None: the player's default; {}: none
@@ -182,7 +184,6 @@ def _check_envelope(items, plan) -> None:
 
 def _new_trial_id(out: Path) -> str:
     """``trial-<UTC time>``, with a suffix if a log of that second is already in ``out``."""
-    from auv_excite.middleware.recording import free_log_stem
 
     return free_log_stem(out, time.strftime("trial-%Y%m%dT%H%M%SZ", time.gmtime()))
 
@@ -206,12 +207,6 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     ``launch_trial(spec)`` then runs the three nodes (about 16 s at 4x real time) and returns
     a :class:`TrialOutcome` with the exit code, the logs' paths and the estimate table.
     """
-    from auv_excite.core.files import check_not_input
-    from auv_excite.middleware.nodes.player import plan_from_profile
-    from auv_excite.middleware.nodes.sim import noise_sigma_for_profile, true_parameters
-    from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
-    from auv_excite.models import build_model
-    from auv_excite.signals.profiles import input_files
 
     stop = stop or threading.Event()
     plan = plan_from_profile(spec.profile)
@@ -294,9 +289,6 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
     play = outcome.summaries.get("player") or {}
     failed = [n for n in ("player", "identify", "sim") if outcome.codes.get(n) != 0]
     if ident.get("final"):
-        from auv_excite.middleware.contract import decode
-        from auv_excite.middleware.nodes.identifier import format_table
-
         est = decode("estimate", json.dumps(ident["final"]).encode())
         outcome.table = format_table(est, ident.get("theta_true") or {})
     if stop.is_set():
@@ -346,92 +338,3 @@ def _terminate(proc, timeout: float) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait(timeout=timeout)
-
-
-def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``auv-excite trial``."""
-    parser.add_argument(
-        "--profile", default=None, help="profile JSON (default: the shipped robust design)"
-    )
-    parser.add_argument(
-        "--model", choices=["sway", "6dof"], default=None,
-        help="the shipped robust design of this model when no --profile (default sway)",
-    )  # fmt: skip
-    parser.add_argument("--rate-factor", type=float, default=1.0, help="speed (x real time)")
-    parser.add_argument("--true-params", choices=["nominal", "prior"], default="nominal")
-    parser.add_argument("--seed", type=int, default=0, help="seed of true parameters and noise")
-    parser.add_argument("--snr", type=float, default=30.0, help="measurement SNR [-]")
-    parser.add_argument("--out", default="logs", help="output folder")
-    parser.add_argument(
-        "--trial-id",
-        default=None,
-        help="trial name, also the log files' stem: letters, digits, . _ - (default: the time)",
-    )
-    parser.add_argument("--rolling-period", type=float, default=10.0, help="[s]; 0 = off")
-    parser.add_argument(
-        "--envelope", action="append", default=[], metavar="OUT=LIMIT",
-        help="player envelope override [SI] or 'none'",
-    )  # fmt: skip
-    parser.add_argument("--silence-timeout", type=float, default=1.0, help="[s]")
-    parser.add_argument("--rerun-connect", default=None, metavar="URL", help="live viewer")
-    parser.add_argument("--no-rrd", action="store_true", help="no .rrd file")
-    parser.add_argument("--timeout", type=float, default=600.0, help="extra time allowed [s]")
-
-
-def _shipped_profile(model: str | None) -> Path:
-    """The shipped robust design of ``model`` (sway when not given)."""
-    name = "sway" if model is None else model.lower()
-    path = robust_design(name)
-    if path is None:
-        raise AuvExciteError(
-            f"no shipped robust profile for model {name!r} (shipped: sway, 6dof); "
-            "pass --profile FILE.json"
-        )
-    return path
-
-
-def run_trial(args: argparse.Namespace) -> int:
-    """Run ``auv-excite trial``; prints where the logs are and the estimate table."""
-    from auv_excite.middleware.nodes.common import install_stop_handlers
-
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    try:
-        profile = args.profile or _shipped_profile(args.model)
-        if args.profile and args.model:  # --model picks a shipped design; it cannot override
-            from auv_excite.signals.profiles import load_profile
-
-            got = load_profile(args.profile).model
-            if got != args.model:
-                raise AuvExciteError(
-                    f"--model {args.model} but {args.profile} is a {got!r} profile; --model "
-                    "only picks the shipped design when no --profile is given"
-                )
-        spec = TrialSpec(
-            profile=profile, out_dir=args.out, trial_id=args.trial_id,
-            rate_factor=args.rate_factor, true_params=args.true_params, seed=args.seed,
-            snr=args.snr, rolling_period=args.rolling_period, envelope=tuple(args.envelope),
-            silence_timeout=args.silence_timeout, rerun_connect=args.rerun_connect,
-            rrd=not args.no_rrd, timeout=args.timeout,
-        )  # fmt: skip
-        outcome = launch_trial(spec, stop)
-    except AuvExciteError as exc:
-        print(f"auv-excite trial: {exc}", file=sys.stderr)
-        return 2
-    return report_outcome(outcome)
-
-
-def report_outcome(outcome: TrialOutcome) -> int:
-    """Print where the logs are and the estimate table; return the trial's exit code."""
-    print(f"trial {outcome.trial_id}: {outcome.message}")
-    if outcome.mcap and Path(outcome.mcap).is_file():
-        print(f"  MCAP:  {outcome.mcap}")
-    else:
-        print(f"  MCAP:  none written (see the node outputs {outcome.trial_id}.*.err)")
-    if outcome.rrd:
-        print(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
-    if outcome.table:
-        print(outcome.table)
-    if outcome.exit_code != 0:
-        print(f"  node exit codes: {outcome.codes}", file=sys.stderr)
-    return int(outcome.exit_code)

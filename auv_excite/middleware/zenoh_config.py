@@ -9,24 +9,22 @@ every key of :data:`SAFE_DEFAULTS` the file does not set keeps its loopback-only
 flags given alongside the file override its endpoints. Opening a session whose effective
 configuration listens beyond loopback or scouts logs one warning (:func:`exposure`).
 
-``python -m auv_excite.middleware.zenoh_config FILE.json5`` runs a Zenoh router from a file (the hub
-of the TLS and access-control setup of docs/MIDDLEWARE.md) until SIGINT or SIGTERM.
+``auv-excite router FILE.json5`` runs a Zenoh router from a file (the hub of the TLS and
+access-control setup of docs/MIDDLEWARE.md) until SIGINT or SIGTERM.
 """
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
 import json
 import logging
 import re
-import signal
 import socket
-import sys
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import zenoh
 
 from auv_excite.core.errors import AuvExciteError
 
@@ -34,14 +32,11 @@ __all__ = [
     "ZenohConfigError",
     "ZenohSettings",
     "build_config",
-    "add_zenoh_arguments",
-    "settings_from_args",
     "free_tcp_ports",
     "open_session",
     "mesh",
     "SAFE_DEFAULTS",
     "exposure",
-    "main",
 ]
 
 log = logging.getLogger("auv_excite.middleware.zenoh_config")
@@ -58,7 +53,7 @@ SAFE_DEFAULTS: dict[str, object] = {
 }  # fmt: skip
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/.+")
-_MODES = ("peer", "client", "router")
+MODES = ("peer", "client", "router")
 
 
 def _check_endpoint(ep, role: str) -> None:
@@ -128,8 +123,8 @@ class ZenohSettings:
         for role, eps in (("listen", self.listen), ("connect", self.connect)):
             for ep in eps:
                 _check_endpoint(ep, role)
-        if self.mode not in _MODES:
-            raise ZenohConfigError(f"Zenoh mode {self.mode!r} is not one of {_MODES}")
+        if self.mode not in MODES:
+            raise ZenohConfigError(f"Zenoh mode {self.mode!r} is not one of {MODES}")
         if self.config_file is not None and not Path(self.config_file).is_file():
             raise ZenohConfigError(f"Zenoh config file {self.config_file!r} does not exist")
 
@@ -152,7 +147,6 @@ def build_config(settings: ZenohSettings):
     -------
     zenoh.Config
     """
-    import zenoh
 
     if settings.config_file is not None:
         try:
@@ -235,7 +229,6 @@ def open_session(settings: ZenohSettings):
     Logs one WARNING on ``auv_excite.middleware.zenoh_config`` when the session's configuration
     reaches beyond this machine (:func:`exposure`); the nodes log WARNING to stderr.
     """
-    import zenoh
 
     conf = build_config(settings)
     found = exposure(conf)
@@ -253,42 +246,6 @@ def open_session(settings: ZenohSettings):
             f"could not open a Zenoh session (listen={conf.get_json('listen/endpoints')}, "
             f"connect={conf.get_json('connect/endpoints')}{where}): {exc}"
         ) from None
-
-
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--listen``, ``--connect``, ``--zenoh-mode`` and ``--zenoh-config`` to a parser."""
-    g = parser.add_argument_group("Zenoh network (defaults: loopback only, no scouting)")
-    g.add_argument(
-        "--listen",
-        action="append",
-        default=None,
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        default=None,
-        metavar="ENDPOINT",
-        help="endpoint of another node, hub or router (repeatable)",
-    )
-    g.add_argument("--zenoh-mode", choices=_MODES, default="peer", help="Zenoh session mode")
-    g.add_argument(
-        "--zenoh-config",
-        default=None,
-        metavar="FILE.json5",
-        help="Zenoh JSON5 configuration (lab network, TLS, access control)",
-    )
-
-
-def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
-    """The :class:`ZenohSettings` given by the arguments of :func:`add_zenoh_arguments`."""
-    return ZenohSettings(
-        listen=tuple(args.listen or ()),
-        connect=tuple(args.connect or ()),
-        mode=args.zenoh_mode,
-        config_file=args.zenoh_config,
-    )
 
 
 def free_tcp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
@@ -323,40 +280,3 @@ def mesh(ports: Sequence[int], host: str = "127.0.0.1") -> list[ZenohSettings]:
         ZenohSettings(listen=(eps[i],), connect=tuple(e for j, e in enumerate(eps) if j != i))
         for i in range(len(eps))
     ]
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m auv_excite.middleware.zenoh_config FILE.json5``: run a Zenoh router from the file
-    (mode forced to ``router``, :data:`SAFE_DEFAULTS` for what the file leaves unset) until
-    SIGINT or SIGTERM. Prints ``zenoh router <zid> listening on [...]`` on stdout once open.
-    Exit codes: 0 after a signal, 2 when the file or the session cannot be used."""
-    parser = argparse.ArgumentParser(
-        prog="python -m auv_excite.middleware.zenoh_config",
-        description="run a Zenoh router from a file",
-    )
-    parser.add_argument("config", metavar="FILE.json5", help="Zenoh configuration of the router")
-    args = parser.parse_args(argv)
-    logging.basicConfig(format="%(name)s %(levelname)s: %(message)s", stream=sys.stderr)
-    import zenoh
-
-    zenoh.try_init_log_from_env()  # RUST_LOG=… shows zenoh's own log (the ACL's at trace)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    try:
-        settings = ZenohSettings(mode="router", config_file=args.config)
-        listen = json.loads(build_config(settings).get_json("listen/endpoints"))
-        with open_session(settings) as session:
-            if isinstance(listen, dict):
-                listen = listen.get("router", [])
-            print(f"zenoh router {session.info.zid()} listening on {listen}", flush=True)
-            while not stop.wait(0.5):
-                pass
-    except ZenohConfigError as exc:
-        print(f"python -m auv_excite.middleware.zenoh_config: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

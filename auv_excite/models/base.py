@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from auv_excite.core.documents import excerpt
 from auv_excite.core.errors import ModelError
 from auv_excite.core.jaxtools import jnp
 from auv_excite.models.vehicle import Vehicle
@@ -181,8 +182,6 @@ class Model:
         try:
             return self._prepare(self.full_parameters(theta))
         except ArithmeticError as exc:  # Python floats raise where arrays give inf
-            from auv_excite.core.documents import excerpt
-
             raise ModelError(
                 f"the {self.kind} model of vehicle {excerpt(self.vehicle.name)}: its parameter "
                 f"values leave the floating-point range ({type(exc).__name__}: {exc}); give "

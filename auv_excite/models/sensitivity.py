@@ -21,6 +21,7 @@ Two methods, with a test that they agree (``tests/test_sensitivity.py``):
 from __future__ import annotations
 
 import numpy as np
+from scipy.integrate import solve_ivp
 
 from auv_excite.core.jaxtools import fenced, jax, jnp
 from auv_excite.models import Model
@@ -268,7 +269,6 @@ def _solve_ivp_outputs(model: Model, u: np.ndarray, dt: float, theta: np.ndarray
     the input's jumps instead costs the error control hundreds of rejected steps per
     switch. The rhs is the jitted ``model.dynamics``, called from Python per evaluation.
     """
-    from scipy.integrate import solve_ivp
 
     rhs = _compiled(model, "rhs_jit", lambda: jax.jit(model.dynamics))
     out = _compiled(model, "out_jit", lambda: jax.jit(model.outputs))

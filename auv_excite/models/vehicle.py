@@ -18,6 +18,8 @@ import numpy as np
 
 from auv_excite.core.documents import DocumentError, excerpt, is_number, loads_toml, read_toml_file
 from auv_excite.core.errors import VehicleFileError
+from auv_excite.core.files import is_file
+from auv_excite.models.vehicles import shipped_path, shipped_vehicles
 
 __all__ = ["EXPECTED_UNITS", "Parameter", "Vehicle", "load_vehicle", "vehicle_file"]
 
@@ -357,7 +359,6 @@ def _names(names) -> str:
 def vehicle_file(name_or_path: str | Path) -> str:
     """The file :func:`load_vehicle` reads for ``name_or_path``: a shipped vehicle's own
     file, or the path itself (an input no command may write over)."""
-    from auv_excite.models.vehicles import shipped_path, shipped_vehicles
 
     text = str(name_or_path)
     return str(shipped_path(text)) if text in shipped_vehicles() else text
@@ -384,8 +385,6 @@ def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:
     >>> v.name
     'hydrolab300'
     """
-    from auv_excite.core.files import is_file
-    from auv_excite.models.vehicles import shipped_path, shipped_vehicles
 
     if isinstance(name_or_path, Vehicle):
         return name_or_path

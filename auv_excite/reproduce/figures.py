@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from auv_excite.core.files import write_atomic  # noqa: E402
+from auv_excite.identification.evaluation import Z_95
 from auv_excite.reproduce.paper import (  # noqa: E402
     PAPER_TABLE2_STD,
     PAPER_TABLE3_RU,
@@ -191,9 +192,6 @@ def plot_normalised_errors(z: dict, names, path: Path, title: str) -> Path:
     ``z`` maps a design label to z [runs, p] (NaN for a run without an estimate or a bound:
     counted as outside ±1.96 in the legend's coverage, as in ``coverage_95``).
     """
-    from auv_excite.identification.evaluation import (
-        Z_95,  # here: the report alone (--report-only) needs no JAX
-    )
 
     p = len(names)
     fig, axes = plt.subplots(1, p, figsize=(4.2 * p, 3.9), squeeze=False)

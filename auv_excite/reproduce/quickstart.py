@@ -21,7 +21,7 @@ from auv_excite.signals.designs import robust_design
 from auv_excite.signals.profiles import load_profile
 from auv_excite.signals.standard import standard_input
 
-__all__ = ["run_quickstart", "shipped_profile", "compare_inputs"]
+__all__ = ["shipped_profile", "compare_inputs"]
 
 
 def shipped_profile(model: str) -> Path | None:
@@ -66,34 +66,3 @@ def compare_inputs(kind: str, *, seed: int = 1) -> str:
             f"median factor {np.median(ratio):.3g}"
         )
     return "\n".join(lines)
-
-
-def run_quickstart(args) -> int:
-    import threading
-
-    from auv_excite.middleware.nodes.common import install_stop_handlers
-    from auv_excite.middleware.trial import TrialSpec, launch_trial, report_outcome
-
-    spec = None
-    if not args.no_trial:
-        profile = shipped_profile("sway")
-        if profile is None:
-            print("no shipped sway profile; skipping the trial", file=sys.stderr)
-            return 1
-        spec = TrialSpec(  # the trial's options are checked before the comparison runs
-            profile=profile,
-            out_dir=args.out,
-            rate_factor=args.rate_factor,
-            true_params="prior",
-            seed=args.seed,
-        )
-    for kind in ("sway", "6dof"):
-        print(compare_inputs(kind, seed=args.seed))
-        print()
-    if spec is None:
-        return 0
-    print(f"trial: {spec.profile.name} at {args.rate_factor}x real time, true parameters "
-          f"drawn from the prior (seed {args.seed}) ...", file=sys.stderr)  # fmt: skip
-    stop = threading.Event()  # SIGINT/SIGTERM stop the nodes cleanly, as `auv-excite trial`
-    install_stop_handlers(stop)
-    return report_outcome(launch_trial(spec, stop))

@@ -20,8 +20,10 @@ Monte Carlo runs (:data:`QUICK`); the full budget is :data:`FULL`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -33,18 +35,35 @@ import numpy as np
 from auv_excite.core.documents import DocumentError, is_number, lookup, read_json_file
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import check_not_input, check_output_path, same_file, write_atomic
+from auv_excite.design.information import analyse, criterion, fisher_information, relative_crlb
+from auv_excite.design.problem import (
+    ChannelSpec,
+    DesignError,
+    DesignProblem,
+    design,
+    save_design_profile,
+    warm_start_positions,
+)
+from auv_excite.design.pso import PenaltySchedule, PSOOptions
+from auv_excite.identification.evaluation import Experiment, MonteCarloConfig, monte_carlo
+from auv_excite.models import build_model
+from auv_excite.models.noise import NoiseModel
+from auv_excite.models.sensitivity import output_gram, output_sensitivities, output_sensitivities_fd
+from auv_excite.models.simulation import simulate
+from auv_excite.models.vehicle import load_vehicle
 from auv_excite.reproduce.paper import PAPER_TABLE2_STD, PAPER_TABLE5
+from auv_excite.signals import time_grid
 from auv_excite.signals.designs import shipped_design, shipped_designs
+from auv_excite.signals.profiles import load_profile
+from auv_excite.signals.standard import standard_input
 
 __all__ = [
     "FULL",
     "QUICK",
     "Budget",
     "ReproduceOptions",
-    "add_reproduce_arguments",
     "reproduce",
     "rerender",
-    "run_reproduce_cli",
     "backed_off_input",
     "compute_claims",
     "design_problem",
@@ -206,7 +225,6 @@ def design_problem(key: str, b: Budget):
         ``studies/design_6dof_xprop.py`` designs ``design_problem("6dof-robust", FULL)``,
         the shipped 6-DOF design.
     """
-    from auv_excite.design.problem import DesignProblem
 
     if key.startswith("sway"):
         robust = {"sway-optimal": "none", "sway-robust": "bayesian", "sway-minimax": "minimax"}
@@ -226,8 +244,6 @@ def design_problem(key: str, b: Budget):
     # parameters' scaling and improves all of them. The noise is each input's own RMS/30,
     # the convention Table 5 compares with (MODEL.md §8). The shipped design
     # (studies/design_6dof_xprop.py) is this problem with the FULL budget.
-    from auv_excite.design.problem import ChannelSpec
-    from auv_excite.models.vehicle import load_vehicle
 
     d10 = math.radians(10.0)
     fins = ("delta_rT", "delta_rB", "delta_sR", "delta_sL")
@@ -256,7 +272,6 @@ def _matches(profile, problem) -> bool:
     """Whether a saved design answers ``problem``: same model, vehicle, grid, channels (with
     their bounds, levels and holds), robustness and criterion. Sample counts and the PSO
     budget may differ (they say how well, not what, was designed)."""
-    import dataclasses
 
     got = lookup(profile.design, "problem")
     got = got if isinstance(got, dict) else {}
@@ -308,14 +323,6 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
     designed now (the optimal design starts from the robust ones: any design feasible at
     nominal is a candidate of the nominal problem, so the optimal one can only be better
     there, as it must be by definition)."""
-    from auv_excite.design.problem import (
-        DesignError,
-        design,
-        save_design_profile,
-        warm_start_positions,
-    )
-    from auv_excite.design.pso import PenaltySchedule, PSOOptions
-    from auv_excite.signals.profiles import load_profile
 
     b = opts.budget
     problem = design_problem(key, b)
@@ -451,9 +458,6 @@ def trace_per_draw(model, u, thetas, noise) -> np.ndarray:
     numpy.ndarray
         tr(M_rel⁻¹) [K] [-].
     """
-    from auv_excite.design.information import criterion
-    from auv_excite.models.noise import NoiseModel
-    from auv_excite.models.sensitivity import output_gram
 
     y, G = output_gram(model, np.broadcast_to(u, (thetas.shape[0], *u.shape)), _DT, thetas)
     if isinstance(noise, NoiseModel):
@@ -486,8 +490,6 @@ def measured_vdot(model, u, thetas, noise_draws) -> np.ndarray:
     numpy.ndarray
         Measured v̇ [K, N] [m/s²].
     """
-    from auv_excite.models.noise import NoiseModel
-    from auv_excite.models.simulation import simulate
 
     y = simulate(model, np.broadcast_to(u, (thetas.shape[0], *u.shape)), _DT, thetas).y
     iv = model.output_names.index("vdot")
@@ -621,14 +623,7 @@ def _claim(cid: str, claim: str, paper: str, reproduced: bool, sentence: str) ->
 
 
 def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
-    from auv_excite.design.information import analyse
-    from auv_excite.identification.evaluation import Experiment, MonteCarloConfig, monte_carlo
-    from auv_excite.models import build_model
-    from auv_excite.models.noise import NoiseModel
-    from auv_excite.models.simulation import simulate
     from auv_excite.reproduce import figures as F  # loads matplotlib (heavy): only when drawing
-    from auv_excite.signals import time_grid
-    from auv_excite.signals.standard import standard_input
 
     b, out = opts.budget, opts.out
     model = build_model("sway")
@@ -776,13 +771,7 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
 
 
 def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
-    from auv_excite.design.information import analyse
-    from auv_excite.identification.evaluation import Experiment, MonteCarloConfig, monte_carlo
-    from auv_excite.models.noise import NoiseModel
-    from auv_excite.models.simulation import simulate
     from auv_excite.reproduce import figures as F  # loads matplotlib (heavy): only when drawing
-    from auv_excite.signals import time_grid
-    from auv_excite.signals.standard import standard_input
 
     b, out = opts.budget, opts.out
     t = time_grid(_T, _DT)
@@ -872,10 +861,6 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
 
 
 def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
-    from auv_excite.design.information import fisher_information, relative_crlb
-    from auv_excite.models.noise import NoiseModel
-    from auv_excite.models.sensitivity import output_sensitivities, output_sensitivities_fd
-    from auv_excite.signals.profiles import load_profile
 
     noise = NoiseModel()
     rows = {}
@@ -1136,7 +1121,6 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
 
     Returns the results (the content of results.json).
     """
-    import os
 
     log = _Log()
     # the report's files can be written: checked now, not after the whole run
@@ -1229,58 +1213,3 @@ def _write_results(out: Path, res: dict, report: str) -> None:
     """results.json and report.md, each whole or not at all (see :func:`write_atomic`)."""
     write_atomic(out / "results.json", json.dumps(res, indent=1, default=_num) + "\n")
     write_atomic(out / "report.md", report)
-
-
-def add_reproduce_arguments(parser) -> None:
-    """Arguments of ``auv-excite reproduce``."""
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help="fewer runs, iterations and samples (same code), for CI",
-    )
-    parser.add_argument(
-        "--out", default=None, help="report folder [default reports/full or reports/quick]"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="base seed [default 0]")
-    parser.add_argument(
-        "--redesign", action="store_true", help="design every input now instead of reusing profiles"
-    )
-    parser.add_argument("--designs", default=None, help="folder of design profiles to reuse first")
-    parser.add_argument("--workers", type=int, default=2, help="CPU workers [default 2]")
-    parser.add_argument(
-        "--report-only",
-        action="store_true",
-        help="recompute the claims and rewrite report.md from the results.json in --out",
-    )
-
-
-def run_reproduce_cli(args) -> int:
-    """Run ``auv-excite reproduce``; returns 0 when it completed (whatever the verdicts)."""
-    out = args.out or ("reports/quick" if args.quick else "reports/full")
-    try:
-        opts = ReproduceOptions(
-            out=Path(out),
-            quick=args.quick,
-            seed=args.seed,
-            redesign=args.redesign,
-            designs_dir=args.designs,
-            workers=args.workers,
-        )
-    except ReproduceError as exc:
-        print(f"auv-excite reproduce: {exc}", file=sys.stderr)
-        return 2
-    if args.report_only:
-        path = opts.out / "results.json"
-        if not path.is_file():
-            print(f"auv-excite reproduce: {path} does not exist", file=sys.stderr)
-            return 2
-        res = rerender(opts.out)
-        print(f"report: {opts.out / 'report.md'} (re-rendered from {path})")
-        return 0
-    cmd = "auv-excite reproduce" + (" --quick" if args.quick else "") + f" --out {out}"
-    cmd += f" --seed {args.seed}" + (" --redesign" if args.redesign else "")
-    res = reproduce(opts, command=cmd)
-    for c in res["claims"]:
-        print(f"{'REPRODUCED' if c['reproduced'] else 'NOT REPRODUCED'}: {c['sentence']}")
-    print(f"report: {opts.out / 'report.md'}")
-    return 0

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.core.rng import RandomStateError, as_generator
 
 __all__ = ["SignalError", "time_grid"]
 
@@ -61,7 +62,6 @@ def time_grid(duration: float, sample_period: float) -> np.ndarray:
 def _as_rng(rng) -> np.random.Generator:
     """Normalise ``rng`` once (the package's one rule: :func:`auv_excite.core.rng.as_generator`),
     refusing a bad one with this module's :class:`SignalError`."""
-    from auv_excite.core.rng import RandomStateError, as_generator
 
     try:
         return as_generator(rng)

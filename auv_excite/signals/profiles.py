@@ -30,9 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from auv_excite.core.documents import excerpt, is_number
+from auv_excite.core.documents import DocumentError, excerpt, is_number, read_json_file
 from auv_excite.core.errors import AuvExciteError, ProfileError, VehicleFileError
+from auv_excite.core.files import check_output_path, is_file, write_atomic
 from auv_excite.models import MODEL_KINDS, Model, build_model
+from auv_excite.models.vehicle import load_vehicle, vehicle_file
+from auv_excite.models.vehicles import shipped_vehicles
 
 __all__ = [
     "FORMAT",
@@ -269,7 +272,6 @@ def load_profile(path, *, check_bounds: bool = True) -> Profile:
     >>> p.model, p.channels, p.u.shape, p.sample_period
     ('sway', ('delta_r',), (1200, 1), 0.05)
     """
-    from auv_excite.core.documents import DocumentError, read_json_file
 
     path = Path(path)
     try:
@@ -289,7 +291,6 @@ def input_files(path, vehicle: str) -> dict[str, str]:
     """The files a command reads through the profile file ``path`` whose vehicle is
     ``vehicle`` (a loaded profile's): the profile and its vehicle file, as
     :func:`auv_excite.core.files.check_not_input` takes them."""
-    from auv_excite.models.vehicle import vehicle_file
 
     return {"profile input": str(path), "vehicle file of the profile": vehicle_file(vehicle)}
 
@@ -309,7 +310,6 @@ def _vehicle_from_file(vehicle: str, folder: Path) -> str:
     """The vehicle a loaded profile names: a shipped name as is, a relative path looked up
     next to the profile first (as :func:`save_profile` writes it), then in the working
     folder (older profiles), and made absolute so that every node resolves it alike."""
-    from auv_excite.core.files import is_file
 
     if _is_shipped(vehicle) or Path(vehicle).is_absolute():
         return vehicle
@@ -321,7 +321,6 @@ def _vehicle_from_file(vehicle: str, folder: Path) -> str:
 
 
 def _is_shipped(vehicle: str) -> bool:
-    from auv_excite.models.vehicles import shipped_vehicles
 
     return vehicle in shipped_vehicles()
 
@@ -329,7 +328,6 @@ def _is_shipped(vehicle: str) -> bool:
 def save_profile(profile: Profile, path) -> Path:
     """Write ``profile`` as JSON (atomically: a temporary file, then a rename; see
     :func:`auv_excite.core.files.write_atomic`)."""
-    from auv_excite.core.files import check_output_path, write_atomic
 
     path = check_output_path(path, "profile")
     doc = profile.to_json()
@@ -342,7 +340,6 @@ def _vehicle_reference(vehicle) -> str:
     unless loading it gives this very vehicle back (a profile names its vehicle by file, so
     one modified in code — ``Vehicle.replace`` — or built in code would come back as
     something else, or not at all)."""
-    from auv_excite.models.vehicle import load_vehicle
 
     path = vehicle.source_path
     if not path:

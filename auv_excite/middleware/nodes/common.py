@@ -11,6 +11,7 @@ drains the rings in arrival order, a bounded number of items at a time.
 
 from __future__ import annotations
 
+import base64
 import itertools
 import json
 import logging
@@ -22,6 +23,8 @@ import threading
 import time
 from collections import defaultdict, deque
 from typing import Any
+
+import zenoh
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.contract import (
@@ -401,7 +404,6 @@ class RingSubscription:
     """
 
     def __init__(self, session, key: str, capacity: int):
-        import zenoh
 
         self.key = key
         self.capacity = capacity
@@ -513,7 +515,6 @@ class ErrorReporter:
     def report(self, key: str, reason: str, detail, payload: bytes = b"") -> bool:
         """Publish one report unless over the rate; returns whether it was sent.
         ``detail``: a string, or a callable that makes it (called only when sent)."""
-        import base64
 
         now = time.monotonic_ns()
         if now - self._last_ns < self._min_gap_ns:
@@ -568,7 +569,6 @@ class SeqPublisher:
 
     def put_payload(self, payload: bytes, seq: int) -> None:
         """Publish an encoded payload with the source info ``(this publisher, seq)``."""
-        import zenoh
 
         self._pub.put(payload, source_info=zenoh.SourceInfo(self.id, int(seq) & 0xFFFFFFFF))
 

@@ -22,7 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.identification.estimation import estimate
 from auv_excite.middleware.contract import Estimate, Measurement, ParameterEstimate, Trial
+from auv_excite.models import build_model
 
 __all__ = [
     "TrialData",
@@ -72,7 +74,6 @@ class TrialData:
 
 def model_for_trial(trial: Trial):
     """The model a trial identifies, built from its start announcement."""
-    from auv_excite.models import build_model
 
     if not trial.model or not trial.channels or not trial.identified:
         raise AuvExciteError(
@@ -185,7 +186,6 @@ def assemble(
 def identify(model, data: TrialData):
     """Output-error estimate on ``data`` (the offline estimator, noise estimated from the
     residuals, nominal start) — the one call live and replay share."""
-    from auv_excite.identification.estimation import estimate
 
     return estimate(model, data.u, data.z, data.dt)
 

@@ -21,6 +21,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zenoh
+
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.contract import (
     KINDS,
@@ -44,6 +46,7 @@ from auv_excite.middleware.nodes.estimating import (
     window_end,
 )
 from auv_excite.middleware.recording import McapRecorder, SequenceTracker, free_log_stem
+from auv_excite.middleware.review import ReviewLog
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
 
 __all__ = ["IdentifierConfig", "IdentifierSummary", "run_identifier", "format_table"]
@@ -162,7 +165,6 @@ class _Estimator(threading.Thread):
     def __init__(self, session, keys: Keys, inbox: Inbox):
         super().__init__(name="identifier-estimator", daemon=True)
         self.keys, self.inbox = keys, inbox
-        import zenoh
 
         # Remote only: the worker records its own estimates from put_local, not twice.
         self.pub = session.declare_publisher(
@@ -265,8 +267,6 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
     try:
         with open_session(config.zenoh) as session:
             if config.rrd or config.rerun_connect:
-                from auv_excite.middleware.review import ReviewLog
-
                 review = ReviewLog(
                     out / f"{stem}.rrd" if config.rrd else None,
                     connect=config.rerun_connect,

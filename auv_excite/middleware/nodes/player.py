@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.contract import Command, Keys, Measurement, Trial, check_trial_id
@@ -55,6 +56,9 @@ from auv_excite.middleware.nodes.common import (
 )
 from auv_excite.middleware.recording import SequenceTracker
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.models import MODEL_KINDS, build_model
+from auv_excite.models.simulation import simulate
+from auv_excite.signals.profiles import load_profile
 
 __all__ = [
     "PlayPlan",
@@ -139,7 +143,6 @@ def plan_from_profile(path: str | Path) -> PlayPlan:
     path : str or Path
         A profile JSON file.
     """
-    from auv_excite.signals.profiles import load_profile
 
     path = Path(path)
     p = load_profile(path)  # a missing or malformed file is refused here, with its name
@@ -182,8 +185,6 @@ def default_envelope(
     seed : int
         Seed of the draws (the envelope is reproducible).
     """
-    from auv_excite.models import build_model
-    from auv_excite.models.simulation import simulate
 
     for name, v in (("factor", factor), ("snr", snr)):
         # a NaN or a limit <= 0 would leave outputs without a limit: no abort protection
@@ -265,8 +266,6 @@ class PlayerConfig:
         if not (is_finite_number(self.lead) and self.lead >= 0):
             raise AuvExciteError(f"lead must be a finite time >= 0 [s], got {self.lead!r}")
         if self.envelope:
-            from auv_excite.models import MODEL_KINDS
-
             outputs = MODEL_KINDS[self.plan.model].output_names
             unknown = sorted(set(self.envelope) - set(outputs))
             if unknown:  # a typo would silently leave the run without envelope protection
@@ -466,7 +465,6 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
     stop : threading.Event
         Set by a signal handler to stop early (the trial is then aborted cleanly).
     """
-    from auv_excite.models import build_model
 
     plan = config.plan
     model = build_model(plan.model, plan.vehicle, channels=plan.channels)
@@ -493,7 +491,6 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
         sub = session.declare_subscriber(keys.meas, inbox.callback)
         live_sub = session.liveliness().declare_subscriber(keys.nodes, live_inbox.callback)
         cmd_pub = SeqPublisher(session, keys.cmd)
-        import zenoh
 
         # Trial announcements are rare and must arrive: block rather than drop when full.
         trial_pub = SeqPublisher(

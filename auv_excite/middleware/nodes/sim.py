@@ -50,6 +50,9 @@ from auv_excite.middleware.nodes.common import (
     sleep_until,
 )
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.models import MODEL_KINDS, build_model
+from auv_excite.models.noise import NoiseModel
+from auv_excite.models.simulation import make_stepper, simulate
 
 __all__ = ["SimConfig", "SimSummary", "run_sim", "true_parameters", "noise_sigma_for_profile"]
 
@@ -139,7 +142,6 @@ class SimConfig:
             raise AuvExciteError(
                 f"max_ticks must be an integer >= 1 or None, got {self.max_ticks!r}"
             )
-        from auv_excite.models import MODEL_KINDS
 
         if self.model not in MODEL_KINDS:
             raise AuvExciteError(f"model must be one of {sorted(MODEL_KINDS)}, got {self.model!r}")
@@ -220,8 +222,6 @@ def noise_sigma_for_profile(model, profile_u, dt: float, theta, snr: float) -> d
     snr : float
         Signal-to-noise ratio (RMS amplitude ratio) [-], > 0.
     """
-    from auv_excite.models.noise import NoiseModel
-    from auv_excite.models.simulation import simulate
 
     traj = simulate(model, profile_u, dt, theta)
     sigma = np.asarray(NoiseModel(snr=snr).sigma(traj.y), dtype=float)
@@ -237,8 +237,6 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     stop : threading.Event
         Set by a signal handler or a test to end the run cleanly.
     """
-    from auv_excite.models import build_model
-    from auv_excite.models.simulation import make_stepper
 
     # The 6-DOF truth carries the NED position too, for the review's 3-D pose and path
     # (it feeds back into nothing: outputs and estimates are the same without it).

@@ -1,0 +1,127 @@
+"""``auv-excite estimate PROFILE MEASUREMENT``: the command line of
+:func:`auv_excite.identification.estimation.estimate`."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from auv_excite.core.files import (
+    check_json_destination,
+    check_not_input,
+    table_stream,
+    write_json_result,
+)
+from auv_excite.identification.estimation import (
+    MEASUREMENT_FORMAT,
+    EstimationError,
+    EstimationResult,
+    estimate,
+    load_measurement,
+)
+from auv_excite.models.noise import NoiseModel, add_noise
+from auv_excite.models.simulation import simulate
+from auv_excite.signals.profiles import input_files, load_profile
+
+
+def add_estimate_arguments(parser) -> None:
+    """Add the arguments of ``auv-excite estimate PROFILE MEASUREMENT`` to ``parser``."""
+    parser.add_argument("profile", help="profile JSON (model, vehicle, inputs, time grid)")
+    parser.add_argument(
+        "measurement",
+        nargs="?",
+        help="measured outputs, CSV with a header (t and the model's output names) or "
+        f"JSON ({MEASUREMENT_FORMAT}); omit with --synthetic",
+    )
+    parser.add_argument(
+        "--synthetic",
+        type=int,
+        metavar="SEED",
+        help="instead of a file, simulate the measurement at nominal with noise (this seed)",
+    )
+    parser.add_argument("--snr", type=float, default=30.0, help="SNR of --synthetic (default 30)")
+    parser.add_argument(
+        "--sigma",
+        type=float,
+        nargs="+",
+        metavar="S",
+        help="noise std per output channel [output units]; default: estimated from residuals",
+    )
+    parser.add_argument(
+        "--start",
+        type=float,
+        nargs="+",
+        metavar="THETA",
+        help="start values of the identified parameters [SI]; default nominal",
+    )
+    parser.add_argument(
+        "--json",
+        metavar="OUT",
+        help="write the result as JSON ('-': stdout, the table then on stderr)",
+    )
+
+
+def _format_estimate(res: EstimationResult, nominal) -> str:
+    lines = [
+        f"{'parameter':<10} {'nominal':>12} {'estimate':>12} {'crlb std':>11} {'RU %':>8}",
+    ]
+    for n, th0, th, c, ru in zip(
+        res.parameter_names,
+        nominal,
+        res.theta,
+        res.crlb_std,
+        res.relative_crlb_percent,
+        strict=True,
+    ):
+        lines.append(f"{n:<10} {th0:>12.5g} {th:>12.5g} {c:>11.4g} {ru:>8.3f}")
+    lines.append("")
+    lines.append(f"{'output':<10} {'sigma':>12} {'residual rms':>13}")
+    for n, s, r in zip(res.output_names, res.sigma, res.residual_rms, strict=True):
+        lines.append(f"{n:<10} {s:>12.4g} {r:>13.4g}")
+    state = "converged" if res.converged else "NOT converged"
+    lines.append("")
+    lines.append(
+        f"{state}: {res.message} (cost {res.cost:.6g}, {res.nfev} evaluations, "
+        f"{res.njev} iterations{', sigma estimated' if res.noise_estimated else ''})"
+    )
+    return "\n".join(lines)
+
+
+def run_estimate_cli(args) -> int:
+    """Run ``auv-excite estimate``; returns 0 if the fit converged, 1 if not, 2 on bad input."""
+
+    try:
+        check_json_destination(args.json)  # before the fit, not after it
+        profile = load_profile(args.profile)
+        inputs = {
+            **input_files(args.profile, profile.vehicle),
+            "measurement input": args.measurement,
+        }
+        check_not_input(args.json, inputs, "--json")
+        model = profile.build_model()
+        u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
+        if (args.measurement is None) == (args.synthetic is None):
+            raise EstimationError("give either a MEASUREMENT file or --synthetic SEED, not both")
+        if args.synthetic is not None:
+            y = simulate(model, u, dt).y
+            sigma_true = NoiseModel(snr=args.snr).sigma(y)
+            z = add_noise(y, sigma_true, args.synthetic)
+        else:
+            t, z = load_measurement(args.measurement, model.output_names)
+            if t is not None:
+                tp = np.asarray(profile.t, dtype=float)
+                if t.shape != tp.shape or np.max(np.abs(t - tp)) > 1e-6 * max(dt, 1.0):
+                    raise EstimationError(
+                        f"{args.measurement}: its time column does not match the profile's "
+                        f"grid ({tp.size} samples, dt = {dt} s)"
+                    )
+        res = estimate(model, u, z, dt, theta0=args.start, sigma=args.sigma)
+    except (ValueError, OSError) as exc:
+        print(f"auv-excite estimate: {exc}", file=sys.stderr)
+        return 2
+    # with the JSON on stdout the table goes to stderr, so that stdout parses
+    print(_format_estimate(res, model.theta_nominal), file=table_stream(args.json))
+    if args.json:
+        write_json_result(args.json, res.to_dict(), "--json")
+    return 0 if res.converged else 1

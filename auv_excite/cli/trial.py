@@ -1,0 +1,102 @@
+"""``auv-excite trial``: the command line of :func:`auv_excite.middleware.trial.launch_trial`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from pathlib import Path
+
+from auv_excite.core.errors import AuvExciteError
+from auv_excite.middleware.nodes.common import (
+    install_stop_handlers,
+)
+from auv_excite.middleware.trial import TrialOutcome, TrialSpec, launch_trial
+from auv_excite.signals.designs import robust_design
+from auv_excite.signals.profiles import load_profile
+
+
+def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``auv-excite trial``."""
+    parser.add_argument(
+        "--profile", default=None, help="profile JSON (default: the shipped robust design)"
+    )
+    parser.add_argument(
+        "--model", choices=["sway", "6dof"], default=None,
+        help="the shipped robust design of this model when no --profile (default sway)",
+    )  # fmt: skip
+    parser.add_argument("--rate-factor", type=float, default=1.0, help="speed (x real time)")
+    parser.add_argument("--true-params", choices=["nominal", "prior"], default="nominal")
+    parser.add_argument("--seed", type=int, default=0, help="seed of true parameters and noise")
+    parser.add_argument("--snr", type=float, default=30.0, help="measurement SNR [-]")
+    parser.add_argument("--out", default="logs", help="output folder")
+    parser.add_argument(
+        "--trial-id",
+        default=None,
+        help="trial name, also the log files' stem: letters, digits, . _ - (default: the time)",
+    )
+    parser.add_argument("--rolling-period", type=float, default=10.0, help="[s]; 0 = off")
+    parser.add_argument(
+        "--envelope", action="append", default=[], metavar="OUT=LIMIT",
+        help="player envelope override [SI] or 'none'",
+    )  # fmt: skip
+    parser.add_argument("--silence-timeout", type=float, default=1.0, help="[s]")
+    parser.add_argument("--rerun-connect", default=None, metavar="URL", help="live viewer")
+    parser.add_argument("--no-rrd", action="store_true", help="no .rrd file")
+    parser.add_argument("--timeout", type=float, default=600.0, help="extra time allowed [s]")
+
+
+def _shipped_profile(model: str | None) -> Path:
+    """The shipped robust design of ``model`` (sway when not given)."""
+    name = "sway" if model is None else model.lower()
+    path = robust_design(name)
+    if path is None:
+        raise AuvExciteError(
+            f"no shipped robust profile for model {name!r} (shipped: sway, 6dof); "
+            "pass --profile FILE.json"
+        )
+    return path
+
+
+def run_trial(args: argparse.Namespace) -> int:
+    """Run ``auv-excite trial``; prints where the logs are and the estimate table."""
+
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    try:
+        profile = args.profile or _shipped_profile(args.model)
+        if args.profile and args.model:  # --model picks a shipped design; it cannot override
+            got = load_profile(args.profile).model
+            if got != args.model:
+                raise AuvExciteError(
+                    f"--model {args.model} but {args.profile} is a {got!r} profile; --model "
+                    "only picks the shipped design when no --profile is given"
+                )
+        spec = TrialSpec(
+            profile=profile, out_dir=args.out, trial_id=args.trial_id,
+            rate_factor=args.rate_factor, true_params=args.true_params, seed=args.seed,
+            snr=args.snr, rolling_period=args.rolling_period, envelope=tuple(args.envelope),
+            silence_timeout=args.silence_timeout, rerun_connect=args.rerun_connect,
+            rrd=not args.no_rrd, timeout=args.timeout,
+        )  # fmt: skip
+        outcome = launch_trial(spec, stop)
+    except AuvExciteError as exc:
+        print(f"auv-excite trial: {exc}", file=sys.stderr)
+        return 2
+    return report_outcome(outcome)
+
+
+def report_outcome(outcome: TrialOutcome) -> int:
+    """Print where the logs are and the estimate table; return the trial's exit code."""
+    print(f"trial {outcome.trial_id}: {outcome.message}")
+    if outcome.mcap and Path(outcome.mcap).is_file():
+        print(f"  MCAP:  {outcome.mcap}")
+    else:
+        print(f"  MCAP:  none written (see the node outputs {outcome.trial_id}.*.err)")
+    if outcome.rrd:
+        print(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
+    if outcome.table:
+        print(outcome.table)
+    if outcome.exit_code != 0:
+        print(f"  node exit codes: {outcome.codes}", file=sys.stderr)
+    return int(outcome.exit_code)
