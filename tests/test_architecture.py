@@ -2,6 +2,8 @@
 inside a function is still a cycle: the two modules cannot be understood apart)."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "auv_excite"
@@ -91,3 +93,32 @@ def test_the_import_graph_has_no_cycle():
 def test_the_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def _function_local_imports() -> list[str]:
+    out = []
+    for name, path in sorted(_modules().items()):
+        for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, (ast.Import, ast.ImportFrom)):
+                    out.append(f"{name}:{node.lineno} {ast.unparse(node)}")
+    return sorted(set(out))
+
+
+def test_function_local_imports_are_only_the_heavy_ones():
+    # rerun-sdk (1.3 s to import) where a review is drawn, matplotlib where figures are
+    heavy = ("import rerun", "import rerun.blueprint", "auv_excite.reproduce import figures",
+             "auv_excite.reproduce.figures import")  # fmt: skip
+    found = [line for line in _function_local_imports() if not any(h in line for h in heavy)]
+    assert found == []
+
+
+def test_the_layer_contracts_hold():
+    # pyproject.toml's [tool.importlinter] contracts: layers one way, argparse only in cli
+    exe = Path(sys.executable).with_name("lint-imports")
+    run = subprocess.run([str(exe)], capture_output=True, text=True, cwd=PACKAGE.parent,
+                         timeout=300)  # fmt: skip
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "3 kept, 0 broken" in run.stdout
