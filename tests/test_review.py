@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 
 from auv_excite.middleware import contract as c
-from auv_excite.middleware.review import ReviewError, ReviewLog, euler_to_quaternion
+from auv_excite.middleware.review import (
+    ReviewError,
+    ReviewLog,
+    build_blueprint,
+    euler_to_quaternion,
+)
 
 
 def test_quaternion_of_zyx_euler_angles():
@@ -243,3 +248,61 @@ def test_replay_of_a_log_without_a_trial_names_the_file(tmp_path, capsys):
     assert main(["replay", str(path)]) == 1
     err = capsys.readouterr().err
     assert f"{path}: no trial start message" in err and "LogContents(" not in err
+
+
+def _views(part) -> list[tuple[str, object]]:
+    """(view class, origin) of every view in a blueprint, depth first."""
+    out = [(type(part).__name__, getattr(part, "origin", None))]
+    for attr in ("root_container", "contents"):
+        value = getattr(part, attr, None)
+        for child in value if isinstance(value, (list, tuple)) else [value]:
+            if child is not None and not isinstance(child, str):
+                out += _views(child)
+    return out
+
+
+@pytest.mark.parametrize("outputs", [["v", "vdot"], []])
+def test_the_events_view_is_there_with_or_without_outputs(outputs):
+    views = _views(build_blueprint(["delta_r"], outputs, ["Yv"]))
+    assert ("TextLogView", "events") in views
+    assert ("Spatial3DView", "world") in views
+
+
+def _chunks(path, entity) -> dict:
+    from rerun.chunk import RrdReader
+
+    out: dict = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path == entity:
+            batch = chunk.to_record_batch()
+            for name in batch.schema.names:
+                if name not in ("log_time", "rerun.controls.RowId"):
+                    out.setdefault(name, []).extend(batch.column(name).to_pylist())
+    return out
+
+
+def test_events_lie_on_the_trial_timeline_and_the_path_goes_out_in_increments(tmp_path):
+    # The start at t = 0, a refusal and the end at the last sample; each flush sends only
+    # the new points of the path (joined to the last one sent), never the whole path again.
+    path = tmp_path / "e.rrd"
+    with ReviewLog(path, recording_id="e", flush_period=0.0) as r:
+        r.trial(c.Trial(0, 1, "tr", "start", model="6dof", channels=["delta_rT"]), ["u"])
+        for k in range(41):
+            meas, truth = _six_dof_messages(k, with_position=True)
+            r.truth(truth)
+            r.measurement(meas)
+        r.message("errors", c.ErrorReport(0, 1, "sim", "auv/hydrolab300/cmd", "schema",
+                                          "seq: not an integer", "", 12))  # fmt: skip
+        r.trial(c.Trial(1, 1, "tr", "end"))
+    events = _chunks(path, "/events")
+    texts = [t[0] for t in events["TextLog:text"]]
+    at = dict(zip(texts, (d.total_seconds() for d in events["t"]), strict=True))
+    assert at["trial tr start"] == 0.0 and at["trial tr end"] == pytest.approx(2.0)
+    refusal = next(t for t in texts if "refused" in t)
+    assert at[refusal] == pytest.approx(2.0) and "seq: not an integer" in refusal
+    strips = [s[0] for s in _chunks(path, "/world/path")["LineStrips3D:strips"]]
+    assert len(strips) > 10 and max(len(s) for s in strips) <= 2  # one new point a flush
+    for before, after in zip(strips, strips[1:]):
+        assert after[0] == before[-1]  # each increment continues the last
+    ys = [p[1] for s in strips for p in s]
+    assert max(ys) - min(ys) == pytest.approx(1.5 * 2.0, rel=1e-6)

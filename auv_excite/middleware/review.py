@@ -7,10 +7,13 @@ Entity paths (hierarchical, styled once as static):
     outputs/<output>/measured       outputs/<output>/true                 [SI]
     estimates/<param>/{estimate,plus_2sigma,minus_2sigma,true}            [param unit]
     world/vehicle (Transform3D, NED: x north, y east, z down) and world/path
+    events (TextLog: trial start, end and abort, estimates, refused payloads)
 
 All series are indexed by the timeline ``t``: vehicle time since the trial start [s]
-(estimates at the end of their data window). Samples are buffered and sent with
-``send_columns`` every ``flush_period`` seconds, not logged one by one.
+(estimates at the end of their data window; the start event at 0, an end, abort or
+refusal at the last sample seen). Samples are buffered and sent with ``send_columns``
+every ``flush_period`` seconds, not logged one by one; the path is sent as increments
+(the points since the last flush), which the 3-D view accumulates over all earlier time.
 
 Servers bind 127.0.0.1 unless told otherwise; with no sink rerun would keep data in
 memory, so a :class:`ReviewLog` always has a file and/or a viewer to stream to.
@@ -28,7 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.middleware.contract import Command, Estimate, Measurement, Trial, Truth
+from auv_excite.middleware.contract import (
+    Command,
+    ErrorReport,
+    Estimate,
+    Measurement,
+    Trial,
+    Truth,
+)
 from auv_excite.models import MODEL_KINDS
 
 __all__ = ["ReviewError", "ReviewLog", "build_blueprint", "euler_to_quaternion"]
@@ -78,8 +88,8 @@ def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def build_blueprint(channels: Sequence[str], outputs: Sequence[str], parameters: Sequence[str]):
-    """The layout a reviewer opens on: 3-D pose and inputs on the left, outputs on the
-    right, a tab of estimates with their bands.
+    """The layout a reviewer opens on: 3-D pose, inputs and the events on the left,
+    outputs on the right, a tab of estimates with their bands.
 
     Parameters
     ----------
@@ -94,14 +104,23 @@ def build_blueprint(channels: Sequence[str], outputs: Sequence[str], parameters:
     estimate_views = [
         rrb.TimeSeriesView(origin=f"estimates/{p}", name=f"{p} ±2σ") for p in parameters
     ]
-    trial = rrb.Horizontal(
-        rrb.Vertical(
-            rrb.Spatial3DView(origin="world", name="pose and path"),
-            rrb.TimeSeriesView(origin="inputs", name="inputs (commanded, applied)"),
-        ),
-        rrb.Grid(*outputs_views, name="outputs") if outputs_views else rrb.TextLogView(),
-        column_shares=[2, 3],
+    # the path arrives as increments: the 3-D view shows every one up to the time cursor
+    whole_path = rrb.VisibleTimeRange(
+        "t", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
+    )
+    left = rrb.Vertical(
+        rrb.Spatial3DView(origin="world", name="pose and path", time_ranges=[whole_path]),
+        rrb.TimeSeriesView(origin="inputs", name="inputs (commanded, applied)"),
+        rrb.TextLogView(origin="events", name="events"),
+        row_shares=[3, 2, 1],
         name="trial",
+    )
+    trial = (
+        rrb.Horizontal(
+            left, rrb.Grid(*outputs_views, name="outputs"), column_shares=[2, 3], name="trial"
+        )  # fmt: skip
+        if outputs_views
+        else left
     )
     estimates = rrb.Grid(*estimate_views, name="estimates") if estimate_views else None
     parts = [trial] if estimates is None else [trial, estimates]
@@ -167,7 +186,9 @@ class ReviewLog:
         self.rec.set_sinks(*sinks)
         self._buf: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
         self._pose: list[tuple[float, list[float], list[float]]] = []
-        self._path_points: list[list[float]] = []
+        self._path_points: list[list[float]] = []  # every point, for the caller
+        self._path_sent = 0  # how many of them went out
+        self._t_seen = 0.0  # [s] latest sample time of the reviewed trial
         self._dr_pos = np.zeros(3)
         self._have_true_pose = False
         self._last_t: float | None = None
@@ -206,7 +227,7 @@ class ReviewLog:
 
     def message(self, kind: str, msg) -> None:
         """Review one message of the wire contract by its ``kind`` (commands at their
-        vehicle time plus the trial's lead); error reports are not reviewed."""
+        vehicle time plus the trial's lead; refused payloads as events)."""
         if kind == "trial":
             self.trial(msg)
         elif kind == "meas":
@@ -217,6 +238,8 @@ class ReviewLog:
             self.estimate(msg)
         elif kind == "cmd":
             self.command(msg, msg.t + self._lead)
+        elif kind == "errors":
+            self.refusal(msg)
 
     def trial(self, msg: Trial, outputs: Sequence[str] = ()) -> None:
         """Send the blueprint for the trial's channels, ``outputs`` (default: its model's)
@@ -228,11 +251,25 @@ class ReviewLog:
             model = MODEL_KINDS.get(msg.model)
             outs = list(outputs) or (list(model.output_names) if model else self._outputs())
             self.rec.send_blueprint(build_blueprint(msg.channels, outs, msg.identified))
+            self._t_seen = 0.0
+        self.rec.set_time("t", duration=self._t_seen)
         self.rec.log(
             "events",
             self._rr.TextLog(
                 f"trial {msg.trial_id} {msg.event}" + (f": {msg.reason}" if msg.reason else ""),
                 level="WARN" if msg.event == "aborted" else "INFO",
+            ),
+        )
+
+    def refusal(self, msg: ErrorReport) -> None:
+        """Note a payload a node refused, as a warning event at the latest sample time."""
+        self.rec.set_time("t", duration=self._t_seen)
+        self.rec.log(
+            "events",
+            self._rr.TextLog(
+                f"{msg.node} refused a payload on {msg.key} ({msg.reason}, "
+                f"{msg.payload_len} bytes): {msg.detail}",
+                level="WARN",
             ),
         )
 
@@ -266,6 +303,7 @@ class ReviewLog:
             path = f"outputs/{name}/measured"
             self._style(path, f"{name} measured", (31, 119, 180), 1.0)
             self._add(path, msg.t, value)
+        self._t_seen = max(self._t_seen, msg.t)
         self._pose_from(msg.t, msg.y, msg.dt)
         self.maybe_flush()
 
@@ -322,6 +360,9 @@ class ReviewLog:
             if not self._have_true_pose:  # the true pose replaces what was dead-reckoned
                 self._have_true_pose = True
                 self._pose, self._path_points = [], []
+                if self._path_sent:  # clear the dead-reckoned strip from here on
+                    self.rec.log("world/path", self._rr.Clear(recursive=False))
+                self._path_sent = 0
             pos = [values.get(n, 0.0) for n in ("x", "y", "z")]
             ang = [values.get(n, 0.0) for n in ("phi", "theta", "psi")]
             self._pose.append((t, pos, ang))
@@ -365,13 +406,12 @@ class ReviewLog:
                 indexes=[rr.TimeColumn("t", duration=t)],
                 columns=rr.Transform3D.columns(translation=pos, quaternion=quat),
             )
+            # the increment since the last flush, joined to the point it continues from
             self._path_points.extend(pos.tolist())
-            step = max(1, len(self._path_points) // 2000)  # keep the strip light
+            new = self._path_points[max(self._path_sent - 1, 0) :]
+            self._path_sent = len(self._path_points)
             self.rec.set_time("t", duration=float(t[-1]))
-            self.rec.log(
-                "world/path",
-                rr.LineStrips3D([self._path_points[::step]], colors=[(40, 40, 200)]),
-            )
+            self.rec.log("world/path", rr.LineStrips3D([new], colors=[(40, 40, 200)]))
             self._pose = []
         self._last_flush = time.monotonic()
 
