@@ -12,9 +12,10 @@ import pytest
 
 from auv_excite.middleware import contract as c
 from auv_excite.middleware.nodes.common import SUMMARY_PREFIX
-from auv_excite.middleware.recording import read_log
+from auv_excite.middleware.recording import PROFILE_ATTACHMENT, VEHICLE_ATTACHMENT, read_log
 from auv_excite.middleware.trial import TrialSpec, launch_trial
 from auv_excite.models import build_model
+from auv_excite.models.vehicle import loads_vehicle
 from auv_excite.signals import time_grid
 from auv_excite.signals.profiles import profile_from_input, save_profile
 from auv_excite.signals.standard import standard_input
@@ -70,6 +71,10 @@ def check_trial_log(mcap, rrd, ident: dict, profile_name: str, n_commands: int):
     )
     assert ks == list(range(n_window))
     assert ident["final"]["n_samples"] == n_window
+    # self-contained: the profile played and the vehicle identified with ride along
+    profile = json.loads(log.attachments[PROFILE_ATTACHMENT])
+    assert profile["name"] == profile_name and len(profile["u"]) == n_commands
+    assert loads_vehicle(log.attachments[VEHICLE_ATTACHMENT]).name
     for cmd in (["mcap", "check", str(mcap)], ["rrd", "verify", str(rrd)]):
         res = subprocess.run([_rerun(), *cmd], capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res.stdout + res.stderr
@@ -150,6 +155,32 @@ def test_replay_cli_reproduces_the_live_final_estimate(sway_trial, tmp_path):
     live = outcome.summaries["identify"]["final"]
     doc = replay_matches_live(outcome.mcap, live, rrd=tmp_path / "replay.rrd")
     assert [p["name"] for p in doc["parameters"]] == ["Yvdot", "Yv", "Yvv"]
+
+
+@pytest.mark.realtime
+def test_a_log_replays_without_its_vehicle_file(tmp_path):
+    # A trial with a vehicle file of its own: once the file is moved away (another
+    # machine), the log's attached copy gives the live final estimate to 1e-9.
+    from auv_excite.models.vehicle import vehicle_file
+
+    folder = tmp_path / "lab"
+    folder.mkdir()
+    text = Path(vehicle_file("hydrolab300")).read_text(encoding="utf-8")
+    assert 'name = "hydrolab300"' in text
+    vehicle = folder / "labauv.toml"
+    vehicle.write_text(text.replace('name = "hydrolab300"', 'name = "labauv"'), encoding="utf-8")
+    m = build_model("sway", str(vehicle))
+    t = time_grid(8.0, 0.05)
+    u = standard_input("aprbs", m, t, amplitude=np.deg2rad(10), rng=4)
+    profile = save_profile(profile_from_input(m, u, 0.05, name="lab-aprbs"), folder / "p.json")
+    outcome = launch_trial(TrialSpec(profile=profile, out_dir=tmp_path / "logs", trial_id="lab",
+                                     rate_factor=4.0, true_params="nominal"))  # fmt: skip
+    assert outcome.exit_code == 0, outcome
+    live = outcome.summaries["identify"]["final"]
+    log = read_log(outcome.mcap)
+    assert loads_vehicle(log.attachments[VEHICLE_ATTACHMENT]).name == "labauv"
+    shutil.move(folder, tmp_path / "elsewhere")
+    replay_matches_live(outcome.mcap, live)
 
 
 @pytest.mark.realtime

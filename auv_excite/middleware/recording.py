@@ -9,6 +9,12 @@ integer nanoseconds / counts). Chunks are zstd-compressed and small, with CRCs, 
 recorder flushes a chunk at least every ``flush_period`` seconds, so that a killed recorder
 loses at most that much; :func:`read_log` then recovers every complete chunk and says how
 many bytes (and which time span) were lost.
+
+A log is self-contained: the identifier attaches the profile it was told of
+(``profile.json``) and the vehicle parameter file it identified with (``vehicle.toml``) as
+MCAP attachments (:data:`PROFILE_ATTACHMENT`, :data:`VEHICLE_ATTACHMENT`), so a replay on
+another machine needs neither file. Channels that are not the contract's (another tool's,
+or Foxglove's) are read past and counted, never decoded as contract messages.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -36,7 +42,14 @@ __all__ = [
     "LogContents",
     "read_log",
     "SequenceTracker",
+    "PROFILE_ATTACHMENT",
+    "VEHICLE_ATTACHMENT",
 ]
+
+#: Attachment names of the profile and the vehicle parameter file in a trial's log.
+PROFILE_ATTACHMENT = "profile.json"
+VEHICLE_ATTACHMENT = "vehicle.toml"
+_MEDIA_TYPES = {PROFILE_ATTACHMENT: "application/json", VEHICLE_ATTACHMENT: "application/toml"}
 
 _LIBRARY = "auv-excite recording (mcap-python)"
 #: Refused payloads longer than this are kept truncated on the errors channel [bytes].
@@ -282,6 +295,30 @@ class McapRecorder:
         self.counts[topic] += 1
         self.maybe_flush()
 
+    def add_attachment(self, name: str, data: bytes, *, log_time_ns: int) -> None:
+        """Attach a file to the log (:data:`PROFILE_ATTACHMENT`, :data:`VEHICLE_ATTACHMENT`
+        or any other name), whole, with its media type.
+
+        Parameters
+        ----------
+        name : str
+            Attachment name.
+        data : bytes
+            The file's bytes.
+        log_time_ns : int
+            When it was attached [ns since epoch].
+        """
+        if self._closed:
+            raise RecordingError(f"{self.path}: recorder is closed")
+        self._writer.add_attachment(
+            create_time=int(log_time_ns),
+            log_time=int(log_time_ns),
+            name=str(name),
+            media_type=_MEDIA_TYPES.get(name, "application/octet-stream"),
+            data=bytes(data),
+        )
+        self.flush()
+
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         """Write an MCAP metadata record; values are converted to strings."""
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
@@ -367,6 +404,10 @@ class LogContents:
         MCAP metadata records by name.
     schemas : dict
         Schema encoding per topic (every channel must have ``jsonschema``).
+    attachments : dict
+        Attachment bytes by name (the last one of a name wins).
+    other_channels : dict
+        Messages per topic of channels that are not the contract's (read past).
     size_bytes, recovered_bytes : int
         File size, and the bytes up to the end of the last complete record.
     problem : str
@@ -378,6 +419,8 @@ class LogContents:
     messages: list = field(default_factory=list)
     metadata: dict = field(default_factory=dict)
     schemas: dict = field(default_factory=dict)
+    attachments: dict = field(default_factory=dict)
+    other_channels: dict = field(default_factory=dict)
     size_bytes: int = 0
     recovered_bytes: int = 0
     problem: str = ""
@@ -490,7 +533,11 @@ def read_log(path: str | Path, *, validate_crcs: bool = True) -> LogContents:
                     ch = channels.get(rec.channel_id)
                     if ch is None:
                         raise RecordingError(f"message on unknown channel {rec.channel_id}")
-                    kind = ch.metadata.get("kind") or ch.topic.rpartition("/")[2]
+                    kind = _contract_kind(ch, schemas.get(ch.schema_id))
+                    if kind is None:
+                        out.other_channels[ch.topic] = out.other_channels.get(ch.topic, 0) + 1
+                        out.recovered_bytes = f.tell()
+                        continue
                     out.messages.append(
                         LogMessage(
                             ch.topic, kind, rec.log_time, rec.publish_time, rec.sequence, rec.data
@@ -498,6 +545,8 @@ def read_log(path: str | Path, *, validate_crcs: bool = True) -> LogContents:
                     )
                 elif isinstance(rec, Metadata):
                     out.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    out.attachments[rec.name] = bytes(rec.data)
                 elif isinstance(rec, Footer):
                     out.finished = True
                 out.recovered_bytes = f.tell()
@@ -511,6 +560,19 @@ def read_log(path: str | Path, *, validate_crcs: bool = True) -> LogContents:
     elif not out.problem:
         out.problem = "no footer"
     return out
+
+
+def _contract_kind(channel, schema) -> str | None:
+    """The contract kind of a channel: its ``kind`` metadata, else (a log written before
+    that metadata) the last part of a JSON channel's topic when it is a contract kind;
+    ``None`` for any other channel."""
+    kind = channel.metadata.get("kind")
+    if kind in contract.KINDS:
+        return kind
+    last = channel.topic.rpartition("/")[2]
+    is_json = channel.message_encoding == "json" and (schema is None or schema.encoding in
+                                                      ("jsonschema", ""))  # fmt: skip
+    return last if kind is None and is_json and last in contract.KINDS else None
 
 
 def refused(exc: ContractError) -> tuple[str, str]:

@@ -24,9 +24,10 @@ from auv_excite.middleware.nodes.estimating import (
     model_for_trial,
     window_end,
 )
-from auv_excite.middleware.recording import LogContents, read_log
+from auv_excite.middleware.recording import VEHICLE_ATTACHMENT, LogContents, read_log
 from auv_excite.middleware.review import ReviewLog
 from auv_excite.middleware.zenoh_config import open_session
+from auv_excite.models.vehicle import loads_vehicle
 
 __all__ = [
     "ReplayResult",
@@ -148,13 +149,23 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
             truth = dict(msg.theta)
     if trial is None:
         raise AuvExciteError(f"{log.path}: no trial start message in the log; nothing to estimate")
-    model = model_for_trial(trial)
+    model = model_for_trial(trial, vehicle=attached_vehicle(log))
     t_end, cut = _final_window(log, trial, end)
     data = assemble(trial, measurements, model, final=True, window_end=t_end, cut=cut)
     result = identify(model, data)
     est = estimate_message(result, data, trial.trial_id, final=True, seq=0, source="replay")
     diff = None if live_final is None else _relative_difference(est, live_final)
     return ReplayResult(est, live_final, diff, truth, log)
+
+
+def attached_vehicle(log: LogContents):
+    """The vehicle a log's identifier used (its ``vehicle.toml`` attachment), or ``None``
+    for a log without one (written before logs carried it): the trial's vehicle name or
+    path is then resolved on this machine."""
+    data = log.attachments.get(VEHICLE_ATTACHMENT)
+    if data is None:
+        return None
+    return loads_vehicle(data, where=f"{log.path}: attachment {VEHICLE_ATTACHMENT}")
 
 
 def _final_window(log: LogContents, trial: Trial, end: Trial | None) -> tuple[float, str]:

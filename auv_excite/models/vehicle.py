@@ -21,7 +21,14 @@ from auv_excite.core.errors import VehicleFileError
 from auv_excite.core.files import is_file
 from auv_excite.models.vehicles import shipped_path, shipped_vehicles
 
-__all__ = ["EXPECTED_UNITS", "Parameter", "Vehicle", "load_vehicle", "vehicle_file"]
+__all__ = [
+    "EXPECTED_UNITS",
+    "Parameter",
+    "Vehicle",
+    "load_vehicle",
+    "loads_vehicle",
+    "vehicle_file",
+]
 
 _ADDED_MASS = {
     "Xudot": "kg",
@@ -362,6 +369,36 @@ def vehicle_file(name_or_path: str | Path) -> str:
 
     text = str(name_or_path)
     return str(shipped_path(text)) if text in shipped_vehicles() else text
+
+
+def loads_vehicle(data: bytes | str, *, where: str = "vehicle document") -> Vehicle:
+    """Parse a vehicle parameter set from the text of a TOML file (a log's attachment, say).
+
+    Parameters
+    ----------
+    data : bytes or str
+        The TOML document, written like the shipped vehicles' files (UTF-8).
+    where : str
+        What the document is, for error messages.
+
+    Raises
+    ------
+    VehicleFileError
+        As :func:`load_vehicle`.
+
+    Examples
+    --------
+    >>> text = open(vehicle_file("hydrolab300"), "rb").read()
+    >>> loads_vehicle(text, where="a copy").name
+    'hydrolab300'
+    """
+    raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    try:
+        doc = loads_toml(raw, what=where)
+    except DocumentError as exc:
+        hint = "; vehicle files are UTF-8 TOML" if exc.kind == "utf8" else ""
+        raise VehicleFileError(f"{exc}{hint}") from None
+    return _parse(doc, where)
 
 
 def load_vehicle(name_or_path: str | Path | Vehicle = "hydrolab300") -> Vehicle:

@@ -72,8 +72,17 @@ class TrialData:
         return int(self.u.shape[0])
 
 
-def model_for_trial(trial: Trial):
-    """The model a trial identifies, built from its start announcement."""
+def model_for_trial(trial: Trial, vehicle=None):
+    """The model a trial identifies, built from its start announcement.
+
+    Parameters
+    ----------
+    trial : Trial
+        The start message (model, vehicle, channels, identified parameters).
+    vehicle : Vehicle, optional
+        The vehicle to use instead of the one the start names (a log's attached
+        ``vehicle.toml``, say).
+    """
 
     if not trial.model or not trial.channels or not trial.identified:
         raise AuvExciteError(
@@ -81,7 +90,10 @@ def model_for_trial(trial: Trial):
             "parameters; cannot build the model"
         )
     return build_model(
-        trial.model, trial.vehicle, channels=trial.channels, identified=trial.identified
+        trial.model,
+        trial.vehicle if vehicle is None else vehicle,
+        channels=trial.channels,
+        identified=trial.identified,
     )
 
 

@@ -45,9 +45,16 @@ from auv_excite.middleware.nodes.estimating import (
     model_for_trial,
     window_end,
 )
-from auv_excite.middleware.recording import McapRecorder, SequenceTracker, free_log_stem
+from auv_excite.middleware.recording import (
+    PROFILE_ATTACHMENT,
+    VEHICLE_ATTACHMENT,
+    McapRecorder,
+    SequenceTracker,
+    free_log_stem,
+)
 from auv_excite.middleware.review import ReviewLog
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.models.vehicle import vehicle_file
 
 __all__ = ["IdentifierConfig", "IdentifierSummary", "run_identifier", "format_table"]
 
@@ -648,6 +655,7 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
                 state.early.clear()
                 summary.trial_id = msg.trial_id
                 recorder.add_metadata("trial", _trial_metadata(msg))
+                _attach_trial_files(recorder, msg, item.recv_ns)
                 if state.review is not None and summary.theta_true:
                     # θ may have come (at power-on, or just ahead of the start) before
                     # there was a trial to review
@@ -717,6 +725,20 @@ def _log_review(review, msg, trial, kind) -> None:
     # Nothing before this node's trial started (the review then follows that trial alone).
     if review is not None and trial is not None:
         review.message(kind, msg)
+
+
+def _attach_trial_files(recorder, msg: Trial, now_ns: int) -> None:
+    """Attach the announced profile and the vehicle file the model was built from, so the
+    log replays where neither file is (the vehicle is the one this node identifies with:
+    it has just been loaded, so it is readable)."""
+    if msg.profile:
+        recorder.add_attachment(PROFILE_ATTACHMENT, msg.profile.encode("utf-8"), log_time_ns=now_ns)
+    try:
+        data = Path(vehicle_file(msg.vehicle or "hydrolab300")).read_bytes()
+    except OSError as exc:  # removed since it was loaded: the log says so
+        log.warning("identifier: vehicle file not attached: %s", exc)
+        return
+    recorder.add_attachment(VEHICLE_ATTACHMENT, data, log_time_ns=now_ns)
 
 
 def _trial_metadata(msg: Trial) -> dict:
