@@ -1,12 +1,14 @@
 """MCAP recorder and reader: schemas, CRCs, times, refused payloads, recovery after a kill."""
 
 import json
+import math
 import shutil
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -182,3 +184,112 @@ def test_free_log_stem_counts_up_past_existing_logs(tmp_path):
     (tmp_path / "t1.mcap").write_bytes(b"")
     (tmp_path / "t1-2.mcap").write_bytes(b"")
     assert free_log_stem(tmp_path, "t1") == "t1-3"
+
+
+def _native_log(path):
+    """A log with contract messages and the Foxglove-native channels: the fixed frames,
+    a vehicle heading east at 1.5 m/s, 45° roll, and two events."""
+    from auv_excite.middleware.review import euler_to_quaternion
+
+    with McapRecorder(path, KEYS) as rec:
+        rec.write_static_frames(log_time_ns=1_000)
+        for k in range(20):
+            t = 1_000_000_000 + k * 50_000_000
+            m = _meas(k)
+            rec.write(KEYS.meas, c.encode(m), log_time_ns=t, publish_time_ns=m.stamp_ns, seq=k)
+            q = euler_to_quaternion(math.pi / 4, 0.0, math.pi / 2)
+            rec.write_pose([0.0, 1.5 * 0.05 * k, 2.0], q, log_time_ns=t, stamp_ns=t)
+        rec.write_event("trial tr start", name="player", log_time_ns=t)
+        rec.write_event("refused 1 payload", level="warning", name="identifier", log_time_ns=t)
+    return path
+
+
+def test_foxglove_channels_are_read_past_and_decode_as_the_named_types(tmp_path):
+    # The well-known schemas decode with protobuf's own runtime from the schema record
+    # alone (as Foxglove does), and the contract's reader skips them.
+    from google.protobuf import descriptor_pool, message_factory
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet
+    from mcap.reader import make_reader
+
+    path = _native_log(tmp_path / "native.mcap")
+    log = read_log(path)
+    assert log.counts() == {KEYS.meas: 20} and len(log.decoded("meas")) == 20
+    assert log.other_channels == {"/tf": 22, "/vehicle/pose": 20, "/events": 2}
+    seen = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if schema.encoding != "protobuf":
+                continue
+            pool = descriptor_pool.DescriptorPool()
+            fds = FileDescriptorSet.FromString(schema.data)
+            for fd in fds.file:
+                pool.Add(fd)
+            cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+            seen.setdefault(channel.topic, []).append((schema.name, cls.FromString(message.data)))
+    assert {t: {n for n, _ in v} for t, v in seen.items()} == {
+        "/tf": {"foxglove.FrameTransform"}, "/vehicle/pose": {"foxglove.PoseInFrame"},
+        "/events": {"foxglove.Log"},
+    }  # fmt: skip
+    frames = [(m.parent_frame_id, m.child_frame_id) for _, m in seen["/tf"]]
+    assert frames[:2] == [("map", "world_ned"), ("base_frd", "base_link")]
+    assert set(frames[2:]) == {("world_ned", "base_frd")}
+    last = seen["/vehicle/pose"][-1][1]
+    assert last.frame_id == "world_ned" and last.pose.position.y == pytest.approx(1.425)
+    assert [m.message for _, m in seen["/events"]] == ["trial tr start", "refused 1 payload"]
+
+
+def test_the_fixed_frames_turn_enu_into_ned_and_frd_into_flu():
+    import numpy as np
+
+    from auv_excite.middleware.recording import STATIC_FRAMES
+
+    def rotate(q, v):
+        u, w = np.array(q[:3]), q[3]
+        return 2 * u.dot(v) * u + (w * w - u.dot(u)) * np.array(v) + 2 * w * np.cross(u, v)
+
+    frames = {(p, ch): q for p, ch, _, q in STATIC_FRAMES}
+    ned_in_enu = frames[("map", "world_ned")]
+    np.testing.assert_allclose(rotate(ned_in_enu, [1, 0, 0]), [0, 1, 0], atol=1e-12)  # north
+    np.testing.assert_allclose(rotate(ned_in_enu, [0, 1, 0]), [1, 0, 0], atol=1e-12)  # east
+    np.testing.assert_allclose(rotate(ned_in_enu, [0, 0, 1]), [0, 0, -1], atol=1e-12)  # down
+    flu_in_frd = frames[("base_frd", "base_link")]
+    np.testing.assert_allclose(rotate(flu_in_frd, [0, 1, 0]), [0, -1, 0], atol=1e-12)  # left
+    np.testing.assert_allclose(rotate(flu_in_frd, [0, 0, 1]), [0, 0, -1], atol=1e-12)  # up
+
+
+def test_rerun_imports_the_native_channels_as_transforms_poses_and_text(tmp_path):
+    from rerun.chunk import RrdReader
+
+    path = _native_log(tmp_path / "native.mcap")
+    rrd = tmp_path / "native.rrd"
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    run = subprocess.run([exe, "mcap", "convert", str(path), "-o", str(rrd)],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    comps: dict[str, set] = {}
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        comps.setdefault(chunk.entity_path, set()).update(chunk.to_record_batch().schema.names)
+    assert {"Transform3D:translation", "Transform3D:quaternion"} <= comps["/tf"]
+    assert "InstancePoses3D:translations" in comps["/vehicle/pose"]
+    assert "TextLog:text" in comps["/events"]
+
+
+def test_the_foxglove_layout_names_only_what_a_trial_log_has():
+    from auv_excite.middleware.recording import STATIC_FRAMES
+
+    doc = json.loads((Path(__file__).parents[1] / "docs/foxglove/trial-layout.json").read_text())
+    panels = set(doc["configById"])
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert set(leaves(doc["layout"])) == panels
+    keys = c.Keys("hydrolab300")
+    topics = {f'"{keys.meas}"', f'"{keys.estimate}"', "/studio_script/estimate_bands"}
+    for panel, config in doc["configById"].items():
+        for p in config.get("paths", []):
+            assert any(p["value"].startswith(t) for t in topics), (panel, p["value"])
+    frames = {ch for _, ch, _, _ in STATIC_FRAMES} | {"map", "world_ned", "base_frd"}
+    assert doc["configById"]["3D!pose"]["followTf"] in frames
+    script = doc["userNodes"]["bands"]["sourceCode"]
+    assert keys.estimate in script and "crlb_std" in script

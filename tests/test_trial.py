@@ -12,7 +12,14 @@ import pytest
 
 from auv_excite.middleware import contract as c
 from auv_excite.middleware.nodes.common import SUMMARY_PREFIX
-from auv_excite.middleware.recording import PROFILE_ATTACHMENT, VEHICLE_ATTACHMENT, read_log
+from auv_excite.middleware.recording import (
+    EVENTS_TOPIC,
+    POSE_TOPIC,
+    PROFILE_ATTACHMENT,
+    TF_TOPIC,
+    VEHICLE_ATTACHMENT,
+    read_log,
+)
 from auv_excite.middleware.trial import TrialSpec, launch_trial
 from auv_excite.models import build_model
 from auv_excite.models.vehicle import loads_vehicle
@@ -46,7 +53,13 @@ def check_trial_log(mcap, rrd, ident: dict, profile_name: str, n_commands: int):
     log."""
     log = read_log(mcap, validate_crcs=True)
     assert log.finished
-    assert log.schemas and set(log.schemas.values()) == {"jsonschema"}, log.schemas
+    contract_topics = {KEYS.cmd, KEYS.meas, KEYS.truth, KEYS.trial, KEYS.estimate, KEYS.errors}
+    assert {log.schemas[t] for t in log.schemas if t in contract_topics} == {"jsonschema"}
+    # Foxglove's well-known protobuf channels beside them; nothing else
+    assert {t: e for t, e in log.schemas.items() if t not in contract_topics} == {
+        t: "protobuf" for t in log.other_channels
+    }, (log.schemas, log.other_channels)
+    assert {TF_TOPIC, EVENTS_TOPIC} <= set(log.other_channels)
     counts = log.counts()
     assert {KEYS.cmd, KEYS.meas, KEYS.truth, KEYS.trial, KEYS.estimate} <= set(counts)
     seqs = log.sequence_gaps()
@@ -263,6 +276,38 @@ def test_sixdof_trial_log_passes_independent_checks_and_has_no_gaps(sixdof_trial
     assert Path(ident["mcap"]) == out / "sixdof-t.mcap" and Path(ident["rrd"]).is_file()
     log = check_trial_log(ident["mcap"], ident["rrd"], ident, "6dof-aprbs", n_commands)
     assert log.metadata["trial"]["model"] == "6dof"
+
+
+def _rrd_components(rrd) -> dict[str, set[str]]:
+    from rerun.chunk import RrdReader
+
+    out: dict[str, set[str]] = {}
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        out.setdefault(chunk.entity_path, set()).update(chunk.to_record_batch().schema.names)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+def test_sixdof_log_opens_natively_in_rerun_as_transforms_poses_and_events(sixdof_trial, tmp_path):
+    # rerun's own MCAP import (a reader this project did not write) turns the Foxglove
+    # channels into a transform tree, poses and a text log, not raw blobs.
+    res, summaries, out, _ = sixdof_trial
+    assert res.returncode == 0, res.stdout + res.stderr
+    mcap = summaries["identify"]["mcap"]
+    log = read_log(mcap)
+    n_truth = sum(1 for x in log.decoded("truth") if x.trial_id == "sixdof-t")
+    assert log.other_channels[POSE_TOPIC] == n_truth
+    assert log.other_channels[TF_TOPIC] == n_truth + 2  # and the two fixed frames
+    rrd = tmp_path / "converted.rrd"
+    run = subprocess.run([_rerun(), "mcap", "convert", str(mcap), "-o", str(rrd)],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    comps = _rrd_components(rrd)
+    assert {"Transform3D:translation", "Transform3D:quaternion",
+            "Transform3D:child_frame"} <= comps["/tf"]  # fmt: skip
+    assert "InstancePoses3D:translations" in comps[POSE_TOPIC]
+    assert "TextLog:text" in comps[EVENTS_TOPIC]
 
 
 @pytest.mark.slow

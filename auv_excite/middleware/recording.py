@@ -15,6 +15,13 @@ A log is self-contained: the identifier attaches the profile it was told of
 MCAP attachments (:data:`PROFILE_ATTACHMENT`, :data:`VEHICLE_ATTACHMENT`), so a replay on
 another machine needs neither file. Channels that are not the contract's (another tool's,
 or Foxglove's) are read past and counted, never decoded as contract messages.
+
+Beside the contract's channels a trial's log has Foxglove's well-known protobuf schemas,
+which Foxglove and rerun's MCAP import (``rerun mcap convert``) render natively:
+:data:`TF_TOPIC` (``foxglove.FrameTransform``: ``map`` (ENU, z up) → ``world_ned`` →
+``base_frd`` (the vehicle, SNAME) → ``base_link`` (FLU, REP 103)), :data:`POSE_TOPIC`
+(``foxglove.PoseInFrame`` of the vehicle in ``world_ned``) and :data:`EVENTS_TOPIC`
+(``foxglove.Log``: trial events, estimates, refused payloads).
 """
 
 from __future__ import annotations
@@ -27,6 +34,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
@@ -44,7 +55,42 @@ __all__ = [
     "SequenceTracker",
     "PROFILE_ATTACHMENT",
     "VEHICLE_ATTACHMENT",
+    "TF_TOPIC",
+    "POSE_TOPIC",
+    "EVENTS_TOPIC",
+    "STATIC_FRAMES",
+    "file_descriptor_set",
 ]
+
+#: Topics of the Foxglove-native channels (not the contract's: nothing publishes them).
+TF_TOPIC, POSE_TOPIC, EVENTS_TOPIC = "/tf", "/vehicle/pose", "/events"
+#: Foxglove ``Log`` levels by name.
+LOG_LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR}
+_H = 0.5**0.5
+#: Fixed frames (parent, child, translation, quaternion x y z w): ENU → NED swaps x and y
+#: and flips z; FRD → FLU is half a turn about x.
+STATIC_FRAMES = (
+    ("map", "world_ned", (0.0, 0.0, 0.0), (_H, _H, 0.0, 0.0)),
+    ("base_frd", "base_link", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)),
+)
+
+
+def file_descriptor_set(message_class) -> bytes:
+    """The serialized ``FileDescriptorSet`` of a protobuf message type and every file it
+    depends on (dependencies first): the schema data MCAP's ``protobuf`` encoding expects."""
+    out, seen = FileDescriptorSet(), set()
+
+    def add(fd) -> None:
+        if fd.name in seen:
+            return
+        seen.add(fd.name)
+        for dep in fd.dependencies:
+            add(dep)
+        fd.CopyToProto(out.file.add())
+
+    add(message_class.DESCRIPTOR.file)
+    return out.SerializeToString()
+
 
 #: Attachment names of the profile and the vehicle parameter file in a trial's log.
 PROFILE_ATTACHMENT = "profile.json"
@@ -181,6 +227,9 @@ class McapRecorder:
         self._closed = False
         self.counts: dict[str, int] = defaultdict(int)
         self._error_seq = 0
+        self._proto_channels: dict[str, int] = {}
+        #: messages per Foxglove-native topic (``counts`` is the contract's)
+        self.native_counts: dict[str, int] = defaultdict(int)
 
     # -- channels
 
@@ -294,6 +343,87 @@ class McapRecorder:
         )
         self.counts[topic] += 1
         self.maybe_flush()
+
+    def _proto_channel(self, topic: str, message_class) -> int:
+        cid = self._proto_channels.get(topic)
+        if cid is None:
+            sid = self._writer.register_schema(
+                name=message_class.DESCRIPTOR.full_name,
+                encoding="protobuf",
+                data=file_descriptor_set(message_class),
+            )
+            cid = self._writer.register_channel(topic=topic, message_encoding="protobuf",
+                                                schema_id=sid)  # fmt: skip
+            self._proto_channels[topic] = cid
+        return cid
+
+    def _write_proto(self, topic: str, message, log_time_ns: int, stamp_ns: int) -> None:
+        if self._closed:
+            raise RecordingError(f"{self.path}: recorder is closed")
+        self._writer.add_message(
+            channel_id=self._proto_channel(topic, type(message)),
+            log_time=int(log_time_ns),
+            data=message.SerializeToString(),
+            publish_time=int(stamp_ns),
+            sequence=self.native_counts[topic] & 0xFFFFFFFF,
+        )
+        self.native_counts[topic] += 1
+        self.maybe_flush()
+
+    def write_static_frames(self, *, log_time_ns: int) -> None:
+        """Write the fixed transforms of :data:`STATIC_FRAMES` on :data:`TF_TOPIC`."""
+        for parent, child, xyz, q in STATIC_FRAMES:
+            self._write_transform(parent, child, xyz, q, log_time_ns, log_time_ns)
+
+    def _write_transform(self, parent, child, xyz, q, log_time_ns, stamp_ns) -> None:
+        m = FrameTransform(parent_frame_id=parent, child_frame_id=child)
+        m.timestamp.FromNanoseconds(int(stamp_ns))
+        m.translation.x, m.translation.y, m.translation.z = (float(v) for v in xyz)
+        m.rotation.x, m.rotation.y, m.rotation.z, m.rotation.w = (float(v) for v in q)
+        self._write_proto(TF_TOPIC, m, log_time_ns, stamp_ns)
+
+    def write_pose(self, position, quaternion, *, log_time_ns: int, stamp_ns: int) -> None:
+        """Write the vehicle's pose: ``world_ned`` → ``base_frd`` on :data:`TF_TOPIC` and
+        the same pose as a ``foxglove.PoseInFrame`` on :data:`POSE_TOPIC`.
+
+        Parameters
+        ----------
+        position : sequence of 3 float
+            NED position [m].
+        quaternion : sequence of 4 float
+            Attitude, body FRD to NED, as (x, y, z, w).
+        log_time_ns, stamp_ns : int
+            Receive time and the sample's own time [ns since epoch].
+        """
+        self._write_transform("world_ned", "base_frd", position, quaternion, log_time_ns,
+                              stamp_ns)  # fmt: skip
+        m = PoseInFrame(frame_id="world_ned")
+        m.timestamp.FromNanoseconds(int(stamp_ns))
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in position)
+        o = m.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in quaternion)
+        self._write_proto(POSE_TOPIC, m, log_time_ns, stamp_ns)
+
+    def write_event(self, message: str, *, level: str = "info", name: str, log_time_ns: int,
+                    stamp_ns: int | None = None) -> None:  # fmt: skip
+        """Write a ``foxglove.Log`` on :data:`EVENTS_TOPIC`.
+
+        Parameters
+        ----------
+        message : str
+            The event, for people.
+        level : {"debug", "info", "warning", "error"}
+        name : str
+            Who reports it (a node).
+        log_time_ns, stamp_ns : int
+            Receive time and the event's own time (default the receive time) [ns].
+        """
+        if level not in LOG_LEVELS:
+            raise RecordingError(f"event level {level!r} is not one of {sorted(LOG_LEVELS)}")
+        stamp = log_time_ns if stamp_ns is None else stamp_ns
+        m = Log(level=LOG_LEVELS[level], message=str(message)[:4096], name=str(name)[:64])
+        m.timestamp.FromNanoseconds(int(stamp))
+        self._write_proto(EVENTS_TOPIC, m, log_time_ns, stamp)
 
     def add_attachment(self, name: str, data: bytes, *, log_time_ns: int) -> None:
         """Attach a file to the log (:data:`PROFILE_ATTACHMENT`, :data:`VEHICLE_ATTACHMENT`

@@ -52,9 +52,12 @@ from auv_excite.middleware.recording import (
     SequenceTracker,
     free_log_stem,
 )
-from auv_excite.middleware.review import ReviewLog
+from auv_excite.middleware.review import ReviewLog, euler_to_quaternion
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
 from auv_excite.models.vehicle import vehicle_file
+
+#: The states of a truth that carry the pose (NED position, zyx Euler angles).
+_POSE_STATES = ("x", "y", "z", "phi", "theta", "psi")
 
 __all__ = ["IdentifierConfig", "IdentifierSummary", "run_identifier", "format_table"]
 
@@ -287,6 +290,7 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                 chunk_size=config.chunk_size,
                 flush_period=config.flush_period,
             )
+            recorder.write_static_frames(log_time_ns=time.time_ns())
             state.review = review
             sub = session.declare_subscriber(keys.all, inbox.callback)
             live_sub = session.liveliness().declare_subscriber(
@@ -566,6 +570,31 @@ def _refuse(recorder, refusals, item, reason: str, detail: str) -> None:
         item.key, item.payload, reason=reason, detail=detail, node="identifier",
         log_time_ns=item.recv_ns,
     )  # fmt: skip
+    n = refusals.counts[(item.key, reason)]
+    if n & (n - 1) == 0:  # the 1st, 2nd, 4th, 8th ... of a kind: a flood logs O(log n) events
+        recorder.write_event(
+            f"refused {n} payload{'s' if n > 1 else ''} on {item.key} ({reason}); latest: "
+            f"{detail}", level="warning", name="identifier", log_time_ns=item.recv_ns,
+        )  # fmt: skip
+
+
+def _foxglove(recorder, msg, item, ours: bool) -> None:
+    """The Foxglove-native channels of a recorded message: the vehicle's true pose (a
+    6-DOF truth with position), trial events and the final estimate."""
+    if isinstance(msg, Truth) and ours and all(n in msg.x for n in _POSE_STATES):
+        q = euler_to_quaternion(msg.x["phi"], msg.x["theta"], msg.x["psi"])
+        recorder.write_pose([msg.x["x"], msg.x["y"], msg.x["z"]], q,
+                            log_time_ns=item.recv_ns, stamp_ns=msg.stamp_ns)  # fmt: skip
+    elif isinstance(msg, Trial):
+        text = f"trial {msg.trial_id} {msg.event}" + (f": {msg.reason}" if msg.reason else "")
+        level = "warning" if msg.event == "aborted" else "info"
+        recorder.write_event(text, level=level, name="player", log_time_ns=item.recv_ns,
+                             stamp_ns=msg.stamp_ns)  # fmt: skip
+    elif isinstance(msg, Estimate) and msg.final and ours:
+        recorder.write_event(
+            f"final estimate of trial {msg.trial_id} on {msg.n_samples} samples: "
+            f"{msg.message}", name="identifier", log_time_ns=item.recv_ns, stamp_ns=msg.stamp_ns,
+        )  # fmt: skip
 
 
 def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measurements):
@@ -629,6 +658,7 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
         item.key, item.payload, log_time_ns=item.recv_ns, publish_time_ns=msg.stamp_ns,
         seq=msg.seq,
     )  # fmt: skip
+    _foxglove(recorder, msg, item, ours)
     source = msg.node if kind == "errors" else item.source
     seqs.update((item.key, source), msg.seq)
     result = None
