@@ -21,6 +21,11 @@ At the estimate, the Cramér–Rao bound of each parameter is ``sqrt(diag M⁻¹
 With ``estimate_noise=True`` (or no ``sigma``), R is estimated from the residuals as in
 SIDPAC's ``oe`` (relaxation): fit with the current σ, set ``σ_c`` to the RMS residual of
 channel c, and fit again until σ changes by less than ``noise_rtol``.
+
+With ``nuisances`` (:class:`~auv_excite.identification.nuisances.Nuisances`), output biases
+and initial states are estimated jointly with θ (Jategaonkar 2015, §4.13–4.14), and the
+derivatives' CRLB is that of the joint information (the Schur complement of the
+nuisances). Without them the fit is the plain one above, number for number.
 """
 
 from __future__ import annotations
@@ -42,7 +47,8 @@ from auv_excite.core.documents import (
 )
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import is_file, write_atomic
-from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.identification.nuisances import NuisanceError, Nuisances
+from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
 from auv_excite.models.simulation import simulate
 
 __all__ = [
@@ -101,6 +107,12 @@ class EstimationResult:
         Whether σ was estimated from the residuals.
     noise_iterations : int
         Number of fits done (1 when σ was given).
+    fim : ndarray [p + k, p + k]
+        Fisher information at the estimate, of θ and then the ``k`` estimated nuisances.
+    nuisance_names : tuple of str
+        The estimated nuisances (``x0_<state>``, ``bias_<output>``), in ``fim``'s order.
+    nuisances, nuisance_crlb_std : ndarray [k]
+        Their estimates and Cramér–Rao standard deviations [state or output units].
     """
 
     parameter_names: tuple[str, ...]
@@ -119,6 +131,9 @@ class EstimationResult:
     noise_estimated: bool = False
     noise_iterations: int = 1
     fim: np.ndarray = field(default=None, repr=False)
+    nuisance_names: tuple[str, ...] = ()
+    nuisances: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    nuisance_crlb_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def nit(self) -> int:
@@ -138,7 +153,7 @@ class EstimationResult:
             x = float(x)
             return x if np.isfinite(x) else None
 
-        return {
+        out = {
             "parameters": [
                 {
                     "name": n,
@@ -169,6 +184,14 @@ class EstimationResult:
             "noise_estimated": bool(self.noise_estimated),
             "noise_iterations": int(self.noise_iterations),
         }
+        if self.nuisance_names:
+            out["nuisances"] = [
+                {"name": n, "estimate": num(v), "crlb_std": num(c)}
+                for n, v, c in zip(
+                    self.nuisance_names, self.nuisances, self.nuisance_crlb_std, strict=True
+                )
+            ]
+        return out
 
 
 def _check_data(model, u, z, dt, theta0, sigma):
@@ -286,6 +309,61 @@ class _Problem:
         return J
 
 
+class _NuisanceProblem(_Problem):
+    """:class:`_Problem` of the vector (θ, estimated initial states, estimated biases)."""
+
+    def __init__(self, model, u, z, dt, scale, substeps, nuisances: Nuisances):
+        super().__init__(model, u, z, dt, scale, substeps)
+        self.p = model.n_parameters
+        self.states = nuisances.estimated_states(model)
+        self.where = [list(model.state_names).index(s) for s in self.states]
+        self.biased = [list(model.output_names).index(o) for o in
+                       nuisances.estimated_biases(model)]  # fmt: skip
+        self.x0 = nuisances.initial_state(model, z)
+        self.known_bias = nuisances.known_bias(model)
+
+    def evaluate(self, phi):
+        key = phi.tobytes()
+        if key != self._key:
+            p, k0 = self.p, len(self.states)
+            x0 = self.x0.copy()
+            x0[self.where] = phi[p : p + k0]
+            y, S = initial_state_sensitivities(
+                self.model, self.u, self.dt, phi[:p], x0, states=self.states,
+                substeps=self.substeps,
+            )  # fmt: skip
+            bias = self.known_bias.copy()
+            bias[self.biased] += phi[p + k0 :]
+            Sb = np.zeros((*y.shape, len(self.biased)))
+            for j, c in enumerate(self.biased):
+                Sb[:, c, j] = 1.0
+            value = (y + bias, np.concatenate([S, Sb], axis=2))
+            self._key, self._value = key, value
+            self._ykey, self._y = key, value[0]
+        return self._value
+
+    def outputs(self, phi):
+        return self.evaluate(phi)[0]
+
+
+def _not_identifiable(J: np.ndarray, names, p: int) -> list[str]:
+    """The nuisances (columns ``p:`` of the weighted Jacobian) whose sensitivity is zero or
+    lies in the span of the other columns: the data cannot tell them apart."""
+    out = []
+    for j in range(p, J.shape[1]):
+        col = J[:, j]
+        norm = float(np.linalg.norm(col))
+        others = np.delete(J, j, axis=1)
+        if norm > 0 and others.size:
+            coef = np.linalg.lstsq(others, col, rcond=None)[0]
+            norm_left = float(np.linalg.norm(col - others @ coef))
+        else:
+            norm_left = norm
+        if not norm_left > 1e-8 * max(norm, 1e-300):
+            out.append(names[j - p])
+    return out
+
+
 def _crlb(J_scaled: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """FIM [θ units] and CRLB std from the weighted Jacobian in scaled parameters."""
     Mx = J_scaled.T @ J_scaled
@@ -315,6 +393,7 @@ def estimate(
     noise_rtol: float = 1e-3,
     max_noise_iterations: int = 10,
     substeps: int = 1,
+    nuisances: Nuisances | None = None,
 ) -> EstimationResult:
     """Fit the identified parameters of ``model`` to measured outputs (output error, ML).
 
@@ -347,6 +426,9 @@ def estimate(
         Most fits done while estimating σ.
     substeps : int
         RK4 steps per sample period of the simulated model.
+    nuisances : Nuisances, optional
+        Output biases and initial states estimated (or known) with θ; default none (the
+        data start from ``model.x0`` and have no bias).
 
     Returns
     -------
@@ -358,6 +440,9 @@ def estimate(
     EstimationError
         On NaN or inf in the data, mismatched lengths or shapes, too few samples, or a bad
         ``theta0`` or ``sigma``.
+    NuisanceError
+        On a nuisance the model does not have, or one the data cannot identify (its
+        sensitivity is zero or that of other unknowns).
 
     Examples
     --------
@@ -379,20 +464,49 @@ def estimate(
     p = model.n_parameters
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
-    prob = _Problem(model, u, z, dt, scale, substeps)
+    names = ()
+    if nuisances is None or not (nuisances.bias or nuisances.initial):
+        prob = _Problem(model, u, z, dt, scale, substeps)
+        start = theta0
+    else:
+        nuisances.check(model)
+        names = nuisances.names(model)
+        if z.size < 2 * (p + len(names)):
+            raise EstimationError(
+                f"too few samples: {z.size} residuals for {p} parameters and {len(names)} "
+                f"nuisances; at least {2 * (p + len(names))} are needed"
+            )
+        start = np.concatenate([theta0, nuisances.start(model, z)])
+        k0 = len(nuisances.estimated_states(model))
+        z_rms = _rms(z)
+        n_scale = [max(abs(v), 1.0) for v in start[p : p + k0]] + [
+            z_rms[list(model.output_names).index(o)] or 1.0
+            for o in nuisances.estimated_biases(model)
+        ]
+        scale = np.concatenate([scale, np.asarray(n_scale, dtype=float)])
+        prob = _NuisanceProblem(model, u, z, dt, scale, substeps, nuisances)
     estimate_noise = estimate_noise or sigma is None
     if sigma is None:
-        sigma = _rms(z - prob.outputs(theta0))
+        sigma = _rms(z - prob.outputs(start))
         if not np.all(np.isfinite(sigma) & (sigma > 0)):
             sigma = np.where(np.isfinite(sigma) & (sigma > 0), sigma, 1.0)
-    x = theta0 / scale
+    x = start / scale
+    if names:
+        prob.inv_sigma = 1.0 / sigma
+        lost = _not_identifiable(prob.jacobian(x), names, p)
+        if lost:
+            raise NuisanceError(
+                f"nuisance(s) {lost} cannot be identified from outputs "
+                f"{list(model.output_names)} with this input: their sensitivity is zero or "
+                "that of other unknowns; give their values instead of estimating them"
+            )
     total_nfev = total_njev = 0
     iterations = 0
     settled = not estimate_noise
     while True:
         iterations += 1
         prob.inv_sigma = 1.0 / sigma
-        sol = _solve(prob, x, ftol, xtol, gtol, max_nfev or 100 * p)
+        sol = _solve(prob, x, ftol, xtol, gtol, max_nfev or 100 * scale.size)
         total_nfev += sol.nfev
         total_njev += sol.njev or 0
         x = sol.x
@@ -411,12 +525,13 @@ def estimate(
     # Cost, CRLB and the reported σ all use the last σ (also when the noise loop stopped
     # at max_noise_iterations before settling).
     prob.inv_sigma = 1.0 / sigma
-    theta = x * scale
-    y, _ = prob.evaluate(theta)
+    phi = x * scale
+    y, _ = prob.evaluate(phi)
     r = prob.residuals(x)
     cost = 0.5 * float(r @ r)
-    fim, crlb = _crlb(prob.jacobian(x), scale)
-    finite = bool(np.all(np.isfinite(theta)) and np.all(np.isfinite(crlb)) and np.isfinite(cost))
+    fim, crlb_all = _crlb(prob.jacobian(x), scale)
+    theta, crlb = phi[:p], crlb_all[:p]
+    finite = bool(np.all(np.isfinite(phi)) and np.all(np.isfinite(crlb_all)) and np.isfinite(cost))
     blown_up = bool(np.all(r == _BLOWUP_RESIDUAL))
     converged = sol.status > 0 and finite and not blown_up and settled
     message = sol.message
@@ -443,6 +558,9 @@ def estimate(
         noise_estimated=bool(estimate_noise),
         noise_iterations=iterations,
         fim=fim,
+        nuisance_names=names,
+        nuisances=phi[p:],
+        nuisance_crlb_std=crlb_all[p:],
     )
 
 

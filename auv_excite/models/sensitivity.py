@@ -37,6 +37,7 @@ from auv_excite.models.simulation import (
 
 __all__ = [
     "gram_function",
+    "initial_state_sensitivities",
     "output_gram",
     "output_sensitivities",
     "output_sensitivities_fd",
@@ -92,6 +93,90 @@ def output_sensitivities(
         fn, np.asarray(thb, dtype=float), np.asarray(ub, dtype=float), workers=workers
     )
     return (y, out) if batched else (y[0], out[0])
+
+
+def initial_state_sensitivities(
+    model: Model, u, dt: float, theta=None, x0=None, *, states=(), substeps: int = 1
+):
+    """Exact output sensitivities to the identified parameters and to chosen initial states.
+
+    The sensitivities of the output-error method with initial conditions among the unknowns
+    (Jategaonkar 2015, §4.13): ``∂y_i/∂θ`` and ``∂y_i/∂x_0,s`` for each state ``s`` of
+    ``states``, by forward-mode autodiff through the RK4 scan from ``x0``.
+
+    Parameters
+    ----------
+    model : Model
+    u : array_like [N, m]
+        Inputs [SI].
+    dt : float
+        Sample period [s].
+    theta : array_like [p], optional
+        Where to differentiate [SI]; default nominal.
+    x0 : array_like [n], optional
+        Initial state [SI] (order ``model.state_names``); default ``model.x0``.
+    states : sequence of str
+        The initial states differentiated (names of ``model.state_names``).
+    substeps : int
+        RK4 steps per sample period.
+
+    Returns
+    -------
+    y : ndarray [N, ny]
+        Noise-free outputs from ``x0`` [SI].
+    S : ndarray [N, ny, p + len(states)]
+        ∂y/∂θ, then ∂y/∂x_0 of ``states`` [output unit / parameter or state unit].
+
+    Examples
+    --------
+    With the sway model, the speed v at sample i depends on v(0) by about exp(−i dt/τ):
+
+    >>> from auv_excite.models import build_model
+    >>> m = build_model("sway")
+    >>> y, S = initial_state_sensitivities(m, [[0.0]] * 40, 0.05, x0=[0.2], states=["v"])
+    >>> S.shape, float(S[0, 0, 3]), bool(0 < S[-1, 0, 3] < 1)
+    ((40, 2, 4), 1.0, True)
+    """
+    dt = _check_dt(dt)
+    idx = tuple(_state_index(model, states))
+    theta = np.asarray(model.theta_nominal if theta is None else theta, dtype=float)
+    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
+    if theta.shape != (model.n_parameters,) or x0.shape != (model.n_states,):
+        raise ValueError(
+            f"theta: expected shape [{model.n_parameters}], x0 [{model.n_states}] (states "
+            f"{list(model.state_names)}); got {theta.shape} and {x0.shape}"
+        )
+    p = model.n_parameters
+
+    def build():
+        traj = trajectory_function(model, dt, substeps)
+        where = np.array(idx, dtype=int)
+
+        def one(phi, u, x0):
+            def f(phi):
+                y = traj(phi[:p], u, x0.at[where].set(phi[p:]))[1]
+                return y, y
+
+            S, y = jax.jacfwd(f, has_aux=True)(phi)
+            return y, S
+
+        return jax.jit(one)
+
+    fn = _compiled(model, ("sens-x0", dt, substeps, idx), build)
+    phi = np.concatenate([theta, x0[list(idx)]])
+    y, S = fn(jnp.asarray(phi), jnp.asarray(np.asarray(u, dtype=float)), jnp.asarray(x0))
+    return np.asarray(y), np.asarray(S)
+
+
+def _state_index(model: Model, states) -> list[int]:
+    names = list(model.state_names)
+    bad = [s for s in states if s not in names]
+    if bad or len(set(states)) != len(states):
+        raise ValueError(
+            f"initial states {list(states)}: choose distinct names of the {model.kind} "
+            f"model's states {names}"
+        )
+    return [names.index(s) for s in states]
 
 
 def output_gram(

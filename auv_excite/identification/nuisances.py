@@ -1,0 +1,180 @@
+"""Nuisance parameters of the output-error method: output biases and initial states.
+
+A real trial starts where the last manoeuvre left the vehicle, and its sensors have
+offsets. The output-error method then estimates these jointly with the hydrodynamic
+derivatives (Jategaonkar 2015, *Flight Vehicle System Identification*, §4.13 and §4.14:
+bias and initial-condition parameters; Klein & Morelli 2006, §6.2):
+
+    y_c(t_i) = g_c(x(t_i; θ, x_0), u_i, θ) + b_c,
+
+with the biases ``b_c`` of the chosen outputs and the chosen components of ``x_0`` among
+the unknowns. The derivatives' Cramér–Rao bound is then that of the joint Fisher
+information, ``sqrt(diag(M⁻¹))`` of the full matrix: the Schur complement
+``M_θθ − M_θη M_ηη⁻¹ M_ηθ`` of the nuisances ``η``, never the smaller bound that pretends
+they are known (:func:`marginal_information`).
+
+Each nuisance is chosen per output or state, as the mapping file of a log import writes it:
+``"estimate"`` (estimated), a number (known: a bias is subtracted, an initial state used),
+or, for an initial state that is also an output, ``"measured"`` (its first sample).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from auv_excite.core.documents import excerpt, is_number
+from auv_excite.core.errors import AuvExciteError
+
+__all__ = ["Nuisances", "NuisanceError", "marginal_information"]
+
+_CHOICES = ("estimate", "measured")
+
+
+class NuisanceError(AuvExciteError):
+    """A nuisance that does not exist in the model, or cannot be identified from the data."""
+
+
+@dataclass(frozen=True)
+class Nuisances:
+    """The output biases and initial states of a fit, each estimated, known or measured.
+
+    Parameters
+    ----------
+    bias : mapping of str to float or "estimate"
+        Output name -> its bias [output unit]: ``"estimate"``, or a known value (subtracted
+        from the data). Outputs not named have no bias.
+    initial : mapping of str to float, "estimate" or "measured"
+        State name -> its initial value [SI]: ``"estimate"`` (starting from the model's
+        rest/trim state, or from the first sample where the state is an output),
+        ``"measured"`` (the first sample of the output of that name, held fixed), or a
+        known value. States not named start from the model's ``x0``.
+
+    Examples
+    --------
+    >>> from auv_excite.models import build_model
+    >>> n = Nuisances(bias={"vdot": "estimate"}, initial={"v": "estimate"})
+    >>> n.names(build_model("sway"))
+    ('bias_vdot', 'x0_v')
+    """
+
+    bias: Mapping[str, float | str] = field(default_factory=dict)
+    initial: Mapping[str, float | str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        for what, table, allowed in (
+            ("bias", self.bias, ("estimate",)),
+            ("initial", self.initial, _CHOICES),
+        ):
+            if not isinstance(table, Mapping):
+                raise NuisanceError(f"{what}: expected a table of name -> value, got {table!r}")
+            for name, value in table.items():
+                if isinstance(value, str) and value in allowed:
+                    continue
+                if is_number(value) and np.isfinite(float(value)):
+                    continue
+                raise NuisanceError(
+                    f"{what} of {excerpt(str(name))}: expected a finite number or one of "
+                    f"{list(allowed)}, got {excerpt(repr(value))}"
+                )
+        object.__setattr__(self, "bias", dict(self.bias))
+        object.__setattr__(self, "initial", dict(self.initial))
+
+    # -- which
+
+    def check(self, model) -> None:
+        """Refuse an output or state the model does not have, and ``"measured"`` for a
+        state that is no output."""
+        bad = [o for o in self.bias if o not in model.output_names]
+        if bad:
+            raise NuisanceError(
+                f"bias of {bad}: the {model.kind} model has no such output; its outputs are "
+                f"{list(model.output_names)}"
+            )
+        bad = [s for s in self.initial if s not in model.state_names]
+        if bad:
+            raise NuisanceError(
+                f"initial state {bad}: the {model.kind} model has no such state; its states "
+                f"are {list(model.state_names)}"
+            )
+        bad = [
+            s for s, v in self.initial.items() if v == "measured" and s not in model.output_names
+        ]
+        if bad:
+            raise NuisanceError(
+                f"initial state {bad} = 'measured': no output of that name measures it "
+                f"(outputs {list(model.output_names)}); estimate it or give its value"
+            )
+
+    def estimated_biases(self, model) -> tuple[str, ...]:
+        """Outputs whose bias is estimated, in the model's output order."""
+        return tuple(o for o in model.output_names if self.bias.get(o) == "estimate")
+
+    def estimated_states(self, model) -> tuple[str, ...]:
+        """States whose initial value is estimated, in the model's state order."""
+        return tuple(s for s in model.state_names if self.initial.get(s) == "estimate")
+
+    def names(self, model) -> tuple[str, ...]:
+        """Names of the estimated nuisances, in the order of the fit's vector: the initial
+        states (``x0_<state>``), then the biases (``bias_<output>``)."""
+        return tuple(f"x0_{s}" for s in self.estimated_states(model)) + tuple(
+            f"bias_{o}" for o in self.estimated_biases(model)
+        )
+
+    def count(self, model) -> int:
+        return len(self.estimated_states(model)) + len(self.estimated_biases(model))
+
+    # -- values
+
+    def known_bias(self, model) -> np.ndarray:
+        """The known biases per output [output units] (0 where none or estimated)."""
+        return np.array(
+            [float(v) if is_number(v) else 0.0 for v in (self.bias.get(o, 0.0)
+                                                         for o in model.output_names)]
+        )  # fmt: skip
+
+    def initial_state(self, model, z: np.ndarray) -> np.ndarray:
+        """The initial state the fit starts from [SI]: known values and measured first
+        samples where given, the first sample for an estimated state that is an output,
+        else the model's ``x0``."""
+        x0 = np.asarray(model.x0, dtype=float).copy()
+        outputs = list(model.output_names)
+        for i, s in enumerate(model.state_names):
+            value = self.initial.get(s)
+            if value is None:
+                continue
+            if is_number(value):
+                x0[i] = float(value)
+            elif s in outputs:  # "measured", or the start of an estimated state
+                x0[i] = float(z[0, outputs.index(s)])
+        return x0
+
+    def start(self, model, z: np.ndarray) -> np.ndarray:
+        """Start of the estimated nuisances: initial states as :meth:`initial_state`, and
+        each estimated bias the mean output error of the first samples would suggest: 0."""
+        x0 = self.initial_state(model, z)
+        idx = [list(model.state_names).index(s) for s in self.estimated_states(model)]
+        return np.concatenate([x0[idx], np.zeros(len(self.estimated_biases(model)))])
+
+
+def marginal_information(fim: np.ndarray, p: int) -> np.ndarray:
+    """The derivatives' information once the nuisances are estimated too: the Schur
+    complement ``M_θθ − M_θη M_ηη⁻¹ M_ηθ`` of the last ``fim.shape[0] − p`` rows and columns.
+
+    Its inverse is the θ block of ``M⁻¹`` (the derivatives' CRLB with the nuisances
+    unknown); it is never larger than ``M_θθ`` (the information if they were known).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> M = np.array([[4.0, 2.0], [2.0, 2.0]])
+    >>> float(marginal_information(M, 1)[0, 0]), float(np.linalg.inv(M)[0, 0]) ** -1
+    (2.0, 2.0)
+    """
+    fim = np.asarray(fim, dtype=float)
+    a, b, d = fim[:p, :p], fim[:p, p:], fim[p:, p:]
+    if d.size == 0:
+        return a.copy()
+    return a - b @ np.linalg.solve(d, b.T)
