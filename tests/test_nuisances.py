@@ -173,3 +173,42 @@ def test_monte_carlo_with_nuisances_estimated_has_honest_intervals(sway):
         assert np.all(np.abs(ratio - 1) <= 0.15), ratio
         assert np.all(np.abs(cover - 0.95) <= band), cover
     assert np.mean(plain_cover) < 0.5  # ignoring a biased start: most intervals miss
+
+
+def _biased_log(path, nuisances):
+    """A recorded sway trial of the shipped design, started at v = 0.15 m/s with sensor
+    offsets, whose identifier recorded which nuisances it estimated."""
+    from auv_excite.middleware import contract as c
+    from auv_excite.middleware.nodes.estimating import nuisances_metadata
+    from auv_excite.middleware.recording import McapRecorder
+
+    profile = load_profile(robust_design("sway"))
+    model, u, dt = profile.build_model(), np.asarray(profile.u), profile.sample_period
+    z = _data(model, u, dt, 7)
+    keys = c.Keys("hydrolab300")
+    start = c.Trial(0, 1, "b", "start", model="sway", vehicle="hydrolab300",
+                    channels=["delta_r"], identified=list(model.parameter_names),
+                    sample_period=dt, duration=len(u) * dt)  # fmt: skip
+    with McapRecorder(path, keys) as rec:
+        rec.add_metadata("identification", nuisances_metadata(nuisances))
+        rec.write(keys.trial, c.encode(start), log_time_ns=1, publish_time_ns=1, seq=0)
+        for k in range(len(u)):
+            m = c.Measurement(k, 2 + k, "b", k, k * dt, dt, {"v": z[k, 0], "vdot": z[k, 1]},
+                              {"delta_r": u[k, 0]})  # fmt: skip
+            rec.write(keys.meas, c.encode(m), log_time_ns=2 + k, publish_time_ns=2 + k, seq=k)
+    return model
+
+
+def test_replay_fits_the_nuisances_its_identifier_recorded(tmp_path):
+    from auv_excite.middleware.nodes.estimating import nuisances_from_metadata
+    from auv_excite.middleware.replay import replay_log
+
+    model = _biased_log(tmp_path / "with.mcap", ALL)
+    res = replay_log(tmp_path / "with.mcap")
+    assert nuisances_from_metadata(res.log.metadata["identification"]) == ALL
+    est = {p.name: p for p in res.estimate.parameters}
+    for name, truth in zip(model.parameter_names, model.theta_nominal, strict=True):
+        assert abs(est[name].estimate - truth) < 3 * est[name].crlb_std, name
+    _biased_log(tmp_path / "without.mcap", None)  # the plain fit on the same data
+    plain = {p.name: p for p in replay_log(tmp_path / "without.mcap").estimate.parameters}
+    assert abs(plain["Yv"].estimate - est["Yv"].estimate) > 10 * est["Yv"].crlb_std

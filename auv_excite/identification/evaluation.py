@@ -28,8 +28,6 @@ import hashlib
 import math
 import multiprocessing
 import os
-import sys
-import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
@@ -39,10 +37,12 @@ import numpy as np
 from auv_excite.core.documents import excerpt, is_number, lookup
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.jaxtools import jnp
+from auv_excite.core.progress import progress_bar
 from auv_excite.identification.estimation import _crlb, estimate
+from auv_excite.identification.nuisances import Nuisances
 from auv_excite.models import build_model
 from auv_excite.models.noise import NoiseModel, add_noise
-from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
 from auv_excite.models.vehicle import Parameter, Vehicle
 from auv_excite.signals.profiles import load_profile
 
@@ -275,6 +275,16 @@ class MonteCarloConfig:
     output_bounds : mapping output name -> (lower, upper), optional
         Constraints checked on the measured outputs [output units]; default
         :data:`DEFAULT_OUTPUT_BOUNDS` of the model kind. An empty mapping checks nothing.
+    sensor_bias : mapping output name -> float, optional
+        Constant offset of each named output's sensor [output units], added to every
+        measurement (an IMU or DVL bias); default none.
+    initial_state : mapping state name -> float, optional
+        Where the vehicle starts [SI] (a start away from rest or trim); default the
+        model's ``x0``.
+    nuisances : Nuisances, optional
+        What the estimator estimates besides θ (:class:`~auv_excite.identification.
+        nuisances.Nuisances`); the true CRLB is then the joint one. Default none: the
+        plain fit, which ignores any bias or start given above.
     """
 
     runs: int
@@ -286,6 +296,9 @@ class MonteCarloConfig:
     estimate_noise: bool = False
     max_nfev: int | None = None
     output_bounds: Mapping[str, tuple[float, float]] | None = None
+    sensor_bias: Mapping[str, float] | None = None
+    initial_state: Mapping[str, float] | None = None
+    nuisances: Nuisances | None = None
 
     def __post_init__(self):
         if isinstance(self.runs, bool) or not isinstance(self.runs, (int, np.integer)):
@@ -312,6 +325,31 @@ class MonteCarloConfig:
             raise EvaluationError(f"max_nfev: expected a positive integer, got {self.max_nfev}")
         if self.output_bounds is not None:
             object.__setattr__(self, "output_bounds", _check_bounds(self.output_bounds))
+        for what in ("sensor_bias", "initial_state"):
+            table = getattr(self, what)
+            if table is None:
+                continue
+            bad = {k: v for k, v in dict(table).items()
+                   if not (is_number(v) and math.isfinite(v))}  # fmt: skip
+            if bad or not isinstance(table, Mapping):
+                raise EvaluationError(f"{what}: expected name -> finite number, got {table!r}")
+            object.__setattr__(self, what, {str(k): float(v) for k, v in table.items()})
+        if self.nuisances is not None and not isinstance(self.nuisances, Nuisances):
+            raise EvaluationError(f"nuisances: expected a Nuisances, got {self.nuisances!r}")
+
+    def check_names(self, model) -> None:
+        """Refuse a biased output or a start state the model does not have."""
+        for what, table, names in (
+            ("sensor_bias", self.sensor_bias, model.output_names),
+            ("initial_state", self.initial_state, model.state_names),
+        ):
+            bad = [k for k in table or {} if k not in names]
+            if bad:
+                raise EvaluationError(
+                    f"{what} name(s) {bad} are not of the {model.kind} model ({list(names)})"
+                )
+        if self.nuisances is not None:
+            self.nuisances.check(model)
 
     def bounds_for(self, kind: str, output_names, given=None) -> dict[str, tuple[float, float]]:
         """The output constraints: this config's, else ``given`` (the experiment's), else
@@ -496,11 +534,30 @@ def _model_for(experiment: Experiment):
 
 
 def _crlb_at(model, S, sigma) -> np.ndarray:
-
+    """CRLB std of θ and of any nuisance columns of ``S`` beyond it (joint)."""
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
+    scale = np.concatenate([scale, np.ones(S.shape[-1] - scale.size)])
     J = (S / sigma[None, :, None] * scale).reshape(-1, scale.size)
     return _crlb(J, scale)[1]
+
+
+def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
+    """Noise-free outputs from the configured start, their sensitivities to θ and to the
+    nuisances the fit estimates (bias columns one-hot), and the sensor biases [per output]."""
+    x0 = np.asarray(model.x0, dtype=float).copy()
+    for name, value in (config.initial_state or {}).items():
+        x0[list(model.state_names).index(name)] = value
+    nuis = config.nuisances or Nuisances()
+    y, S = initial_state_sensitivities(model, experiment.u, experiment.dt, theta_true, x0,
+                                       states=nuis.estimated_states(model),
+                                       substeps=experiment.substeps)  # fmt: skip
+    biased = [list(model.output_names).index(o) for o in nuis.estimated_biases(model)]
+    Sb = np.zeros((*y.shape, len(biased)))
+    for j, c in enumerate(biased):
+        Sb[:, c, j] = 1.0
+    bias = np.array([(config.sensor_bias or {}).get(o, 0.0) for o in model.output_names])
+    return y, np.concatenate([S, Sb], axis=2), bias
 
 
 def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, bounds, fit):
@@ -519,21 +576,27 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         lo, hi = model.prior_bounds()
         theta0 = rng.uniform(lo, hi)
     checked, kept = False, None
+    sea = config.sensor_bias or config.initial_state or config.nuisances
     try:
-        y, S = output_sensitivities(
-            model, experiment.u, experiment.dt, theta_true, substeps=experiment.substeps
-        )
+        if sea:
+            y, S, bias = _sea_truth(experiment, model, config, theta_true)
+        else:
+            y, S = output_sensitivities(
+                model, experiment.u, experiment.dt, theta_true, substeps=experiment.substeps
+            )
+            bias = 0.0
         if not np.all(np.isfinite(y)):
             raise FloatingPointError("the simulation at the true θ is not finite")
         noise = NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
         sigma = np.asarray(noise.sigma(y), dtype=float)
-        z = add_noise(y, sigma, rng)
+        z = add_noise(y + bias, sigma, rng) if sea else add_noise(y, sigma, rng)
         checked = True
         kept = True
         for name, (lo_b, hi_b) in bounds.items():
             c = model.output_names.index(name)
             kept = kept and bool(np.all((z[:, c] >= lo_b) & (z[:, c] <= hi_b)))
-        crlb_true = _crlb_at(model, S, sigma)
+        crlb_true = _crlb_at(model, S, sigma)[: model.n_parameters]
+        extra = {} if config.nuisances is None else {"nuisances": config.nuisances}
         res = fit(
             model,
             experiment.u,
@@ -544,6 +607,7 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             estimate_noise=config.estimate_noise,
             max_nfev=config.max_nfev,
             substeps=experiment.substeps,
+            **extra,
         )
         return RunRecord(
             run=index,
@@ -575,36 +639,6 @@ def _run_chunk(experiment: Experiment, config: MonteCarloConfig, indices, seeds,
 
 
 # --- the campaign -------------------------------------------------------------------------
-
-
-class _Progress:
-    """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
-
-    def __init__(self, total: int, enabled: bool, label: str = "evaluate"):
-        self.total, self.enabled, self.label = total, enabled, label
-        self.done = 0
-        self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-        self._last_decile = -1
-
-    def update(self, n: int):
-        self.done += n
-        if not self.enabled:
-            return
-        frac = self.done / self.total
-        elapsed = time.perf_counter() - self.t0
-        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
-        bar = "#" * int(30 * frac)
-        line = (
-            f"{self.label}: [{bar:<30}] {self.done}/{self.total} runs, "
-            f"{elapsed:.1f} s elapsed, {eta:.1f} s left"
-        )
-        if self.tty:
-            end = "\n" if self.done >= self.total else ""
-            print("\r" + line, end=end, file=sys.stderr, flush=True)
-        elif int(10 * frac) > self._last_decile:
-            self._last_decile = int(10 * frac)
-            print(line, file=sys.stderr, flush=True)
 
 
 def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloResult:
@@ -748,7 +782,7 @@ def monte_carlo(
     model = _model_for(experiment)
     bounds = config.bounds_for(model.kind, model.output_names, experiment.output_bounds)
     # Settings that would fail every run are refused here, once, not recorded runs times.
-
+    config.check_names(model)
     NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
     seeds = np.random.SeedSequence(config.seed).spawn(config.runs)
     own = executor is None
@@ -761,7 +795,7 @@ def monte_carlo(
         (list(range(a, min(a + chunk_size, config.runs))), seeds[a : a + chunk_size])
         for a in range(0, config.runs, chunk_size)
     ]
-    bar = _Progress(config.runs, progress)
+    bar = progress_bar(config.runs, desc="evaluate", unit="run", enabled=progress)
     records: list[RunRecord] = []
     interrupted = False
     futures: dict = {}
@@ -783,6 +817,7 @@ def monte_carlo(
         for fut in futures:  # also on an executor that is not ours
             fut.cancel()
     finally:
+        bar.close()
         if own:
             executor.shutdown(wait=True, cancel_futures=True)
     records.sort(key=lambda r: r.run)

@@ -22,6 +22,7 @@ from auv_excite.middleware.nodes.estimating import (
     estimate_message,
     identify,
     model_for_trial,
+    nuisances_from_metadata,
     window_end,
 )
 from auv_excite.middleware.recording import VEHICLE_ATTACHMENT, LogContents, read_log
@@ -152,7 +153,7 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
     model = model_for_trial(trial, vehicle=attached_vehicle(log))
     t_end, cut = _final_window(log, trial, end)
     data = assemble(trial, measurements, model, final=True, window_end=t_end, cut=cut)
-    result = identify(model, data)
+    result = identify(model, data, nuisances_from_metadata(log.metadata.get("identification")))
     est = estimate_message(result, data, trial.trial_id, final=True, seq=0, source="replay")
     diff = None if live_final is None else _relative_difference(est, live_final)
     return ReplayResult(est, live_final, diff, truth, log)

@@ -15,6 +15,7 @@ rest is left out and the gap reported.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.identification.estimation import estimate
+from auv_excite.identification.nuisances import Nuisances
 from auv_excite.middleware.contract import Estimate, Measurement, ParameterEstimate, Trial
 from auv_excite.models import build_model
 
@@ -33,6 +35,8 @@ __all__ = [
     "model_for_trial",
     "identify",
     "estimate_message",
+    "nuisances_metadata",
+    "nuisances_from_metadata",
 ]
 
 
@@ -195,11 +199,37 @@ def assemble(
     )  # fmt: skip
 
 
-def identify(model, data: TrialData):
+def identify(model, data: TrialData, nuisances: Nuisances | None = None):
     """Output-error estimate on ``data`` (the offline estimator, noise estimated from the
-    residuals, nominal start) — the one call live and replay share."""
+    residuals, nominal start, the ``nuisances`` estimated with θ) — the one call live and
+    replay share."""
 
-    return estimate(model, data.u, data.z, data.dt)
+    return estimate(model, data.u, data.z, data.dt, nuisances=nuisances)
+
+
+def nuisances_metadata(nuisances: Nuisances | None) -> dict:
+    """The MCAP metadata record (``identification``) that says which nuisances a log's
+    identifier estimated or knew, so that a replay fits the same model."""
+    n = nuisances or Nuisances()
+    return {
+        "bias": json.dumps(n.bias, sort_keys=True),
+        "initial": json.dumps(n.initial, sort_keys=True),
+    }
+
+
+def nuisances_from_metadata(record: dict | None) -> Nuisances | None:
+    """The :class:`Nuisances` of an ``identification`` metadata record (None: a log
+    written before the record existed, fitted without nuisances)."""
+    if not record:
+        return None
+    try:
+        bias, initial = (
+            json.loads(record.get("bias", "{}")),
+            json.loads(record.get("initial", "{}")),
+        )
+    except ValueError as exc:
+        raise AuvExciteError(f"the log's identification metadata is not JSON: {exc}") from None
+    return Nuisances(bias=bias, initial=initial) if bias or initial else None
 
 
 def estimate_message(

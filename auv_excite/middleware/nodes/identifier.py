@@ -24,6 +24,7 @@ from pathlib import Path
 import zenoh
 
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.identification.nuisances import Nuisances
 from auv_excite.middleware.contract import (
     KINDS,
     Command,
@@ -43,6 +44,7 @@ from auv_excite.middleware.nodes.estimating import (
     estimate_message,
     identify,
     model_for_trial,
+    nuisances_metadata,
     window_end,
 )
 from auv_excite.middleware.recording import (
@@ -106,6 +108,10 @@ class IdentifierConfig:
         disk [bytes]; 0 never stops it.
     ring_size : int
         Payloads kept per publisher and key before its oldest are dropped [-].
+    nuisances : Nuisances or None
+        Output biases and initial states estimated (or known) with the derivatives in the
+        rolling and final estimates; recorded in the log's ``identification`` metadata so
+        that a replay fits the same model.
     zenoh : ZenohSettings
     """
 
@@ -125,6 +131,7 @@ class IdentifierConfig:
     player_timeout: float = 3.0
     disk_reserve: int = 64 * 2**20
     ring_size: int = 8192
+    nuisances: Nuisances | None = None
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self):
@@ -172,9 +179,9 @@ class IdentifierSummary:
 class _Estimator(threading.Thread):
     """Runs estimation jobs off the worker thread; hands the payloads back to it."""
 
-    def __init__(self, session, keys: Keys, inbox: Inbox):
+    def __init__(self, session, keys: Keys, inbox: Inbox, nuisances=None):
         super().__init__(name="identifier-estimator", daemon=True)
-        self.keys, self.inbox = keys, inbox
+        self.keys, self.inbox, self.nuisances = keys, inbox, nuisances
 
         # Remote only: the worker records its own estimates from put_local, not twice.
         self.pub = session.declare_publisher(
@@ -203,7 +210,7 @@ class _Estimator(threading.Thread):
             self.busy.set()
             model, trial, data, final = job
             try:
-                result = identify(model, data)
+                result = identify(model, data, self.nuisances)
                 msg = estimate_message(result, data, trial.trial_id, final=final, seq=self.seq)
                 payload = encode(msg)
                 self.seq += 1
@@ -296,7 +303,7 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
             live_sub = session.liveliness().declare_subscriber(
                 keys.node("player"), lambda s: _liveliness(inbox, s)
             )
-            estimator = _Estimator(session, keys, inbox)
+            estimator = _Estimator(session, keys, inbox, config.nuisances)
             estimator.start()
             token = session.liveliness().declare_token(keys.node("identifier"))
             try:
@@ -685,6 +692,7 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
                 state.early.clear()
                 summary.trial_id = msg.trial_id
                 recorder.add_metadata("trial", _trial_metadata(msg))
+                recorder.add_metadata("identification", nuisances_metadata(config.nuisances))
                 _attach_trial_files(recorder, msg, item.recv_ns)
                 if state.review is not None and summary.theta_true:
                     # θ may have come (at power-on, or just ahead of the start) before

@@ -98,6 +98,12 @@ class SimConfig:
         Most payloads handled per key and tick [-]; the rest wait for the next tick.
     ring_size : int
         Payloads kept per key before the oldest are dropped [-].
+    sensor_bias : dict of str to float
+        Constant offset of each named output's sensor [output units], added to every
+        measurement (not to the truth); default none.
+    initial_state : dict of str to float
+        Where the vehicle starts, at power-on and at every trial start [SI]; states not
+        named start from the model's ``x0`` (rest, or trim for the 6-DOF model).
     """
 
     model: str = "sway"
@@ -115,6 +121,8 @@ class SimConfig:
     command_timeout: float = 1.0
     max_items_per_tick: int = 2048
     ring_size: int = 2048
+    sensor_bias: dict = field(default_factory=dict)
+    initial_state: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if not (is_finite_number(self.command_timeout) and self.command_timeout > 0):
@@ -155,6 +163,19 @@ class SimConfig:
         for name, s in self.sigma.items():
             if not (np.isfinite(s) and s >= 0):
                 raise AuvExciteError(f"noise sigma of {name!r} must be finite and >= 0, got {s}")
+        unknown = sorted(set(self.sensor_bias) - set(outputs))
+        if unknown:
+            raise AuvExciteError(
+                f"sensor bias names unknown output(s) {unknown} of model {self.model!r}; "
+                f"outputs are {list(outputs)}"
+            )
+        for what, table in (
+            ("sensor bias", self.sensor_bias),
+            ("initial state", self.initial_state),
+        ):
+            bad = {n: v for n, v in table.items() if not is_finite_number(v)}
+            if bad:
+                raise AuvExciteError(f"{what} values must be finite numbers, got {bad}")
 
 
 @dataclass
@@ -248,6 +269,16 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     theta = true_parameters(model, config.true_params, config.seed)
     noise_rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
     sigma = np.array([config.sigma.get(n, 0.0) for n in model.output_names])
+    bias = np.array([config.sensor_bias.get(n, 0.0) for n in model.output_names])
+    unknown = sorted(set(config.initial_state) - set(model.state_names))
+    if unknown:  # the state names are the built model's (the 6-DOF's include position)
+        raise AuvExciteError(
+            f"initial state names unknown state(s) {unknown} of model {config.model!r}; "
+            f"states are {list(model.state_names)}"
+        )
+    x_start = np.array(model.x0, dtype=float)
+    for name, value in config.initial_state.items():
+        x_start[model.state_names.index(name)] = value
     step = make_stepper(model, config.dt)
     step(model.x0, model.u0, theta)  # compile before going live
     gc.collect()
@@ -270,7 +301,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
         truth_pub = SeqPublisher(session, keys.truth)
         reporter = ErrorReporter(session, keys, "sim")
         token = session.liveliness().declare_token(keys.node("sim"))
-        x = np.array(model.x0, dtype=float)
+        x = x_start.copy()
         u_prev = u0.copy()
         held = u0.copy()
         held_cmd: tuple[int, int, int] = (-1, 0, 0)  # seq, stamp, receive time
@@ -356,10 +387,10 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                 owned = _Owned(msg.trial_id, item.zid, time.monotonic_ns() + lead_ns + timeout_ns)
                 released.discard(msg.trial_id)
                 trial_id, k, send_theta = msg.trial_id, 0, True
-                x = np.array(model.x0, dtype=float)
+                x = x_start.copy()
                 u_prev = u0.copy()
                 summary.trials += 1
-                log.info("trial %s: vehicle reset to x0", trial_id)
+                log.info("trial %s: vehicle reset to its initial state", trial_id)
             elif isinstance(msg, Trial) and owned is not None:  # end or aborted
                 if msg.trial_id != owned.trial_id or (owned.zid and item.zid != owned.zid):
                     refuse(item, f"{msg.event} of trial {msg.trial_id!r} from "
@@ -420,7 +451,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                     summary.message = f"state left the finite numbers at k={k} (trial {trial_id!r})"
                     log.error("sim: %s", summary.message)
                     break
-                z = y + sigma * noise_rng.standard_normal(len(y))
+                z = y + bias + sigma * noise_rng.standard_normal(len(y))
                 t = k * config.dt
                 seq, stamp = meas_pub.stamp()
                 meas_pub.put(
