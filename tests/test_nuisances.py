@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from auv_excite.identification.estimation import estimate
-from auv_excite.identification.nuisances import NuisanceError, Nuisances, marginal_information
 from auv_excite.models import build_model
+from auv_excite.models.nuisances import NuisanceError, Nuisances, marginal_information
 from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
 from auv_excite.models.simulation import simulate
 from auv_excite.signals.designs import robust_design
@@ -212,3 +212,18 @@ def test_replay_fits_the_nuisances_its_identifier_recorded(tmp_path):
     _biased_log(tmp_path / "without.mcap", None)  # the plain fit on the same data
     plain = {p.name: p for p in replay_log(tmp_path / "without.mcap").estimate.parameters}
     assert abs(plain["Yv"].estimate - est["Yv"].estimate) > 10 * est["Yv"].crlb_std
+
+
+def test_analyse_gives_the_bound_a_fit_with_the_nuisances_attains(sway):
+    # The design-side information with the nuisances marginalised is the estimator's: the
+    # CRLB of analyse(..., nuisances) matches the fit's at the truth, and is never below
+    # the bound that pretends the start and the offsets are known.
+    from auv_excite.design.information import analyse
+
+    model, u, dt = sway
+    joint = analyse(model, u, dt, sigma=SIGMA, nuisances=ALL, x0=[TRUE_V0])
+    known = analyse(model, u, dt, sigma=SIGMA, x0=[TRUE_V0])
+    assert np.all(joint.crlb_std >= known.crlb_std * (1 - 1e-12))
+    assert joint.crlb_std[1] > 1.5 * known.crlb_std[1]  # a DVL offset costs Yv's precision
+    fit = estimate(model, u, _data(model, u, dt, 11), dt, sigma=SIGMA, nuisances=ALL)
+    np.testing.assert_allclose(joint.crlb_std, fit.crlb_std, rtol=0.05)

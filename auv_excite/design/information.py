@@ -27,7 +27,8 @@ from auv_excite.core.documents import excerpt
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.models import Model
 from auv_excite.models.noise import NoiseModel
-from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.models.nuisances import Nuisances, marginal_information
+from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
 
 __all__ = [
     "CRITERIA",
@@ -209,6 +210,21 @@ class InformationResult:
         }
 
 
+def _nuisance_sensitivities(model, u, dt, theta, nuisances, x0, substeps):
+    """Outputs from ``x0`` (with the known biases) and sensitivities to θ, then to the
+    estimated initial states and biases."""
+    nuisances.check(model)
+    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
+    y, S = initial_state_sensitivities(model, np.asarray(u, dtype=float), dt, theta, x0,
+                                       states=nuisances.estimated_states(model),
+                                       substeps=substeps)  # fmt: skip
+    biased = [list(model.output_names).index(o) for o in nuisances.estimated_biases(model)]
+    Sb = np.zeros((*y.shape, len(biased)))
+    for j, c in enumerate(biased):
+        Sb[:, c, j] = 1.0
+    return y + nuisances.known_bias(model), np.concatenate([S, Sb], axis=2)
+
+
 def analyse(
     model: Model,
     u,
@@ -218,6 +234,8 @@ def analyse(
     noise: NoiseModel | None = None,
     sigma=None,
     substeps: int = 1,
+    nuisances: Nuisances | None = None,
+    x0=None,
 ) -> InformationResult:
     """Fisher information, CRLB and criteria of the input ``u`` at ``theta``.
 
@@ -234,6 +252,13 @@ def analyse(
         Noise level from the noise-free output (default SNR 30, amplitude ratio).
     sigma : array_like [ny], optional
         Absolute noise standard deviation per channel [SI]; overrides ``noise``.
+    nuisances : Nuisances, optional
+        Output biases and initial states the estimator will estimate too: the result is
+        then the derivatives' information with them marginalised (the Schur complement of
+        :func:`~auv_excite.models.nuisances.marginal_information`), so its CRLB is the one
+        a fit that estimates them attains.
+    x0 : array_like [n], optional
+        Initial state of the trajectory [SI]; default the model's ``x0``.
 
     Examples
     --------
@@ -245,14 +270,28 @@ def analyse(
     >>> r = analyse(p.build_model(), p.u, p.sample_period)
     >>> [round(float(x), 2) for x in r.relative_crlb_percent]
     [0.24, 0.21, 7.85]
+
+    With an unknown start and unknown sensor offsets on both outputs estimated too:
+
+    >>> from auv_excite.models.nuisances import Nuisances
+    >>> n = Nuisances(bias={"v": "estimate", "vdot": "estimate"}, initial={"v": "estimate"})
+    >>> r = analyse(p.build_model(), p.u, p.sample_period, nuisances=n)
+    >>> [round(float(x), 2) for x in r.relative_crlb_percent]
+    [0.26, 0.5, 13.15]
     """
     theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
-    y, S = output_sensitivities(model, u, dt, theta, substeps=substeps)
+    if nuisances is None and x0 is None:
+        y, S = output_sensitivities(model, u, dt, theta, substeps=substeps)
+    else:
+        y, S = _nuisance_sensitivities(model, u, dt, theta, nuisances or Nuisances(), x0,
+                                       substeps)  # fmt: skip
     if y.ndim != 2:
         raise AuvExciteError("analyse takes one input and one theta (no batch axis)")
     with np.errstate(over="ignore", invalid="ignore"):  # refused below, not warned of
         sig = (noise or NoiseModel()).sigma(y) if sigma is None else np.asarray(sigma, float)
         M = fisher_information(S, sig) if np.all(np.isfinite(sig)) else np.full((1, 1), np.nan)
+        if S.shape[-1] > model.n_parameters and np.all(np.isfinite(M)):
+            M = marginal_information(M, model.n_parameters)
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(M))):
         raise AuvExciteError(
             f"the response of the {model.kind} model of {excerpt(model.vehicle.name)} to this "

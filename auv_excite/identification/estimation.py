@@ -22,7 +22,7 @@ With ``estimate_noise=True`` (or no ``sigma``), R is estimated from the residual
 SIDPAC's ``oe`` (relaxation): fit with the current σ, set ``σ_c`` to the RMS residual of
 channel c, and fit again until σ changes by less than ``noise_rtol``.
 
-With ``nuisances`` (:class:`~auv_excite.identification.nuisances.Nuisances`), output biases
+With ``nuisances`` (:class:`~auv_excite.models.nuisances.Nuisances`), output biases
 and initial states are estimated jointly with θ (Jategaonkar 2015, §4.13–4.14), and the
 derivatives' CRLB is that of the joint information (the Schur complement of the
 nuisances). Without them the fit is the plain one above, number for number.
@@ -47,7 +47,7 @@ from auv_excite.core.documents import (
 )
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import is_file, write_atomic
-from auv_excite.identification.nuisances import NuisanceError, Nuisances
+from auv_excite.models.nuisances import NuisanceError, Nuisances
 from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
 from auv_excite.models.simulation import simulate
 

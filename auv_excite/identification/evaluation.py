@@ -39,9 +39,9 @@ from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.jaxtools import jnp
 from auv_excite.core.progress import progress_bar
 from auv_excite.identification.estimation import _crlb, estimate
-from auv_excite.identification.nuisances import Nuisances
 from auv_excite.models import build_model
 from auv_excite.models.noise import NoiseModel, add_noise
+from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
 from auv_excite.models.vehicle import Parameter, Vehicle
 from auv_excite.signals.profiles import load_profile
@@ -282,8 +282,9 @@ class MonteCarloConfig:
         Where the vehicle starts [SI] (a start away from rest or trim); default the
         model's ``x0``.
     nuisances : Nuisances, optional
-        What the estimator estimates besides θ (:class:`~auv_excite.identification.
-        nuisances.Nuisances`); the true CRLB is then the joint one. Default none: the
+        What the estimator estimates besides θ
+        (:class:`~auv_excite.models.nuisances.Nuisances`); the true CRLB is then the joint
+        one. Default none: the
         plain fit, which ignores any bias or start given above.
     """
 

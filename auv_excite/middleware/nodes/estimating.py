@@ -24,9 +24,9 @@ import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.identification.estimation import estimate
-from auv_excite.identification.nuisances import Nuisances
 from auv_excite.middleware.contract import Estimate, Measurement, ParameterEstimate, Trial
 from auv_excite.models import build_model
+from auv_excite.models.nuisances import Nuisances
 
 __all__ = [
     "TrialData",

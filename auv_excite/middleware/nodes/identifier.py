@@ -24,7 +24,6 @@ from pathlib import Path
 import zenoh
 
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.identification.nuisances import Nuisances
 from auv_excite.middleware.contract import (
     KINDS,
     Command,
@@ -56,6 +55,7 @@ from auv_excite.middleware.recording import (
 )
 from auv_excite.middleware.review import ReviewLog, euler_to_quaternion
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.vehicle import vehicle_file
 
 #: The states of a truth that carry the pose (NED position, zyx Euler angles).
