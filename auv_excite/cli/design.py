@@ -9,11 +9,17 @@ progress bar are the library's.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
+from auv_excite.cli.common import (
+    add_json_argument,
+    add_quiet_argument,
+    check_json,
+    emit_result,
+    show_progress,
+)
 from auv_excite.core.files import check_not_input, check_output_path
 from auv_excite.design.problem import (
     _CRITERIA,
@@ -68,9 +74,11 @@ def channels_from_arguments(
 
 def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``auv-excite design`` (degrees only here, at the edge)."""
-    parser.add_argument("--model", choices=("sway", "6dof"), default="sway")
+    parser.add_argument("--model", choices=("sway", "6dof"), default="sway", help="model kind")
     parser.add_argument("--vehicle", default="hydrolab300", help="vehicle name or TOML path")
-    parser.add_argument("--robust", choices=_ROBUST, default="bayesian")
+    parser.add_argument(
+        "--robust", choices=_ROBUST, default="bayesian", help="robustness over the prior"
+    )
     parser.add_argument(
         "--samples", type=int, default=None, help="k prior samples (default 20 sway, 8 6-DOF)"
     )
@@ -87,13 +95,16 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
         "fins; add X_prop to design the thrust within the vehicle's band)",
     )
     parser.add_argument(
-        "--segments", type=int, default=None, help="APRBS levels per channel (15 sway, 12 6-DOF)"
+        "--segments",
+        type=int,
+        default=None,
+        help="APRBS levels per channel (default 15 sway, 12 6-DOF)",
     )
     parser.add_argument(
-        "--min-hold", type=float, default=None, help="minimum hold [s] (1 sway, 2 6-DOF)"
+        "--min-hold", type=float, default=None, help="minimum hold [s] (default 1 sway, 2 6-DOF)"
     )
     parser.add_argument(
-        "--fin-bound", type=float, default=10.0, help="fin bound about neutral [deg] (10)"
+        "--fin-bound", type=float, default=10.0, help="fin bound about neutral [deg]"
     )
     parser.add_argument(
         "--warm-start",
@@ -102,24 +113,34 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PROFILE",
         help="seed the swarm with where these designs ended (same channels)",
     )
-    parser.add_argument("--criterion", choices=_CRITERIA, default="trace")
+    parser.add_argument(
+        "--criterion", choices=_CRITERIA, default="trace", help="design criterion of the FIM"
+    )
     parser.add_argument(
         "--noise",
         choices=_NOISE,
         default="reference",
-        help="σ of the information: known, from a reference input (default), or each "
+        help="σ of the information: known, from a reference input, or each "
         "candidate's own RMS / SNR",
     )
-    parser.add_argument("--sampling", choices=_SAMPLING, default="lhs")
+    parser.add_argument(
+        "--sampling", choices=_SAMPLING, default="lhs", help="how the prior samples are drawn"
+    )
     parser.add_argument("--resample", action="store_true", help="redraw samples every iteration")
     parser.add_argument(
-        "--constraint-handling", choices=("penalty", "feasibility"), default="penalty"
+        "--constraint-handling",
+        choices=("penalty", "feasibility"),
+        default="penalty",
+        help="PSO constraint handling: penalty or feasibility rules",
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the whole design")
     parser.add_argument("--checkpoint", default=None, help="PSO checkpoint file (.npz)")
     parser.add_argument("--resume", action="store_true", help="continue from --checkpoint")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--out", required=True, help="profile JSON to write")
+    add_json_argument(
+        parser, "the summary (profile, criteria, constraint satisfaction, success)", default="-"
+    )
+    add_quiet_argument(parser)
 
 
 def _warm_start_swarm(paths, problem: DesignProblem, particles: int):
@@ -140,6 +161,8 @@ def _check_files(args: argparse.Namespace) -> None:
     check_not_input(args.out, {**inputs, "--checkpoint file": args.checkpoint}, "--out profile")
     failed = _failed_design_path(Path(args.out))
     check_not_input(failed, inputs, "--out profile of a failed design")
+    written = {"--out profile": args.out, "failed-design profile": failed}
+    check_json(args, {**inputs, **written, "--checkpoint file": args.checkpoint})
     if args.checkpoint is None:
         if args.resume:
             raise DesignError("--resume needs --checkpoint FILE (the run to continue)")
@@ -195,7 +218,7 @@ def run_design_cli(args: argparse.Namespace) -> int:
             problem,
             pso=pso,
             rng=args.seed,
-            progress=not args.quiet,
+            progress=show_progress(args),
             checkpoint=args.checkpoint,
             resume=args.resume,
             x_init=_warm_start_swarm(args.warm_start, problem, pso.particles),
@@ -212,17 +235,25 @@ def run_design_cli(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"auv-excite design: error: {exc}", file=sys.stderr)
         return 2
-    print(
-        json.dumps(
-            {
-                "profile": str(out),
-                "criterion_expected": result.criterion_expected,
-                "criterion_nominal": result.criterion_nominal,
-                "constraint_satisfaction": result.constraint_satisfaction,
-                "maxcv": result.pso.maxcv,
-                "success": result.pso.success,
-                "wall_time_s": round(result.wall_time, 2),
-            }
-        )
+    doc = {
+        "profile": str(out),
+        "criterion_expected": result.criterion_expected,
+        "criterion_nominal": result.criterion_nominal,
+        "constraint_satisfaction": result.constraint_satisfaction,
+        "maxcv": result.pso.maxcv,
+        "success": result.pso.success,
+        "wall_time_s": round(result.wall_time, 2),
+    }
+    table = (
+        f"design {'succeeded' if result.pso.success else 'FAILED its constraints'}: {out}\n"
+        f"  criterion expected {result.criterion_expected:.5g}, nominal "
+        f"{result.criterion_nominal:.5g}; constraints kept in "
+        f"{100 * result.constraint_satisfaction:.1f} % of the prior, max violation "
+        f"{result.pso.maxcv:.3g}; {result.wall_time:.1f} s"
     )
+    try:
+        emit_result(args, table, doc)
+    except OSError as exc:  # the profile is written; only the summary is lost
+        print(f"auv-excite design: error: {exc}", file=sys.stderr)
+        return 2
     return 0 if result.pso.success else 1

@@ -7,12 +7,7 @@ import sys
 
 import numpy as np
 
-from auv_excite.core.files import (
-    check_json_destination,
-    check_not_input,
-    table_stream,
-    write_json_result,
-)
+from auv_excite.cli.common import add_json_argument, add_quiet_argument, check_json, emit_result
 from auv_excite.identification.estimation import (
     MEASUREMENT_FORMAT,
     EstimationError,
@@ -40,7 +35,7 @@ def add_estimate_arguments(parser) -> None:
         metavar="SEED",
         help="instead of a file, simulate the measurement at nominal with noise (this seed)",
     )
-    parser.add_argument("--snr", type=float, default=30.0, help="SNR of --synthetic (default 30)")
+    parser.add_argument("--snr", type=float, default=30.0, help="SNR of --synthetic [-]")
     parser.add_argument(
         "--sigma",
         type=float,
@@ -55,11 +50,8 @@ def add_estimate_arguments(parser) -> None:
         metavar="THETA",
         help="start values of the identified parameters [SI]; default nominal",
     )
-    parser.add_argument(
-        "--json",
-        metavar="OUT",
-        help="write the result as JSON ('-': stdout, the table then on stderr)",
-    )
+    add_json_argument(parser, "the estimate")
+    add_quiet_argument(parser)
 
 
 def _format_estimate(res: EstimationResult, nominal) -> str:
@@ -92,13 +84,12 @@ def run_estimate_cli(args) -> int:
     """Run ``auv-excite estimate``; returns 0 if the fit converged, 1 if not, 2 on bad input."""
 
     try:
-        check_json_destination(args.json)  # before the fit, not after it
         profile = load_profile(args.profile)
         inputs = {
             **input_files(args.profile, profile.vehicle),
             "measurement input": args.measurement,
         }
-        check_not_input(args.json, inputs, "--json")
+        check_json(args, inputs)  # before the fit, not after it
         model = profile.build_model()
         u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
         if (args.measurement is None) == (args.synthetic is None):
@@ -121,7 +112,5 @@ def run_estimate_cli(args) -> int:
         print(f"auv-excite estimate: {exc}", file=sys.stderr)
         return 2
     # with the JSON on stdout the table goes to stderr, so that stdout parses
-    print(_format_estimate(res, model.theta_nominal), file=table_stream(args.json))
-    if args.json:
-        write_json_result(args.json, res.to_dict(), "--json")
+    emit_result(args, _format_estimate(res, model.theta_nominal), res.to_dict())
     return 0 if res.converged else 1

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import sys
 
-from auv_excite.core.files import (
-    check_json_destination,
-    check_not_input,
-    table_stream,
-    write_json_result,
+from auv_excite.cli.common import (
+    add_json_argument,
+    add_quiet_argument,
+    check_json,
+    emit_result,
+    show_progress,
 )
 from auv_excite.identification.evaluation import (
     _STARTS,
@@ -39,13 +40,13 @@ def add_evaluate_arguments(parser) -> None:
         type=float,
         default=0.25,
         help="draw the true parameters from nominal +/- this fraction of |nominal| "
-        "(0.25, the default, is Table 3 and the paper's prior; 0 runs at nominal, Table 2)",
+        "(0.25 is Table 3 and the paper's prior; 0 runs at nominal, Table 2)",
     )
-    parser.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio (30)")
+    parser.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio [-]")
     parser.add_argument(
         "--snr-db", action="store_true", help="--snr is in dB (20 log10 of the amplitude ratio)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="base seed (0)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed")
     parser.add_argument(
         "--start",
         choices=_STARTS,
@@ -57,15 +58,11 @@ def add_evaluate_arguments(parser) -> None:
         "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
     )
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    parser.add_argument(
-        "--json",
-        metavar="OUT",
-        help="write the result as JSON ('-': stdout, the table then on stderr)",
-    )
+    add_json_argument(parser, "the campaign's result")
     parser.add_argument(
         "--include-runs", action="store_true", help="add every run's record to the JSON"
     )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_quiet_argument(parser, progress_alias="--no-progress")
 
 
 def run_evaluate_cli(args) -> int:
@@ -83,14 +80,13 @@ def run_evaluate_cli(args) -> int:
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
-        check_json_destination(args.json)  # before the campaign, not after it
         profile = load_profile(args.profile)
-        check_not_input(args.json, input_files(args.profile, profile.vehicle), "--json")
+        check_json(args, input_files(args.profile, profile.vehicle))  # before the campaign
         experiment = Experiment.from_profile(profile)
         status = 0
         try:
             result = monte_carlo(
-                experiment, config, workers=args.workers, progress=not args.no_progress
+                experiment, config, workers=args.workers, progress=show_progress(args)
             )
         except CampaignInterrupted as stop:  # Ctrl-C: the finished runs are still reported
             result, status = stop.partial, 130
@@ -99,7 +95,5 @@ def run_evaluate_cli(args) -> int:
         print(f"auv-excite evaluate: {exc}", file=sys.stderr)
         return 2
     # with the JSON on stdout the table goes to stderr, so that stdout parses
-    print(format_result(result), file=table_stream(args.json))
-    if args.json:
-        write_json_result(args.json, result.to_dict(include_runs=args.include_runs), "--json")
+    emit_result(args, format_result(result), result.to_dict(include_runs=args.include_runs))
     return status

@@ -9,11 +9,19 @@ converge where that was required).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
 from auv_excite import __version__
+from auv_excite.cli.common import (
+    ArgumentParser,
+    add_json_argument,
+    add_quiet_argument,
+    check_json,
+    emit_result,
+    parse_args,
+    setup_logging,
+)
 from auv_excite.cli.design import add_design_arguments, run_design_cli
 from auv_excite.cli.estimate import add_estimate_arguments, run_estimate_cli
 from auv_excite.cli.evaluation import add_evaluate_arguments, run_evaluate_cli
@@ -28,8 +36,13 @@ from auv_excite.models import build_model
 from auv_excite.models.noise import NoiseModel
 from auv_excite.models.vehicle import vehicle_file
 from auv_excite.signals import time_grid
-from auv_excite.signals.profiles import load_profile, profile_from_input, save_profile
+from auv_excite.signals.profiles import input_files, load_profile, profile_from_input, save_profile
 from auv_excite.signals.standard import SIGNAL_KINDS, standard_input
+
+try:  # the [completion] extra
+    import shtab
+except ImportError:  # pragma: no cover - without the extra
+    shtab = None
 
 __all__ = ["main", "build_parser"]
 
@@ -53,15 +66,14 @@ def _crlb_table(result, title: str = "") -> str:
 def _cmd_crlb(args) -> int:
 
     profile = load_profile(args.profile)
+    check_json(args, input_files(args.profile, profile.vehicle))
     model = profile.build_model()
     noise = NoiseModel(snr=args.snr, snr_unit=args.snr_unit)
     result = analyse(model, profile.u, profile.sample_period, noise=noise)
-    if args.json:
-        # strict JSON: to_dict writes a bound that does not exist (e.g. U = 0) as null
-        print(json.dumps(result.to_dict(), indent=1, allow_nan=False))
-    else:
-        snr = f"SNR {args.snr:g}" + (" dB" if args.snr_unit == "db" else " (amplitude ratio)")
-        print(_crlb_table(result, f"{profile.name}: {model.describe()}, {snr}"))
+    snr = f"SNR {args.snr:g}" + (" dB" if args.snr_unit == "db" else " (amplitude ratio)")
+    table = _crlb_table(result, f"{profile.name}: {model.describe()}, {snr}")
+    # strict JSON: to_dict writes a bound that does not exist (e.g. U = 0) as null
+    emit_result(args, table, result.to_dict(), strict=True)
     return 0
 
 
@@ -69,6 +81,7 @@ def _cmd_signal(args) -> int:
 
     check_output_path(args.out, "--out profile")  # before the input is built
     check_not_input(args.out, {"--vehicle file": vehicle_file(args.vehicle)}, "--out profile")
+    check_json(args, {"--vehicle file": vehicle_file(args.vehicle), "--out profile": args.out})
     channels = args.channels.split(",") if args.channels else None
     model = build_model(args.model, args.vehicle, channels=channels)
     t = time_grid(args.duration, args.dt)
@@ -83,9 +96,20 @@ def _cmd_signal(args) -> int:
     }
     profile = profile_from_input(model, u, args.dt, name=f"{args.model}-{args.kind}", design=design)
     path = save_profile(profile, args.out)
-    print(
+    doc = {
+        "profile": str(path),
+        "kind": args.kind,
+        "model": model.kind,
+        "samples": len(t),
+        "sample_period_s": args.dt,
+        "channels": list(model.input_names),
+        "amplitude_rad": amplitude,
+        "seed": args.seed,
+    }
+    text = (
         f"wrote {path} ({args.kind}, {model.kind}, {len(t)} samples, channels {model.input_names})"
     )
+    emit_result(args, text, doc)
     return 0
 
 
@@ -95,7 +119,7 @@ def _cmd_run(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="auv-excite",
         description="Robust input design and identification of AUV hydrodynamics "
         "(Nouri & Valadi 2017).",
@@ -104,43 +128,63 @@ def build_parser() -> argparse.ArgumentParser:
         "--version", action="version", version=f"auv-excite {__version__}",
         help="print the installed version and exit",
     )  # fmt: skip
+    _add_completion(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("run", help="the main job on embedded defaults (quick start)")
-    p.add_argument("--out", default="logs", help="folder for trial logs [default logs/]")
+    p.add_argument("--out", default="logs", help="folder for trial logs")
     p.add_argument("--rate-factor", type=float, default=4.0, help="trial speed-up [-]")
     p.add_argument("--seed", type=int, default=1, help="seed of the hidden true parameters")
     p.add_argument("--no-trial", action="store_true", help="only the CRLB comparison")
+    add_quiet_argument(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("crlb", help="Cramér–Rao bounds of a profile")
     p.add_argument("profile", help="profile JSON (auv-excite.profile/1)")
     p.add_argument("--snr", type=float, default=30.0, help="signal-to-noise ratio [-]")
-    p.add_argument("--snr-unit", choices=("amplitude", "db"), default="amplitude")
     p.add_argument(
-        "--json",
-        action="store_true",
-        help="print JSON instead of a table; a non-finite number (NaN, inf: a bound that "
-        "does not exist, e.g. at U = 0) is written as null",
+        "--snr-unit", choices=("amplitude", "db"), default="amplitude", help="unit of --snr"
     )
+    add_json_argument(p, "the bounds (one that does not exist, e.g. at U = 0, is null)")
+    add_quiet_argument(p)
     p.set_defaults(func=_cmd_crlb)
 
     p = sub.add_parser("signal", help="write a profile of a standard input")
-    p.add_argument("kind", choices=SIGNAL_KINDS)
-    p.add_argument("--model", choices=("sway", "6dof"), required=True)
+    p.add_argument("kind", choices=SIGNAL_KINDS, help="the standard input")
+    p.add_argument("--model", choices=("sway", "6dof"), required=True, help="model kind")
     p.add_argument("--out", required=True, help="profile JSON to write")
     p.add_argument("--vehicle", default="hydrolab300", help="shipped name or TOML path")
-    p.add_argument("--channels", default=None, help="comma-separated, e.g. add X_prop")
+    p.add_argument(
+        "--channels", default=None,
+        help="input channels, comma-separated, e.g. add X_prop; default: the model's fins",
+    )  # fmt: skip
     p.add_argument(
         "--duration", type=float, default=60.0, help="length [s]; at most 10^7 samples of --dt"
     )
     p.add_argument("--dt", type=float, default=0.05, help="sample period [s]")
     p.add_argument("--amplitude-deg", type=float, default=10.0, help="fin amplitude [deg]")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random kinds [default 0]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random kinds")
+    add_json_argument(p, "what was written (path, kind, samples, channels)")
+    add_quiet_argument(p)
     p.set_defaults(func=_cmd_signal)
 
     _register_optional(sub)
     return parser
+
+
+def _add_completion(parser: argparse.ArgumentParser) -> None:
+    """``--print-completion bash|zsh|tcsh`` from shtab (the ``[completion]`` extra)."""
+    if shtab is not None:
+        shtab.add_argument_to(parser, "--print-completion", help="print a shell completion script")
+        return
+
+    def missing(_value: str) -> str:
+        raise argparse.ArgumentTypeError("needs shtab: pip install 'auv-excite[completion]'")
+
+    parser.add_argument(
+        "--print-completion", type=missing, metavar="{bash,zsh,tcsh}",
+        help="print a shell completion script (needs the [completion] extra)",
+    )  # fmt: skip
 
 
 def _register_optional(sub) -> None:
@@ -168,7 +212,8 @@ def _register_optional(sub) -> None:
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
+    setup_logging(getattr(args, "verbose", False))
     try:
         return int(args.func(args))
     except (AuvExciteError, OSError) as exc:  # bad input, or a file the user must fix

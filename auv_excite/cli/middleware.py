@@ -11,13 +11,13 @@ Degrees appear only here (``--rate-limit-deg``); everything below is SI and radi
 from __future__ import annotations
 
 import argparse
-import logging
 import math
 import sys
 import threading
 import time
 from dataclasses import asdict
 
+from auv_excite.cli.common import ArgumentParser, parse_args, setup_logging
 from auv_excite.cli.replay import add_replay_arguments, run_replay
 from auv_excite.cli.trial import add_trial_arguments, run_trial
 from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
@@ -55,19 +55,6 @@ __all__ = [
 ]
 
 
-def _setup_logging(verbose: bool) -> None:
-    """Log the ``auv_excite`` loggers to stderr (INFO with ``-v``, else WARNING); other
-    libraries' loggers (JAX's backend chatter, say) stay at Python's default, WARNING."""
-    logger = logging.getLogger("auv_excite")
-    logger.setLevel(logging.INFO if verbose else logging.WARNING)
-    if not any(getattr(h, "_auv_excite", False) for h in logger.handlers):
-        handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s: %(message)s"))
-        handler._auv_excite = True  # one handler however often a node is set up
-        logger.addHandler(handler)
-        logger.propagate = False
-
-
 # --------------------------------------------------------------------------------------
 # Nodes
 
@@ -75,7 +62,10 @@ def _setup_logging(verbose: bool) -> None:
 def _add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=["sway", "6dof"], default="sway", help="model kind")
     p.add_argument("--vehicle", default="hydrolab300", help="vehicle name or TOML file")
-    p.add_argument("--channels", default=None, help="input channels, comma separated")
+    p.add_argument(
+        "--channels", default=None,
+        help="input channels, comma separated; default: the model's (or --profile's)",
+    )  # fmt: skip
     p.add_argument("--dt", type=float, default=0.05, help="step and sample period [s]")
     p.add_argument("--rate-factor", type=float, default=1.0, help="speed (x real time)")
     p.add_argument(
@@ -84,17 +74,20 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument("--snr", type=float, default=None, help="noise from SNR (needs --profile)")
     p.add_argument("--profile", default=None, help="profile giving the RMS for --snr")
-    p.add_argument("--true-params", choices=["nominal", "prior"], default="nominal")
-    p.add_argument("--seed", type=int, default=0, help="seed of the parameter draw and noise")
     p.add_argument(
-        "--rate-limit-deg", type=float, default=None, help="fin rate limit [deg/s] (none)"
+        "--true-params", choices=["nominal", "prior"], default="nominal",
+        help="the simulated vehicle's parameters: nominal, or drawn from the prior",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the parameter draw and noise")
+    p.add_argument("--rate-limit-deg", type=float, default=None, help="fin rate limit [deg/s]")
+    p.add_argument(
+        "--key-vehicle", default=None, help="vehicle name in the keys; default: the vehicle's"
     )
-    p.add_argument("--key-vehicle", default=None, help="vehicle name in the keys")
     p.add_argument("--max-ticks", type=int, default=None, help="stop after N steps (tests)")
     p.add_argument(
         "--command-timeout", type=float, default=1.0,
         help="fins neutral and the trial released after this long without a command from "
-        "its player [s wall] (default 1.0)",
+        "its player [s wall]",
     )  # fmt: skip
 
 
@@ -113,10 +106,18 @@ def _add_player_arguments(p: argparse.ArgumentParser) -> None:
         "--envelope", action="append", default=None, metavar="OUT=LIMIT",
         help="abort if |z - y0| > LIMIT [SI]; 'none' for no envelope; default from the profile",
     )  # fmt: skip
-    p.add_argument("--envelope-factor", type=float, default=2.0, help="default envelope margin")
+    p.add_argument(
+        "--envelope-factor",
+        type=float,
+        default=2.0,
+        help="margin of the envelope made from the profile",
+    )
     p.add_argument("--envelope-snr", type=float, default=10.0, help="lowest SNR expected")
     p.add_argument("--lead", type=float, default=0.25, help="start to first command [s]")
-    p.add_argument("--key-vehicle", default=None, help="vehicle name in the keys")
+    p.add_argument(
+        "--key-vehicle", default=None,
+        help="vehicle name in the keys; default: the profile's vehicle",
+    )  # fmt: skip
 
 
 def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
@@ -134,12 +135,12 @@ def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--start-timeout", type=float, default=10.0,
         help="a trial seen under way whose start its player does not give back within this "
-        "long ends the node with exit 4 [s] (default 10)",
+        "long ends the node with exit 4 [s]",
     )  # fmt: skip
     p.add_argument(
         "--disk-reserve-mb", type=float, default=64.0,
         help="stop the .rrd when fewer MiB than this are free, so the MCAP keeps the disk; "
-        "0 never stops it (default 64)",
+        "0 never stops it",
     )  # fmt: skip
 
 
@@ -231,7 +232,7 @@ def _zenoh(args):
 def run_node(args: argparse.Namespace) -> int:
     """Run the node named by ``args.node``; returns its exit code."""
 
-    _setup_logging(getattr(args, "verbose", False))
+    setup_logging(getattr(args, "verbose", False))
     stop = threading.Event()
     install_stop_handlers(stop)
     try:
@@ -252,9 +253,9 @@ def run_node(args: argparse.Namespace) -> int:
 
 def node_main(name: str, argv=None) -> int:
     """Entry of ``nodes/<name>.py``: parse ``argv`` for node ``name`` and run it."""
-    parser = argparse.ArgumentParser(prog="auv-excite node")
+    parser = ArgumentParser(prog="auv-excite node")
     add_node_arguments(parser)
-    args = parser.parse_args([name, *(sys.argv[1:] if argv is None else argv)])
+    args = parse_args(parser, [name, *(sys.argv[1:] if argv is None else argv)])
     return run_node(args)
 
 
@@ -279,9 +280,10 @@ def register_cli(subparsers) -> None:
 
 def main(argv=None) -> int:
     """``python -m auv_excite.cli.middleware {node,trial,replay} …``."""
-    parser = argparse.ArgumentParser(prog="auv-excite")
+    parser = ArgumentParser(prog="auv-excite")
     register_cli(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
+    setup_logging(getattr(args, "verbose", False))
     return int(args.func(args))
 
 

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import threading
 
+from auv_excite.cli.common import add_json_argument, add_quiet_argument, check_json, emit_result
 from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import check_not_input, check_output_path
@@ -21,7 +21,8 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``auv-excite replay``."""
 
     parser.add_argument("log", help="MCAP log of a trial")
-    parser.add_argument("--json", action="store_true", help="print the estimate as JSON")
+    add_json_argument(parser, "the estimate")
+    add_quiet_argument(parser)
     parser.add_argument("--rrd", default=None, metavar="OUT.rrd", help="write a rerun review")
     parser.add_argument(
         "--publish", action="store_true", help="republish the log onto Zenoh on its timing"
@@ -56,6 +57,7 @@ def run_replay(args: argparse.Namespace) -> int:
         if args.rrd:
             check_output_path(args.rrd, "--rrd review")
             check_not_input(args.rrd, {"trial log": args.log}, "--rrd review")
+        check_json(args, {"trial log": args.log, "--rrd review": args.rrd})
         log = read_log(args.log)
     except AuvExciteError as exc:  # bad options; missing, unreadable or not an MCAP log
         print(f"auv-excite replay: {exc}", file=sys.stderr)
@@ -70,16 +72,17 @@ def run_replay(args: argparse.Namespace) -> int:
     if not log.finished:
         print(log.report(), file=sys.stderr)
     if result is not None:
-        if args.json:
-            print(json.dumps(result.as_dict(), indent=2), flush=True)
-        else:
-            print(format_table(result.estimate, result.truth))
-            if result.max_relative_difference is not None:
-                print(
-                    "largest relative difference to the live final estimate: "
-                    f"{result.max_relative_difference:.3g}"
-                )
-            sys.stdout.flush()
+        table = format_table(result.estimate, result.truth)
+        if result.max_relative_difference is not None:
+            table += (
+                "\nlargest relative difference to the live final estimate: "
+                f"{result.max_relative_difference:.3g}"
+            )
+        try:
+            emit_result(args, table, result.as_dict())
+        except OSError as exc:
+            print(f"auv-excite replay: {exc}", file=sys.stderr)
+            return 1
     try:
         if args.rrd:
             review = write_review(log, args.rrd, messages=messages)

@@ -31,8 +31,9 @@ def run_quickstart(args) -> int:
         print()
     if spec is None:
         return 0
-    print(f"trial: {spec.profile.name} at {args.rate_factor}x real time, true parameters "
-          f"drawn from the prior (seed {args.seed}) ...", file=sys.stderr)  # fmt: skip
+    if not getattr(args, "quiet", False):
+        print(f"trial: {spec.profile.name} at {args.rate_factor}x real time, true parameters "
+              f"drawn from the prior (seed {args.seed}) ...", file=sys.stderr)  # fmt: skip
     stop = threading.Event()  # SIGINT/SIGTERM stop the nodes cleanly, as `auv-excite trial`
     install_stop_handlers(stop)
     return report_outcome(launch_trial(spec, stop))

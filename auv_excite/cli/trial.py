@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
+from dataclasses import asdict
 from pathlib import Path
 
+from auv_excite.cli.common import add_json_argument, add_quiet_argument, check_json, emit_result
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.nodes.common import (
     install_stop_handlers,
@@ -26,7 +28,10 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
         help="the shipped robust design of this model when no --profile (default sway)",
     )  # fmt: skip
     parser.add_argument("--rate-factor", type=float, default=1.0, help="speed (x real time)")
-    parser.add_argument("--true-params", choices=["nominal", "prior"], default="nominal")
+    parser.add_argument(
+        "--true-params", choices=["nominal", "prior"], default="nominal",
+        help="the simulated vehicle's parameters: nominal, or drawn from the prior",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of true parameters and noise")
     parser.add_argument("--snr", type=float, default=30.0, help="measurement SNR [-]")
     parser.add_argument("--out", default="logs", help="output folder")
@@ -40,10 +45,15 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
         "--envelope", action="append", default=[], metavar="OUT=LIMIT",
         help="player envelope override [SI] or 'none'",
     )  # fmt: skip
-    parser.add_argument("--silence-timeout", type=float, default=1.0, help="[s]")
+    parser.add_argument(
+        "--silence-timeout", type=float, default=1.0,
+        help="abort after this long without a measurement [s]",
+    )  # fmt: skip
     parser.add_argument("--rerun-connect", default=None, metavar="URL", help="live viewer")
     parser.add_argument("--no-rrd", action="store_true", help="no .rrd file")
     parser.add_argument("--timeout", type=float, default=600.0, help="extra time allowed [s]")
+    add_json_argument(parser, "the outcome (exit code, trial id, log files, node summaries)")
+    add_quiet_argument(parser)
 
 
 def _shipped_profile(model: str | None) -> Path:
@@ -65,6 +75,7 @@ def run_trial(args: argparse.Namespace) -> int:
     install_stop_handlers(stop)
     try:
         profile = args.profile or _shipped_profile(args.model)
+        check_json(args, {"profile input": profile})
         if args.profile and args.model:  # --model picks a shipped design; it cannot override
             got = load_profile(args.profile).model
             if got != args.model:
@@ -83,20 +94,32 @@ def run_trial(args: argparse.Namespace) -> int:
     except AuvExciteError as exc:
         print(f"auv-excite trial: {exc}", file=sys.stderr)
         return 2
-    return report_outcome(outcome)
+    return report_outcome(outcome, args)
 
 
-def report_outcome(outcome: TrialOutcome) -> int:
-    """Print where the logs are and the estimate table; return the trial's exit code."""
-    print(f"trial {outcome.trial_id}: {outcome.message}")
+def format_outcome(outcome: TrialOutcome) -> str:
+    """Where the logs are, and the estimate table."""
+    lines = [f"trial {outcome.trial_id}: {outcome.message}"]
     if outcome.mcap and Path(outcome.mcap).is_file():
-        print(f"  MCAP:  {outcome.mcap}")
+        lines.append(f"  MCAP:  {outcome.mcap}")
     else:
-        print(f"  MCAP:  none written (see the node outputs {outcome.trial_id}.*.err)")
+        lines.append(f"  MCAP:  none written (see the node outputs {outcome.trial_id}.*.err)")
     if outcome.rrd:
-        print(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
+        lines.append(f"  rerun: {outcome.rrd}   (view with: rerun {outcome.rrd})")
     if outcome.table:
-        print(outcome.table)
-    if outcome.exit_code != 0:
-        print(f"  node exit codes: {outcome.codes}", file=sys.stderr)
+        lines.append(outcome.table)
+    return "\n".join(lines)
+
+
+def report_outcome(outcome: TrialOutcome, args: argparse.Namespace | None = None) -> int:
+    """Print :func:`format_outcome` and write the outcome where ``args.json`` says (see
+    :func:`auv_excite.cli.common.emit_result`); return the trial's exit code."""
+    try:
+        emit_result(args or argparse.Namespace(), format_outcome(outcome), asdict(outcome))
+    except OSError as exc:  # the logs are written; only the JSON is lost
+        print(f"auv-excite trial: {exc}", file=sys.stderr)
+        return 1 if outcome.exit_code == 0 else int(outcome.exit_code)
+    finally:
+        if outcome.exit_code != 0:
+            print(f"  node exit codes: {outcome.codes}", file=sys.stderr)
     return int(outcome.exit_code)

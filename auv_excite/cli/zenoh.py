@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import signal
 import sys
 import threading
 
 import zenoh
 
+from auv_excite.cli.common import setup_logging
 from auv_excite.middleware.zenoh_config import (
     MODES,
     ZenohConfigError,
@@ -68,7 +68,7 @@ def run_router(args: argparse.Namespace) -> int:
     leaves unset) until SIGINT or SIGTERM. Prints ``zenoh router <zid> listening on [...]``
     on stdout once open. Exit codes: 0 after a signal, 2 when the file or the session cannot
     be used."""
-    logging.basicConfig(format="%(name)s %(levelname)s: %(message)s", stream=sys.stderr)
+    setup_logging()
     zenoh.try_init_log_from_env()  # RUST_LOG=… shows zenoh's own log (the ACL's at trace)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):

@@ -61,7 +61,6 @@ import itertools
 import json
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -75,6 +74,7 @@ from auv_excite import __version__
 from auv_excite.core.documents import excerpt, is_number, lookup
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.jaxtools import jax, jnp
+from auv_excite.core.progress import ProgressBar, progress_bar
 from auv_excite.design.information import criterion
 from auv_excite.design.pso import (
     LazyViolation,
@@ -753,28 +753,20 @@ def _reference_cost(setup: _Setup) -> float:
     return ref
 
 
-def _progress_printer(stream, total: int) -> Callable[[PSOResult], None]:
-    tty = hasattr(stream, "isatty") and stream.isatty()
-    t0 = time.perf_counter()
+def _progress_printer(bar: ProgressBar) -> Callable[[PSOResult], None]:
+    """A PSO callback that moves ``bar`` to the iteration and shows the best cost, its
+    criterion, the violation and the feasible share of the particles checked."""
 
     def show(r: PSOResult) -> None:
-        if not tty and r.nit % 10 and r.nit != total:
-            return
-        frac = r.nit / max(total, 1)
-        bar = "#" * int(30 * frac)
         # feasible share of the particles whose envelope was checked this move (all of
         # them at start; later only those that could still beat their best)
         ff = r.history.feasible_fraction[-1]
-        feas = "    –" if np.isnan(ff) else f"{100 * ff:5.1f}%"
-        line = (
-            f"[{bar:<30}] it {r.nit:4d}/{total}  best cost {r.fun:.5g}  criterion "
-            f"{r.criterion:.5g}  violation {r.maxcv:.3g}  feasible (checked) "
-            f"{feas}  {time.perf_counter() - t0:6.1f} s"
+        feas = "–" if np.isnan(ff) else f"{100 * ff:.1f}%"
+        bar.set_postfix(
+            f"best cost {r.fun:.5g}, criterion {r.criterion:.5g}, violation {r.maxcv:.3g}, "
+            f"feasible (checked) {feas}"
         )
-        stream.write(("\r" + line) if tty else (line + "\n"))
-        if tty and r.nit == total:
-            stream.write("\n")
-        stream.flush()
+        bar.update_to(r.nit)
 
     return show
 
@@ -839,24 +831,24 @@ def design(
     setup = _Setup(problem, workers)
     ref = _reference_cost(setup)
     objective = _Objective(setup, seed, ref)
-    callback = None
-    if progress is True:
-        callback = _progress_printer(sys.stderr, pso.iterations)
-    elif callable(progress):
-        callback = progress
-    t0 = time.perf_counter()
-    res = minimize_pso(
-        objective,
-        (setup.lb, setup.ub),
-        options=pso,
-        rng=np.random.default_rng([seed, 0]),
-        x_init=x_init,
-        pass_iteration=True,
-        callback=callback,
-        checkpoint=checkpoint,
-        resume=resume,
-        checkpoint_tag=_fingerprint(problem, seed),
+    bar = progress_bar(pso.iterations, desc="design", unit="it", enabled=progress is True)
+    callback = (
+        _progress_printer(bar) if progress is True else progress if callable(progress) else None
     )
+    t0 = time.perf_counter()
+    with bar:
+        res = minimize_pso(
+            objective,
+            (setup.lb, setup.ub),
+            options=pso,
+            rng=np.random.default_rng([seed, 0]),
+            x_init=x_init,
+            pass_iteration=True,
+            callback=callback,
+            checkpoint=checkpoint,
+            resume=resume,
+            checkpoint_tag=_fingerprint(problem, seed),
+        )
     wall = time.perf_counter() - t0
     u = aprbs_input(problem, res.x, setup.u0)
     schedule = _schedule(problem, res.x, setup.u0)

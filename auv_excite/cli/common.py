@@ -1,0 +1,208 @@
+"""What every ``auv-excite`` command shares: the parser and its help format, ``--json``,
+``--quiet``, the logging set-up and how a result is printed.
+
+The convention (docs/CLI.md):
+
+- ``--json [PATH|-]``: the result as JSON, on stdout with no PATH or ``-`` (the human
+  table then goes to stderr, so that stdout parses), else written atomically to PATH.
+- ``-q``/``--quiet``: no progress bar; with ``--json``, no table either. Errors and
+  warnings still go to stderr; the result asked for is always written.
+- ``--help`` shows every option's default.
+- Only the ``auv_excite`` loggers are configured (to stderr); other libraries' loggers
+  are left at Python's default (warnings and errors only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from auv_excite.core.files import (
+    check_json_destination,
+    check_not_input,
+    table_stream,
+    write_json_result,
+)
+
+__all__ = [
+    "ArgumentParser",
+    "HelpFormatter",
+    "add_json_argument",
+    "add_quiet_argument",
+    "check_json",
+    "emit_result",
+    "parse_args",
+    "setup_logging",
+    "shown_default",
+]
+
+#: ``metavar`` of ``--json`` in every command's usage line
+JSON_METAVAR = "PATH|-"
+
+
+def shown_default(value: Any) -> str:
+    """How ``--help`` writes a default: sequences space-separated (``none`` when empty)."""
+    if isinstance(value, (list, tuple)):
+        return " ".join(str(v) for v in value) if value else "none"
+    return str(value)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option that takes a value and is not required shows ``(default: X)`` after
+    its help, ``(default: none)`` for None unless its help already says what the default
+    is (``default 20 sway, 8 6-DOF``); flags (default off) show none. Descriptions keep
+    their line breaks."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (
+            not action.option_strings
+            or action.nargs == 0
+            or action.required
+            or action.default is argparse.SUPPRESS
+            or "%(default)" in text
+            or (action.default is None and "default" in text)
+        ):
+            return text
+        shown = "none" if action.default is None else shown_default(action.default)
+        return f"{text} (default: {shown.replace('%', '%%')})"
+
+
+class _ParseError(Exception):
+    def __init__(self, parser: argparse.ArgumentParser, message: str):
+        super().__init__(message)
+        self.parser, self.message = parser, message
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with :class:`HelpFormatter`; its sub-parsers are of this class
+    too, so every command of ``auv-excite`` has the same help format."""
+
+    _raise_errors = False  # set by parse_args while it may retry
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        if ArgumentParser._raise_errors:
+            raise _ParseError(self, message)
+        super().error(message)
+
+
+def parse_args(parser: ArgumentParser, argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """``parser.parse_args(argv)``, and where that fails with ``--json`` followed by a word
+    that is not an option, the same with ``--json -`` before that word: ``--json`` took no
+    value before it could take a PATH, so ``auv-excite crlb --json PROFILE`` still means
+    JSON on stdout. The first error is the one reported when neither parses."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ArgumentParser._raise_errors = True
+    try:
+        try:
+            return parser.parse_args(argv)
+        except _ParseError as first:
+            for i, word in enumerate(argv[:-1]):
+                if word == "--json" and not argv[i + 1].startswith("-"):
+                    try:
+                        return parser.parse_args([*argv[: i + 1], "-", *argv[i + 1 :]])
+                    except _ParseError:
+                        break
+            error = first
+    finally:
+        ArgumentParser._raise_errors = False
+    error.parser.error(error.message)
+    raise AssertionError("unreachable")  # parser.error exits
+
+
+def add_json_argument(parser: argparse.ArgumentParser, what: str = "the result", **kwargs) -> None:
+    """``--json [PATH|-]``: ``what`` as JSON on stdout (no PATH, or ``-``) or into PATH."""
+    parser.add_argument(
+        "--json",
+        nargs="?",
+        const="-",
+        metavar=JSON_METAVAR,
+        help=f"{what} as JSON: to stdout with no PATH or '-' (the table then to stderr), "
+        "else written atomically to PATH",
+        **kwargs,
+    )
+
+
+def add_quiet_argument(parser: argparse.ArgumentParser, *, progress_alias: str | None = None):
+    """``-q``/``--quiet``; ``progress_alias`` (``--no-progress``) is kept, hidden from
+    ``--help``, for the progress bar alone (dest ``no_progress``)."""
+    parser.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no progress bar; with --json, no table either (errors and warnings still go "
+        "to stderr)",
+    )
+    if progress_alias:
+        parser.add_argument(
+            progress_alias, dest="no_progress", action="store_true", help=argparse.SUPPRESS
+        )
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """Whether the command shows its progress bar (not with ``--quiet``/``--no-progress``)."""
+    return not (getattr(args, "quiet", False) or getattr(args, "no_progress", False))
+
+
+def check_json(args: argparse.Namespace, inputs: Mapping[str, object] | None = None) -> None:
+    """Refuse, before the work, a ``--json`` PATH that cannot be written or that is one of
+    the command's ``inputs`` (see :func:`auv_excite.core.files.check_not_input`)."""
+    dest = getattr(args, "json", None)
+    check_json_destination(dest)
+    check_not_input(dest, inputs or {}, "--json")
+
+
+def emit_result(
+    args: argparse.Namespace, table: str | None, doc: Any = None, *, strict: bool = False
+) -> None:
+    """Print ``table`` (to stderr when the JSON goes to stdout; not at all with
+    ``--quiet --json``), then write ``doc`` where ``--json`` says. ``strict``: refuse NaN
+    and infinity (a document that writes them as null)."""
+    dest = getattr(args, "json", None)
+    quiet = getattr(args, "quiet", False)
+    if dest is not None and strict:
+        json.dumps(doc, allow_nan=False)  # ValueError before anything is printed
+    if table is not None and not (quiet and dest is not None):
+        stream = table_stream(dest)
+        print(table, file=stream)
+        stream.flush()
+    if dest is not None:
+        write_json_result(dest, doc, "--json")
+
+
+class _StderrHandler(logging.StreamHandler):
+    """A handler on whatever ``sys.stderr`` is when a record is logged (a test's capture,
+    a redirection made after set-up)."""
+
+    def __init__(self):
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):
+        pass
+
+
+def setup_logging(verbose: bool = False) -> None:
+    """Log the ``auv_excite`` loggers to stderr (INFO with ``-v``, else WARNING), and
+    nothing else: other libraries' loggers (JAX's backend chatter, say) stay at Python's
+    default, warnings and errors only, and the root logger is left alone."""
+    logger = logging.getLogger("auv_excite")
+    logger.setLevel(logging.INFO if verbose else logging.WARNING)
+    if not any(getattr(h, "_auv_excite", False) for h in logger.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s: %(message)s"))
+        handler._auv_excite = True  # one handler however often a command is set up
+        logger.addHandler(handler)
+    logger.propagate = False
