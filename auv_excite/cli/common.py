@@ -21,14 +21,19 @@ import sys
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import (
     check_json_destination,
     check_not_input,
     table_stream,
     write_json_result,
 )
+from auv_excite.models.nuisances import Nuisances
 
 __all__ = [
+    "add_nuisance_arguments",
+    "add_sea_arguments",
+    "nuisances_from_args",
     "ArgumentParser",
     "HelpFormatter",
     "add_json_argument",
@@ -206,3 +211,66 @@ def setup_logging(verbose: bool = False) -> None:
         handler._auv_excite = True  # one handler however often a command is set up
         logger.addHandler(handler)
     logger.propagate = False
+
+
+# --------------------------------------------------------------------------------------
+# Sea effects and nuisances: what the simulator does to the data, and what a fit estimates
+
+
+def add_sea_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--sensor-bias OUT=VALUE`` and ``--initial-state STATE=VALUE``: the simulated
+    vehicle's sensor offsets and start (the truth, not what a fit assumes)."""
+    parser.add_argument(
+        "--sensor-bias", action="append", default=None, metavar="OUT=VALUE",
+        help="constant offset of an output's sensor [output units, SI], e.g. vdot=0.004",
+    )  # fmt: skip
+    parser.add_argument(
+        "--initial-state", action="append", default=None, metavar="STATE=VALUE",
+        help="where the vehicle starts [SI], e.g. v=0.15; default rest (6-DOF: trim)",
+    )  # fmt: skip
+
+
+def add_nuisance_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--bias OUT[=VALUE]`` and ``--initial STATE[=VALUE|measured]``: the nuisances a fit
+    estimates (no value) or knows, as the mapping file of a log writes them."""
+    parser.add_argument(
+        "--bias", action="append", default=None, metavar="OUT[=VALUE]",
+        help="estimate the output's bias with the derivatives (OUT), or subtract a known one "
+        "(OUT=VALUE) [output units]; repeat or comma-separate",
+    )  # fmt: skip
+    parser.add_argument(
+        "--initial", action="append", default=None, metavar="STATE[=VALUE|measured]",
+        help="estimate the initial state (STATE), take it from its output's first sample "
+        "(STATE=measured) or give it (STATE=VALUE) [SI]; repeat or comma-separate",
+    )  # fmt: skip
+
+
+def _choices(items, what: str, words: tuple[str, ...]) -> dict:
+    out: dict = {}
+    for item in items or ():
+        for part in str(item).split(","):
+            name, sep, value = (s.strip() for s in part.partition("="))
+            if not name:
+                continue
+            if not sep:
+                out[name] = "estimate"
+            elif value in words:
+                out[name] = value
+            else:
+                try:
+                    out[name] = float(value)
+                except ValueError:
+                    raise AuvExciteError(
+                        f"{what}: {part.strip()!r} is not NAME, NAME=NUMBER"
+                        + "".join(f" or NAME={w}" for w in words)
+                    ) from None
+    return out
+
+
+def nuisances_from_args(args: argparse.Namespace) -> Nuisances | None:
+    """The :class:`~auv_excite.models.nuisances.Nuisances` of ``--bias`` and ``--initial``
+    (None when neither is given)."""
+    bias = _choices(getattr(args, "bias", None), "--bias", ())
+    initial = _choices(getattr(args, "initial", None), "--initial", ("measured",))
+    return Nuisances(bias=bias, initial=initial) if bias or initial else None
+

@@ -7,7 +7,15 @@ import sys
 
 import numpy as np
 
-from auv_excite.cli.common import add_json_argument, add_quiet_argument, check_json, emit_result
+from auv_excite.cli.common import (
+    add_json_argument,
+    add_nuisance_arguments,
+    add_quiet_argument,
+    add_sea_arguments,
+    check_json,
+    emit_result,
+    nuisances_from_args,
+)
 from auv_excite.identification.estimation import (
     MEASUREMENT_FORMAT,
     EstimationError,
@@ -15,6 +23,7 @@ from auv_excite.identification.estimation import (
     estimate,
     load_measurement,
 )
+from auv_excite.middleware.nodes.common import parse_assignments
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.simulation import simulate
 from auv_excite.signals.profiles import input_files, load_profile
@@ -50,6 +59,8 @@ def add_estimate_arguments(parser) -> None:
         metavar="THETA",
         help="start values of the identified parameters [SI]; default nominal",
     )
+    add_nuisance_arguments(parser)
+    add_sea_arguments(parser)  # what --synthetic simulates
     add_json_argument(parser, "the estimate")
     add_quiet_argument(parser)
 
@@ -67,6 +78,8 @@ def _format_estimate(res: EstimationResult, nominal) -> str:
         strict=True,
     ):
         lines.append(f"{n:<10} {th0:>12.5g} {th:>12.5g} {c:>11.4g} {ru:>8.3f}")
+    for n, v, c in zip(res.nuisance_names, res.nuisances, res.nuisance_crlb_std, strict=True):
+        lines.append(f"{n:<10} {'':>12} {v:>12.5g} {c:>11.4g} {'':>8}")
     lines.append("")
     lines.append(f"{'output':<10} {'sigma':>12} {'residual rms':>13}")
     for n, s, r in zip(res.output_names, res.sigma, res.residual_rms, strict=True):
@@ -94,10 +107,29 @@ def run_estimate_cli(args) -> int:
         u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
         if (args.measurement is None) == (args.synthetic is None):
             raise EstimationError("give either a MEASUREMENT file or --synthetic SEED, not both")
+        sea_bias = parse_assignments(args.sensor_bias, "--sensor-bias")
+        sea_start = parse_assignments(args.initial_state, "--initial-state")
+        if (sea_bias or sea_start) and args.synthetic is None:
+            raise EstimationError("--sensor-bias and --initial-state shape --synthetic data only")
         if args.synthetic is not None:
-            y = simulate(model, u, dt).y
+            x0 = np.asarray(model.x0, dtype=float).copy()
+            for name, value in sea_start.items():
+                if name not in model.state_names:
+                    raise EstimationError(
+                        f"--initial-state {name}: the {model.kind} model's states are "
+                        f"{list(model.state_names)}"
+                    )
+                x0[model.state_names.index(name)] = value
+            bad = [o for o in sea_bias if o not in model.output_names]
+            if bad:
+                raise EstimationError(
+                    f"--sensor-bias {bad}: the {model.kind} model's outputs are "
+                    f"{list(model.output_names)}"
+                )
+            y = simulate(model, u, dt, x0=x0).y
             sigma_true = NoiseModel(snr=args.snr).sigma(y)
-            z = add_noise(y, sigma_true, args.synthetic)
+            bias = np.array([sea_bias.get(o, 0.0) for o in model.output_names])
+            z = add_noise(y, sigma_true, args.synthetic) + bias
         else:
             t, z = load_measurement(args.measurement, model.output_names)
             if t is not None:
@@ -107,7 +139,8 @@ def run_estimate_cli(args) -> int:
                         f"{args.measurement}: its time column does not match the profile's "
                         f"grid ({tp.size} samples, dt = {dt} s)"
                     )
-        res = estimate(model, u, z, dt, theta0=args.start, sigma=args.sigma)
+        res = estimate(model, u, z, dt, theta0=args.start, sigma=args.sigma,
+                       nuisances=nuisances_from_args(args))  # fmt: skip
     except (ValueError, OSError) as exc:
         print(f"auv-excite estimate: {exc}", file=sys.stderr)
         return 2

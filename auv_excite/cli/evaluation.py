@@ -12,9 +12,12 @@ import sys
 
 from auv_excite.cli.common import (
     add_json_argument,
+    add_nuisance_arguments,
     add_quiet_argument,
+    add_sea_arguments,
     check_json,
     emit_result,
+    nuisances_from_args,
     show_progress,
 )
 from auv_excite.identification.evaluation import (
@@ -26,6 +29,7 @@ from auv_excite.identification.evaluation import (
     format_result,
     monte_carlo,
 )
+from auv_excite.middleware.nodes.common import parse_assignments
 from auv_excite.signals.profiles import input_files, load_profile
 
 __all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
@@ -57,6 +61,8 @@ def add_evaluate_arguments(parser) -> None:
     parser.add_argument(
         "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
     )
+    add_sea_arguments(parser)
+    add_nuisance_arguments(parser)
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     add_json_argument(parser, "the campaign's result")
     parser.add_argument(
@@ -77,6 +83,9 @@ def run_evaluate_cli(args) -> int:
             seed=args.seed,
             start=args.start,
             estimate_noise=args.estimate_noise,
+            sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias") or None,
+            initial_state=parse_assignments(args.initial_state, "--initial-state") or None,
+            nuisances=nuisances_from_args(args),
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")

@@ -16,9 +16,11 @@ from auv_excite import __version__
 from auv_excite.cli.common import (
     ArgumentParser,
     add_json_argument,
+    add_nuisance_arguments,
     add_quiet_argument,
     check_json,
     emit_result,
+    nuisances_from_args,
     parse_args,
     setup_logging,
 )
@@ -69,7 +71,8 @@ def _cmd_crlb(args) -> int:
     check_json(args, input_files(args.profile, profile.vehicle))
     model = profile.build_model()
     noise = NoiseModel(snr=args.snr, snr_unit=args.snr_unit)
-    result = analyse(model, profile.u, profile.sample_period, noise=noise)
+    result = analyse(model, profile.u, profile.sample_period, noise=noise,
+                     nuisances=nuisances_from_args(args))  # fmt: skip
     snr = f"SNR {args.snr:g}" + (" dB" if args.snr_unit == "db" else " (amplitude ratio)")
     table = _crlb_table(result, f"{profile.name}: {model.describe()}, {snr}")
     # strict JSON: to_dict writes a bound that does not exist (e.g. U = 0) as null
@@ -147,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_json_argument(p, "the bounds (one that does not exist, e.g. at U = 0, is null)")
     add_quiet_argument(p)
+    add_nuisance_arguments(p)  # the bound with these estimated too (marginalised)
     p.set_defaults(func=_cmd_crlb)
 
     p = sub.add_parser("signal", help="write a profile of a standard input")

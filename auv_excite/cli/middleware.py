@@ -17,7 +17,14 @@ import threading
 import time
 from dataclasses import asdict
 
-from auv_excite.cli.common import ArgumentParser, parse_args, setup_logging
+from auv_excite.cli.common import (
+    ArgumentParser,
+    add_nuisance_arguments,
+    add_sea_arguments,
+    nuisances_from_args,
+    parse_args,
+    setup_logging,
+)
 from auv_excite.cli.replay import add_replay_arguments, run_replay
 from auv_excite.cli.trial import add_trial_arguments, run_trial
 from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
@@ -83,6 +90,7 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--key-vehicle", default=None, help="vehicle name in the keys; default: the vehicle's"
     )
+    add_sea_arguments(p)
     p.add_argument("--max-ticks", type=int, default=None, help="stop after N steps (tests)")
     p.add_argument(
         "--command-timeout", type=float, default=1.0,
@@ -137,6 +145,12 @@ def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
         help="a trial seen under way whose start its player does not give back within this "
         "long ends the node with exit 4 [s]",
     )  # fmt: skip
+    add_nuisance_arguments(p)
+    p.add_argument(
+        "--foxglove", default=None, metavar="[HOST:]PORT",
+        help="also serve every recorded message live on a Foxglove WebSocket server "
+        "(host 127.0.0.1 unless given; needs the foxglove extra)",
+    )  # fmt: skip
     p.add_argument(
         "--disk-reserve-mb", type=float, default=64.0,
         help="stop the .rrd when fewer MiB than this are free, so the MCAP keeps the disk; "
@@ -181,6 +195,8 @@ def _sim_config(args):
         rate_factor=args.rate_factor, sigma=sigma, true_params=args.true_params,
         seed=args.seed, rate_limit=rate, key_vehicle=args.key_vehicle, zenoh=zs,
         max_ticks=args.max_ticks, command_timeout=args.command_timeout,
+        sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
+        initial_state=parse_assignments(args.initial_state, "--initial-state"),
     )  # fmt: skip
 
 
@@ -211,6 +227,7 @@ def _identifier_config(args):
         rolling_period=args.rolling_period, end_grace=args.end_grace,
         exit_after_trial=not args.keep_running, start_timeout=args.start_timeout,
         disk_reserve=_mebibytes(args.disk_reserve_mb), zenoh=_zenoh(args),
+        nuisances=nuisances_from_args(args), foxglove=args.foxglove,
     )  # fmt: skip
 
 

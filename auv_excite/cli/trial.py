@@ -8,10 +8,19 @@ import threading
 from dataclasses import asdict
 from pathlib import Path
 
-from auv_excite.cli.common import add_json_argument, add_quiet_argument, check_json, emit_result
+from auv_excite.cli.common import (
+    add_json_argument,
+    add_nuisance_arguments,
+    add_quiet_argument,
+    add_sea_arguments,
+    check_json,
+    emit_result,
+    nuisances_from_args,
+)
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.nodes.common import (
     install_stop_handlers,
+    parse_assignments,
 )
 from auv_excite.middleware.trial import TrialOutcome, TrialSpec, launch_trial
 from auv_excite.signals.designs import robust_design
@@ -51,6 +60,12 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--rerun-connect", default=None, metavar="URL", help="live viewer")
     parser.add_argument("--no-rrd", action="store_true", help="no .rrd file")
+    parser.add_argument(
+        "--foxglove", default=None, metavar="[HOST:]PORT",
+        help="the identifier serves the trial live to Foxglove (WebSocket; host 127.0.0.1)",
+    )  # fmt: skip
+    add_sea_arguments(parser)
+    add_nuisance_arguments(parser)
     parser.add_argument("--timeout", type=float, default=600.0, help="extra time allowed [s]")
     add_json_argument(parser, "the outcome (exit code, trial id, log files, node summaries)")
     add_quiet_argument(parser)
@@ -88,7 +103,10 @@ def run_trial(args: argparse.Namespace) -> int:
             rate_factor=args.rate_factor, true_params=args.true_params, seed=args.seed,
             snr=args.snr, rolling_period=args.rolling_period, envelope=tuple(args.envelope),
             silence_timeout=args.silence_timeout, rerun_connect=args.rerun_connect,
-            rrd=not args.no_rrd, timeout=args.timeout,
+            rrd=not args.no_rrd, timeout=args.timeout, foxglove=args.foxglove,
+            sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
+            initial_state=parse_assignments(args.initial_state, "--initial-state"),
+            nuisances=nuisances_from_args(args),
         )  # fmt: skip
         outcome = launch_trial(spec, stop)
     except AuvExciteError as exc:

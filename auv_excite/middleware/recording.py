@@ -27,6 +27,7 @@ which Foxglove and rerun's MCAP import (``rerun mcap convert``) render natively:
 from __future__ import annotations
 
 import base64
+import logging
 import os
 import time
 from collections import defaultdict
@@ -75,6 +76,9 @@ STATIC_FRAMES = (
 )
 
 
+_DESCRIPTOR_SETS: dict[str, bytes] = {}  # message type -> its FileDescriptorSet
+
+
 def file_descriptor_set(message_class) -> bytes:
     """The serialized ``FileDescriptorSet`` of a protobuf message type and every file it
     depends on (dependencies first): the schema data MCAP's ``protobuf`` encoding expects."""
@@ -96,6 +100,8 @@ def file_descriptor_set(message_class) -> bytes:
 PROFILE_ATTACHMENT = "profile.json"
 VEHICLE_ATTACHMENT = "vehicle.toml"
 _MEDIA_TYPES = {PROFILE_ATTACHMENT: "application/json", VEHICLE_ATTACHMENT: "application/toml"}
+
+log = logging.getLogger(__name__)
 
 _LIBRARY = "auv-excite recording (mcap-python)"
 #: Refused payloads longer than this are kept truncated on the errors channel [bytes].
@@ -180,6 +186,11 @@ class McapRecorder:
         Longest time a message waits in memory before its chunk is written [s].
     clock : callable
         Wall clock in [ns] used for flush timing (tests may pass their own).
+    mirror : object, optional
+        Also given every message written, as ``mirror.message(topic, message_encoding,
+        schema_name, schema_encoding, schema_data, data, log_time_ns)`` (a
+        :class:`~auv_excite.middleware.live.LiveView`); a mirror that fails is dropped with
+        one log line, the log goes on.
 
     Use it as a context manager, or call :meth:`close` (also from a signal handler's
     stop path); closing twice is harmless.
@@ -193,6 +204,7 @@ class McapRecorder:
         chunk_size: int = 32 * 1024,
         flush_period: float = 0.5,
         clock=time.monotonic_ns,
+        mirror=None,
     ):
 
         if chunk_size < 1024:
@@ -228,6 +240,7 @@ class McapRecorder:
         self.counts: dict[str, int] = defaultdict(int)
         self._error_seq = 0
         self._proto_channels: dict[str, int] = {}
+        self.mirror = mirror
         #: messages per Foxglove-native topic (``counts`` is the contract's)
         self.native_counts: dict[str, int] = defaultdict(int)
 
@@ -284,7 +297,20 @@ class McapRecorder:
             sequence=int(seq) & 0xFFFFFFFF,
         )
         self.counts[key] += 1
+        self._mirror_json(key, kind, payload, log_time_ns)
         self.maybe_flush()
+
+    def _mirror_json(self, topic: str, kind: str, data: bytes, log_time_ns: int) -> None:
+        if self.mirror is not None:
+            self._mirror(topic, "json", contract.schema_of(kind)["title"], "jsonschema",
+                         contract.schema_json(kind), data, log_time_ns)  # fmt: skip
+
+    def _mirror(self, *args) -> None:
+        try:
+            self.mirror.message(*args)
+        except Exception:  # the live view is a convenience: the log must go on
+            log.exception("recording: the mirror failed and is dropped")
+            self.mirror = None
 
     def write_refused(
         self,
@@ -342,6 +368,8 @@ class McapRecorder:
             sequence=report.seq & 0xFFFFFFFF,
         )
         self.counts[topic] += 1
+        if self.mirror is not None:
+            self._mirror_json(topic, "errors", contract.encode(report), log_time_ns)
         self.maybe_flush()
 
     def _proto_channel(self, topic: str, message_class) -> int:
@@ -360,14 +388,19 @@ class McapRecorder:
     def _write_proto(self, topic: str, message, log_time_ns: int, stamp_ns: int) -> None:
         if self._closed:
             raise RecordingError(f"{self.path}: recorder is closed")
+        data = message.SerializeToString()
         self._writer.add_message(
             channel_id=self._proto_channel(topic, type(message)),
             log_time=int(log_time_ns),
-            data=message.SerializeToString(),
+            data=data,
             publish_time=int(stamp_ns),
             sequence=self.native_counts[topic] & 0xFFFFFFFF,
         )
         self.native_counts[topic] += 1
+        if self.mirror is not None:
+            name = type(message).DESCRIPTOR.full_name
+            fds = _DESCRIPTOR_SETS.setdefault(name, file_descriptor_set(type(message)))
+            self._mirror(topic, "protobuf", name, "protobuf", fds, data, log_time_ns)
         self.maybe_flush()
 
     def write_static_frames(self, *, log_time_ns: int) -> None:

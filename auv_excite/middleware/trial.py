@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,6 +43,7 @@ from auv_excite.middleware.nodes.sim import noise_sigma_for_profile, true_parame
 from auv_excite.middleware.recording import free_log_stem
 from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models import build_model
+from auv_excite.models.nuisances import Nuisances
 from auv_excite.signals.profiles import input_files
 
 __all__ = [
@@ -86,6 +88,13 @@ class TrialSpec:
         Longest run of the whole trial beyond the profile's length [s].
     stop_timeout : float
         Wait after SIGTERM before SIGKILL [s].
+    sensor_bias, initial_state : mapping of str to float
+        The simulated vehicle's sensor offsets per output [output units] and its start
+        [SI] (sea effects; default none, rest).
+    nuisances : Nuisances or None
+        What the identifier estimates (or knows) besides the derivatives.
+    foxglove : str or None
+        ``[HOST:]PORT`` of the identifier's live Foxglove WebSocket server; None for none.
     """
 
     profile: str | Path
@@ -102,6 +111,10 @@ class TrialSpec:
     rrd: bool = True
     timeout: float = 600.0
     stop_timeout: float = 10.0
+    sensor_bias: Mapping[str, float] = field(default_factory=dict)
+    initial_state: Mapping[str, float] = field(default_factory=dict)
+    nuisances: Nuisances | None = None
+    foxglove: str | None = None
 
     def __post_init__(self) -> None:
         def positive(name, allow_zero=False):
@@ -149,6 +162,10 @@ def _env() -> dict:
 def node_command(name: str, *args: str) -> list[str]:
     """The command line that starts node ``name`` in a fresh interpreter."""
     return [sys.executable, "-m", "auv_excite.cli.middleware", "node", name, *args]
+
+
+def _assignments(flag: str, table) -> list[str]:
+    return [flag, ",".join(f"{k}={float(v)!r}" for k, v in table.items())] if table else []
 
 
 def _zenoh_args(settings) -> list[str]:
@@ -237,6 +254,8 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             "--rolling-period", str(spec.rolling_period), "-v",
             *(["--no-rrd"] if not spec.rrd else []),
             *(["--rerun-connect", spec.rerun_connect] if spec.rerun_connect else []),
+            *(["--foxglove", spec.foxglove] if spec.foxglove else []),
+            *(spec.nuisances.arguments() if spec.nuisances else []),
             *_zenoh_args(z_id),
         ),
         "sim": node_command(
@@ -245,6 +264,8 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             "--rate-factor", repr(spec.rate_factor), "--true-params", spec.true_params,
             "--seed", str(spec.seed), "--key-vehicle", key_vehicle,
             "--sigma", ",".join(f"{k}={v!r}" for k, v in sigma.items()), "-v",
+            *_assignments("--sensor-bias", spec.sensor_bias),
+            *_assignments("--initial-state", spec.initial_state),
             *_zenoh_args(z_sim),
         ),
         "player": node_command(

@@ -57,7 +57,7 @@ class Nuisances:
     >>> from auv_excite.models import build_model
     >>> n = Nuisances(bias={"vdot": "estimate"}, initial={"v": "estimate"})
     >>> n.names(build_model("sway"))
-    ('bias_vdot', 'x0_v')
+    ('x0_v', 'bias_vdot')
     """
 
     bias: Mapping[str, float | str] = field(default_factory=dict)
@@ -125,6 +125,27 @@ class Nuisances:
 
     def count(self, model) -> int:
         return len(self.estimated_states(model)) + len(self.estimated_biases(model))
+
+    def arguments(self) -> list[str]:
+        """The command-line form, ``--bias OUT[=VALUE]`` and ``--initial STATE[=VALUE|measured]``
+        (what the trial launcher passes to the identifier node).
+
+        Examples
+        --------
+        >>> Nuisances(bias={"vdot": "estimate"}, initial={"v": 0.15}).arguments()
+        ['--bias', 'vdot', '--initial', 'v=0.15']
+        """
+        out = []
+        for flag, table in (("--bias", self.bias), ("--initial", self.initial)):
+            for name, value in table.items():
+                if value == "estimate":
+                    out += [flag, name]
+                else:
+                    out += [
+                        flag,
+                        f"{name}={value if isinstance(value, str) else repr(float(value))}",
+                    ]
+        return out
 
     # -- values
 

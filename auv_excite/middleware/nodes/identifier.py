@@ -37,6 +37,7 @@ from auv_excite.middleware.contract import (
     decode,
     encode,
 )
+from auv_excite.middleware.live import LiveView
 from auv_excite.middleware.nodes.common import Inbox, Item, NodeExit, Refusals, is_finite_number
 from auv_excite.middleware.nodes.estimating import (
     assemble,
@@ -112,6 +113,10 @@ class IdentifierConfig:
         Output biases and initial states estimated (or known) with the derivatives in the
         rolling and final estimates; recorded in the log's ``identification`` metadata so
         that a replay fits the same model.
+    foxglove : str or None
+        ``[HOST:]PORT`` of a Foxglove WebSocket server that shows every recorded message
+        live (:class:`~auv_excite.middleware.live.LiveView`; host 127.0.0.1 by default);
+        None for none.
     zenoh : ZenohSettings
     """
 
@@ -132,6 +137,7 @@ class IdentifierConfig:
     disk_reserve: int = 64 * 2**20
     ring_size: int = 8192
     nuisances: Nuisances | None = None
+    foxglove: str | None = None
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self):
@@ -169,6 +175,8 @@ class IdentifierSummary:
     drops: dict = field(default_factory=dict)
     sequences: dict = field(default_factory=dict)
     review_stopped: str = ""
+    foxglove: str = ""  # the live view's URL, when there is one
+    foxglove_sent: int = 0  # messages sent on it
     rolling_estimates: int = 0
     final: dict | None = None
     theta_true: dict = field(default_factory=dict)
@@ -279,10 +287,13 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
     inbox = Inbox(ring_size=config.ring_size, keys=[keys.key(k) for k in KINDS])
     # The session (listen endpoints) and the review (viewer URL) first: a setting that fails
     # leaves no log behind.
-    recorder = review = None
+    recorder = review = live = None
     state = _State()
     try:
         with open_session(config.zenoh) as session:
+            if config.foxglove is not None:
+                live = LiveView(config.foxglove, name=f"auv-excite identifier {stem}")
+                summary.foxglove = f"ws://{live.host}:{live.port}"
             if config.rrd or config.rerun_connect:
                 review = ReviewLog(
                     out / f"{stem}.rrd" if config.rrd else None,
@@ -296,6 +307,7 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                 keys,
                 chunk_size=config.chunk_size,
                 flush_period=config.flush_period,
+                mirror=live,
             )
             recorder.write_static_frames(log_time_ns=time.time_ns())
             state.review = review
@@ -345,6 +357,9 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                 state.review.close()
             except Exception:
                 log.exception("identifier: closing the review failed")
+        if live is not None:
+            summary.foxglove_sent = live.sent
+            live.close()
     summary.recorded = dict(recorder.counts) if recorder is not None else {}
     summary.refused = refusals.as_dict()
     summary.dropped = inbox.dropped
