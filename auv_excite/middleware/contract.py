@@ -15,10 +15,22 @@ Conventions, stated once:
 - Values are SI units and radians; maps are keyed by the quantity's name (``delta_rT``,
   ``v``, ``vdot``), as the model names its channels, states and outputs.
 - Non-finite numbers (NaN, inf) are not JSON and are refused on both sides.
+- Messages are frozen msgspec structs (positional or keyword construction, ``==``,
+  ``msgspec.structs.asdict``); :func:`decode` reads a payload into one in a single pass of
+  msgspec's typed decoder, and falls back to a reference path (the document rules of
+  :mod:`auv_excite.core.documents`, then :func:`validate`) for what that pass refuses, so
+  a refusal says which check failed. :func:`encode` writes the bytes of
+  ``json.dumps(d, separators=(",", ":"))`` (ASCII only), fields in declaration order.
+- On Zenoh, each kind's payloads carry the encoding :data:`ENCODINGS` names
+  (``application/json;auv-excite.<kind>/1``); :func:`publisher_options` gives the
+  ``declare_publisher`` arguments, commands express at ``Priority.INTERACTIVE_HIGH``.
 
 A payload that does not parse or does not match its schema raises :class:`ContractError`
 whose ``kind`` says which check failed (``size``, ``utf8``, ``json``, ``schema``); nodes
 count these, record them raw on the ``errors`` key and carry on.
+
+``python bench/bench_contract.py`` times :func:`decode` against the dataclass contract's
+decoder it replaced.
 """
 
 from __future__ import annotations
@@ -27,8 +39,12 @@ import json
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Literal
+
+import msgspec
+import zenoh
+from msgspec import Meta, Struct
 
 from auv_excite.core.documents import DocumentError, loads_json
 from auv_excite.core.errors import AuvExciteError
@@ -52,6 +68,10 @@ __all__ = [
     "encode",
     "decode",
     "validate",
+    "SCHEMA_VERSION",
+    "ENCODINGS",
+    "QOS",
+    "publisher_options",
 ]
 
 #: The message kinds, one key per kind under the vehicle prefix.
@@ -336,11 +356,58 @@ def _floats(d: Mapping[str, Any]) -> dict[str, float]:
 
 
 # --------------------------------------------------------------------------------------
+# Field types of the message structs: the schemas above, as msgspec constraints
+#
+# Every constraint mirrors its schema keyword (``minimum`` → ``ge``, ``maxLength`` →
+# ``max_length``, ``additionalProperties: false`` → ``forbid_unknown_fields``), with two
+# differences:
+#
+# - a number field also takes only values of magnitude below 2^63 (:data:`_FAST_FLOAT`).
+#   msgspec reads an integer literal beyond ±2^63 in a number field as a float, where the
+#   contract refuses it; the bound sends such a payload, and any float of that size (1e30,
+#   which the contract accepts), to the reference path;
+# - the quantity names (the ``_NAME`` pattern: map keys, ``clipped``, ``channels``, a
+#   parameter's ``name``) are checked after the decoder, against the names already seen
+#   (:func:`_names_match`): msgspec's ``pattern`` runs Python's ``re`` once per string,
+#   which made a 6-DOF measurement (14 names) cost 3x its decoding.
+#
+# tests/test_contract_schema.py checks the structs against the schemas.
+
+#: Largest magnitude of a number decoded on msgspec's path [-]; beyond it, the reference path.
+_FAST_FLOAT = 2.0**63
+
+_Float = Annotated[float, Meta(gt=-_FAST_FLOAT, lt=_FAST_FLOAT)]
+_Time = Annotated[float, Meta(ge=0, lt=_FAST_FLOAT)]
+_Count = Annotated[int, Meta(ge=0, le=_INT64_MAX)]
+_Int64 = Annotated[int, Meta(ge=-_INT64_MAX - 1, le=_INT64_MAX)]
+_Name = str  # the _NAME pattern: checked by _names_match, see above
+_Names64 = Annotated[list[_Name], Meta(max_length=64)]
+_Names256 = Annotated[list[_Name], Meta(max_length=256)]
+_Map = Annotated[dict[_Name, _Float], Meta(max_length=64)]
+_TrialId = Annotated[str, Meta(max_length=128)]
+_Str64 = Annotated[str, Meta(max_length=64)]
+_Str128 = Annotated[str, Meta(max_length=128)]
+_Str256 = Annotated[str, Meta(max_length=256)]
+_Str4096 = Annotated[str, Meta(max_length=4096)]
+
+
+class _Message(Struct, frozen=True, forbid_unknown_fields=True):
+    """Base of the message structs: frozen, no fields beyond the schema's."""
+
+    #: Fields that hold quantity names (:data:`_NAME`): map keys, lists of names, or the
+    #: parameters' names.
+    _named: ClassVar[tuple[str, ...]] = ()
+
+    def _dict(self) -> dict:
+        """The JSON object of the message, fields in declaration order."""
+        return msgspec.structs.asdict(self)
+
+
+# --------------------------------------------------------------------------------------
 # Message types
 
 
-@dataclass(frozen=True)
-class Command:
+class Command(_Message):
     """Actuator command from the player (key ``cmd``).
 
     Parameters
@@ -359,14 +426,15 @@ class Command:
         True for the neutral command sent at the end or on an abort.
     """
 
-    seq: int
-    stamp_ns: int
-    trial_id: str
-    t: float
-    u: dict
+    seq: _Count
+    stamp_ns: _Count
+    trial_id: _TrialId
+    t: _Time
+    u: _Map
     neutral: bool = False
 
     kind: ClassVar[str] = "cmd"
+    _named: ClassVar[tuple[str, ...]] = ("u",)
     schema: ClassVar[dict] = _object(
         "auv_excite.Command",
         "Actuator command; u in SI units and radians, keyed by channel name.",
@@ -391,8 +459,7 @@ class Command:
         )
 
 
-@dataclass(frozen=True)
-class Measurement:
+class Measurement(_Message):
     """Noisy outputs and fin feedback from the vehicle (key ``meas``).
 
     Parameters
@@ -419,20 +486,21 @@ class Measurement:
         That command's publication time and the vehicle's receive time [ns]; 0 if none.
     """
 
-    seq: int
-    stamp_ns: int
-    trial_id: str
-    k: int
-    t: float
-    dt: float
-    y: dict
-    u_applied: dict
-    clipped: list = field(default_factory=list)
-    cmd_seq: int = -1
-    cmd_stamp_ns: int = 0
-    cmd_recv_ns: int = 0
+    seq: _Count
+    stamp_ns: _Count
+    trial_id: _TrialId
+    k: _Count
+    t: _Time
+    dt: Annotated[float, Meta(ge=1e-6, le=10.0)]
+    y: _Map
+    u_applied: _Map
+    clipped: _Names64 = []
+    cmd_seq: Annotated[int, Meta(ge=-1, le=_INT64_MAX)] = -1
+    cmd_stamp_ns: _Count = 0
+    cmd_recv_ns: _Count = 0
 
     kind: ClassVar[str] = "meas"
+    _named: ClassVar[tuple[str, ...]] = ("y", "u_applied", "clipped")
     schema: ClassVar[dict] = _object(
         "auv_excite.Measurement",
         "Measured outputs (noise included) and the actuator positions applied.",
@@ -469,8 +537,7 @@ class Measurement:
         )
 
 
-@dataclass(frozen=True)
-class Truth:
+class Truth(_Message):
     """The simulator's hidden truth (key ``truth``); the identifier never uses it.
 
     Parameters
@@ -488,22 +555,26 @@ class Truth:
     y : dict of str to float
         Noise-free outputs [SI].
     theta : dict of str to float or None
-        True parameter values [SI], sent once per trial (and at power-on).
+        True parameter values [SI], sent once per trial (and at power-on). None when the
+        message has none: the field is then left out of the payload (``null`` is refused).
     sigma : dict of str to float or None
         Standard deviation of the measurement noise per output [SI], sent with ``theta``.
     """
 
-    seq: int
-    stamp_ns: int
-    trial_id: str
-    k: int
-    t: float
-    x: dict
-    y: dict
-    theta: dict | None = None
-    sigma: dict | None = None
+    seq: _Count
+    stamp_ns: _Count
+    trial_id: _TrialId
+    k: _Count
+    t: _Time
+    x: _Map
+    y: _Map
+    # typed without None so that the decoder refuses ``null`` (not in the schema); the
+    # default None stands for "left out"
+    theta: _Map = None
+    sigma: _Map = None
 
     kind: ClassVar[str] = "truth"
+    _named: ClassVar[tuple[str, ...]] = ("x", "y", "theta", "sigma")
     schema: ClassVar[dict] = _object(
         "auv_excite.Truth",
         "Simulator truth: state, noise-free outputs, and once per trial the true parameters.",
@@ -534,7 +605,7 @@ class Truth:
         )
 
     def _dict(self) -> dict:
-        d = asdict(self)
+        d = msgspec.structs.asdict(self)
         for name in ("theta", "sigma"):
             if d[name] is None:
                 del d[name]
@@ -544,8 +615,7 @@ class Truth:
 TRIAL_EVENTS = ("start", "end", "aborted")
 
 
-@dataclass(frozen=True)
-class Trial:
+class Trial(_Message):
     """Trial announcement from the player (key ``trial``).
 
     Parameters
@@ -589,26 +659,27 @@ class Trial:
         '' on other events.
     """
 
-    seq: int
-    stamp_ns: int
-    trial_id: str
-    event: str
-    profile_name: str = ""
-    profile_hash: str = ""
-    model: str = ""
-    vehicle: str = ""
-    channels: list = field(default_factory=list)
-    identified: list = field(default_factory=list)
-    sample_period: float = 0.0
-    duration: float = 0.0
-    lead: float = 0.0
-    rate_factor: float = 1.0
-    n_commands: int = 0
-    reason: str = ""
-    design: dict = field(default_factory=dict)
+    seq: _Count
+    stamp_ns: _Count
+    trial_id: Annotated[str, Meta(min_length=1, max_length=128)]
+    event: Literal["start", "end", "aborted"]
+    profile_name: _Str256 = ""
+    profile_hash: _Str128 = ""
+    model: _Str64 = ""
+    vehicle: _Str256 = ""
+    channels: _Names64 = []
+    identified: _Names256 = []
+    sample_period: _Time = 0.0
+    duration: _Time = 0.0
+    lead: _Time = 0.0
+    rate_factor: Annotated[float, Meta(ge=1e-3, le=1e3)] = 1.0
+    n_commands: _Count = 0
+    reason: _Str4096 = ""
+    design: Annotated[dict[str, str | _Int64 | _Float | bool], Meta(max_length=256)] = {}
     profile: str = ""
 
     kind: ClassVar[str] = "trial"
+    _named: ClassVar[tuple[str, ...]] = ("channels", "identified")
     schema: ClassVar[dict] = _object(
         "auv_excite.Trial",
         "Trial start, end or abort, with what is played and how.",
@@ -661,8 +732,7 @@ class Trial:
         )
 
 
-@dataclass(frozen=True)
-class ParameterEstimate:
+class ParameterEstimate(Struct, frozen=True, forbid_unknown_fields=True):
     """One parameter's estimate.
 
     Parameters
@@ -673,12 +743,17 @@ class ParameterEstimate:
         Estimated value [the parameter's unit].
     crlb_std : float
         Cramér-Rao lower bound standard deviation at the estimate [same unit]; may be
-        ``inf`` inside Python when not identifiable, sent as ``null``.
+        ``inf`` inside Python when not identifiable, sent as ``null`` (and ``None`` given
+        here is read as ``inf``).
     """
 
-    name: str
-    estimate: float
-    crlb_std: float
+    name: _Name
+    estimate: _Float
+    crlb_std: Annotated[float, Meta(ge=0, lt=_FAST_FLOAT)] | None
+
+    def __post_init__(self):
+        if self.crlb_std is None:  # the wire's null
+            msgspec.structs.force_setattr(self, "crlb_std", math.inf)
 
 
 _PARAM_SCHEMA = {
@@ -693,8 +768,7 @@ _PARAM_SCHEMA = {
 }
 
 
-@dataclass(frozen=True)
-class Estimate:
+class Estimate(_Message):
     """Parameter estimates from the identifier or the replay (key ``estimate``).
 
     The same shape is printed by ``auv-excite replay --json``.
@@ -721,19 +795,20 @@ class Estimate:
         ``"live"`` (identifier) or ``"replay"``.
     """
 
-    seq: int
-    stamp_ns: int
-    trial_id: str
+    seq: _Count
+    stamp_ns: _Count
+    trial_id: _TrialId
     final: bool
-    t_start: float
-    t_end: float
-    n_samples: int
-    parameters: list
+    t_start: _Time
+    t_end: _Time
+    n_samples: _Count
+    parameters: Annotated[list[ParameterEstimate], Meta(max_length=256)]
     converged: bool
-    message: str = ""
-    source: str = "live"
+    message: _Str4096 = ""
+    source: Literal["live", "replay"] = "live"
 
     kind: ClassVar[str] = "estimate"
+    _named: ClassVar[tuple[str, ...]] = ("parameters",)
     schema: ClassVar[dict] = _object(
         "auv_excite.Estimate",
         "Output-error estimates with their CRLB standard deviations.",
@@ -776,10 +851,14 @@ class Estimate:
         )
 
     def _dict(self) -> dict:
-        d = asdict(self)
+        d = msgspec.structs.asdict(self)
+        params = []
         for p in d["parameters"]:
+            p = msgspec.structs.asdict(p) if isinstance(p, Struct) else dict(p)
             if not math.isfinite(p["crlb_std"]):
                 p["crlb_std"] = None
+            params.append(p)
+        d["parameters"] = params
         return d
 
     def as_dict(self) -> dict:
@@ -787,8 +866,7 @@ class Estimate:
         return self._dict()
 
 
-@dataclass(frozen=True)
-class ErrorReport:
+class ErrorReport(_Message):
     """A payload a node refused, recorded raw (key ``errors`` and the MCAP ``errors`` channel).
 
     Parameters
@@ -809,14 +887,14 @@ class ErrorReport:
         The payload's full length [bytes].
     """
 
-    seq: int
-    stamp_ns: int
-    node: str
-    key: str
-    reason: str
-    detail: str
+    seq: _Count
+    stamp_ns: _Count
+    node: _Str64
+    key: Annotated[str, Meta(max_length=1024)]
+    reason: Annotated[str, Meta(max_length=32)]
+    detail: _Str4096
     payload_b64: str
-    payload_len: int
+    payload_len: _Count
 
     kind: ClassVar[str] = "errors"
     schema: ClassVar[dict] = _object(
@@ -852,6 +930,37 @@ MESSAGE_TYPES: dict[str, type] = {
     c.kind: c for c in (Command, Measurement, Truth, Trial, Estimate, ErrorReport)
 }
 
+#: msgspec's typed JSON decoder per kind: parse and check in one pass.
+_DECODERS = {kind: msgspec.json.Decoder(cls) for kind, cls in MESSAGE_TYPES.items()}
+
+#: Quantity names that matched :data:`_NAME`, kept to check a name once, not per message
+#: (at most :data:`_KNOWN_NAMES_MAX`; a name beyond is matched each time it comes).
+_KNOWN_NAMES: set[str] = set()
+_KNOWN_NAMES_MAX = 4096
+
+
+def _names_match(msg: _Message) -> bool:
+    """Whether every quantity name in ``msg`` matches :data:`_NAME` (``propertyNames`` of
+    the maps, ``items`` of the name lists, a parameter's ``name``)."""
+    for attr in msg._named:
+        names = getattr(msg, attr)
+        if attr == "parameters":
+            names = [p.name for p in names]
+        if not names or _KNOWN_NAMES.issuperset(names):
+            continue
+        for name in names:
+            if name not in _KNOWN_NAMES:
+                if not _NAME_RE.search(name):  # re.search, as validate and jsonschema do
+                    return False
+                if len(_KNOWN_NAMES) < _KNOWN_NAMES_MAX:
+                    _KNOWN_NAMES.add(name)
+    return True
+
+
+#: The encoder of every payload: compact, ASCII-only (``\uXXXX`` escapes), NaN refused; the
+#: bytes are those of ``json.dumps(d, separators=(",", ":"), allow_nan=False)``.
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
 
 def schema_of(kind: str) -> dict:
     """The JSON Schema of message kind ``kind`` (one of :data:`KINDS`)."""
@@ -865,12 +974,12 @@ def schema_json(kind: str) -> bytes:
     return json.dumps(schema_of(kind), sort_keys=True).encode()
 
 
-def _to_dict(msg: Any) -> dict:
-    return msg._dict() if hasattr(msg, "_dict") else asdict(msg)
-
-
 def encode(msg: Any) -> bytes:
-    """Serialise a message to its JSON payload, after checking it against its schema.
+    """Serialise a message to its JSON payload, refusing one that :func:`decode` would refuse.
+
+    The payload is checked as a receiver checks it (:func:`decode` without its size limit,
+    which is the transport's), so a message whose fields do not fit the schema, a number
+    that is not finite or an integer beyond ±2^63 raises here instead of being sent.
 
     Parameters
     ----------
@@ -880,26 +989,46 @@ def encode(msg: Any) -> bytes:
     Returns
     -------
     bytes
-        Compact UTF-8 JSON.
+        Compact UTF-8 JSON (ASCII only), fields in declaration order.
+
+    Raises
+    ------
+    ContractError
+        ``kind`` ``"key"`` for an object that is no contract message, else ``"schema"``.
     """
     kind = getattr(type(msg), "kind", None)
     if kind not in MESSAGE_TYPES or not isinstance(msg, MESSAGE_TYPES[kind]):
         raise ContractError("key", f"cannot encode {type(msg).__name__}; not a contract message")
-    d = _to_dict(msg)
-    validate(d, MESSAGE_TYPES[kind].schema)
+    d = msg._dict()
     try:
-        return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
-    except ValueError as exc:  # a non-finite number slipped past the schema
+        data = _JSON.encode(d).encode()
+    except (TypeError, ValueError) as exc:  # NaN, or a value JSON has no form for
+        validate(d, MESSAGE_TYPES[kind].schema, kind)  # says which field, if it can
         raise ContractError("schema", f"{kind}: {exc}") from None
+    try:
+        fast = _names_match(_DECODERS[kind].decode(data))
+    except MemoryError:
+        raise
+    except Exception:  # refused or beyond the fast path
+        fast = False
+    if not fast:  # the reference path decides
+        _decode_reference(kind, data, max(len(data), MAX_PAYLOAD_BYTES))
+    return data
 
 
 def decode(kind: str, payload: bytes | bytearray | memoryview | str) -> Any:
     """Parse and validate a payload of message kind ``kind``: the wire's decoding boundary.
 
-    Nothing a payload contains raises past this function except :class:`ContractError`:
-    the text rules are those of :mod:`auv_excite.core.documents` (size, UTF-8, JSON without
-    NaN/Infinity, nesting depth, integers within ±2^63, finite numbers), then the schema;
-    any other failure on the way is a refusal of kind ``"schema"`` too.
+    Nothing a payload contains raises past this function except :class:`ContractError`.
+    A payload is read in one pass by msgspec's typed decoder into the message struct, then
+    its quantity names are matched (against those seen before, else :data:`_NAME`). One
+    that the decoder refuses, with a name that does not match, a number of magnitude 2^63
+    or more, or an integer written as a float (``"seq": 1.0``, an integer in JSON Schema
+    2020-12), is read again by the reference path: the text rules of
+    :mod:`auv_excite.core.documents` (size, UTF-8, JSON without NaN/Infinity, nesting
+    depth, integers within ±2^63, finite numbers), then :func:`validate` against the
+    schema, which accepts it or says what is wrong. Both paths accept the same payloads
+    and give the same message (tests/test_contract_schema.py).
 
     Parameters
     ----------
@@ -910,20 +1039,54 @@ def decode(kind: str, payload: bytes | bytearray | memoryview | str) -> Any:
 
     Returns
     -------
-    The message dataclass of ``kind``.
+    The message struct of ``kind``.
 
     Raises
     ------
     ContractError
         With ``kind`` ``"size"`` (over :data:`MAX_PAYLOAD_BYTES`), ``"utf8"``, ``"json"``
-        (not JSON, NaN/Infinity, or nested too deeply) or ``"schema"`` (an integer beyond
-        ±2^63 or a number beyond the floats included).
+        (not JSON, NaN/Infinity, or nested too deeply) or ``"schema"`` (not the schema, an
+        integer beyond ±2^63 or a number beyond the floats included); ``"key"`` for an
+        unknown ``kind``.
+
+    Examples
+    --------
+    >>> decode("cmd", b'{"seq":0,"stamp_ns":5,"trial_id":"t","t":0.5,"u":{"delta_r":0.1}}')
+    Command(seq=0, stamp_ns=5, trial_id='t', t=0.5, u={'delta_r': 0.1}, neutral=False)
+    >>> decode("cmd", b'{"seq":1.0,"stamp_ns":5,"trial_id":"t","t":0.5,"u":{}}').seq
+    1
+    >>> try:
+    ...     decode("cmd", b'{"seq":-1,"stamp_ns":5,"trial_id":"t","t":0.5,"u":{}}')
+    ... except ContractError as exc:
+    ...     print(exc.kind, "|", exc)
+    schema | cmd.seq: -1 < minimum 0
     """
-    cls = MESSAGE_TYPES.get(kind)
-    if cls is None:
+    decoder = _DECODERS.get(kind)
+    if decoder is None:
         raise ContractError("key", f"unknown message kind {kind!r}; allowed: {KINDS}")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ContractError(
+            "size", f"{kind}: {len(payload)} bytes exceeds the limit of {MAX_PAYLOAD_BYTES}"
+        )
     try:
-        doc = loads_json(payload, what=kind, max_bytes=MAX_PAYLOAD_BYTES, max_depth=_MAX_DEPTH)
+        msg = decoder.decode(payload)
+    except MemoryError:
+        raise
+    except Exception:  # refused or beyond the fast path: the reference path decides
+        msg = None
+    if msg is not None and _names_match(msg):
+        return msg
+    return _decode_reference(kind, payload)
+
+
+def _decode_reference(
+    kind: str, payload: bytes | bytearray | memoryview | str, max_bytes: int = MAX_PAYLOAD_BYTES
+) -> Any:
+    """:func:`decode` by the reference path: :func:`~auv_excite.core.documents.loads_json`,
+    :func:`validate`, then the struct built field by field (``int()`` of an integral float)."""
+    cls = MESSAGE_TYPES[kind]
+    try:
+        doc = loads_json(payload, what=kind, max_bytes=max_bytes, max_depth=_MAX_DEPTH)
     except DocumentError as exc:
         # the contract's refusal kinds: too deep is not JSON we read, and a number beyond
         # the range of its type breaks the schema
@@ -940,3 +1103,57 @@ def decode(kind: str, payload: bytes | bytearray | memoryview | str) -> Any:
         raise
     except Exception as exc:  # a value the schema let through that the message cannot hold
         raise ContractError("schema", f"{kind}: {type(exc).__name__}: {str(exc)[:200]}") from None
+
+
+# --------------------------------------------------------------------------------------
+# Zenoh: payload encoding and QoS per kind
+
+#: Version of the message schemas, named in each payload's Zenoh encoding [-].
+SCHEMA_VERSION = 1
+
+#: Zenoh encoding of each kind's payloads: JSON with the kind's schema named, e.g.
+#: ``application/json;auv-excite.meas/1`` (what zenoh-python 1.x writes for
+#: ``zenoh.Encoding.APPLICATION_JSON.with_schema("auv-excite.meas/1")``).
+ENCODINGS: dict[str, str] = {
+    kind: f"application/json;auv-excite.{kind}/{SCHEMA_VERSION}" for kind in KINDS
+}
+
+#: Zenoh QoS per kind, by zenoh-python 1.x names (``zenoh.Priority`` members): commands go
+#: out express (not batched) at a priority above the data's; every other kind takes Zenoh's
+#: defaults (priority ``DATA``, congestion control ``DROP``, not express).
+QOS: dict[str, dict[str, Any]] = {
+    kind: ({"priority": "INTERACTIVE_HIGH", "express": True} if kind == "cmd" else {})
+    for kind in KINDS
+}
+
+
+def publisher_options(kind: str) -> dict[str, Any]:
+    """Keyword arguments of ``session.declare_publisher(key, **publisher_options(kind))``.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`KINDS`.
+
+    Returns
+    -------
+    dict
+        ``encoding`` (a ``zenoh.Encoding`` of :data:`ENCODINGS`), and for ``cmd``
+        ``priority`` (``zenoh.Priority.INTERACTIVE_HIGH``) and ``express`` (True).
+
+    Examples
+    --------
+    >>> sorted(publisher_options("cmd"))
+    ['encoding', 'express', 'priority']
+    >>> str(publisher_options("meas")["encoding"])
+    'application/json;auv-excite.meas/1'
+    """
+    if kind not in KINDS:
+        raise ContractError("key", f"unknown message kind {kind!r}; allowed: {KINDS}")
+    qos = QOS[kind]
+    opts: dict[str, Any] = {"encoding": zenoh.Encoding(ENCODINGS[kind])}
+    if "priority" in qos:
+        opts["priority"] = getattr(zenoh.Priority, qos["priority"])
+    if "express" in qos:
+        opts["express"] = bool(qos["express"])
+    return opts
