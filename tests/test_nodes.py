@@ -401,7 +401,7 @@ def test_an_unexpected_estimator_error_fails_the_final_estimate_and_keeps_the_wo
 
     calls = []
 
-    def broken(model, data):
+    def broken(model, data, nuisances=None):  # the signature of identify
         calls.append(data)
         raise RuntimeError("boom")
 
@@ -457,7 +457,11 @@ def test_identifier_reviews_only_its_trial_and_survives_error_reports(review_spy
         _log_review(review, msg, None, kind)  # before its trial: nothing
         _log_review(review, msg, trial, kind)
     assert review.samples["outputs/v/measured"] == [(0.0, 0.0)]  # its measurement only
-    assert review.events == ["trial tr start"]
+    # the refusal is an event of the review (once its trial is reviewed), then the start
+    assert review.events == [
+        "sim refused a payload on auv/hydrolab300/cmd (schema, 3 bytes): bad",
+        "trial tr start",
+    ]
     review.close()
 
 
