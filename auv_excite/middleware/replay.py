@@ -15,7 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.middleware.contract import Estimate, Measurement, Trial, Truth
+from auv_excite.middleware.contract import (
+    KINDS,
+    Estimate,
+    Measurement,
+    Trial,
+    Truth,
+    publisher_options,
+)
 from auv_excite.middleware.nodes.common import check_rate_factor, sleep_until
 from auv_excite.middleware.nodes.estimating import (
     assemble,
@@ -239,7 +246,8 @@ def publish_log(log: LogContents, settings, *, rate_factor: float = 1.0, stop=No
                 break
             pub = pubs.get(m.topic)
             if pub is None:
-                pub = pubs[m.topic] = session.declare_publisher(m.topic)
+                options = publisher_options(m.kind) if m.kind in KINDS else {}
+                pub = pubs[m.topic] = session.declare_publisher(m.topic, **options)
             pub.put(m.data)
             n += 1
     return n

@@ -34,6 +34,7 @@ from auv_excite.middleware.contract import (
     Keys,
     decode,
     encode,
+    publisher_options,
 )
 
 __all__ = [
@@ -506,7 +507,7 @@ class ErrorReporter:
 
     def __init__(self, session, keys: Keys, node: str, max_rate: float = 20.0):
         self.node = node
-        self._pub = SeqPublisher(session, keys.errors)
+        self._pub = SeqPublisher(session, keys.errors, **publisher_options("errors"))
         self._min_gap_ns = int(1e9 / max_rate)
         self._last_ns = 0
         self.sent = 0

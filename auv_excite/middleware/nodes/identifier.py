@@ -36,6 +36,7 @@ from auv_excite.middleware.contract import (
     check_trial_id,
     decode,
     encode,
+    publisher_options,
 )
 from auv_excite.middleware.live import LiveView
 from auv_excite.middleware.nodes.common import Inbox, Item, NodeExit, Refusals, is_finite_number
@@ -194,6 +195,7 @@ class _Estimator(threading.Thread):
         # Remote only: the worker records its own estimates from put_local, not twice.
         self.pub = session.declare_publisher(
             keys.estimate,
+            **publisher_options("estimate"),
             allowed_destination=zenoh.Locality.REMOTE,
             congestion_control=zenoh.CongestionControl.BLOCK,
         )

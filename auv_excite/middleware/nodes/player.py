@@ -41,7 +41,14 @@ import numpy as np
 import zenoh
 
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.middleware.contract import Command, Keys, Measurement, Trial, check_trial_id
+from auv_excite.middleware.contract import (
+    Command,
+    Keys,
+    Measurement,
+    Trial,
+    check_trial_id,
+    publisher_options,
+)
 from auv_excite.middleware.nodes.common import (
     Inbox,
     Item,
@@ -490,12 +497,13 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
     with open_session(config.zenoh) as session:
         sub = session.declare_subscriber(keys.meas, inbox.callback)
         live_sub = session.liveliness().declare_subscriber(keys.nodes, live_inbox.callback)
-        cmd_pub = SeqPublisher(session, keys.cmd)
+        cmd_pub = SeqPublisher(session, keys.cmd, **publisher_options("cmd"))  # express, high
 
         # Trial announcements are rare and must arrive: block rather than drop when full.
         trial_pub = SeqPublisher(
-            session, keys.trial, congestion_control=zenoh.CongestionControl.BLOCK
-        )
+            session, keys.trial, **publisher_options("trial"),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )  # fmt: skip
         started: list[bytes] = []  # the start payload, once announced
 
         def answer(query) -> None:  # on Zenoh's thread: reply with what is there, never raise

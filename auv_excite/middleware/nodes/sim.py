@@ -36,7 +36,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.middleware.contract import Command, Keys, Measurement, Trial, Truth
+from auv_excite.middleware.contract import (
+    Command,
+    Keys,
+    Measurement,
+    Trial,
+    Truth,
+    publisher_options,
+)
 from auv_excite.middleware.nodes.common import (
     ErrorReporter,
     Item,
@@ -297,8 +304,8 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
             RingSubscription(session, keys.trial, config.ring_size),
             RingSubscription(session, keys.cmd, config.ring_size),
         ]
-        meas_pub = SeqPublisher(session, keys.meas)
-        truth_pub = SeqPublisher(session, keys.truth)
+        meas_pub = SeqPublisher(session, keys.meas, **publisher_options("meas"))
+        truth_pub = SeqPublisher(session, keys.truth, **publisher_options("truth"))
         reporter = ErrorReporter(session, keys, "sim")
         token = session.liveliness().declare_token(keys.node("sim"))
         x = x_start.copy()
