@@ -41,6 +41,7 @@ __all__ = [
     "EstimationResult",
     "add_estimate_arguments",
     "estimate",
+    "fit_problem",
     "load_measurement",
     "run_estimate_cli",
     "save_measurement",
@@ -263,6 +264,10 @@ class _Problem:
             self._ykey, self._y = key, y
         return self._y
 
+    def residual_rms(self, theta):
+        """RMS of ``z − y(θ)`` per output channel."""
+        return _rms(self.z - self.outputs(theta))
+
     def residuals(self, x):
         y = self.outputs(x * self.scale)
         r = ((y - self.z) * self.inv_sigma).ravel()
@@ -368,13 +373,42 @@ def estimate(
     (True, True)
     """
     u, z, dt, theta0, sigma = _check_data(model, u, z, dt, theta0, sigma)
-    p = model.n_parameters
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
     prob = _Problem(model, u, z, dt, scale, substeps)
+    return fit_problem(
+        prob, model, theta0, sigma, estimate_noise=estimate_noise, ftol=ftol, xtol=xtol,
+        gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
+        max_noise_iterations=max_noise_iterations,
+    )  # fmt: skip
+
+
+def fit_problem(
+    prob,
+    model,
+    theta0: np.ndarray,
+    sigma,
+    *,
+    estimate_noise: bool,
+    ftol: float,
+    xtol: float,
+    gtol: float,
+    max_nfev: int | None,
+    noise_rtol: float,
+    max_noise_iterations: int,
+    output_names=None,
+) -> EstimationResult:
+    """The output-error fit of :func:`estimate` on any problem ``prob`` that has
+    ``scale`` [p], ``inv_sigma`` [ny] (set here), ``outputs(theta)``, ``evaluate(theta)``,
+    ``residuals(x)``, ``jacobian(x)`` (scaled parameters ``x = θ / scale``) and
+    ``residual_rms(theta)`` [ny] (RMS of z − y per output channel): the noise relaxation,
+    Levenberg–Marquardt and the CRLB at the estimate, shared with
+    :mod:`auv_excite.multirate`."""
+    p = model.n_parameters
+    scale = prob.scale
     estimate_noise = estimate_noise or sigma is None
     if sigma is None:
-        sigma = _rms(z - prob.outputs(theta0))
+        sigma = prob.residual_rms(theta0)
         if not np.all(np.isfinite(sigma) & (sigma > 0)):
             sigma = np.where(np.isfinite(sigma) & (sigma > 0), sigma, 1.0)
     x = theta0 / scale
@@ -390,7 +424,7 @@ def estimate(
         x = sol.x
         if not estimate_noise or sol.status < 0:
             break
-        new_sigma = _rms(z - prob.outputs(x * scale))
+        new_sigma = prob.residual_rms(x * scale)
         if not np.all(np.isfinite(new_sigma) & (new_sigma > 0)):
             break
         change = np.max(np.abs(new_sigma - sigma) / sigma)
@@ -404,7 +438,7 @@ def estimate(
     # at max_noise_iterations before settling).
     prob.inv_sigma = 1.0 / sigma
     theta = x * scale
-    y, _ = prob.evaluate(theta)
+    prob.evaluate(theta)
     r = prob.residuals(x)
     cost = 0.5 * float(r @ r)
     fim, crlb = _crlb(prob.jacobian(x), scale)
@@ -423,9 +457,9 @@ def estimate(
         theta=theta,
         crlb_std=crlb,
         theta0=theta0,
-        output_names=tuple(model.output_names),
+        output_names=tuple(model.output_names if output_names is None else output_names),
         sigma=np.asarray(sigma, dtype=float),
-        residual_rms=_rms(z - y),
+        residual_rms=prob.residual_rms(theta),
         cost=cost,
         nfev=int(total_nfev),
         njev=int(total_njev),
@@ -620,7 +654,9 @@ def _measurement_csv(text: str, path):
 
 def add_estimate_arguments(parser) -> None:
     """Add the arguments of ``auv-excite estimate PROFILE MEASUREMENT`` to ``parser``."""
-    parser.add_argument("profile", help="profile JSON (model, vehicle, inputs, time grid)")
+    parser.add_argument(
+        "profile", nargs="?", help="profile JSON (model, vehicle, inputs, grid); not with --log"
+    )
     parser.add_argument(
         "measurement",
         nargs="?",
