@@ -1,0 +1,553 @@
+"""Output error on irregular, multi-rate samples: each output compared at its own stamp.
+
+Real sensors sample at their own rates (IMU 50–200 Hz, DVL 2–8 Hz, fin feedback 20 Hz),
+with jitter and dropouts. Nothing here is resampled onto a grid that would invent data:
+
+- the **events** are the window start, every input stamp and every output stamp (their
+  union, sorted); the model is integrated from event to event with one RK4 step of the
+  event spacing (MODEL.md §6's scheme with a variable step), an interval longer than
+  ``max_step`` split into equal RK4 steps of at most that length (integration points, no
+  data);
+- the **inputs** are held from their stamps to the next (zero-order hold), each channel on
+  its own stamps: the value at an event is the channel's last sample at or before it;
+- each **output sample** is compared with the model's output at its own stamp, y(t_i) =
+  g(x(t_i), u(t_i)); channels with different rates, dropouts and jitter are used as they are;
+- σ of each channel is estimated from its own residuals (or given), and the Cramér–Rao
+  bound is that of the samples actually used: M = Σ_i s_iᵀ s_i / σ_c(i)².
+
+The fit itself (noise relaxation, Levenberg–Marquardt on scaled parameters, the CRLB) is
+:func:`auv_excite.estimation.fit_problem`, the one :func:`auv_excite.estimation.estimate`
+uses; on a uniform grid with every channel at every sample this gives its numbers (to
+rounding, ``tests/test_ingest_multirate.py``). Sensitivities are exact: forward-mode autodiff
+(``jax.jacfwd``) through the variable-step RK4 scan.
+
+The simulation starts at the window start from ``x0`` (default the model's rest or trim
+state): the window should begin where the vehicle is in that state, or ``x0`` be given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from auv_excite._jax import fenced, jax, jnp
+from auv_excite.errors import AuvExciteError
+from auv_excite.estimation import (  # the same LM residual conventions as estimate()
+    _BLOWUP_RESIDUAL,
+    _EAGER_JACOBIAN_MAX_P,
+    EstimationError,
+    EstimationResult,
+    fit_problem,
+)
+from auv_excite.information import crlb_std
+from auv_excite.simulation import _compiled, rk4_step
+
+__all__ = [
+    "EventGrid",
+    "MultiRateData",
+    "MultiRateError",
+    "MultiRateInformation",
+    "estimate_multirate",
+    "event_grid",
+    "multirate_information",
+    "simulate_events",
+]
+
+
+class MultiRateError(EstimationError):
+    """Multi-rate data that cannot be used: shapes, order, channels the model lacks."""
+
+
+def _f64(a, what: str) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.ndim != 1:
+        raise MultiRateError(f"{what}: expected a 1-D array, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise MultiRateError(f"{what}: has non-finite values (NaN or inf)")
+    return a
+
+
+@dataclass(frozen=True)
+class MultiRateData:
+    """Sampled inputs and outputs, each channel on its own stamps.
+
+    Attributes
+    ----------
+    input_names : tuple of str
+        Model input channels.
+    input_times : tuple of ndarray [k_j]
+        Stamps of each input channel [s], non-decreasing; the value holds from its stamp.
+    input_values : tuple of ndarray [k_j]
+        Input values [SI: rad, N].
+    output_names : tuple of str
+        Model output channels.
+    output_times : tuple of ndarray [n_c]
+        Stamps of each output channel [s], non-decreasing.
+    output_values : tuple of ndarray [n_c]
+        Measured outputs [SI].
+    t_start : float or None
+        Where the simulation starts [s]; default the latest first stamp of the inputs.
+    """
+
+    input_names: tuple
+    input_times: tuple
+    input_values: tuple
+    output_names: tuple
+    output_times: tuple
+    output_values: tuple
+    t_start: float | None = None
+
+    def __post_init__(self):
+        for role in ("input", "output"):
+            names = tuple(getattr(self, f"{role}_names"))
+            times = tuple(getattr(self, f"{role}_times"))
+            values = tuple(getattr(self, f"{role}_values"))
+            if not names or len(set(names)) != len(names):
+                raise MultiRateError(f"{role}_names: expected distinct names, got {list(names)}")
+            if not (len(times) == len(values) == len(names)):
+                raise MultiRateError(
+                    f"{role}s: {len(names)} names, {len(times)} time arrays and "
+                    f"{len(values)} value arrays"
+                )
+            ts, vs = [], []
+            for n, t, v in zip(names, times, values):
+                t, v = _f64(t, f"{role} {n!r} times"), _f64(v, f"{role} {n!r} values")
+                if t.shape != v.shape or t.size == 0:
+                    raise MultiRateError(
+                        f"{role} {n!r}: {t.size} times and {v.size} values (need as many, ≥ 1)"
+                    )
+                if np.any(np.diff(t) < 0):
+                    i = int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
+                    raise MultiRateError(
+                        f"{role} {n!r}: times go backwards at sample {i} ({t[i]} s after "
+                        f"{t[i - 1]} s)"
+                    )
+                ts.append(t)
+                vs.append(v)
+            object.__setattr__(self, f"{role}_names", names)
+            object.__setattr__(self, f"{role}_times", tuple(ts))
+            object.__setattr__(self, f"{role}_values", tuple(vs))
+
+    @classmethod
+    def uniform(cls, model, u, z, dt: float, *, output_names=None) -> MultiRateData:
+        """The data of :func:`auv_excite.estimation.estimate` (every channel at t = k dt)."""
+        u = np.asarray(u, dtype=float).reshape(len(u), -1)
+        z = np.asarray(z, dtype=float).reshape(len(z), -1)
+        names = tuple(output_names or model.output_names)
+        t_u, t_z = dt * np.arange(u.shape[0]), dt * np.arange(z.shape[0])
+        return cls(
+            tuple(model.input_names), (t_u,) * u.shape[1], tuple(u.T),
+            names, (t_z,) * len(names), tuple(z.T), 0.0,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class EventGrid:
+    """The integration events of a multi-rate data set and where each sample sits.
+
+    Attributes
+    ----------
+    t : ndarray [E]
+        Event times [s], increasing.
+    h : ndarray [E]
+        Step from each event to the next [s] (0 after the last).
+    u : ndarray [E, m]
+        Input held from each event, model channel order [SI].
+    output_names : tuple of str
+        The outputs used, in the model's order.
+    output_index : ndarray of int [ny_used]
+        Their index among the model's outputs.
+    obs_event, obs_channel : ndarray of int [n]
+        Event and used-output index of each sample (sorted by event, then channel).
+    z : ndarray [n]
+        The measured value of each sample [SI].
+    left_out : dict of str to int
+        Output samples before the simulation start (or of no use), per channel.
+    input_gaps : tuple of (str, float, float)
+        Input channel, and the stamps [s] either side of a gap (spacing above 1.5 times the
+        channel's median) across which its value changed: the change happened somewhere in
+        between, and the held value is the old one until the later stamp.
+    """
+
+    t: np.ndarray
+    h: np.ndarray
+    u: np.ndarray
+    output_names: tuple
+    output_index: np.ndarray
+    obs_event: np.ndarray
+    obs_channel: np.ndarray
+    z: np.ndarray
+    left_out: dict
+    input_gaps: tuple = ()
+
+    @property
+    def n_samples(self) -> np.ndarray:
+        """Samples used per output channel."""
+        return np.bincount(self.obs_channel, minlength=len(self.output_names))
+
+
+def event_grid(model, data: MultiRateData, *, max_step: float | None = 0.05) -> EventGrid:
+    """The events, held inputs and sample positions of ``data`` for ``model``.
+
+    Parameters
+    ----------
+    model : Model
+    data : MultiRateData
+    max_step : float or None
+        Longest RK4 step [s]; a longer interval between events is split into equal steps
+        (None: never split). A 1e-9 relative margin keeps a grid of exactly ``max_step``
+        unsplit.
+    """
+    if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
+        raise MultiRateError(f"max_step: expected a positive step [s] or None, got {max_step}")
+    lacking = [n for n in model.input_names if n not in data.input_names]
+    if lacking:
+        raise MultiRateError(
+            f"the data lack input channel(s) {lacking} of the model (inputs "
+            f"{list(model.input_names)}); the data have {list(data.input_names)}"
+        )
+    extra = [n for n in data.output_names if n not in model.output_names]
+    if extra:
+        raise MultiRateError(
+            f"the {model.kind} model has no output(s) {extra}; it has {list(model.output_names)}"
+        )
+    in_idx = [data.input_names.index(n) for n in model.input_names]
+    t_in = [data.input_times[i] for i in in_idx]
+    v_in = [data.input_values[i] for i in in_idx]
+    t0 = max(float(t[0]) for t in t_in)
+    if data.t_start is not None:
+        t0 = max(t0, float(data.t_start))
+    used = [n for n in model.output_names if n in data.output_names]
+    left_out = {}
+    kept_t, kept_z = [], []
+    for n in used:
+        j = data.output_names.index(n)
+        t, z = data.output_times[j], data.output_values[j]
+        keep = t >= t0
+        left_out[n] = int(np.count_nonzero(~keep))
+        kept_t.append(t[keep])
+        kept_z.append(z[keep])
+    if not any(t.size for t in kept_t):
+        raise MultiRateError(
+            f"no output sample at or after the simulation start {t0:.6g} s (the latest first "
+            "input stamp); the inputs must be known from before the outputs"
+        )
+    t_end = max(float(t[-1]) for t in kept_t if t.size)
+    nodes = [np.array([t0])] + [t[(t > t0) & (t <= t_end)] for t in t_in] + kept_t
+    events = np.unique(np.concatenate(nodes))
+    if max_step is not None and events.size > 1:
+        gaps = np.diff(events)
+        k = np.maximum(np.ceil(gaps / max_step * (1.0 - 1e-9)), 1).astype(int)
+        if np.any(k > 1):
+            i = np.repeat(np.arange(gaps.size), k)
+            j = np.arange(i.size) - np.repeat(np.cumsum(k) - k, k)
+            events = np.append(events[i] + gaps[i] * (j / k[i]), events[-1])
+    u = np.column_stack(
+        [v[np.searchsorted(t, events, side="right") - 1] for t, v in zip(t_in, v_in)]
+    )
+    h = np.append(np.diff(events), 0.0)
+    ev = np.concatenate([np.searchsorted(events, t) for t in kept_t])
+    ch = np.concatenate([np.full(t.size, c) for c, t in enumerate(kept_t)])
+    z = np.concatenate(kept_z)
+    order = np.lexsort((ch, ev))
+    gaps = []
+    for name, t, v in zip(model.input_names, t_in, v_in):
+        sel = (t >= t0) & (t <= t_end)
+        ts, vs = t[sel], v[sel]
+        if ts.size > 2:
+            dt = np.diff(ts)
+            big = np.flatnonzero((dt > 1.5 * np.median(dt)) & (np.diff(vs) != 0))
+            gaps.extend((name, float(ts[i]), float(ts[i + 1])) for i in big)
+    return EventGrid(
+        events, h, u, tuple(used), np.array([model.output_names.index(n) for n in used]),
+        ev[order], ch[order], z[order], left_out, tuple(gaps),
+    )  # fmt: skip
+
+
+def _trajectory(model):
+    """Traced (theta, u [E, m], h [E], x0, out_ev [n], out_ch [n]) -> y at the samples [n]."""
+
+    def outputs(theta, u, h, x0, out_ev, out_ch):
+        aux = model.prepare(theta)
+
+        def rhs(x, ui):
+            return model.rhs(x, ui, aux)
+
+        def step(carry, inp):
+            x, i = carry
+            ui, hi = inp
+            with fenced(i >= 0):
+                y = model.observe(x, ui, aux)
+                xn = rk4_step(rhs, x, ui, hi)
+            return (xn, i + 1), y
+
+        _, ys = jax.lax.scan(step, (x0, jnp.int32(0)), (u, h))
+        return ys[out_ev, out_ch]
+
+    return outputs
+
+
+def _functions(model):
+    def build():
+        traj = _trajectory(model)
+
+        def with_sens(theta, *args):
+            def f(th):
+                y = traj(th, *args)
+                return y, y
+
+            S, y = jax.jacfwd(f, has_aux=True)(theta)
+            return y, S
+
+        return jax.jit(traj), jax.jit(with_sens)
+
+    return _compiled(model, ("multirate",), build)
+
+
+def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivities=False):
+    """Model outputs at the samples of ``grid`` [n] (and ∂y/∂θ [n, p])."""
+    theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
+    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
+    if x0.shape != (model.n_states,) or not np.all(np.isfinite(x0)):
+        raise MultiRateError(
+            f"x0: expected {model.n_states} finite values ({list(model.state_names)}), "
+            f"got shape {x0.shape}"
+        )
+    primal, sens = _functions(model)
+    args = (
+        jnp.asarray(theta), jnp.asarray(grid.u), jnp.asarray(grid.h), jnp.asarray(x0),
+        jnp.asarray(grid.obs_event), jnp.asarray(grid.output_index[grid.obs_channel]),
+    )  # fmt: skip
+    if sensitivities:
+        y, S = sens(*args)
+        return np.asarray(y), np.asarray(S)
+    return np.asarray(primal(*args))
+
+
+class _MultiRateProblem:
+    """Weighted residuals of the samples of an event grid and their exact Jacobian."""
+
+    def __init__(self, model, grid: EventGrid, x0, scale):
+        self.model, self.grid, self.x0, self.scale = model, grid, x0, scale
+        self.inv_sigma = None
+        self._key = self._ykey = None
+        self._value = self._y = None
+
+    def evaluate(self, theta):
+        key = theta.tobytes()
+        if key != self._key:
+            y, S = simulate_events(self.model, self.grid, theta, x0=self.x0, sensitivities=True)
+            self._key, self._value = key, (y, S)
+        return self._value
+
+    def outputs(self, theta):
+        key = theta.tobytes()
+        if key == self._key:
+            return self._value[0]
+        if self.scale.size <= _EAGER_JACOBIAN_MAX_P:
+            return self.evaluate(theta)[0]
+        if key != self._ykey:
+            self._ykey, self._y = key, simulate_events(self.model, self.grid, theta, x0=self.x0)
+        return self._y
+
+    def residual_rms(self, theta):
+        e = self.grid.z - self.outputs(theta)
+        ch = self.grid.obs_channel
+        k = len(self.grid.output_names)
+        return np.sqrt(np.bincount(ch, e**2, k) / np.bincount(ch, minlength=k))
+
+    def _weights(self):
+        return self.inv_sigma[self.grid.obs_channel]
+
+    def residuals(self, x):
+        r = (self.outputs(x * self.scale) - self.grid.z) * self._weights()
+        if not np.all(np.isfinite(r)):
+            return np.full(r.size, _BLOWUP_RESIDUAL)
+        return r
+
+    def jacobian(self, x):
+        _, S = self.evaluate(x * self.scale)
+        J = S * self._weights()[:, None] * self.scale
+        if not np.all(np.isfinite(J)):
+            return np.zeros_like(J)
+        return J
+
+
+def _start(model, theta0):
+    p = model.n_parameters
+    theta0 = model.theta_nominal if theta0 is None else np.asarray(theta0, dtype=float)
+    if theta0.shape != (p,) or not np.all(np.isfinite(theta0)):
+        raise MultiRateError(
+            f"theta0: expected {p} finite values ({list(model.parameter_names)}), got "
+            f"{theta0.tolist() if theta0.size < 50 else theta0.shape}"
+        )
+    return theta0
+
+
+def _sigma(sigma, names):
+    if sigma is None:
+        return None
+    if isinstance(sigma, dict):
+        missing = [n for n in names if n not in sigma]
+        if missing:
+            raise MultiRateError(f"sigma: no value for output(s) {missing}")
+        sigma = [sigma[n] for n in names]
+    s = np.broadcast_to(np.asarray(sigma, dtype=float), (len(names),)).copy()
+    if not np.all(np.isfinite(s) & (s > 0)):
+        raise MultiRateError(f"sigma: expected a positive noise std per output {list(names)}")
+    return s
+
+
+def estimate_multirate(
+    model,
+    data: MultiRateData,
+    *,
+    theta0=None,
+    sigma=None,
+    estimate_noise: bool = False,
+    x0=None,
+    max_step: float | None = 0.05,
+    ftol: float = 1e-10,
+    xtol: float = 1e-10,
+    gtol: float = 1e-10,
+    max_nfev: int | None = None,
+    noise_rtol: float = 1e-3,
+    max_noise_iterations: int = 10,
+) -> EstimationResult:
+    """Output-error fit of ``model`` to multi-rate, irregular samples (module docstring).
+
+    Parameters
+    ----------
+    model : Model
+    data : MultiRateData
+        Inputs and outputs on their own stamps [s], values [SI].
+    theta0 : array [p], optional
+        Start [SI]; default nominal.
+    sigma : float, array [ny_used] or dict, optional
+        Noise std per used output (model order) [output units]; default estimated from
+        each channel's own residuals.
+    estimate_noise : bool
+        Estimate σ from the residuals even when ``sigma`` is given (as a start).
+    x0 : array [n], optional
+        State at the simulation start [SI]; default ``model.x0``.
+    max_step : float or None
+        Longest RK4 step [s] (see :func:`event_grid`).
+    ftol, xtol, gtol, max_nfev, noise_rtol, max_noise_iterations
+        As :func:`auv_excite.estimation.estimate`.
+
+    Returns
+    -------
+    EstimationResult
+        Over the outputs used (``output_names``), σ and residual RMS per channel.
+
+    Examples
+    --------
+    DVL-like v at 5 Hz and IMU-like v̇ at 50 Hz, rudder held from 20 Hz stamps:
+
+    >>> import numpy as np
+    >>> from auv_excite.models import build_model
+    >>> from auv_excite.signals import time_grid
+    >>> from auv_excite.signals.aprbs import random_aprbs
+    >>> from auv_excite.simulation import simulate
+    >>> m = build_model("sway")
+    >>> u = random_aprbs(time_grid(30.0, 0.05), -0.17, 0.17, 0.5, channels=1, rng=1)
+    >>> y = simulate(m, u, 0.05, substeps=5).y
+    >>> rng = np.random.default_rng(0)
+    >>> t = 0.05 * np.arange(600)
+    >>> v, a = t[::4], t[::1]   # 5 Hz and 20 Hz of the 20 Hz truth
+    >>> zv = y[::4, 0] + rng.normal(0, 1e-3, v.size)
+    >>> za = y[:, 1] + rng.normal(0, 3e-3, a.size)
+    >>> d = MultiRateData(("delta_r",), (t,), (u[:, 0],), ("v", "vdot"), (v, a), (zv, za))
+    >>> r = estimate_multirate(m, d)
+    >>> r.converged, bool(np.all(np.abs(r.theta - m.theta_nominal) < 3 * r.crlb_std))
+    (True, True)
+    """
+    theta0 = _start(model, theta0)
+    grid = event_grid(model, data, max_step=max_step)
+    p = model.n_parameters
+    counts = grid.n_samples
+    if grid.z.size < 2 * p or np.any(counts < 2):
+        raise MultiRateError(
+            f"too few samples: {dict(zip(grid.output_names, counts.tolist()))} in the window "
+            f"give {grid.z.size} residuals; estimating {p} parameters needs at least {2 * p} "
+            "(and 2 per channel)"
+        )
+    nominal = model.theta_nominal
+    scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
+    prob = _MultiRateProblem(model, grid, x0, scale)
+    result = fit_problem(
+        prob, model, theta0, _sigma(sigma, grid.output_names), estimate_noise=estimate_noise,
+        ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
+        max_noise_iterations=max_noise_iterations, output_names=grid.output_names,
+    )  # fmt: skip
+    if grid.input_gaps:
+        first = ", ".join(f"{n} {a:.3f}-{b:.3f} s" for n, a, b in grid.input_gaps[:5])
+        note = (
+            f" [{len(grid.input_gaps)} input gap(s) across a change, the switch time unknown "
+            f"and the old value held: {first}{' …' if len(grid.input_gaps) > 5 else ''}]"
+        )
+        result = replace(result, message=result.message + note)
+    return result
+
+
+@dataclass(frozen=True)
+class MultiRateInformation:
+    """Fisher information of a sampling plan (see :func:`multirate_information`).
+
+    Attributes
+    ----------
+    parameter_names : tuple of str
+    theta : ndarray [p]
+        Where the information is evaluated [SI].
+    fim : ndarray [p, p]
+        M = Σ_i s_iᵀ s_i / σ_c(i)² [1 / (parameter unit)²].
+    crlb_std : ndarray [p]
+        sqrt(diag M⁻¹) [parameter units].
+    output_names : tuple of str
+    sigma : ndarray [ny_used]
+        σ per output used [output units].
+    n_samples : ndarray of int [ny_used]
+        Samples per output.
+    """
+
+    parameter_names: tuple
+    theta: np.ndarray
+    fim: np.ndarray
+    crlb_std: np.ndarray
+    output_names: tuple
+    sigma: np.ndarray
+    n_samples: np.ndarray
+
+    @property
+    def relative_crlb_percent(self) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return 100.0 * self.crlb_std / np.abs(self.theta)
+
+
+def multirate_information(
+    model, data: MultiRateData, sigma=None, theta=None, *, snr: float = 30.0, x0=None,
+    max_step: float | None = 0.05,
+) -> MultiRateInformation:  # fmt: skip
+    """Fisher information and CRLB of the samples of ``data`` (their values are not used).
+
+    σ per output from ``sigma``, else ``RMS(noise-free samples of the channel) / snr``
+    (MODEL.md §8, per channel over its own samples). For scoring a planned sensor suite
+    (rates per channel) before a trial.
+    """
+    theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
+    grid = event_grid(model, data, max_step=max_step)
+    y, S = simulate_events(model, grid, theta, x0=x0, sensitivities=True)
+    k = len(grid.output_names)
+    counts = grid.n_samples
+    s = _sigma(sigma, grid.output_names)
+    if s is None:
+        if not (np.isfinite(snr) and snr > 0):
+            raise AuvExciteError(f"snr must be a positive amplitude ratio, got {snr}")
+        rms = np.sqrt(np.bincount(grid.obs_channel, y**2, k) / np.maximum(counts, 1))
+        s = np.maximum(rms / snr, 1e-9)
+    W = S / s[grid.obs_channel][:, None]
+    fim = W.T @ W
+    return MultiRateInformation(
+        tuple(model.parameter_names), theta, fim, crlb_std(fim), grid.output_names, s, counts
+    )
