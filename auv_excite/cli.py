@@ -36,10 +36,13 @@ def _crlb_table(result, title: str = "") -> str:
 
 
 def _cmd_crlb(args) -> int:
+    from .cli_logs import run_crlb_with_map
     from .information import analyse
     from .noise import NoiseModel
     from .profiles import load_profile
 
+    if args.map:
+        return run_crlb_with_map(args)
     profile = load_profile(args.profile)
     model = profile.build_model()
     noise = NoiseModel(snr=args.snr, snr_unit=args.snr_unit)
@@ -118,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="print JSON instead of a table; a non-finite number (NaN, inf: a bound that "
         "does not exist, e.g. at U = 0) is written as null",
     )
+    from .cli_logs import add_crlb_map_arguments
+
+    add_crlb_map_arguments(p)  # --map MAP.toml: a planned sensor suite (auv_excite.cli_logs)
     p.set_defaults(func=_cmd_crlb)
 
     from .signals.standard import SIGNAL_KINDS
@@ -143,8 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _register_optional(sub) -> None:
     """Sub-commands implemented next to their modules (design, evaluation, middleware,
     reproduction)."""
+    from .cli_logs import add_log_arguments, run_estimate
     from .design_cli import add_design_arguments, run_design_cli
-    from .estimation import add_estimate_arguments, run_estimate_cli
+    from .estimation import add_estimate_arguments
     from .evaluation_cli import add_evaluate_arguments, run_evaluate_cli
     from .middleware_cli import register_cli
 
@@ -156,7 +163,8 @@ def _register_optional(sub) -> None:
     p.set_defaults(func=run_evaluate_cli)
     p = sub.add_parser("estimate", help="output-error fit of one data set")
     add_estimate_arguments(p)
-    p.set_defaults(func=run_estimate_cli)
+    add_log_arguments(p)  # --log LOG --map MAP.toml (auv_excite.cli_logs)
+    p.set_defaults(func=run_estimate)
     register_cli(sub)
     from .reproduce import add_reproduce_arguments, run_reproduce_cli
 

@@ -259,7 +259,8 @@ def node_main(name: str, argv=None) -> int:
 def register_cli(subparsers) -> None:
     """Add ``node``, ``trial`` and ``replay`` to ``cli.py``'s sub-parsers; each sets
     ``func(args) -> int``."""
-    from .replay import add_replay_arguments, run_replay
+    from .cli_logs import add_replay_map_arguments, run_replay_dispatch
+    from .replay import add_replay_arguments
     from .trial import add_trial_arguments, run_trial
 
     p = subparsers.add_parser("node", help="run one node (player, sim, identify) on its own")
@@ -270,7 +271,8 @@ def register_cli(subparsers) -> None:
     p.set_defaults(func=run_trial)
     p = subparsers.add_parser("replay", help="re-estimate from a trial log")
     add_replay_arguments(p)
-    p.set_defaults(func=run_replay)
+    add_replay_map_arguments(p)  # --map MAP.toml: other tools' logs (auv_excite.cli_logs)
+    p.set_defaults(func=run_replay_dispatch)
 
 
 def main(argv=None) -> int:
