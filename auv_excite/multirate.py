@@ -55,6 +55,10 @@ __all__ = [
 ]
 
 
+#: Events and samples are padded to a multiple of this for the compiled functions.
+_PAD = 256
+
+
 class MultiRateError(EstimationError):
     """Multi-rate data that cannot be used: shapes, order, channels the model lacks."""
 
@@ -315,14 +319,20 @@ def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivitie
             f"got shape {x0.shape}"
         )
     primal, sens = _functions(model)
-    args = (
-        jnp.asarray(theta), jnp.asarray(grid.u), jnp.asarray(grid.h), jnp.asarray(x0),
-        jnp.asarray(grid.obs_event), jnp.asarray(grid.output_index[grid.obs_channel]),
-    )  # fmt: skip
+    # Padded to whole blocks (zero-length steps hold the state; extra samples are dropped
+    # below), so that data sets of nearly the same size share one compiled function.
+    E, n = grid.h.size, grid.z.size
+    pe, pn = -E % _PAD, -n % _PAD
+    u = np.concatenate([grid.u, np.repeat(grid.u[-1:], pe, axis=0)])
+    h = np.concatenate([grid.h, np.zeros(pe)])
+    ev = np.concatenate([grid.obs_event, np.zeros(pn, dtype=grid.obs_event.dtype)])
+    ch = grid.output_index[np.concatenate([grid.obs_channel, np.zeros(pn, dtype=int)])]
+    args = (jnp.asarray(theta), jnp.asarray(u), jnp.asarray(h), jnp.asarray(x0),
+            jnp.asarray(ev), jnp.asarray(ch))  # fmt: skip
     if sensitivities:
         y, S = sens(*args)
-        return np.asarray(y), np.asarray(S)
-    return np.asarray(primal(*args))
+        return np.asarray(y)[:n], np.asarray(S)[:n]
+    return np.asarray(primal(*args))[:n]
 
 
 class _MultiRateProblem:
