@@ -1,0 +1,129 @@
+"""The multi-rate estimator: its events, the grid case, and a Monte Carlo on irregular data."""
+
+import numpy as np
+import pytest
+from ingest_trials import sway_trial, true_outputs
+
+from auv_excite.estimation import estimate
+from auv_excite.multirate import (
+    MultiRateData,
+    MultiRateError,
+    estimate_multirate,
+    event_grid,
+    multirate_information,
+)
+from auv_excite.noise import NoiseModel, add_noise
+from auv_excite.signals import random_aprbs, time_grid
+from auv_excite.simulation import simulate
+
+
+def _grid_case(model, seed=0, T=30.0):
+    u = random_aprbs(time_grid(T, 0.05), -0.17, 0.17, 0.5, channels=1, rng=seed)
+    y = simulate(model, u, 0.05).y
+    z = add_noise(y, NoiseModel().sigma(y), seed + 1)
+    return u, z
+
+
+def test_on_a_uniform_grid_the_numbers_are_those_of_estimate(sway):
+    u, z = _grid_case(sway)
+    a = estimate(sway, u, z, 0.05)
+    b = estimate_multirate(sway, MultiRateData.uniform(sway, u, z, 0.05))
+    assert a.converged and b.converged
+    assert np.allclose(b.theta, a.theta, rtol=1e-11, atol=0)
+    assert np.allclose(b.crlb_std, a.crlb_std, rtol=1e-11, atol=0)
+    assert np.allclose(b.sigma, a.sigma, rtol=1e-11, atol=0)
+    assert np.allclose(b.fim, a.fim, rtol=1e-10, atol=0)
+    assert (b.nfev, b.noise_iterations) == (a.nfev, a.noise_iterations)
+
+
+def test_inputs_are_held_from_their_stamps_and_no_sample_is_invented(sway):
+    d = MultiRateData(
+        ("delta_r",), (np.array([0.0, 0.3, 1.0]),), (np.array([0.0, 0.1, -0.1]),),
+        ("v", "vdot"), (np.array([0.0, 0.5, 0.9]), np.array([0.1, 0.3, 0.31, 1.2])),
+        (np.zeros(3), np.zeros(4)),
+    )  # fmt: skip
+    g = event_grid(sway, d, max_step=0.25)
+    # events: start, every stamp, and integration points splitting gaps > 0.25 s
+    for t in (0.0, 0.1, 0.3, 0.31, 0.5, 0.9, 1.0, 1.2):
+        assert np.any(np.isclose(g.t, t, atol=1e-15))
+    assert np.all(np.diff(g.t) <= 0.25 + 1e-12) and np.all(np.diff(g.t) > 0)
+    # zero-order hold: the value of the last input stamp at or before each event
+    want = np.where(g.t >= 1.0, -0.1, np.where(g.t >= 0.3, 0.1, 0.0))
+    assert np.array_equal(g.u[:, 0], want)
+    # exactly the given samples, each at its own stamp
+    assert g.z.size == 7 and np.array_equal(g.n_samples, [3, 4])
+    assert np.allclose(np.sort(g.t[g.obs_event[g.obs_channel == 1]]), [0.1, 0.3, 0.31, 1.2])
+
+
+def test_outputs_before_the_first_input_are_left_out_and_counted(sway):
+    d = MultiRateData(
+        ("delta_r",), (np.array([0.2, 1.0]),), (np.array([0.0, 0.1]),),
+        ("v",), (np.array([0.0, 0.1, 0.5, 1.5]),), (np.zeros(4),),
+    )  # fmt: skip
+    g = event_grid(sway, d)
+    assert g.left_out == {"v": 2} and g.t[0] == 0.2 and g.z.size == 2
+
+
+def test_the_crlb_is_that_of_the_samples_used(sway):
+    """Half the samples of a channel: its information halves (white noise, same σ)."""
+    u, _ = _grid_case(sway)
+    t = 0.05 * np.arange(u.shape[0])
+    full = MultiRateData(("delta_r",), (t,), (u[:, 0],), ("v",), (t,), (np.zeros(t.size),))
+    half = MultiRateData(
+        ("delta_r",), (t,), (u[:, 0],), ("v",), (t[::2],), (np.zeros(t[::2].size),)
+    )
+    a = multirate_information(sway, full, sigma=[1e-3])
+    b = multirate_information(sway, half, sigma=[1e-3])
+    assert a.n_samples.tolist() == [t.size] and b.n_samples.tolist() == [t[::2].size]
+    assert np.allclose(np.diag(b.fim), 0.5 * np.diag(a.fim), rtol=0.02)
+    assert np.allclose(b.crlb_std / a.crlb_std, np.sqrt(2.0), rtol=0.1)
+    # FIM = Σ s sᵀ / σ²: symmetric positive definite
+    assert np.allclose(a.fim, a.fim.T) and np.all(np.linalg.eigvalsh(a.fim) > 0)
+
+
+def test_refusals_of_the_data(sway):
+    t = np.arange(5.0)
+    with pytest.raises(MultiRateError, match="times go backwards at sample 2"):
+        MultiRateData(("delta_r",), (np.array([0.0, 2.0, 1.0]),), (np.zeros(3),),
+                      ("v",), (t,), (t,))  # fmt: skip
+    d = MultiRateData(("delta_r",), (t,), (t,), ("r",), (t,), (t,))
+    with pytest.raises(MultiRateError, match="sway model has no output.*'r'"):
+        event_grid(sway, d)
+    d = MultiRateData(("delta_r",), (t,), (t,), ("v",), (t[:1],), (t[:1],))
+    with pytest.raises(MultiRateError, match="too few samples"):
+        estimate_multirate(sway, d)
+
+
+@pytest.fixture(scope="module")
+def stamps_and_truth(sway):
+    """One irregular trial's stamps (jitter, 5 Hz / 50 Hz / 20 Hz) and its noise-free truth."""
+    tr = sway_trial(sway, np.random.default_rng(21), duration=30.0, drop=0.0)
+    t_v, t_a = tr.streams["/dvl/twist"].t, tr.streams["/imu/data"].t
+    y = true_outputs(sway, tr.theta, tr.fin_t, tr.fin_u, np.concatenate([t_v, t_a]))
+    return tr, t_v, t_a, y[: t_v.size, 0], y[t_v.size :, 1]
+
+
+@pytest.mark.slow
+def test_monte_carlo_on_multirate_data_matches_the_crlb(sway, stamps_and_truth):
+    """200 runs, each with its own noise and its own 5 % of sensor samples lost: the scatter
+    of the estimates is their CRLB (±15 %) and θ̂ ± 1.96 CRLB covers the truth 95 % of the
+    time (within 3 binomial standard errors)."""
+    tr, t_v, t_a, y_v, y_a = stamps_and_truth
+    rng = np.random.default_rng(99)
+    sig = np.array([tr.sigma["v"], tr.sigma["vdot"]])
+    runs = 200
+    est, crlb = np.empty((runs, 3)), np.empty((runs, 3))
+    for i in range(runs):
+        kv, ka = rng.random(t_v.size) >= 0.05, rng.random(t_a.size) >= 0.05
+        zv = y_v[kv] + rng.normal(0.0, sig[0], kv.sum())
+        za = y_a[ka] + rng.normal(0.0, sig[1], ka.sum())
+        d = MultiRateData(("delta_r",), (tr.fin_t,), (tr.fin_u[:, 0],), ("v", "vdot"),
+                          (t_v[kv], t_a[ka]), (zv, za))  # fmt: skip
+        r = estimate_multirate(sway, d)
+        assert r.converged, r.message
+        est[i], crlb[i] = r.theta, r.crlb_std
+    ratio = est.std(axis=0, ddof=1) / crlb.mean(axis=0)
+    assert np.all(np.abs(ratio - 1.0) < 0.15), ratio
+    cover = np.mean(np.abs(est - tr.theta) <= 1.96 * crlb, axis=0)
+    se = np.sqrt(0.95 * 0.05 / runs)
+    assert np.all(np.abs(cover - 0.95) <= 3 * se), cover

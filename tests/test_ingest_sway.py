@@ -1,0 +1,144 @@
+"""Sway identification from ROS 2 bags written by rosbags: multi-rate, jittered, ROS frames.
+
+DVL v at 5 Hz (TwistStamped, FLU), IMU v̇ at 50 Hz (Imu, FLU specific force), rudder
+feedback at 20 Hz in degrees with the opposite sign (std_msgs/Float64, no header: its log
+time is its stamp); 5 % of the sensor messages lost, stamps jittered by up to 2 ms
+(tests/ingest_trials.py).
+"""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from ingest_trials import SWAY_MAP, T0_NS, sway_trial, write_bag
+
+from auv_excite.cli import main
+from auv_excite.cli_logs import estimate_from_log
+from auv_excite.contract import Keys, Measurement, Trial, encode
+from auv_excite.ingest.mapping import loads_map
+from auv_excite.ingest.series import read_series
+from auv_excite.recording import McapRecorder
+from auv_excite.replay import replay_log
+
+
+@pytest.fixture(scope="module")
+def trial(sway):
+    return sway_trial(sway, np.random.default_rng(11))
+
+
+@pytest.fixture(scope="module", params=["mcap", "sqlite3"])
+def bag(request, trial, tmp_path_factory):
+    return write_bag(trial, tmp_path_factory.mktemp("bag") / "sway", storage=request.param)
+
+
+@pytest.fixture(scope="module")
+def map_path(tmp_path_factory):
+    p = tmp_path_factory.mktemp("map") / "sway.toml"
+    p.write_text(SWAY_MAP)
+    return p
+
+
+def test_the_estimate_from_a_bag_is_within_3_crlb_of_the_truth(sway, trial, bag):
+    est = estimate_from_log(bag, loads_map(SWAY_MAP))
+    r = est.result
+    assert r.converged, r.message
+    err = (r.theta - trial.theta) / r.crlb_std
+    assert np.all(np.abs(err) < 3.0), err
+    # σ per channel from its own residuals: within 10 % of the noise the trial added
+    assert np.allclose(r.sigma, [trial.sigma["v"], trial.sigma["vdot"]], rtol=0.1)
+    # the samples actually used: every kept message, none invented
+    rows = {row["channel"]: row for row in est.series.summary()}
+    for topic, name in (("/dvl/twist", "v"), ("/imu/data", "vdot")):
+        assert rows[name]["samples"] == int(trial.streams[topic].keep.sum())
+    assert 4.5 < rows["v"]["rate_hz"] < 5.0 and 45 < rows["vdot"]["rate_hz"] < 50
+
+
+def test_stamps_come_from_header_stamp_else_log_time(trial, bag):
+    series = read_series(bag, loads_map(SWAY_MAP))
+    by = {s.name: s for s in series.inputs + series.outputs}
+    assert by["v"].stamp_from == "header" and by["delta_r"].stamp_from == "log"
+    s = trial.streams["/dvl/twist"]
+    want = T0_NS + np.round(s.t[s.keep] * 1e9).astype(np.int64)
+    assert np.array_equal(by["v"].stamps_ns, want)  # not the log time, 4-7 ms later
+    # degrees with the opposite sign -> rad in the model's sense
+    f = trial.streams["/fins/rudder"]
+    assert np.allclose(by["delta_r"].values, trial.fin_u[f.keep, 0], rtol=0, atol=1e-15)
+    # FLU y -> FRD: v̇ = -linear_acceleration.y, and v = -twist.linear.y by scale = -1
+    assert np.allclose(by["v"].values, s.values["v"][s.keep], atol=1e-15)
+
+
+def test_a_map_stamp_log_uses_the_log_time(bag):
+    text = SWAY_MAP.replace('field = "twist.linear.y"', 'field = "twist.linear.y"\nstamp = "log"')
+    series = read_series(bag, loads_map(text))
+    v = next(s for s in series.outputs if s.name == "v")
+    header = next(s for s in read_series(bag, loads_map(SWAY_MAP)).outputs if s.name == "v")
+    d = (v.stamps_ns - header.stamps_ns) * 1e-9
+    assert v.stamp_from == "log" and np.all((d >= 0.004 - 1e-9) & (d <= 0.007 + 1e-9))
+
+
+def test_the_same_data_as_own_log_and_as_bag_give_the_same_estimates(sway, tmp_path):
+    """Uniform 20 Hz data: replay of this project's own log vs the bag through the map."""
+    tr = sway_trial(sway, np.random.default_rng(5), duration=30.0, uniform=True)
+    bag = write_bag(tr, tmp_path / "bag")
+    keys = Keys()
+    log = tmp_path / "own.mcap"
+    dt = 0.05
+    n = tr.fin_t.size
+    with McapRecorder(log, keys) as rec:
+        start = Trial(0, 1, "t1", "start", model="sway", vehicle="hydrolab300",
+                      channels=["delta_r"], identified=list(sway.parameter_names),
+                      sample_period=dt, duration=n * dt)  # fmt: skip
+        rec.write(keys.trial, encode(start), log_time_ns=1, publish_time_ns=1, seq=0)
+        v, a = tr.streams["/dvl/twist"].values["v"], tr.streams["/imu/data"].values["vdot"]
+        for k in range(n):
+            m = Measurement(k + 1, 2 + k, "t1", k, k * dt, dt, {"v": v[k], "vdot": a[k]},
+                            {"delta_r": tr.fin_u[k, 0]})  # fmt: skip
+            rec.write(keys.meas, encode(m), log_time_ns=2 + k, publish_time_ns=2 + k, seq=k + 1)
+    own = replay_log(log).estimate
+    est = estimate_from_log(bag, loads_map(SWAY_MAP)).result
+    assert est.converged and own.converged
+    for p, th, c in zip(own.parameters, est.theta, est.crlb_std):
+        assert abs(th - p.estimate) <= 1e-9 * abs(p.estimate)
+        assert abs(c - p.crlb_std) <= 1e-9 * p.crlb_std
+
+
+def test_cli_estimate_from_a_bag_writes_the_replay_json_shape(bag, map_path, capsys):
+    rc = main(["estimate", "--log", str(bag), "--map", str(map_path), "--json", "-"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0 and doc["final"] is True and doc["converged"] is True
+    assert [p["name"] for p in doc["parameters"]] == ["Yvdot", "Yv", "Yvv"]
+    assert all(p["crlb_std"] > 0 and np.isfinite(p["estimate"]) for p in doc["parameters"])
+    assert [o["name"] for o in doc["outputs"]] == ["v", "vdot"]
+    assert {c["topic"] for c in doc["log"]["channels"]} == {"/fins/rudder", "/dvl/twist",
+                                                           "/imu/data"}  # fmt: skip
+
+
+def test_cli_replay_with_a_map_gives_the_same_estimate(bag, map_path, capsys):
+    assert main(["estimate", "--log", str(bag), "--map", str(map_path), "--json", "-"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["replay", str(bag), "--map", str(map_path), "--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    assert a["parameters"] == b["parameters"]
+
+
+def test_a_single_mcap_file_of_the_bag_reads_the_same(trial, tmp_path):
+    folder = write_bag(trial, tmp_path / "bag", storage="mcap")
+    (single,) = folder.glob("*.mcap")
+    alone = tmp_path / "alone.mcap"
+    shutil.copy(single, alone)
+    a = estimate_from_log(folder, loads_map(SWAY_MAP)).result
+    b = estimate_from_log(alone, loads_map(SWAY_MAP)).result
+    assert np.array_equal(a.theta, b.theta)
+
+
+def test_a_lost_feedback_message_at_a_switch_is_reported(sway, tmp_path):
+    tr = sway_trial(sway, np.random.default_rng(3), duration=20.0, fin_drop=0.2)
+    f = tr.streams["/fins/rudder"]
+    u = tr.fin_u[:, 0]
+    # switches whose feedback message was lost: the value changes across a gap
+    kept = np.flatnonzero(f.keep)
+    lost_switches = int(np.sum((np.diff(kept) > 1) & (np.diff(u[kept]) != 0)))
+    assert lost_switches > 0
+    r = estimate_from_log(write_bag(tr, tmp_path / "bag"), loads_map(SWAY_MAP)).result
+    assert f"[{lost_switches} input gap(s) across a change" in r.message
