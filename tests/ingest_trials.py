@@ -27,70 +27,9 @@ FIN_TYPE = "auv_msgs/msg/FinState"
 FIN_MSG = "std_msgs/Header header\nfloat64[4] angles_deg\nfloat64 thrust_n\n"
 IMU_POSITION_FLU = (0.3, 0.0, 0.05)  # [m] accelerometer from the body origin, FLU
 
-SWAY_MAP = """
-model = "sway"
-vehicle = "hydrolab300"
-[inputs.delta_r]
-topic = "/fins/rudder"
-field = "data"
-unit = "deg"
-scale = -1.0
-[outputs.v]
-topic = "/dvl/twist"
-field = "twist.linear.y"
-unit = "m/s"
-scale = -1.0
-[outputs.vdot]
-topic = "/imu/data"
-field = "linear_acceleration.y"
-unit = "m/s^2"
-frame = "flu"
-"""
-
-SIXDOF_MAP = """
-model = "6dof"
-[inputs.delta_rT]
-topic = "/fins/state"
-field = "angles_deg[0]"
-unit = "deg"
-[inputs.delta_rB]
-topic = "/fins/state"
-field = "angles_deg[1]"
-unit = "deg"
-[inputs.delta_sR]
-topic = "/fins/state"
-field = "angles_deg[2]"
-unit = "deg"
-[inputs.delta_sL]
-topic = "/fins/state"
-field = "angles_deg[3]"
-unit = "deg"
-[inputs.X_prop]
-topic = "/fins/state"
-field = "thrust_n"
-unit = "N"
-[vectors.velocity]
-topic = "/odom"
-field = "twist.twist.linear"
-frame = "flu"
-outputs = ["u", "v", "w"]
-[vectors.attitude]
-topic = "/odom"
-field = "pose.pose.orientation"
-frame = "enu"
-outputs = ["phi", "theta", "psi"]
-[vectors.rates]
-topic = "/imu/data"
-field = "angular_velocity"
-frame = "flu"
-outputs = ["p", "q", "r"]
-[vectors.accel]
-topic = "/imu/data"
-field = "linear_acceleration"
-frame = "flu"
-outputs = ["f_x", "f_y", "f_z"]
-position = [0.3, 0.0, 0.05]
-"""
+_MAPS = Path(__file__).resolve().parents[1] / "docs" / "maps"
+SWAY_MAP = (_MAPS / "sway.toml").read_text(encoding="utf-8")  # the maps docs/ROS2_LOGS.md shows
+SIXDOF_MAP = (_MAPS / "6dof.toml").read_text(encoding="utf-8")
 
 
 def typestore():
@@ -359,3 +298,12 @@ def write_bag(trial: SimTrial, path, *, storage: str = "mcap", version: int = 9)
                 conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
             w.write(conns[topic], log_ns, ts.serialize_cdr(msg, msgtype))
     return path
+
+
+if __name__ == "__main__":  # python tests/ingest_trials.py OUT: a demo sway bag (60 s, seed 1)
+    import sys
+
+    from auv_excite.models import build_model
+
+    out = write_bag(sway_trial(build_model("sway"), np.random.default_rng(1)), sys.argv[1])
+    print(f"wrote {out}")

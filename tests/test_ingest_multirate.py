@@ -1,9 +1,13 @@
 """The multi-rate estimator: its events, the grid case, and a Monte Carlo on irregular data."""
 
+import json
+import re
+
 import numpy as np
 import pytest
-from ingest_trials import sway_trial, true_outputs
+from ingest_trials import SWAY_MAP, sway_trial, true_outputs
 
+from auv_excite.cli import main
 from auv_excite.estimation import estimate
 from auv_excite.multirate import (
     MultiRateData,
@@ -92,6 +96,23 @@ def test_refusals_of_the_data(sway):
     d = MultiRateData(("delta_r",), (t,), (t,), ("v",), (t[:1],), (t[:1],))
     with pytest.raises(MultiRateError, match="too few samples"):
         estimate_multirate(sway, d)
+
+
+def test_crlb_with_a_map_scores_a_planned_sensor_suite(tmp_path, capsys):
+    profile = "auv_excite/profiles_data/sway-robust.json"
+    bounds = {}
+    for rate in (5.0, 8.0):
+        m = tmp_path / f"map{rate}.toml"
+        m.write_text(SWAY_MAP.replace("rate = 5.0", f"rate = {rate}"))
+        assert main(["crlb", profile, "--map", str(m), "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        n = {o["name"]: o["samples"] for o in doc["outputs"]}
+        assert n == {"v": int(60 * rate), "vdot": 3000}  # 60 s at the planned rates
+        bounds[rate] = np.array([p["crlb_std"] for p in doc["parameters"]])
+    assert np.all(bounds[8.0] < bounds[5.0])  # a faster DVL informs every parameter more
+    m.write_text(re.sub(r"rate = 5\.0.*\n", "", SWAY_MAP))
+    assert main(["crlb", profile, "--map", str(m)]) == 2
+    assert "give rate = <Hz> in ['[outputs.v]']" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

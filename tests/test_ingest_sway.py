@@ -101,6 +101,10 @@ def test_the_same_data_as_own_log_and_as_bag_give_the_same_estimates(sway, tmp_p
     for p, th, c in zip(own.parameters, est.theta, est.crlb_std):
         assert abs(th - p.estimate) <= 1e-9 * abs(p.estimate)
         assert abs(c - p.crlb_std) <= 1e-9 * p.crlb_std
+    # this project's own log keeps working with no map
+    assert main(["estimate", "--log", str(log), "--json", str(tmp_path / "own.json")]) == 0
+    doc = json.loads((tmp_path / "own.json").read_text())
+    assert [p["estimate"] for p in doc["parameters"]] == [p.estimate for p in own.parameters]
 
 
 def test_cli_estimate_from_a_bag_writes_the_replay_json_shape(bag, map_path, capsys):
