@@ -87,7 +87,9 @@ def estimate_from_log(
     series = read_series(log, log_map)
     model = log_map.build_model()
     data = series.to_data()
-    result = estimate_multirate(model, data, theta0=theta0, sigma=sigma, max_step=max_step)
+    result = estimate_multirate(
+        model, data, theta0=theta0, sigma=sigma, max_step=max_step, offsets=log_map.offsets
+    )
     return LogEstimate(result, series, model)
 
 

@@ -336,10 +336,17 @@ def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivitie
 
 
 class _MultiRateProblem:
-    """Weighted residuals of the samples of an event grid and their exact Jacobian."""
+    """Weighted residuals of the samples of an event grid and their exact Jacobian.
 
-    def __init__(self, model, grid: EventGrid, x0, scale):
+    Channels in ``offsets`` (indexes of used outputs) have an unknown constant offset b_c,
+    profiled out: at every θ, b_c = mean(z − y) of the channel, so their residuals and
+    Jacobian rows are taken about the channel mean (the Jacobian then spans θ and b, and
+    the CRLB of θ is that with b unknown: the Schur complement of the augmented FIM).
+    """
+
+    def __init__(self, model, grid: EventGrid, x0, scale, offsets=()):
         self.model, self.grid, self.x0, self.scale = model, grid, x0, scale
+        self.offsets = [grid.obs_channel == c for c in offsets]
         self.inv_sigma = None
         self._key = self._ykey = None
         self._value = self._y = None
@@ -361,8 +368,22 @@ class _MultiRateProblem:
             self._ykey, self._y = key, simulate_events(self.model, self.grid, theta, x0=self.x0)
         return self._y
 
-    def residual_rms(self, theta):
+    def _centred(self, a):
+        """``a`` [n] or [n, p] with the channel mean taken off each offset channel."""
+        if not self.offsets:
+            return a
+        a = np.array(a, dtype=float)
+        for sel in self.offsets:
+            a[sel] -= a[sel].mean(axis=0)
+        return a
+
+    def offset_values(self, theta) -> np.ndarray:
+        """b_c = mean(z − y(θ)) of each offset channel [output units]."""
         e = self.grid.z - self.outputs(theta)
+        return np.array([e[sel].mean() for sel in self.offsets])
+
+    def residual_rms(self, theta):
+        e = self._centred(self.grid.z - self.outputs(theta))
         ch = self.grid.obs_channel
         k = len(self.grid.output_names)
         return np.sqrt(np.bincount(ch, e**2, k) / np.bincount(ch, minlength=k))
@@ -371,14 +392,14 @@ class _MultiRateProblem:
         return self.inv_sigma[self.grid.obs_channel]
 
     def residuals(self, x):
-        r = (self.outputs(x * self.scale) - self.grid.z) * self._weights()
+        r = self._centred(self.outputs(x * self.scale) - self.grid.z) * self._weights()
         if not np.all(np.isfinite(r)):
             return np.full(r.size, _BLOWUP_RESIDUAL)
         return r
 
     def jacobian(self, x):
         _, S = self.evaluate(x * self.scale)
-        J = S * self._weights()[:, None] * self.scale
+        J = self._centred(S) * self._weights()[:, None] * self.scale
         if not np.all(np.isfinite(J)):
             return np.zeros_like(J)
         return J
@@ -417,6 +438,7 @@ def estimate_multirate(
     sigma=None,
     estimate_noise: bool = False,
     x0=None,
+    offsets=(),
     max_step: float | None = 0.05,
     ftol: float = 1e-10,
     xtol: float = 1e-10,
@@ -441,6 +463,10 @@ def estimate_multirate(
         Estimate σ from the residuals even when ``sigma`` is given (as a start).
     x0 : array [n], optional
         State at the simulation start [SI]; default ``model.x0``.
+    offsets : sequence of str
+        Outputs with an unknown constant offset, estimated with θ (profiled out, see
+        ``_MultiRateProblem``): a heading ψ whose start the model does not know (ψ feeds
+        back into nothing), a sensor bias. Their values are appended to the message.
     max_step : float or None
         Longest RK4 step [s] (see :func:`event_grid`).
     ftol, xtol, gtol, max_nfev, noise_rtol, max_noise_iterations
@@ -485,12 +511,21 @@ def estimate_multirate(
         )
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
-    prob = _MultiRateProblem(model, grid, x0, scale)
+    bad = [n for n in offsets if n not in grid.output_names]
+    if bad:
+        raise MultiRateError(
+            f"offsets: {bad} are not among the outputs used {list(grid.output_names)}"
+        )
+    prob = _MultiRateProblem(model, grid, x0, scale, [grid.output_names.index(n) for n in offsets])
     result = fit_problem(
         prob, model, theta0, _sigma(sigma, grid.output_names), estimate_noise=estimate_noise,
         ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
         max_noise_iterations=max_noise_iterations, output_names=grid.output_names,
     )  # fmt: skip
+    if offsets:
+        b = prob.offset_values(result.theta)
+        note = ", ".join(f"{n} {v:.6g}" for n, v in zip(offsets, b))
+        result = replace(result, message=f"{result.message} [offsets (z − y): {note}]")
     if grid.input_gaps:
         first = ", ".join(f"{n} {a:.3f}-{b:.3f} s" for n, a, b in grid.input_gaps[:5])
         note = (

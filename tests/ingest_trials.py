@@ -67,14 +67,14 @@ def stamps(rng, period: float, duration: float, jitter: float, start: float = 0.
     return np.maximum(t, 0.0)
 
 
-def true_outputs(model, theta, fin_t, fin_u, t_out):
+def true_outputs(model, theta, fin_t, fin_u, t_out, x0=None):
     """Outputs at ``t_out`` [s] with the input held from each fin stamp (solve_ivp)."""
     rhs = jax.jit(model.dynamics)
     obs = jax.jit(jax.vmap(model.outputs, (0, 0, None)))
     th = jnp.asarray(theta)
     ts, inverse = np.unique(t_out, return_inverse=True)
     xs = np.empty((ts.size, model.n_states))
-    x = np.asarray(model.x0, dtype=float)
+    x = np.asarray(model.x0 if x0 is None else x0, dtype=float)
     edges = np.append(fin_t, max(ts[-1], fin_t[-1]) + 1.0)
     for i in range(fin_t.size):
         a, b = edges[i], edges[i + 1]
@@ -153,7 +153,7 @@ def _rms(y):
 
 
 def sixdof_trial(model, profile_u, dt, rng, *, lead=1.0, drop=0.05, fin_drop=0.0, jitter=2e-3,
-                 theta=None, sigma=None) -> SimTrial:  # fmt: skip
+                 theta=None, sigma=None, psi0=0.0) -> SimTrial:  # fmt: skip
     """Odometry at 10 Hz (attitude ENU, body velocity FLU), IMU at 50 Hz (rates and specific
     force at :data:`IMU_POSITION_FLU`, FLU) and a custom fin message at 20 Hz; ``model``
     is the accelerometer 6-DOF model with the five inputs."""
@@ -167,7 +167,9 @@ def sixdof_trial(model, profile_u, dt, rng, *, lead=1.0, drop=0.05, fin_drop=0.0
     u[k_lead : k_lead + profile_u.shape[0]] = profile_u[: fin_t.size - k_lead]
     odom_t = stamps(rng, 0.1, T, jitter)
     imu_t = stamps(rng, 0.02, T, jitter)
-    y = true_outputs(model, theta, fin_t, u, np.concatenate([odom_t, imu_t]))
+    x0 = np.array(model.x0)
+    x0[model.state_names.index("psi")] = psi0  # the heading at the start [rad]
+    y = true_outputs(model, theta, fin_t, u, np.concatenate([odom_t, imu_t]), x0)
     y_odom, y_imu = y[: odom_t.size], y[odom_t.size :]
     names = model.output_names
     sigma = sigma or {

@@ -15,6 +15,7 @@ from auv_excite.multirate import (
     estimate_multirate,
     event_grid,
     multirate_information,
+    simulate_events,
 )
 from auv_excite.noise import NoiseModel, add_noise
 from auv_excite.signals import random_aprbs, time_grid
@@ -83,6 +84,29 @@ def test_the_crlb_is_that_of_the_samples_used(sway):
     assert np.allclose(b.crlb_std / a.crlb_std, np.sqrt(2.0), rtol=0.1)
     # FIM = Σ s sᵀ / σ²: symmetric positive definite
     assert np.allclose(a.fim, a.fim.T) and np.all(np.linalg.eigvalsh(a.fim) > 0)
+
+
+def test_an_unknown_constant_offset_is_estimated_with_the_parameters(sway):
+    """A DVL bias of 0.01 m/s (20 σ): profiled out, the estimates stay within 3 CRLB of the
+    truth, the offset is recovered, and the CRLB is that of θ with the offset as one more
+    parameter (the augmented Fisher information, inverted)."""
+    u, z = _grid_case(sway, seed=3)
+    biased = z.copy()
+    biased[:, 0] += 0.01
+    d = MultiRateData.uniform(sway, u, biased, 0.05)
+    r = estimate_multirate(sway, d, offsets=["v"])
+    assert r.converged
+    assert np.all(np.abs(r.theta - sway.theta_nominal) < 3 * r.crlb_std)
+    offset = float(r.message.split("[offsets (z − y): v ")[1].split("]")[0])
+    assert abs(offset - 0.01) < 3 * r.sigma[0] / np.sqrt(z.shape[0])
+    grid = event_grid(sway, d)
+    _, S = simulate_events(sway, grid, r.theta, sensitivities=True)
+    w = 1.0 / r.sigma[grid.obs_channel]
+    J = np.column_stack([S * w[:, None], w * (grid.obs_channel == 0)])
+    augmented = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))[:3]
+    assert np.allclose(r.crlb_std, augmented, rtol=1e-6)
+    with pytest.raises(MultiRateError, match="offsets: \\['r'\\] are not among"):
+        estimate_multirate(sway, d, offsets=["r"])
 
 
 def test_refusals_of_the_data(sway):

@@ -142,6 +142,7 @@ def test_stamps_going_backwards(trial, tmp_path, capsys):
         (('unit = "deg"', 'unit = "deg"\nrate = 5'), "'rate' is for outputs"),
         (('unit = "deg"', 'unit = "deg"\ncolour = 1'), r"unknown key\(s\) \['colour'\]"),
         (('unit = "deg"', 'unit = "deg"\nstamp = "arrival"'), "stamp 'arrival' is not allowed"),
+        (('model = "sway"', 'model = "sway"\noffsets = ["psi"]'), "offsets \\['psi'\\] are not"),
     ],
 )
 def test_map_refusals_name_the_table_and_what_is_allowed(edit, match):

@@ -18,8 +18,9 @@ def bag(tmp_path_factory):
     log_map = loads_map(SIXDOF_MAP)
     model = log_map.build_model()
     profile = load_profile(robust_design("6dof"))
+    # heading 3.1 rad at the start, through ±π and back (3.05 to 3.15): offsets = ["psi"]
     trial = sixdof_trial(model, np.asarray(profile.u), profile.sample_period,
-                         np.random.default_rng(7))  # fmt: skip
+                         np.random.default_rng(7), psi0=3.1)  # fmt: skip
     return trial, write_bag(trial, tmp_path_factory.mktemp("bag") / "sixdof", storage="sqlite3")
 
 
@@ -42,3 +43,5 @@ def test_sixdof_estimates_from_odometry_imu_and_fins(bag):
     sigma = np.array([trial.sigma[n] for n in r.output_names])
     assert np.allclose(r.sigma, sigma, rtol=0.1)
     assert r.output_names[-3:] == ("f_x", "f_y", "f_z")
+    offset = float(r.message.split("[offsets (z − y): psi ")[1].split("]")[0])
+    assert abs(offset - 3.1) < 0.01

@@ -26,7 +26,9 @@ mapped to the 6-DOF model's ``f_x, f_y, f_z`` is specific force at the accelerom
 Other keys: ``identified`` (the parameters to estimate; default the vehicle file's list),
 ``stamp = "auto" | "header" | "log"`` per table (``auto``: ``header.stamp`` when the
 message has one, else the log time), ``rate`` [Hz] per output (a planned sensor suite for
-``crlb --map``), and ``[window]`` with ``start`` and ``end`` [s] from the first mapped sample.
+``crlb --map``), ``offsets`` (outputs with an unknown constant offset, estimated: ``["psi"]``
+for a log that does not start heading north) and ``[window]`` with ``start`` and ``end`` [s]
+from the first mapped sample.
 
 Every refusal is a :class:`MappingError` naming the table and key and what is allowed.
 """
@@ -69,7 +71,9 @@ _UNITS_OF = {
         ),
     },
 }
-_TOP_KEYS = ("model", "vehicle", "identified", "inputs", "outputs", "vectors", "window")
+_TOP_KEYS = (
+    "model", "vehicle", "identified", "offsets", "inputs", "outputs", "vectors", "window",
+)  # fmt: skip
 _CHANNEL_KEYS = ("topic", "field", "unit", "scale", "frame", "stamp", "rate")
 _VECTOR_KEYS = ("topic", "field", "frame", "outputs", "unit", "scale", "stamp", "rate", "position")
 _STAMPS = ("auto", "header", "log")
@@ -158,6 +162,9 @@ class LogMap:
         Start and end [s] from the first mapped sample.
     imu_position : tuple of 3 floats or None
         Accelerometer position [m], body FRD, when specific force is mapped.
+    offsets : tuple of str
+        Outputs with an unknown constant offset, estimated with the parameters (a heading
+        that does not start at the model's ψ = 0, a sensor bias).
     """
 
     path: Path | None
@@ -168,6 +175,7 @@ class LogMap:
     outputs: tuple[ChannelSource, ...]
     window: tuple[float | None, float | None] = (None, None)
     imu_position: tuple[float, float, float] | None = None
+    offsets: tuple[str, ...] = ()
 
     @property
     def sources(self) -> tuple[ChannelSource, ...]:
@@ -464,6 +472,12 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
         )
     if any(n in SPECIFIC_FORCE_OUTPUTS for n in by_name) and position is None:
         position = (0.0, 0.0, 0.0)
+    offsets = doc.get("offsets", [])
+    if not (isinstance(offsets, list) and all(isinstance(n, str) for n in offsets)):
+        _fail(where, "", f"offsets must be a list of output names, got {excerpt(offsets)}")
+    unmapped = [n for n in offsets if n not in by_name]
+    if unmapped:
+        _fail(where, "", f"offsets {unmapped} are not mapped outputs; mapped: {list(by_name)}")
     window = doc.get("window", {})
     _keys(where, "[window]", window, ("start", "end"))
     start = _number(where, "[window]", {"start": window.get("start")}, "start", None)
@@ -483,4 +497,5 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
         outputs=tuple(by_name[n] for n in order["outputs"] if n in by_name),
         window=(start, end),
         imu_position=position,
+        offsets=tuple(dict.fromkeys(offsets)),
     )

@@ -358,7 +358,8 @@ def get_field(obj, path: tuple, *, topic: str, field: str, msgtype: str = ""):
 
 def header_stamp_ns(obj) -> int | None:
     """``header.stamp`` (ROS: sec, nanosec) or a top-level ``timestamp`` (Foxglove: sec and
-    nsec, or protobuf's seconds and nanos) as integer nanoseconds; None if there is none."""
+    nsec, or protobuf's seconds and nanos) as integer nanoseconds; None if there is none or it
+    is zero (unset)."""
     for path in (("header", "stamp"), ("timestamp",)):
         cur = obj
         for step in path:
@@ -373,7 +374,8 @@ def header_stamp_ns(obj) -> int | None:
         )
         if sec is not None and ns is not None:
             try:
-                return int(sec) * 1_000_000_000 + int(ns)
+                stamp = int(sec) * 1_000_000_000 + int(ns)
             except (TypeError, ValueError):
                 return None
+            return stamp or None  # a zero stamp is a header a driver left unset
     return None
