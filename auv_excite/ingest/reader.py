@@ -131,10 +131,14 @@ class _RosbagsLog:
 
     def messages(self, topics) -> Iterator[Message]:
         conns = [c for c in self._connections if c.topic in topics]
-        for conn, t_ns, raw in self._reader.messages(connections=conns):
-            yield Message(
-                conn.topic, int(t_ns), _deserialize(self._store, raw, conn.msgtype, conn.topic)
-            )
+        try:
+            for conn, t_ns, raw in self._reader.messages(connections=conns):
+                data = _deserialize(self._store, raw, conn.msgtype, conn.topic)
+                yield Message(conn.topic, int(t_ns), data)
+        except AuvExciteError:
+            raise
+        except Exception as exc:  # rosbags' storage errors (a truncated file, a bad chunk)
+            raise LogReadError(f"log {str(self.path)!r} cannot be read further: {exc}") from None
 
     def close(self):
         self._reader.close()

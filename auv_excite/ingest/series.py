@@ -189,6 +189,9 @@ def read_series(path, log_map: LogMap) -> LogSeries:
             for k in ks:
                 raw[(key_t, *k)] = array("d")
         first = {t: next(iter(by_topic[t])) for t in by_topic}
+        source_of = {
+            (t, s.field, s.kind): s for t, srcs in by_topic.items() for s in reversed(srcs)
+        }
         for msg in log.messages(by_topic):
             topic = msg.topic
             msgtype = log.topics[topic].msgtype
@@ -212,7 +215,7 @@ def read_series(path, log_map: LogMap) -> LogSeries:
                 t_ns = msg.log_time_ns
             stamps[topic].append(t_ns)
             for field, kind in keys[topic]:
-                src = next(s for s in by_topic[topic] if s.field == field and s.kind == kind)
+                src = source_of[(topic, field, kind)]
                 value = get_field(msg.data, src.path, topic=topic, field=field, msgtype=msgtype)
                 buf = raw[(topic, field, kind)]
                 if kind == "scalar":
