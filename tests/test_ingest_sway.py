@@ -146,3 +146,19 @@ def test_a_lost_feedback_message_at_a_switch_is_reported(sway, tmp_path):
     assert lost_switches > 0
     r = estimate_from_log(write_bag(tr, tmp_path / "bag"), loads_map(SWAY_MAP)).result
     assert f"[{lost_switches} input gap(s) across a change" in r.message
+
+
+def test_a_window_selects_the_samples_inside_it(trial, bag):
+    text = SWAY_MAP + "[window]\nstart = 10.0\nend = 40.0\n"
+    est = estimate_from_log(bag, loads_map(text))
+    s = trial.streams["/dvl/twist"]
+    t = s.t[s.keep]  # from the first mapped sample, the rudder's at 0 s
+    want = int(np.sum((t >= 10.0 - 1e-9) & (t <= 40.0 + 1e-9)))
+    v = next(x for x in est.series.outputs if x.name == "v")
+    assert v.values.size == want
+    assert est.series.t_end_ns - est.series.t0_ns == 30 * 10**9
+    # the rudder's last sample before 10 s is kept: its value holds at the window start
+    fin = est.series.inputs[0]
+    assert fin.stamps_ns[0] < est.series.t0_ns <= fin.stamps_ns[1]
+    r = est.result
+    assert r.converged and np.all(np.abs(r.theta - trial.theta) < 3 * r.crlb_std)

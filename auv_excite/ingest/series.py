@@ -98,7 +98,8 @@ class LogSeries:
     messages: dict
 
     def to_data(self) -> MultiRateData:
-        """The estimator's data: times [s] from ``t0_ns``."""
+        """The estimator's data: times [s] from ``t0_ns``, the simulation starting at the
+        window start (or at the latest first input stamp, if later)."""
 
         def sec(s: Series) -> np.ndarray:
             return (s.stamps_ns - self.t0_ns).astype(float) * 1e-9
@@ -110,6 +111,7 @@ class LogSeries:
             output_names=tuple(s.name for s in self.outputs),
             output_times=tuple(sec(s) for s in self.outputs),
             output_values=tuple(s.values for s in self.outputs),
+            t_start=0.0,
         )
 
     def summary(self) -> list[dict]:
