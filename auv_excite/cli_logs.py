@@ -20,7 +20,12 @@ import numpy as np
 from auv_excite.contract import Estimate, ParameterEstimate
 from auv_excite.errors import AuvExciteError
 from auv_excite.estimation import EstimationResult, run_estimate_cli
-from auv_excite.files import check_json_destination, table_stream, write_json_result
+from auv_excite.files import (
+    check_json_destination,
+    check_not_input,
+    table_stream,
+    write_json_result,
+)
 from auv_excite.ingest.mapping import LogMap, load_map
 from auv_excite.ingest.series import LogSeries, read_series
 from auv_excite.multirate import MultiRateData, estimate_multirate, multirate_information
@@ -37,8 +42,8 @@ __all__ = [
     "run_crlb_with_map",
     "run_estimate",
     "run_estimate_from_log",
+    "run_replay_dispatch",
     "run_replay_with_map",
-    "run_replay",
 ]
 
 
@@ -160,9 +165,21 @@ def _fail(command: str, exc) -> int:
     return 2
 
 
+def _check_destination(json_dest, args) -> None:
+    """Refuse a ``--json`` file that is the map or the log, or lies inside a bag folder."""
+    check_json_destination(json_dest)
+    if json_dest in (None, "-"):
+        return
+    check_not_input(json_dest, {"map": args.map, "log": args.log}, "--json")
+    log = Path(args.log).resolve()
+    if log.is_dir() and log in Path(json_dest).resolve().parents:
+        raise AuvExciteError(f"--json {json_dest}: inside the bag folder {args.log}; the log "
+                             "is never written to")  # fmt: skip
+
+
 def _fit_and_print(command: str, args, json_dest) -> int:
     try:
-        check_json_destination(json_dest)
+        _check_destination(json_dest, args)
         log_map = load_map(args.map, model=getattr(args, "model", None))
         est = estimate_from_log(
             args.log,
@@ -185,7 +202,7 @@ def run_estimate_from_log(args) -> int:
         return _fail("estimate", "--log takes no PROFILE, MEASUREMENT or --synthetic")
     if args.map is None:  # this project's own trial log
         try:
-            check_json_destination(args.json)
+            _check_destination(args.json, args)
             result = replay_log(args.log)
         except (AuvExciteError, OSError) as exc:
             return _fail("estimate", exc)

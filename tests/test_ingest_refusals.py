@@ -161,3 +161,14 @@ def test_logs_that_are_not_logs(tmp_path, capsys):
     assert "not a readable MCAP file" in capsys.readouterr().err
     assert main(["replay", str(tmp_path)]) == 2
     assert "give --map MAP.toml" in capsys.readouterr().err
+
+
+def test_the_json_result_is_never_written_into_the_log_or_over_the_map(bag, tmp_path, capsys):
+    m = tmp_path / "map.toml"
+    m.write_text(SWAY_MAP)
+    before = _digest(bag)
+    for dest in (bag / "result.json", m):
+        assert main(["estimate", "--log", str(bag), "--map", str(m), "--json", str(dest)]) == 2
+        assert "--json" in capsys.readouterr().err
+    assert _digest(bag) == before and not (bag / "result.json").exists()
+    assert m.read_text() == SWAY_MAP
