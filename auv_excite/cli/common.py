@@ -273,4 +273,3 @@ def nuisances_from_args(args: argparse.Namespace) -> Nuisances | None:
     bias = _choices(getattr(args, "bias", None), "--bias", ())
     initial = _choices(getattr(args, "initial", None), "--initial", ("measured",))
     return Nuisances(bias=bias, initial=initial) if bias or initial else None
-

@@ -31,7 +31,9 @@ from auv_excite.signals.profiles import input_files, load_profile
 
 def add_estimate_arguments(parser) -> None:
     """Add the arguments of ``auv-excite estimate PROFILE MEASUREMENT`` to ``parser``."""
-    parser.add_argument("profile", help="profile JSON (model, vehicle, inputs, time grid)")
+    parser.add_argument(
+        "profile", nargs="?", help="profile JSON (model, vehicle, inputs, grid); not with --log"
+    )
     parser.add_argument(
         "measurement",
         nargs="?",

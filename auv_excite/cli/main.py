@@ -25,8 +25,14 @@ from auv_excite.cli.common import (
     setup_logging,
 )
 from auv_excite.cli.design import add_design_arguments, run_design_cli
-from auv_excite.cli.estimate import add_estimate_arguments, run_estimate_cli
+from auv_excite.cli.estimate import add_estimate_arguments
 from auv_excite.cli.evaluation import add_evaluate_arguments, run_evaluate_cli
+from auv_excite.cli.logs import (
+    add_crlb_map_arguments,
+    add_log_arguments,
+    run_crlb_with_map,
+    run_estimate,
+)
 from auv_excite.cli.middleware import register_cli
 from auv_excite.cli.reproduce import add_reproduce_arguments, run_reproduce_cli
 from auv_excite.cli.run import run_quickstart
@@ -67,6 +73,8 @@ def _crlb_table(result, title: str = "") -> str:
 
 def _cmd_crlb(args) -> int:
 
+    if args.map:
+        return run_crlb_with_map(args)
     profile = load_profile(args.profile)
     check_json(args, input_files(args.profile, profile.vehicle))
     model = profile.build_model()
@@ -151,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_json_argument(p, "the bounds (one that does not exist, e.g. at U = 0, is null)")
     add_quiet_argument(p)
     add_nuisance_arguments(p)  # the bound with these estimated too (marginalised)
+    add_crlb_map_arguments(p)  # --map MAP.toml: a planned sensor suite (auv_excite.cli.logs)
     p.set_defaults(func=_cmd_crlb)
 
     p = sub.add_parser("signal", help="write a profile of a standard input")
@@ -203,7 +212,8 @@ def _register_optional(sub) -> None:
     p.set_defaults(func=run_evaluate_cli)
     p = sub.add_parser("estimate", help="output-error fit of one data set")
     add_estimate_arguments(p)
-    p.set_defaults(func=run_estimate_cli)
+    add_log_arguments(p)  # --log LOG --map MAP.toml (auv_excite.cli.logs)
+    p.set_defaults(func=run_estimate)
     register_cli(sub)
 
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")

@@ -25,7 +25,8 @@ from auv_excite.cli.common import (
     parse_args,
     setup_logging,
 )
-from auv_excite.cli.replay import add_replay_arguments, run_replay
+from auv_excite.cli.logs import add_replay_map_arguments, run_replay_dispatch
+from auv_excite.cli.replay import add_replay_arguments
 from auv_excite.cli.trial import add_trial_arguments, run_trial
 from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
 from auv_excite.core.errors import AuvExciteError
@@ -292,7 +293,8 @@ def register_cli(subparsers) -> None:
     p.set_defaults(func=run_trial)
     p = subparsers.add_parser("replay", help="re-estimate from a trial log")
     add_replay_arguments(p)
-    p.set_defaults(func=run_replay)
+    add_replay_map_arguments(p)  # --map MAP.toml: other tools' logs (auv_excite.cli.logs)
+    p.set_defaults(func=run_replay_dispatch)
 
 
 def main(argv=None) -> int:

@@ -56,6 +56,7 @@ __all__ = [
     "EstimationError",
     "EstimationResult",
     "estimate",
+    "fit_problem",
     "load_measurement",
     "save_measurement",
 ]
@@ -294,6 +295,10 @@ class _Problem:
             self._ykey, self._y = key, y
         return self._y
 
+    def residual_rms(self, theta):
+        """RMS of ``z − y(θ)`` per output channel."""
+        return _rms(self.z - self.outputs(theta))
+
     def residuals(self, x):
         y = self.outputs(x * self.scale)
         r = ((y - self.z) * self.inv_sigma).ravel()
@@ -461,9 +466,9 @@ def estimate(
     (True, True)
     """
     u, z, dt, theta0, sigma = _check_data(model, u, z, dt, theta0, sigma)
-    p = model.n_parameters
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
+    p = model.n_parameters
     names = ()
     if nuisances is None or not (nuisances.bias or nuisances.initial):
         prob = _Problem(model, u, z, dt, scale, substeps)
@@ -485,9 +490,45 @@ def estimate(
         ]
         scale = np.concatenate([scale, np.asarray(n_scale, dtype=float)])
         prob = _NuisanceProblem(model, u, z, dt, scale, substeps, nuisances)
+    return fit_problem(
+        prob, model, start, sigma, estimate_noise=estimate_noise, ftol=ftol, xtol=xtol,
+        gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
+        max_noise_iterations=max_noise_iterations, nuisance_names=names,
+    )  # fmt: skip
+
+
+def fit_problem(
+    prob,
+    model,
+    start: np.ndarray,
+    sigma,
+    *,
+    estimate_noise: bool,
+    ftol: float,
+    xtol: float,
+    gtol: float,
+    max_nfev: int | None,
+    noise_rtol: float,
+    max_noise_iterations: int,
+    output_names=None,
+    nuisance_names=(),
+) -> EstimationResult:
+    """The output-error fit of :func:`estimate` on any problem ``prob`` that has
+    ``scale`` [q], ``inv_sigma`` [ny] (set here), ``outputs(phi)``, ``evaluate(phi)``,
+    ``residuals(x)``, ``jacobian(x)`` (scaled unknowns ``x = phi / scale``) and
+    ``residual_rms(phi)`` [ny] (RMS of z − y per output channel): the noise relaxation,
+    Levenberg–Marquardt and the CRLB at the estimate, shared with
+    :mod:`auv_excite.identification.multirate`.
+
+    The unknowns ``phi`` [q] are θ [p] and then the ``q − p`` nuisances named by
+    ``nuisance_names``, starting from ``start`` [q]; the CRLB is that of the joint
+    information, so the derivatives' accounts for the nuisances being estimated."""
+    p = model.n_parameters
+    scale = prob.scale
+    names = tuple(nuisance_names)
     estimate_noise = estimate_noise or sigma is None
     if sigma is None:
-        sigma = _rms(z - prob.outputs(start))
+        sigma = prob.residual_rms(start)
         if not np.all(np.isfinite(sigma) & (sigma > 0)):
             sigma = np.where(np.isfinite(sigma) & (sigma > 0), sigma, 1.0)
     x = start / scale
@@ -512,7 +553,7 @@ def estimate(
         x = sol.x
         if not estimate_noise or sol.status < 0:
             break
-        new_sigma = _rms(z - prob.outputs(x * scale))
+        new_sigma = prob.residual_rms(x * scale)
         if not np.all(np.isfinite(new_sigma) & (new_sigma > 0)):
             break
         change = np.max(np.abs(new_sigma - sigma) / sigma)
@@ -526,7 +567,7 @@ def estimate(
     # at max_noise_iterations before settling).
     prob.inv_sigma = 1.0 / sigma
     phi = x * scale
-    y, _ = prob.evaluate(phi)
+    prob.evaluate(phi)
     r = prob.residuals(x)
     cost = 0.5 * float(r @ r)
     fim, crlb_all = _crlb(prob.jacobian(x), scale)
@@ -545,10 +586,10 @@ def estimate(
         parameter_names=tuple(model.parameter_names),
         theta=theta,
         crlb_std=crlb,
-        theta0=theta0,
-        output_names=tuple(model.output_names),
+        theta0=np.asarray(start[:p], dtype=float),
+        output_names=tuple(model.output_names if output_names is None else output_names),
         sigma=np.asarray(sigma, dtype=float),
-        residual_rms=_rms(z - y),
+        residual_rms=prob.residual_rms(phi),
         cost=cost,
         nfev=int(total_nfev),
         njev=int(total_njev),
