@@ -64,8 +64,8 @@ def main() -> None:
               f"peak |δr| {np.degrees(np.abs(u).max()):.2f}°")  # fmt: skip
     for ref in ("optimal", f"optimal×{s:.3f}"):
         d = paired_difference(tr[ref], tr["robust"])
-        print(f"  robust − {ref}: {100 * d['diff'] / d['a']:+.2f} ± "
-              f"{200 * d['diff_se'] / d['a']:.2f} % of the latter's E[tr] (± 2 s.e.)")  # fmt: skip
+        print(f"  robust − {ref}: {100 * d.diff / d.a:+.2f} ± "
+              f"{200 * d.diff_se / d.a:.2f} % of the latter's E[tr] (± 2 s.e.)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -33,10 +33,14 @@ from auv_excite.design.problem import (
 from auv_excite.design.pso import PenaltySchedule, PSOOptions
 from auv_excite.models import build_model
 from auv_excite.models.simulation import simulate
-from auv_excite.reproduce.report import initial_positions, paired_difference, trace_per_draw
+from auv_excite.reproduce.report import (
+    DESIGN_SEED_OFFSET,
+    initial_positions,
+    paired_difference,
+    trace_per_draw,
+)
 from auv_excite.signals.profiles import load_profile
 
-SEED_OFFSET = {"optimal": 0, "robust": 1, "minimax": 2}  # as reproduce seeds them
 KEYS = (("minimax", "minimax", ()), ("robust", "bayesian", ("minimax",)),
         ("optimal", "none", ("robust", "minimax")))  # fmt: skip
 
@@ -54,8 +58,8 @@ def _report(label, scored):
         print(f"  {label:10s} {key:8s} E[tr] {tr.mean():.5f}  nominal {nominal:.5f}  "
               f"|vdot| <= 0.05 on {100 * kept:5.1f} %")  # fmt: skip
     d = paired_difference(scored["optimal"][0], scored["robust"][0])
-    print(f"  {label:10s} robust - optimal: {100 * d['diff'] / d['a']:+.2f} "
-          f"± {200 * d['diff_se'] / d['a']:.2f} % of the optimal's E[tr]", flush=True)  # fmt: skip
+    print(f"  {label:10s} robust - optimal: {100 * d.diff / d.a:+.2f} "
+          f"± {200 * d.diff_se / d.a:.2f} % of the optimal's E[tr]", flush=True)  # fmt: skip
 
 
 def main() -> None:
@@ -86,7 +90,7 @@ def main() -> None:
             for k in seeded_with:
                 x0 = np.concatenate([warm_start_positions([found[k]], problem), x0])
             x0 = x0[: a.particles]
-            res = design(problem, pso=opts, rng=seed + SEED_OFFSET[key], x_init=x0)
+            res = design(problem, pso=opts, rng=seed + DESIGN_SEED_OFFSET[f"sway-{key}"], x_init=x0)
             found[key] = load_profile(save_design_profile(res, Path(tmp) / f"{seed}-{key}.json"))
             scored[key] = _score(model, res.u, draws, sigma)
         _report(f"seed {seed}", scored)

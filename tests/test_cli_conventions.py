@@ -277,12 +277,7 @@ def _help(path) -> str:
     raise KeyError(path)
 
 
-# cli/reproduce.py (owned apart from this change) still writes "[default 0]" in its help
-_REPEATS = pytest.mark.xfail(reason="cli/reproduce.py repeats its defaults in its help")
-ALL_PARSERS = [
-    pytest.param(p[1:], marks=_REPEATS if p[1:] == ("reproduce",) else ())
-    for p, _ in _parsers(build_parser())
-]
+ALL_PARSERS = [p[1:] for p, _ in _parsers(build_parser())]
 
 
 @pytest.mark.parametrize("path", ALL_PARSERS, ids=lambda p: " ".join(p) or "auv-excite")

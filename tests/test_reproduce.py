@@ -12,19 +12,24 @@ import copy
 import json
 import math
 import re
+import shutil
+import subprocess
+import sys
 
 import pytest
 
-from auv_excite.reproduce.figures import coverage_sentence
+from auv_excite.reproduce.claims import compute_claims
 from auv_excite.reproduce.paper import PAPER_TABLE5
+from auv_excite.reproduce.render import coverage_sentence
 from auv_excite.reproduce.report import (
     FULL,
     QUICK,
     Budget,
     ReproduceError,
     ReproduceOptions,
-    compute_claims,
+    rerender,
 )
+from auv_excite.reproduce.results import MonteCarloTable, PairedDifference, ReproductionResults
 from auv_excite.signals.designs import shipped_design
 
 FIGURES = (
@@ -55,47 +60,66 @@ CLAIMS = (
 # --- fast: the verdict logic on hand-made numbers -------------------------------------------
 
 
-def _param(nominal, std, crlb, ru=1.0):
-    return {"nominal": nominal, "std": std, "crlb_std": crlb, "std_over_crlb": std / crlb,
-            "ru_mean": ru}  # fmt: skip
+def _param(name, nominal, std, crlb, ru=1.0):
+    return {"name": name, "nominal": nominal, "mean": nominal, "std": std, "error_mean": 0.0,
+            "error_std": std, "crlb_std": crlb, "std_over_crlb": std / crlb, "ru_mean": ru,
+            "ru_std": 0.1}  # fmt: skip
 
 
 def _table(stds, ru=(1.0, 1.0, 1.0), n=1000, kept=1000):
     noms = {"Yvdot": -189.9, "Yv": -1936.0, "Yvv": -2067.0}
     return {
         "runs": n, "converged": n, "constraint_kept": kept, "constraint_checked": n,
-        "parameters": {k: _param(v, s, s, r) for (k, v), s, r in zip(noms.items(), stds, ru)},
+        "parameters": {k: _param(k, v, s, s, r) for (k, v), s, r in zip(noms.items(), stds, ru)},
     }  # fmt: skip
 
 
+def _inputs(rel):
+    return {"relative_crlb_percent": rel, "trace_nominal": 1.0, "trace_expected": 1.0,
+            "trace_worst": 1.0, "peak_phi_deg": 5.0, "peak_theta_deg": 5.0}  # fmt: skip
+
+
 def _results():
+    """A results.json by hand: the numbers the claims read, the rest filled in."""
     rel_r = {n: 1.0 for n in PAPER_TABLE5}
     rel_z = {n: 10.0 for n in PAPER_TABLE5}
+    sway_input = {"relative_crlb_percent": {"Yvdot": 1.0, "Yv": 1.0, "Yvv": 1.0},
+                  "trace_nominal": 1.0, "trace_expected": 1.0, "trace_worst": 1.0,
+                  "peak_vdot_nominal": 0.04, "constraint_fraction_prior": 1.0}  # fmt: skip
     return {
+        "command": "by hand", "quick": True, "seed": 0, "budget": dict(QUICK.__dict__), "cpus": 2,
         "designs": {
-            "sway-optimal": {"criterion_nominal": 0.0110, "criterion_expected": 0.0160},
-            "sway-robust": {"criterion_nominal": 0.0112, "criterion_expected": 0.0150},
+            "sway-optimal": {"key": "sway-optimal", "source": "by hand", "path": "-",
+                             "criterion_nominal": 0.0110, "criterion_expected": 0.0160},
+            "sway-robust": {"key": "sway-robust", "source": "by hand", "path": "-",
+                            "criterion_nominal": 0.0112, "criterion_expected": 0.0150},
         },
         "sway": {
+            "nominal_peak_vdot": {"optimal": 0.04, "robust": 0.04},
             "table2": {"optimal": _table((4.0, 3.0, 150.0)), "robust": _table((3.5, 3.2, 157))},
             "table3": {
                 "optimal": _table((1, 1, 1), ru=(2.3, 0.32, 15.0), kept=667),
                 "robust": _table((1, 1, 1), ru=(1.8, 0.29, 14.0), kept=1000),
             },
+            "inputs": {"optimal": sway_input, "robust": sway_input},
+            "prior_draws": 60,
         },
         "sixdof": {
+            "inputs": {"zigzag": _inputs(rel_z), "robust": _inputs(rel_r)},
             "table4": {"robust": _table((1.0, 1.0, 1.0), n=60)},
-            "inputs": {
-                "zigzag": {"relative_crlb_percent": rel_z},
-                "robust": {"relative_crlb_percent": rel_r},
-            },
         },
-    }
+        "timings_s": {}, "sensitivities": {},
+    }  # fmt: skip
+
+
+def _verdicts(res: dict) -> dict:
+    """The claims of a results.json, by id."""
+    return {c.id: c for c in compute_claims(ReproductionResults.from_dict(res))}
 
 
 def test_claims_follow_the_numbers():
     res = _results()
-    verdict = {c["id"]: c["reproduced"] for c in compute_claims(res)}
+    verdict = {k: c.reproduced for k, c in _verdicts(res).items()}
     assert verdict == dict.fromkeys(CLAIMS, True)
 
     worse = copy.deepcopy(res)  # the optimal design loses its constraint advantage
@@ -106,11 +130,11 @@ def test_claims_follow_the_numbers():
     worse["sway"]["table2"]["optimal"]["parameters"]["Yvv"]["std"] = 400.0
     worse["sixdof"]["table4"]["robust"]["parameters"]["Yv"]["std_over_crlb"] = None
     worse["designs"]["sway-optimal"]["criterion_expected"] = 0.0140
-    verdict = {c["id"]: c for c in compute_claims(worse)}
-    assert not any(c["reproduced"] for c in verdict.values())
-    assert "robust 980/1000 (98.0 %)" in verdict["fig6_robust_keeps_constraint"]["sentence"]
-    assert "not on Yrr" in verdict["table5_robust_beats_zigzag"]["sentence"]
-    assert verdict["design_criteria_sway"]["sentence"].startswith(
+    verdict = _verdicts(worse)
+    assert not any(c.reproduced for c in verdict.values())
+    assert "robust 980/1000 (98.0 %)" in verdict["fig6_robust_keeps_constraint"].sentence
+    assert "not on Yrr" in verdict["table5_robust_beats_zigzag"].sentence
+    assert verdict["design_criteria_sway"].sentence.startswith(
         "Not reproduced: at nominal yes (optimal 0.01100 vs robust 0.01120); under the prior no "
         "(robust 0.01500 vs optimal 0.01400);"
     )
@@ -126,8 +150,9 @@ def test_paired_comparisons_decide_and_are_reported():
     b = a + 0.01 + 1e-3 * rng.standard_normal(400)  # b is worse by 0.01 on every draw
     b[3] = np.nan  # a failed run is left out of both means
     d = paired_difference(a, b)
-    assert d["n"] == 399 and abs(d["diff"] - 0.01) < 3e-4 and d["diff_se"] < 1e-4
-    assert d["a"] == np.mean(np.delete(a, 3))
+    assert isinstance(d, PairedDifference)
+    assert d.n == 399 and abs(d.diff - 0.01) < 3e-4 and d.diff_se < 1e-4
+    assert d.a == np.mean(np.delete(a, 3))
 
     res = _results()  # the design blocks say robust is lower under the prior ...
     res["sway"]["expected_criterion_common"] = {"a": 0.0146, "b": 0.0149, "diff": 0.0003,
@@ -136,19 +161,19 @@ def test_paired_comparisons_decide_and_are_reported():
         "paired": True,
         "parameters": {"Yvv": {"a": 8.0, "b": 8.1, "diff": 0.1, "diff_se": 0.01, "n": 1000}},
     }
-    verdict = {c["id"]: c for c in compute_claims(res)}
+    verdict = _verdicts(res)
     # ... but on common draws it is not: the common draws decide.
-    assert not verdict["design_criteria_sway"]["reproduced"]
-    assert "on 1000 common draws" in verdict["design_criteria_sway"]["sentence"]
-    assert "robust − optimal +2.1 ± 0.3 %" in verdict["design_criteria_sway"]["sentence"]
-    line = verdict["table3_robust_lower_ru"]["sentence"]
+    assert not verdict["design_criteria_sway"].reproduced
+    assert "on 1000 common draws" in verdict["design_criteria_sway"].sentence
+    assert "robust − optimal +2.1 ± 0.3 %" in verdict["design_criteria_sway"].sentence
+    line = verdict["table3_robust_lower_ru"].sentence
     assert "same θ and noise draws, 1000 runs" in line and "Yvv +1.25 ± 0.25 (significant)" in line
-    assert "Flown safely" not in verdict["design_criteria_sway"]["sentence"]
+    assert "Flown safely" not in verdict["design_criteria_sway"].sentence
     res["sway"]["backed_off_optimal"] = {"kept_target": 0.99, "scale": 0.885, "kept": 0.994,
                                          "kept_unscaled": 0.552, "kept_robust": 1.0, "a": 0.024,
                                          "b": 0.0153, "diff": -0.00872, "diff_se": 0.00023,
                                          "n": 1000}  # fmt: skip
-    line = {c["id"]: c for c in compute_claims(res)}["design_criteria_sway"]["sentence"]
+    line = _verdicts(res)["design_criteria_sway"].sentence
     assert "scaled by 0.885 so that the measured v̇ keeps the bound on 99.4 %" in line
     assert "(unscaled 55.2 %, robust 100.0 %)" in line
     assert line.endswith("robust − backed-off optimal -36.3 ± 1.9 %.")
@@ -203,6 +228,32 @@ def test_options_and_budgets_are_validated():
     assert ReproduceOptions(out="x", quick=True).budget is QUICK
 
 
+def test_typed_results_round_trip_through_their_dicts():
+    res = _results()
+    res["sway"]["expected_criterion_common"] = {"a": 0.0146, "b": 0.0149, "diff": 0.0003,
+                                                "diff_se": 0.00002, "n": 1000}  # fmt: skip
+    res["sway"]["backed_off_optimal"] = {"kept_target": 0.99, "scale": 0.885, "kept": 0.994,
+                                         "kept_unscaled": 0.552, "kept_robust": 1.0, "a": 0.024,
+                                         "b": 0.0153, "diff": -0.00872, "diff_se": 0.00023,
+                                         "n": 1000}  # fmt: skip
+    typed = ReproductionResults.from_dict(res)
+    typed = ReproductionResults.from_dict({**res, "claims": [c.to_dict() for c in
+                                                             compute_claims(typed)]})  # fmt: skip
+    assert len(typed.claims) == len(CLAIMS)
+    again = ReproductionResults.from_dict(typed.to_dict())
+    assert again == typed and again.to_dict() == typed.to_dict()
+    d = typed.to_dict()  # results.json's keys, in its order
+    assert list(d) == ["command", "quick", "seed", "budget", "cpus", "designs", "sway", "sixdof",
+                       "timings_s", "sensitivities", "claims", "wall_time_s"]  # fmt: skip
+    assert list(d["sway"]) == ["nominal_peak_vdot", "table2", "table3",
+                               "expected_criterion_common", "backed_off_optimal", "inputs",
+                               "prior_draws"]  # fmt: skip
+    assert list(d["sway"]["backed_off_optimal"]) == list(res["sway"]["backed_off_optimal"])
+    assert list(d["sway"]["table2"]["optimal"])[-1] == "parameters"
+    assert d["sway"]["table2"]["optimal"]["parameters"]["Yv"]["coverage_95"] is None
+    assert "maxcv" not in d["designs"]["sway-optimal"]  # only for a design made in the run
+
+
 # --- slow: the quick reproduction end to end -----------------------------------------------
 
 
@@ -239,7 +290,8 @@ def test_quick_report_has_every_table_and_figure(quick_report):
 
 def test_coverage_sentence_names_the_parameters_outside_the_binomial_band():
     def table(n, **cov):
-        return {"converged": n, "parameters": {k: {"coverage_95": c} for k, c in cov.items()}}
+        params = {k: {**_param(k, 1.0, 1.0, 1.0), "coverage_95": c} for k, c in cov.items()}
+        return MonteCarloTable.from_dict({**_table((1, 1, 1), n=n), "parameters": params})
 
     ok = coverage_sentence((("optimal", table(1000, Yv=0.944, Yvv=0.957)),))
     assert "optimal 94.4–95.7 %" in ok
@@ -252,14 +304,15 @@ def test_coverage_sentence_names_the_parameters_outside_the_binomial_band():
     )
     assert "robust Kpp 90.0 %" in bad and "robust Yv" not in bad and "zigzag Yv" not in bad
     # results written before the coverage was recorded: no sentence rather than a wrong one
-    assert coverage_sentence((("robust", {"converged": 5, "parameters": {"Yv": {}}}),)) == ""
+    assert coverage_sentence((("robust", table(5, Yv=None)),)) == ""
 
 
 @pytest.mark.slow
 def test_quick_report_verdicts_agree_with_its_numbers(quick_report):
     _, res, report = quick_report
     assert [c["id"] for c in res["claims"]] == list(CLAIMS)
-    assert compute_claims(res) == res["claims"]  # recomputed from the stored numbers
+    typed = ReproductionResults.from_dict(res)
+    assert [c.to_dict() for c in compute_claims(typed)] == res["claims"]  # from the numbers
     for c in res["claims"]:
         assert c["sentence"] in report
         assert c["sentence"].startswith("Reproduced" if c["reproduced"] else "Not reproduced")
@@ -375,3 +428,32 @@ def test_a_figure_is_written_whole_or_not_at_all(tmp_path):
     assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="directory"):
         save_figure(plt.figure(), tmp_path)
+
+
+@pytest.mark.slow
+def test_results_json_is_the_typed_results_dict(quick_report):
+    out, res, _ = quick_report
+    typed = ReproductionResults.from_dict(res)
+    assert typed.to_dict() == res
+    assert ReproductionResults.from_dict(typed.to_dict()) == typed
+    text = (out / "results.json").read_text(encoding="utf-8")
+    assert json.dumps(typed.to_dict(), indent=1) + "\n" == text  # the file, byte for byte
+
+
+@pytest.mark.slow
+def test_report_only_rewrites_the_same_report_without_matplotlib(quick_report, tmp_path):
+    out, res, report = quick_report
+    shutil.copy(out / "results.json", tmp_path / "results.json")
+    # matplotlib made unimportable: re-rendering needs none of it
+    code = (
+        "import sys; sys.modules['matplotlib'] = None; "
+        "from auv_excite.cli.main import main; "
+        f"sys.exit(main(['reproduce', '--report-only', '--out', {str(tmp_path)!r}]))"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "report.md").read_text(encoding="utf-8") == report
+    assert (tmp_path / "results.json").read_bytes() == (out / "results.json").read_bytes()
+    again = rerender(tmp_path)  # in process: the same typed results as the run's
+    assert again == ReproductionResults.from_dict(res)

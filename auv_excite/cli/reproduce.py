@@ -16,14 +16,16 @@ def add_reproduce_arguments(parser) -> None:
         help="fewer runs, iterations and samples (same code), for CI",
     )
     parser.add_argument(
-        "--out", default=None, help="report folder [default reports/full or reports/quick]"
+        "--out",
+        default=None,
+        help="report folder; default reports/full, or reports/quick with --quick",
     )
-    parser.add_argument("--seed", type=int, default=0, help="base seed [default 0]")
+    parser.add_argument("--seed", type=int, default=0, help="base seed")
     parser.add_argument(
         "--redesign", action="store_true", help="design every input now instead of reusing profiles"
     )
     parser.add_argument("--designs", default=None, help="folder of design profiles to reuse first")
-    parser.add_argument("--workers", type=int, default=2, help="CPU workers [default 2]")
+    parser.add_argument("--workers", type=int, default=2, help="CPU workers")
     parser.add_argument(
         "--report-only",
         action="store_true",
@@ -51,13 +53,13 @@ def run_reproduce_cli(args) -> int:
         if not path.is_file():
             print(f"auv-excite reproduce: {path} does not exist", file=sys.stderr)
             return 2
-        res = rerender(opts.out)
+        rerender(opts.out)
         print(f"report: {opts.out / 'report.md'} (re-rendered from {path})")
         return 0
     cmd = "auv-excite reproduce" + (" --quick" if args.quick else "") + f" --out {out}"
     cmd += f" --seed {args.seed}" + (" --redesign" if args.redesign else "")
     res = reproduce(opts, command=cmd)
-    for c in res["claims"]:
-        print(f"{'REPRODUCED' if c['reproduced'] else 'NOT REPRODUCED'}: {c['sentence']}")
+    for c in res.claims:
+        print(f"{'REPRODUCED' if c.reproduced else 'NOT REPRODUCED'}: {c.sentence}")
     print(f"report: {opts.out / 'report.md'}")
     return 0

@@ -27,13 +27,11 @@ import os
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from auv_excite.core.documents import DocumentError, is_number, lookup, read_json_file
-from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import check_not_input, check_output_path, same_file, write_atomic
 from auv_excite.design.information import analyse, criterion, fisher_information, relative_crlb
 from auv_excite.design.problem import (
@@ -51,17 +49,37 @@ from auv_excite.models.noise import NoiseModel
 from auv_excite.models.sensitivity import output_gram, output_sensitivities, output_sensitivities_fd
 from auv_excite.models.simulation import simulate
 from auv_excite.models.vehicle import load_vehicle
-from auv_excite.reproduce.paper import PAPER_TABLE2_STD, PAPER_TABLE5
+from auv_excite.reproduce.claims import compute_claims
+from auv_excite.reproduce.options import FULL, QUICK, Budget, ReproduceError, ReproduceOptions
+from auv_excite.reproduce.render import render_report
+from auv_excite.reproduce.results import (
+    BackedOffOptimal,
+    DesignRecord,
+    FiniteDifferenceCheck,
+    MonteCarloTable,
+    PairedDifference,
+    PairedRU,
+    ReproductionResults,
+    SensitivityCheck,
+    SixdofInputScore,
+    SixdofStudy,
+    SwayInputScore,
+    SwayStudy,
+)
 from auv_excite.signals import time_grid
 from auv_excite.signals.designs import shipped_design, shipped_designs
 from auv_excite.signals.profiles import load_profile
 from auv_excite.signals.standard import standard_input
 
 __all__ = [
+    "DESIGN_KEYS",
+    "DESIGN_SEED_OFFSET",
     "FULL",
     "QUICK",
     "Budget",
+    "ReproduceError",
     "ReproduceOptions",
+    "ReproductionResults",
     "reproduce",
     "rerender",
     "backed_off_input",
@@ -76,107 +94,13 @@ __all__ = [
 ]
 
 #: The designs a reproduction uses, each reused from ``<folder>/<key>.json`` when it matches.
-_DESIGN_KEYS = ("sway-optimal", "sway-robust", "sway-minimax", "6dof-robust")
+DESIGN_KEYS = ("sway-optimal", "sway-robust", "sway-minimax", "6dof-robust")
+#: A design made in the run is seeded ``seed + DESIGN_SEED_OFFSET[key]``.
+DESIGN_SEED_OFFSET = {"sway-optimal": 0, "sway-robust": 1, "sway-minimax": 2, "6dof-robust": 3}
 _DT, _T = 0.05, 60.0
 _VDOT_BOUND = 0.05  # [m/s²] sway constraint, Eq. 22
 _MAX_NFEV = 300  # per 6-DOF fit; converged fits need ~25, the rest are counted as failed
 _QUADRATIC = ("Xuu", "Yvv", "Yrr", "Zww", "Zqq", "Kpp", "Mww", "Mqq", "Nvv", "Nrr")
-
-
-class ReproduceError(AuvExciteError):
-    """The reproduction was asked for something it cannot do."""
-
-
-@dataclass(frozen=True)
-class Budget:
-    """How much work each part gets. ``QUICK`` and ``FULL`` are the two used.
-
-    Attributes
-    ----------
-    sway_particles, sway_iterations, sway_samples : int
-        PSO swarm, moves and prior samples k of the sway designs.
-    sixdof_particles, sixdof_iterations, sixdof_samples, sixdof_constraint_samples : int
-        The same for the 6-DOF robust design (if it is designed, not reused).
-    rescore, check : int
-        Prior draws re-scoring a new design's criterion / checking its constraint.
-    sway_runs : int
-        Monte Carlo runs of each sway campaign (Tables 2 and 3; paper 1000).
-    sixdof_runs : int
-        Monte Carlo runs of each 6-DOF campaign (Table 4, Fig. 10).
-    prior_draws : int
-        Prior draws of the expected criterion in the input comparisons.
-    """
-
-    sway_particles: int
-    sway_iterations: int
-    sway_samples: int
-    sixdof_particles: int
-    sixdof_iterations: int
-    sixdof_samples: int
-    sixdof_constraint_samples: int
-    rescore: int
-    check: int
-    sway_runs: int
-    sixdof_runs: int
-    prior_draws: int
-
-    def __post_init__(self) -> None:
-        for k, v in asdict(self).items():
-            if not (isinstance(v, int) and v >= 1):
-                raise ReproduceError(f"Budget.{k} must be an int >= 1, got {v!r}")
-
-
-FULL = Budget(40, 200, 20, 30, 100, 8, 64, 1000, 1000, 1000, 200, 40)
-QUICK = Budget(16, 40, 6, 8, 3, 2, 8, 100, 200, 40, 6, 6)
-
-
-@dataclass(frozen=True)
-class ReproduceOptions:
-    """Options of one reproduction.
-
-    Attributes
-    ----------
-    out : Path
-        Report folder (created).
-    quick : bool
-        Use :data:`QUICK` instead of :data:`FULL`.
-    seed : int
-        Base seed; designs, signals and Monte Carlo campaigns derive theirs from it.
-    redesign : bool
-        Design every input now instead of reusing profiles.
-    designs_dir : Path, optional
-        Folder of profiles to reuse first (``sway-optimal.json``, ``sway-robust.json``,
-        ``sway-minimax.json``, ``6dof-robust.json``).
-    workers : int
-        CPU workers for the designs and Monte Carlo campaigns (>= 1).
-    """
-
-    out: Path
-    quick: bool = False
-    seed: int = 0
-    redesign: bool = False
-    designs_dir: Path | None = None
-    workers: int = 2
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "out", Path(self.out))
-        if self.designs_dir is not None:
-            object.__setattr__(self, "designs_dir", Path(self.designs_dir))
-            if not self.designs_dir.is_dir():
-                what = "is not a directory" if self.designs_dir.exists() else "does not exist"
-                raise ReproduceError(
-                    f"--designs {str(self.designs_dir)!r} {what}; give a folder of design "
-                    "profiles (sway-optimal.json, sway-robust.json, sway-minimax.json, "
-                    "6dof-robust.json), or leave out --designs to use the shipped ones"
-                )
-        if not (isinstance(self.seed, int) and self.seed >= 0):
-            raise ReproduceError(f"seed must be a non-negative int, got {self.seed!r}")
-        if not (isinstance(self.workers, int) and self.workers >= 1):
-            raise ReproduceError(f"workers must be an int >= 1, got {self.workers!r}")
-
-    @property
-    def budget(self) -> Budget:
-        return QUICK if self.quick else FULL
 
 
 class _Log:
@@ -264,7 +188,7 @@ def design_problem(key: str, b: Budget):
 
 
 def _shipped(key: str) -> Path | None:
-    """The shipped design profile ``key`` (:data:`_DESIGN_KEYS`), None if none is shipped."""
+    """The shipped design profile ``key`` (:data:`DESIGN_KEYS`), None if none is shipped."""
     return shipped_design(key) if key in shipped_designs() else None
 
 
@@ -317,7 +241,7 @@ def initial_positions(problem, n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
-    """The profile for ``key`` and where it came from (reused or designed now).
+    """The profile for ``key`` and its :class:`DesignRecord` (reused or designed now).
 
     ``seeds``: profiles whose final PSO positions join the initial swarm when ``key`` is
     designed now (the optimal design starts from the robust ones: any design feasible at
@@ -344,26 +268,26 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
                 write_atomic(target, path.read_bytes(), f"--out designs/{key}.json")
             d = prof.design
             log(f"{key}: reusing {path} ({source})")
-            return prof, {
-                "key": key,
-                "criterion": problem.criterion,
-                "noise": problem.noise,
-                "source": f"reused ({source})",
-                "path": str(path),
-                "pso": d.get("pso"),
-                "seed": d.get("seed"),
-                "wall_time_s": d.get("wall_time_s"),
-                "criterion_expected": lookup(d, "criterion", "expected"),
-                "criterion_nominal": lookup(d, "criterion", "nominal"),
-                "constraint_satisfaction": lookup(d, "constraint_satisfaction", "fraction"),
-            }
+            return prof, DesignRecord(
+                key=key,
+                criterion=problem.criterion,
+                noise=problem.noise,
+                source=f"reused ({source})",
+                path=str(path),
+                pso=d.get("pso"),
+                seed=d.get("seed"),
+                wall_time_s=d.get("wall_time_s"),
+                criterion_expected=lookup(d, "criterion", "expected"),
+                criterion_nominal=lookup(d, "criterion", "nominal"),
+                constraint_satisfaction=lookup(d, "constraint_satisfaction", "fraction"),
+            )
     sway = problem.model == "sway"
     pso = PSOOptions(
         particles=b.sway_particles if sway else b.sixdof_particles,
         iterations=b.sway_iterations if sway else b.sixdof_iterations,
         penalty=PenaltySchedule(scale=10.0),
     )
-    seed = opts.seed + {"sway-optimal": 0, "sway-robust": 1, "sway-minimax": 2}.get(key, 3)
+    seed = opts.seed + DESIGN_SEED_OFFSET[key]
     x0 = initial_positions(
         problem, max(1, pso.particles // 4), np.random.default_rng([opts.seed, 99])
     )
@@ -380,20 +304,20 @@ def _obtain_design(key: str, opts: ReproduceOptions, log: _Log, seeds=()):
     res = design(problem, pso=pso, rng=seed, progress=True, workers=opts.workers, x_init=x0)
     save_design_profile(res, target)
     prof = load_profile(target)
-    return prof, {
-        "key": key,
-        "criterion": problem.criterion,
-        "noise": problem.noise,
-        "source": "designed in this run",
-        "path": str(target),
-        "pso": pso.to_dict(),
-        "seed": seed,
-        "wall_time_s": res.wall_time,
-        "criterion_expected": res.criterion_expected,
-        "criterion_nominal": res.criterion_nominal,
-        "constraint_satisfaction": res.constraint_satisfaction,
-        "maxcv": res.pso.maxcv,
-    }
+    return prof, DesignRecord(
+        key=key,
+        criterion=problem.criterion,
+        noise=problem.noise,
+        source="designed in this run",
+        path=str(target),
+        pso=pso.to_dict(),
+        seed=seed,
+        wall_time_s=res.wall_time,
+        criterion_expected=res.criterion_expected,
+        criterion_nominal=res.criterion_nominal,
+        constraint_satisfaction=res.constraint_satisfaction,
+        maxcv=res.pso.maxcv,
+    )
 
 
 # --- helpers over the library --------------------------------------------------------------
@@ -406,7 +330,7 @@ def _expected_criterion(model, u, thetas, noise) -> tuple[float, float]:
     return float(np.mean(v)), float(np.max(v))
 
 
-def paired_difference(a, b) -> dict:
+def paired_difference(a, b) -> PairedDifference:
     """Means of two per-draw arrays and of their paired difference, with its standard error.
 
     The draws are common to both, so the difference is far better resolved than either mean.
@@ -419,7 +343,7 @@ def paired_difference(a, b) -> dict:
 
     Returns
     -------
-    dict
+    PairedDifference
         ``a`` and ``b`` (the means), ``diff`` (mean of b − a), ``diff_se`` (its standard
         error, None for fewer than 2 draws), all in the unit of the inputs (None without a
         draw), and ``n``, the draws used [-].
@@ -428,13 +352,13 @@ def paired_difference(a, b) -> dict:
     ok = np.isfinite(a) & np.isfinite(b)
     d = b[ok] - a[ok]
     n = int(ok.sum())
-    return {
-        "a": float(np.mean(a[ok])) if n else None,
-        "b": float(np.mean(b[ok])) if n else None,
-        "diff": float(np.mean(d)) if n else None,
-        "diff_se": float(np.std(d, ddof=1) / math.sqrt(n)) if n > 1 else None,
-        "n": n,
-    }
+    return PairedDifference(
+        a=float(np.mean(a[ok])) if n else None,
+        b=float(np.mean(b[ok])) if n else None,
+        diff=float(np.mean(d)) if n else None,
+        diff_se=float(np.std(d, ddof=1) / math.sqrt(n)) if n > 1 else None,
+        n=n,
+    )
 
 
 def trace_per_draw(model, u, thetas, noise) -> np.ndarray:
@@ -585,51 +509,18 @@ def prior_draws(model, k: int, rng) -> np.ndarray:
     return rng.uniform(lo, hi, (k, lo.size))
 
 
-def _mc_table(result) -> dict:
-    d = result.to_dict()
-    d["parameters"] = {p["name"]: p for p in d.pop("parameters")}
-    return d
-
-
-def _tolerance(n: int) -> float:
-    """Band for std/CRLB: 3 standard errors of a sample std (1/sqrt(2(n−1))) or 20 %."""
-    return max(0.2, 3.0 / math.sqrt(2.0 * max(n - 1, 1)))
-
-
-def _backed_off_sentence(b) -> str:
-    """The design-criteria claim's clause on the backed-off optimal design ('' without one)."""
-    if not b or b.get("diff_se") is None:
-        return ""
-    return (
-        f". Flown safely, with its deflections scaled by {b['scale']:.3f} so that the measured "
-        f"v̇ keeps the bound on {100 * b['kept']:.1f} % of the same draws (unscaled "
-        f"{100 * b['kept_unscaled']:.1f} %, robust {100 * b['kept_robust']:.1f} %), the optimal "
-        f"design's expected criterion is {b['a']:.5f}: robust − backed-off optimal "
-        f"{100 * b['diff'] / b['a']:+.1f} ± {200 * b['diff_se'] / b['a']:.1f} %"
-    )
-
-
-def _claim(cid: str, claim: str, paper: str, reproduced: bool, sentence: str) -> dict:
-    return {
-        "id": cid,
-        "claim": claim,
-        "paper": paper,
-        "reproduced": bool(reproduced),
-        "sentence": sentence,
-    }
-
-
 # --- the sway study (Figs. 4–7, Tables 2–3, minimax, input comparison) ---------------------
 
 
-def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
+def _sway(opts: ReproduceOptions, log: _Log) -> tuple[dict[str, DesignRecord], SwayStudy]:
+    """The sway designs it used and the sway study; draws Figs. 4–7 and the comparisons."""
     from auv_excite.reproduce import figures as F  # loads matplotlib (heavy): only when drawing
 
     b, out = opts.budget, opts.out
     model = build_model("sway")
     names = list(model.parameter_names)
     t = time_grid(_T, _DT)
-    profs = {}
+    profs, designs = {}, {}
     # Continuation from the strictest problem to the most relaxed: every minimax-feasible
     # design is a candidate of the Bayesian problem, and every design that keeps the
     # envelope under the prior is one of the nominal problem, so each swarm starts from
@@ -637,9 +528,9 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     warm = {"sway-robust": ("minimax",), "sway-optimal": ("robust", "minimax")}
     for key in ("sway-minimax", "sway-robust", "sway-optimal"):
         seeds = [profs[k] for k in warm.get(key, ())]
-        profs[key.split("-")[1]], res["designs"][key] = _obtain_design(key, opts, log, seeds)
+        profs[key.split("-")[1]], designs[key] = _obtain_design(key, opts, log, seeds)
     order = ("sway-optimal", "sway-robust", "sway-minimax")  # the report's order
-    res["designs"] = {k: res["designs"][k] for k in order} | res["designs"]
+    designs = {k: designs[k] for k in order}
     u = {k: p.u for k, p in profs.items()}
     F.plot_inputs(
         t,
@@ -650,7 +541,7 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     )
     ys = {k: simulate(model, u[k], _DT).y for k in ("optimal", "robust")}
     F.plot_sway_responses(t, ys, _VDOT_BOUND, out / "fig5_sway_responses.png")
-    res["sway"]["nominal_peak_vdot"] = {k: float(np.max(np.abs(y[:, 1]))) for k, y in ys.items()}
+    nominal_peak_vdot = {k: float(np.max(np.abs(y[:, 1]))) for k, y in ys.items()}
 
     tables = {}
     for tag, unc, seed in (("table2", 0.0, opts.seed + 10), ("table3", 0.25, opts.seed + 11)):
@@ -661,8 +552,8 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
             tables[tag][k] = monte_carlo(
                 Experiment.from_profile(profs[k]), cfg, workers=opts.workers, progress=True
             )
-    res["sway"]["table2"] = {k: _mc_table(v) for k, v in tables["table2"].items()}
-    res["sway"]["table3"] = {k: _mc_table(v) for k, v in tables["table3"].items()}
+    table2 = {k: MonteCarloTable.from_result(v) for k, v in tables["table2"].items()}
+    table3 = {k: MonteCarloTable.from_result(v) for k, v in tables["table3"].items()}
 
     t3 = tables["table3"]
     peaks, ru = {}, {}
@@ -693,16 +584,17 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     same_theta = np.array_equal(t3["optimal"].array("theta_true"), t3["robust"].array("theta_true"))
     conv = {k: np.array([rec.converged for rec in r.records]) for k, r in t3.items()}
     both = conv["optimal"] & conv["robust"]
-    res["sway"]["table3_paired_ru"] = {
-        "paired": bool(same_theta),
-        "parameters": {
+    paired_ru = PairedRU(
+        paired=bool(same_theta),
+        parameters={
             n: paired_difference(
                 np.where(both, ru["optimal"][:, j], np.nan),
                 np.where(both, ru["robust"][:, j], np.nan),
             )
             for j, n in enumerate(names)
         },
-    }
+    )
+    common_criterion, backed_off = None, None
     # The designs' own objective, expected tr(M_rel⁻¹) with their known R, on common draws.
     sig = [lookup(profs[k].design, "criterion", "sigma") for k in ("optimal", "robust")]
     if all(
@@ -710,7 +602,7 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     ) and np.allclose(sig[0], sig[1], rtol=1e-12):
         common = prior_draws(model, b.rescore, np.random.default_rng([opts.seed, 22]))
         tr = {k: trace_per_draw(model, u[k], common, sig[0]) for k in ("optimal", "robust")}
-        res["sway"]["expected_criterion_common"] = paired_difference(tr["optimal"], tr["robust"])
+        common_criterion = paired_difference(tr["optimal"], tr["robust"])
         # What flying the optimal design safely would take: its deflections scaled down until
         # the measured v̇ keeps the bound on 99 % of the same draws (one noise draw each).
         noise_draws = np.random.default_rng([opts.seed, 23]).standard_normal(
@@ -722,18 +614,21 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
             log(f"sway: no backed-off optimal design: {exc}")
             scale = None
         if scale is not None:
-            res["sway"]["backed_off_optimal"] = {
-                "kept_target": 0.99,
-                "scale": scale,
-                "kept": share,
-                "kept_unscaled": float(
+            backed_off = BackedOffOptimal(
+                kept_target=0.99,
+                scale=scale,
+                kept=share,
+                kept_unscaled=float(
                     np.mean(measured_vdot_kept(model, u["optimal"], common, noise_draws))
                 ),
-                "kept_robust": float(
+                kept_robust=float(
                     np.mean(measured_vdot_kept(model, u["robust"], common, noise_draws))
                 ),
-            } | paired_difference(trace_per_draw(model, u_back, common, sig[0]), tr["robust"])
-    res["sway"]["table3_peak_vdot_quantiles"] = {
+                paired=paired_difference(
+                    trace_per_draw(model, u_back, common, sig[0]), tr["robust"]
+                ),
+            )
+    peak_quantiles = {
         k: [float(q) for q in np.percentile(v, [50, 90, 99, 100])] for k, v in peaks.items()
     }
 
@@ -749,33 +644,43 @@ def _sway(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         a = analyse(model, uk, _DT, noise=noise)
         mean, worst = _expected_criterion(model, uk, thetas, noise)
         peak = np.max(np.abs(simulate(model, uk, _DT, thetas).y[..., 1]), axis=1)
-        comp[k] = {
-            "relative_crlb_percent": dict(zip(names, map(float, a.relative_crlb_percent))),
-            "trace_nominal": float(a.criteria["trace"]),
-            "trace_expected": mean,
-            "trace_worst": worst,
-            "peak_vdot_nominal": float(np.max(np.abs(a.y[:, 1]))),
-            "constraint_fraction_prior": float(np.mean(peak <= _VDOT_BOUND)),
-        }
-    res["sway"]["inputs"] = comp
-    res["sway"]["prior_draws"] = int(thetas.shape[0])
+        comp[k] = SwayInputScore(
+            relative_crlb_percent=dict(zip(names, map(float, a.relative_crlb_percent))),
+            trace_nominal=float(a.criteria["trace"]),
+            trace_expected=mean,
+            trace_worst=worst,
+            peak_vdot_nominal=float(np.max(np.abs(a.y[:, 1]))),
+            constraint_fraction_prior=float(np.mean(peak <= _VDOT_BOUND)),
+        )
     F.plot_crlb_bars(
         names,
-        {k: np.array(list(v["relative_crlb_percent"].values())) for k, v in comp.items()},
+        {k: np.array(list(v.relative_crlb_percent.values())) for k, v in comp.items()},
         out / "fig_sway_inputs_crlb.png",
         "Sway: relative CRLB at nominal, designed vs standard inputs (60 s, ±10°)",
+    )
+    return designs, SwayStudy(
+        nominal_peak_vdot=nominal_peak_vdot,
+        table2=table2,
+        table3=table3,
+        inputs=comp,
+        prior_draws=int(thetas.shape[0]),
+        table3_paired_ru=paired_ru,
+        expected_criterion_common=common_criterion,
+        backed_off_optimal=backed_off,
+        table3_peak_vdot_quantiles=peak_quantiles,
     )
 
 
 # --- the 6-DOF study (Figs. 8–10, Tables 4–5) ----------------------------------------------
 
 
-def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
+def _sixdof(opts: ReproduceOptions, log: _Log) -> tuple[DesignRecord, SixdofStudy]:
+    """The 6-DOF design it used and the 6-DOF study; draws Figs. 8–10 and the comparisons."""
     from auv_excite.reproduce import figures as F  # loads matplotlib (heavy): only when drawing
 
     b, out = opts.budget, opts.out
     t = time_grid(_T, _DT)
-    prof, res["designs"]["6dof-robust"] = _obtain_design("6dof-robust", opts, log)
+    prof, record = _obtain_design("6dof-robust", opts, log)
     # Every input of the comparison drives the design's channels (the zigzag and the
     # standard inputs hold or vary the thrust as the catalogue says).
     model = prof.build_model()
@@ -805,17 +710,16 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
     for k, uk in inputs.items():
         a = analyse(model, uk, _DT, noise=noise)
         mean, worst = _expected_criterion(model, uk, thetas, noise)
-        comp[k] = {
-            "relative_crlb_percent": dict(zip(names, map(_num, a.relative_crlb_percent))),
-            "trace_nominal": _num(a.criteria["trace"]),
-            "trace_expected": _num(mean),
-            "trace_worst": _num(worst),
-            "peak_phi_deg": float(np.degrees(np.max(np.abs(a.y[:, iphi])))),
-            "peak_theta_deg": float(np.degrees(np.max(np.abs(a.y[:, ith])))),
-        }
-    res["sixdof"]["inputs"] = comp
+        comp[k] = SixdofInputScore(
+            relative_crlb_percent=dict(zip(names, map(_num, a.relative_crlb_percent))),
+            trace_nominal=_num(a.criteria["trace"]),
+            trace_expected=_num(mean),
+            trace_worst=_num(worst),
+            peak_phi_deg=float(np.degrees(np.max(np.abs(a.y[:, iphi])))),
+            peak_theta_deg=float(np.degrees(np.max(np.abs(a.y[:, ith])))),
+        )
     rel = {
-        k: np.array([np.nan if v is None else v for v in comp[k]["relative_crlb_percent"].values()])
+        k: np.array([np.nan if v is None else v for v in comp[k].relative_crlb_percent.values()])
         for k in comp
     }
     F.plot_crlb_bars(
@@ -840,7 +744,6 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         # Jacobian once per worker, tens of seconds each); JAX releases the GIL.
         with ThreadPoolExecutor(max_workers=opts.workers) as ex:
             mc[k] = monte_carlo(exp, cfg, executor=ex, chunk_size=1, progress=True)
-    res["sixdof"]["table4"] = {k: _mc_table(v) for k, v in mc.items()}
     F.plot_coverage(
         {k: [p.coverage_95 for p in v.parameters] for k, v in mc.items()},
         {k: v.converged for k, v in mc.items()},
@@ -855,13 +758,15 @@ def _sixdof(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         {k: v.array("theta_hat")[:, qi] for k, v in mc.items()},
         out / "fig10_nonlinear_damping.png",
     )
+    table4 = {k: MonteCarloTable.from_result(v) for k, v in mc.items()}
+    return record, SixdofStudy(inputs=comp, table4=table4)
 
 
 # --- exact vs finite-difference sensitivities ----------------------------------------------
 
 
-def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
-
+def _sensitivities(opts: ReproduceOptions, log: _Log) -> dict[str, SensitivityCheck]:
+    """Exact vs finite-difference sensitivities of the robust designs at nominal, per model."""
     noise = NoiseModel()
     rows = {}
     cases = [("sway", "sway-robust", ("rk4", "solve_ivp")), ("6dof", "6dof-robust", ("rk4",))]
@@ -874,7 +779,7 @@ def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
         t_exact = time.perf_counter() - t0
         sigma = noise.sigma(y)
         rc = relative_crlb(fisher_information(S, sigma), model.theta_nominal)
-        row = {"exact_s": t_exact, "fd": {}}
+        fd = {}
         for method in methods:
             log(f"sensitivities: {kind}, finite differences through {method}")
             output_sensitivities_fd(model, u[:20], _DT, integrator=method)  # compile
@@ -884,242 +789,28 @@ def _sensitivities(opts: ReproduceOptions, log: _Log, res: dict) -> None:
             scale = np.max(np.abs(S), axis=(0, 1))
             err = np.max(np.abs(Sf - S), axis=(0, 1)) / np.where(scale > 0, scale, 1.0)
             rf = relative_crlb(fisher_information(Sf, sigma), model.theta_nominal)
-            row["fd"][method] = {
-                "seconds": t_fd,
-                "cost_ratio": t_fd / max(t_exact, 1e-9),
-                "max_relative_difference": float(np.max(err)),
-                "max_crlb_difference_percent": float(np.nanmax(100 * np.abs(rf / rc - 1))),
-            }
-        rows[kind] = row
-    res["sensitivities"] = rows
-
-
-# --- claims ------------------------------------------------------------------------------
-
-
-def compute_claims(res: dict) -> list[dict]:
-    """The paper's claims and their verdicts, computed from the numbers of a reproduction.
-
-    Parameters
-    ----------
-    res : dict
-        The results of :func:`reproduce` (the content of results.json; the claims
-        already in it are not read).
-
-    Returns
-    -------
-    list of dict
-        One per claim, in the report's order: ``id``, ``claim`` (the paper's claim),
-        ``paper`` (what the paper reports), ``reproduced`` (bool) and ``sentence`` (the
-        verdict with the numbers it was computed from).
-    """
-    claims = []
-    sw = res["sway"]
-    t2, t3 = sw["table2"], sw["table3"]
-    names = list(PAPER_TABLE2_STD["optimal"])
-    # Table 2: the optimal design is (slightly) better at nominal.
-    emp = {
-        k: sum(
-            (t2[k]["parameters"][n]["std"] / abs(t2[k]["parameters"][n]["nominal"])) ** 2
-            for n in names
-        )
-        for k in ("optimal", "robust")
-    }
-    better = [
-        n
-        for n in names
-        if t2["optimal"]["parameters"][n]["std"] < t2["robust"]["parameters"][n]["std"]
-    ]
-    ok = emp["optimal"] <= emp["robust"]
-    claims.append(
-        _claim(
-            "table2_optimal_better_at_nominal",
-            "At nominal the optimal design estimates slightly better than the robust one "
-            "(Table 2).",
-            "optimal std lower on 2 of 3 (Yv, Yvv)",
-            ok,
-            f"{'Reproduced' if ok else 'Not reproduced'}: the sum of squared relative Monte Carlo "
-            f"stds is {emp['optimal']:.3g} (optimal) vs {emp['robust']:.3g} (robust); the optimal "
-            f"std is lower on {len(better)} of 3 ({', '.join(better) or 'none'}).",
-        )
-    )
-    # Monte Carlo scatter matches the CRLB (sway Table 2, 6-DOF Table 4).
-    for cid, what, tables in (
-        (
-            "scatter_matches_crlb_sway",
-            "sway (Table 2)",
-            (("optimal", t2["optimal"]), ("robust", t2["robust"])),
-        ),
-        (
-            "scatter_matches_crlb_6dof",
-            "6-DOF robust design (Table 4)",
-            (("robust", res["sixdof"]["table4"]["robust"]),),
-        ),
-    ):
-        ratios, bad = [], []
-        for label, table in tables:
-            tol = _tolerance(table["converged"])
-            for n, p in table["parameters"].items():
-                r = p["std_over_crlb"]
-                ratios.append(r)
-                if r is None or abs(r - 1) > tol:
-                    bad.append(f"{label} {n} ({'-' if r is None else f'{r:.2f}'}, ±{tol:.2f})")
-        fin = [r for r in ratios if r is not None] or [math.nan]
-        ok = not bad
-        claims.append(
-            _claim(
-                cid,
-                f"Monte Carlo scatter at nominal matches the Cramér–Rao bound, {what}.",
-                "implied (an efficient estimator; MODEL.md §8)",
-                ok,
-                f"{'Reproduced' if ok else 'Not reproduced'}: std/CRLB ranges {min(fin):.2f}–"
-                f"{max(fin):.2f} over {len(ratios)} parameters ({tables[0][1]['converged']} "
-                "converged runs); "
-                + (
-                    "all within 3 standard errors of 1."
-                    if ok
-                    else f"outside: {'; '.join(bad[:6])}"
-                    + (f" and {len(bad) - 6} more." if len(bad) > 6 else ".")
-                ),
+            fd[method] = FiniteDifferenceCheck(
+                seconds=t_fd,
+                cost_ratio=t_fd / max(t_exact, 1e-9),
+                max_relative_difference=float(np.max(err)),
+                max_crlb_difference_percent=float(np.nanmax(100 * np.abs(rf / rc - 1))),
             )
-        )
-    # Table 3: robust design has lower mean RU under uncertainty.
-    lower = [
-        n
-        for n in names
-        if t3["robust"]["parameters"][n]["ru_mean"] < t3["optimal"]["parameters"][n]["ru_mean"]
-    ]
-    ok = len(lower) == len(names)
-    vals = ", ".join(
-        f"{n} {t3['optimal']['parameters'][n]['ru_mean']:.3g} vs "
-        f"{t3['robust']['parameters'][n]['ru_mean']:.3g} %"
-        for n in names
-    )
-    paired = sw.get("table3_paired_ru") or {}
-    diffs = [
-        (n, d)
-        for n, d in (paired.get("parameters") or {}).items()
-        if d.get("diff") is not None and d.get("diff_se") is not None
-    ]
-    extra = ""
-    if diffs:
-        extra = (
-            f" Run by run ({'same' if paired.get('paired') else 'different'} θ and noise draws, "
-            f"{diffs[0][1]['n']} runs), robust − optimal in % of the optimal's mean RU: "
-            + ", ".join(
-                f"{n} {100 * d['diff'] / d['a']:+.2f} ± {200 * d['diff_se'] / d['a']:.2f}"
-                + (" (significant)" if abs(d["diff"]) > 2 * d["diff_se"] else "")
-                for n, d in diffs
-            )
-            + " (± two standard errors)."
-        )
-    claims.append(
-        _claim(
-            "table3_robust_lower_ru",
-            "Under ±25 % uncertainty the robust design's mean RU is lower (Table 3).",
-            "lower on 3 of 3",
-            ok,
-            f"{'Reproduced' if ok else 'Not reproduced'}: robust lower on {len(lower)} of 3 "
-            f"(optimal vs robust: {vals}).{extra}",
-        )
-    )
-    # Fig. 6: constraint kept.
-    kr, ko = t3["robust"]["constraint_kept"], t3["optimal"]["constraint_kept"]
-    nr, no = t3["robust"]["constraint_checked"], t3["optimal"]["constraint_checked"]
-    ok = nr > 0 and kr / nr >= 0.99 and ko / max(no, 1) < kr / nr
-    claims.append(
-        _claim(
-            "fig6_robust_keeps_constraint",
-            "The robust design keeps |v̇| ≤ 0.05 m/s² in ≥ 99 % of runs under ±25 %, the optimal "
-            "in fewer (Fig. 6).",
-            "robust 1000/1000, optimal 667/1000",
-            ok,
-            f"{'Reproduced' if ok else 'Not reproduced'}: robust {kr}/{nr} "
-            f"({100 * kr / max(nr, 1):.1f} %), optimal {ko}/{no} ({100 * ko / max(no, 1):.1f} %).",
-        )
-    )
-    # The designs' own criteria (design blocks, re-scored on fresh prior draws).
-    ds = res.get("designs", {})
-    opt_d, rob_d = ds.get("sway-optimal", {}), ds.get("sway-robust", {})
-    vals = [opt_d.get(k) for k in ("criterion_nominal", "criterion_expected")]
-    vals += [rob_d.get(k) for k in ("criterion_nominal", "criterion_expected")]
-    common = sw.get("expected_criterion_common")
-    if common and common.get("n"):
-        vals[1], vals[3] = common["a"], common["b"]  # the same draws for both designs
-    if all(v is not None for v in vals):
-        on, oe, rn, re_ = vals
-        nominal_ok, prior_ok = on <= rn, re_ < oe
-        claims.append(
-            _claim(
-                "design_criteria_sway",
-                "The optimal design has the lower tr(M_rel⁻¹) at nominal, the robust design "
-                "the lower expected tr(M_rel⁻¹) under ±25 % (the two designs' objectives).",
-                "implied by the two problems (Eq. 8 vs Eq. 12)",
-                nominal_ok and prior_ok,
-                f"{'Reproduced' if nominal_ok and prior_ok else 'Not reproduced'}: at nominal "
-                f"{'yes' if nominal_ok else 'no'} (optimal {on:.5f} vs robust {rn:.5f}); under "
-                f"the prior {'yes' if prior_ok else 'no'} (robust {re_:.5f} vs optimal {oe:.5f}"
-                + (
-                    f" on {common['n']} common draws with the designs' known R; robust − optimal "
-                    f"{100 * common['diff'] / common['a']:+.1f} ± "
-                    f"{200 * common['diff_se'] / common['a']:.1f} %"
-                    if common and common.get("diff_se") is not None
-                    else ""
-                )
-                + ")"
-                + (
-                    "; the optimal design buys its lower expected criterion by exciting beyond "
-                    "what the envelope allows on part of the box (see Fig. 6)"
-                    if not prior_ok
-                    else ""
-                )
-                + _backed_off_sentence(sw.get("backed_off_optimal"))
-                + ".",
-            )
-        )
-    # Table 5: robust beats zigzag on every parameter.
-    inp = res["sixdof"]["inputs"]
-    rz, rr = inp["zigzag"]["relative_crlb_percent"], inp["robust"]["relative_crlb_percent"]
-    f = {n: (rz[n] / rr[n]) if (rz[n] and rr[n]) else None for n in rr}
-    worse = [n for n, v in f.items() if v is None or v <= 1]
-    fp = [f[n] for n in PAPER_TABLE5 if f[n] is not None]
-    ok = not worse
-    claims.append(
-        _claim(
-            "table5_robust_beats_zigzag",
-            "The robust 6-DOF design has a lower relative CRLB than the zigzag for every "
-            "derivative (Table 5).",
-            "all 15 listed; factors ≈ 1.3 (Yvv) to ≈ 240 (Nvdot)",
-            ok,
-            f"{'Reproduced' if ok else 'Not reproduced'}: lower on {len(f) - len(worse)} of "
-            f"{len(f)} derivatives"
-            + (f" (not on {', '.join(worse)})" if worse else "")
-            + (
-                f", median factor {np.median(fa):.3g} over all {len(fa)}"
-                if (fa := [v for v in f.values() if v is not None])
-                else ""
-            )
-            + (
-                f"; on the paper's 15 the factor ranges {min(fp):.3g}–{max(fp):.3g} "
-                f"(median {np.median(fp):.3g})."
-                if fp
-                else "."
-            ),
-        )
-    )
-    return claims
-
-
-# --- report --------------------------------------------------------------------------------
+        rows[kind] = SensitivityCheck(exact_s=t_exact, fd=fd)
+    return rows
 
 
 # --- driver --------------------------------------------------------------------------------
 
 
-def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") -> dict:
+def reproduce(
+    opts: ReproduceOptions, *, command: str = "auv-excite reproduce"
+) -> ReproductionResults:
     """Run the reproduction; writes report.md, results.json and figures into ``opts.out``.
 
-    Returns the results (the content of results.json).
+    Returns
+    -------
+    ReproductionResults
+        The results, claims computed (``to_dict()`` is the content of results.json).
     """
 
     log = _Log()
@@ -1131,35 +822,39 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
         inputs = {
             "--designs profile": None
             if given is None
-            else [given / f"{k}.json" for k in _DESIGN_KEYS],
-            "shipped design": [_shipped(k) for k in _DESIGN_KEYS],
+            else [given / f"{k}.json" for k in DESIGN_KEYS],
+            "shipped design": [_shipped(k) for k in DESIGN_KEYS],
         }
-        for name in ("results.json", "report.md", *(f"designs/{k}.json" for k in _DESIGN_KEYS)):
+        for name in ("results.json", "report.md", *(f"designs/{k}.json" for k in DESIGN_KEYS)):
             check_not_input(opts.out / name, inputs, f"--out {name}")
     (opts.out / "designs").mkdir(parents=True, exist_ok=True)
-    res: dict = {
-        "command": command,
-        "quick": opts.quick,
-        "seed": opts.seed,
-        "budget": asdict(opts.budget),
-        "cpus": os.cpu_count(),
-        "designs": {},
-        "sway": {},
-        "sixdof": {},
-        "timings_s": {},
-    }
-    for name, part in (("sway", _sway), ("6dof", _sixdof), ("sensitivities", _sensitivities)):
-        t0 = time.perf_counter()
-        part(opts, log, res)
-        res["timings_s"][name] = time.perf_counter() - t0
-    res["claims"] = compute_claims(res)
-    from auv_excite.reproduce.figures import render_report  # loads matplotlib (heavy): only here
-
-    res["wall_time_s"] = log.elapsed()
-    _write_results(opts.out, res, render_report(res))
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    designs, sway = _sway(opts, log)
+    timings["sway"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    designs["6dof-robust"], sixdof = _sixdof(opts, log)
+    timings["6dof"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sensitivities = _sensitivities(opts, log)
+    timings["sensitivities"] = time.perf_counter() - t0
+    res = ReproductionResults(
+        command=command,
+        quick=opts.quick,
+        seed=opts.seed,
+        budget=opts.budget,
+        cpus=os.cpu_count(),
+        designs=designs,
+        sway=sway,
+        sixdof=sixdof,
+        timings_s=timings,
+        sensitivities=sensitivities,
+    )
+    res = dataclasses.replace(res, claims=compute_claims(res), wall_time_s=log.elapsed())
+    _write_results(opts.out, res.to_dict(), render_report(res))
     log(
         f"wrote {opts.out / 'report.md'} and results.json; "
-        f"{sum(c['reproduced'] for c in res['claims'])}/{len(res['claims'])} claims reproduced"
+        f"{sum(c.reproduced for c in res.claims)}/{len(res.claims)} claims reproduced"
     )
     return res
 
@@ -1168,8 +863,16 @@ def reproduce(opts: ReproduceOptions, *, command: str = "auv-excite reproduce") 
 _RESULTS_KEYS = ("command", "quick", "seed", "budget", "designs", "sway", "sixdof", "timings_s")
 
 
-def rerender(out) -> dict:
+def rerender(out) -> ReproductionResults:
     """Recompute the claims from ``out/results.json`` and rewrite it and ``report.md``.
+
+    Needs no matplotlib (the figures are not redrawn). Every number of results.json is
+    written back as it was read; only its ``claims`` are replaced.
+
+    Returns
+    -------
+    ReproductionResults
+        The results read, with the claims recomputed.
 
     Raises
     ------
@@ -1178,8 +881,6 @@ def rerender(out) -> dict:
         ``auv-excite reproduce`` (an object missing what the report needs); nothing is
         rewritten then.
     """
-    from auv_excite.reproduce.figures import render_report  # loads matplotlib (heavy): only here
-
     out = Path(out)
     path = out / "results.json"
     rerun = "rerun `auv-excite reproduce` without --report-only to write it"
@@ -1198,15 +899,17 @@ def rerender(out) -> dict:
             f"({got}); {rerun}"
         )
     try:
-        res["claims"] = compute_claims(res)
-        report = render_report(res)
+        typed = ReproductionResults.from_dict(res)
+        typed = dataclasses.replace(typed, claims=compute_claims(typed))
+        report = render_report(typed)
     except (KeyError, IndexError, TypeError, AttributeError, ValueError, ArithmeticError) as exc:
         raise ReproduceError(
             f"{str(path)!r} is not a complete results.json written by `auv-excite reproduce` "
             f"({type(exc).__name__}: {exc}); {rerun}"
         ) from None
+    res["claims"] = [c.to_dict() for c in typed.claims]
     _write_results(out, res, report)
-    return res
+    return typed
 
 
 def _write_results(out: Path, res: dict, report: str) -> None:
