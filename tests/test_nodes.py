@@ -148,7 +148,10 @@ def test_trial_in_process_records_estimates_and_replays_identically(tmp_path):
         assert counts["missing"] == 0 and counts["backwards"] == 0, (stream, counts)
 
     log = read_log(tmp_path / "t-inproc.mcap", validate_crcs=True)
-    assert log.finished and set(log.schemas.values()) == {"jsonschema"}
+    assert log.finished
+    # the contract's channels carry JSON Schemas; the Foxglove-native ones protobuf
+    assert {e for t, e in log.schemas.items() if t not in log.other_channels} == {"jsonschema"}
+    assert {log.schemas[t] for t in log.other_channels} == {"protobuf"}
     assert log.metadata["trial"]["profile_name"] == "test-aprbs"
     assert log.metadata["trial"]["design.criterion"] == "A"
     assert log.counts()[KEYS.cmd] == len(plan.u) + 1  # the profile and the neutral end
