@@ -22,6 +22,7 @@ from auv_excite.identification.evaluation import (
 )
 from auv_excite.models import build_model
 from auv_excite.signals import random_aprbs, time_grid
+from auv_excite.signals.designs import robust_design
 
 DT = 0.05
 DEG = np.pi / 180
@@ -465,3 +466,24 @@ def test_an_interrupted_campaign_keeps_the_runs_that_finished(sway, tmp_path, mo
     assert run_evaluate_cli(args) == 130
     doc = json.loads(out.read_text())
     assert doc["runs"] == 3 and doc["runs_requested"] == 10
+
+
+@pytest.mark.slow
+def test_evaluate_on_a_dask_scheduler_gives_the_single_machine_numbers(tmp_path, capsys):
+    # `auv-excite evaluate --scheduler tcp://…` (a real scheduler, two workers) prints the
+    # same campaign, run for run, as on this machine's own processes.
+    distributed = pytest.importorskip("dask.distributed")
+    from auv_excite.cli.main import main
+
+    profile = str(robust_design("sway"))
+    argv = ["evaluate", profile, "--runs", "6", "--seed", "4", "--include-runs", "--json", "-",
+            "-q"]  # fmt: skip
+    assert main([*argv, "--workers", "1"]) == 0
+    here = json.loads(capsys.readouterr().out)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:  # fmt: skip
+        assert main([*argv, "--scheduler", cluster.scheduler_address]) == 0
+    there = json.loads(capsys.readouterr().out)
+    assert there == here and len(there["run_records"]) == 6
+    assert main([*argv, "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "--scheduler tcp://127.0.0.1:1: cannot connect" in capsys.readouterr().err

@@ -8,6 +8,8 @@ JSON with ``--json``); the campaign itself is the library's.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 
 from auv_excite.cli.common import (
@@ -64,11 +66,38 @@ def add_evaluate_arguments(parser) -> None:
     add_sea_arguments(parser)
     add_nuisance_arguments(parser)
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    parser.add_argument(
+        "--scheduler", default=os.environ.get("DASK_SCHEDULER_ADDRESS"), metavar="ADDRESS",
+        help="run the campaign on a Dask cluster, e.g. tcp://10.0.0.5:8786 (taken from "
+        "DASK_SCHEDULER_ADDRESS when set; unset: this machine's processes); the numbers are "
+        "the same for a seed (needs the dask extra)",
+    )  # fmt: skip
     add_json_argument(parser, "the campaign's result")
     parser.add_argument(
         "--include-runs", action="store_true", help="add every run's record to the JSON"
     )
     add_quiet_argument(parser, progress_alias="--no-progress")
+
+
+@contextlib.contextmanager
+def _cluster(address: str | None):
+    """The executor of a Dask cluster at ``address`` (None: none, the campaign's own
+    process pool)."""
+    if not address:
+        yield None
+        return
+    try:  # the optional dask extra: only where a cluster is asked for
+        from dask.distributed import Client
+    except ImportError:
+        raise EvaluationError(
+            "--scheduler needs dask.distributed: pip install 'auv-excite[dask]'"
+        ) from None
+    try:
+        client = Client(address, timeout=30)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise EvaluationError(f"--scheduler {address}: cannot connect ({exc})") from None
+    with client:
+        yield client.get_executor()
 
 
 def run_evaluate_cli(args) -> int:
@@ -93,13 +122,15 @@ def run_evaluate_cli(args) -> int:
         check_json(args, input_files(args.profile, profile.vehicle))  # before the campaign
         experiment = Experiment.from_profile(profile)
         status = 0
-        try:
-            result = monte_carlo(
-                experiment, config, workers=args.workers, progress=show_progress(args)
-            )
-        except CampaignInterrupted as stop:  # Ctrl-C: the finished runs are still reported
-            result, status = stop.partial, 130
-            print(f"auv-excite evaluate: {stop}; reporting those", file=sys.stderr)
+        with _cluster(args.scheduler) as executor:
+            try:
+                result = monte_carlo(
+                    experiment, config, executor=executor, workers=args.workers,
+                    progress=show_progress(args),
+                )  # fmt: skip
+            except CampaignInterrupted as stop:  # Ctrl-C: the finished runs are reported
+                result, status = stop.partial, 130
+                print(f"auv-excite evaluate: {stop}; reporting those", file=sys.stderr)
     except (ValueError, OSError) as exc:
         print(f"auv-excite evaluate: {exc}", file=sys.stderr)
         return 2
