@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
+from pathlib import Path
 
 from auv_excite.cli.common import add_json_argument, add_quiet_argument, check_json, emit_result
 from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
@@ -14,6 +15,7 @@ from auv_excite.middleware.nodes.common import check_rate_factor, install_stop_h
 from auv_excite.middleware.nodes.identifier import format_table
 from auv_excite.middleware.recording import read_log
 from auv_excite.middleware.replay import publish_log, replay_log, write_review
+from auv_excite.middleware.rosbag import RosbagExportError, export_ros2
 from auv_excite.middleware.zenoh_config import build_config
 
 
@@ -31,8 +33,14 @@ def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
         "--rate-factor", type=float, default=1.0, help="speed of --publish (x real time)"
     )
     parser.add_argument(
-        "--no-estimate", action="store_true", help="only --rrd / --publish, no re-estimate"
-    )
+        "--no-estimate", action="store_true",
+        help="only --rrd / --publish / --export-ros2, no re-estimate",
+    )  # fmt: skip
+    parser.add_argument(
+        "--export-ros2", default=None, metavar="OUT_DIR",
+        help="also write the log as a rosbag2 folder (MCAP, CDR; standard ROS 2 types where "
+        "they fit, the rest as auv_excite_msgs; needs the ros extra)",
+    )  # fmt: skip
     add_zenoh_arguments(parser)
 
 
@@ -57,6 +65,8 @@ def run_replay(args: argparse.Namespace) -> int:
         if args.rrd:
             check_output_path(args.rrd, "--rrd review")
             check_not_input(args.rrd, {"trial log": args.log}, "--rrd review")
+        if args.export_ros2 and Path(args.export_ros2).exists():
+            raise RosbagExportError(f"--export-ros2 {args.export_ros2!r} exists; give a new folder")
         check_json(args, {"trial log": args.log, "--rrd review": args.rrd})
         log = read_log(args.log)
     except AuvExciteError as exc:  # bad options; missing, unreadable or not an MCAP log
@@ -87,6 +97,10 @@ def run_replay(args: argparse.Namespace) -> int:
         if args.rrd:
             review = write_review(log, args.rrd, messages=messages)
             print(f"review written to {review}", file=sys.stderr)
+        if args.export_ros2:
+            counts = export_ros2(log, args.export_ros2)
+            print(f"rosbag2 written to {args.export_ros2} ({sum(counts.values())} messages "
+                  f"on {len(counts)} topics)", file=sys.stderr)  # fmt: skip
         if args.publish:
             stop = threading.Event()
 
