@@ -7,6 +7,7 @@ time is its stamp); 5 % of the sensor messages lost, stamps jittered by up to 2 
 """
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -162,3 +163,58 @@ def test_a_window_selects_the_samples_inside_it(trial, bag):
     assert fin.stamps_ns[0] < est.series.t0_ns <= fin.stamps_ns[1]
     r = est.result
     assert r.converged and np.all(np.abs(r.theta - trial.theta) < 3 * r.crlb_std)
+
+
+def _with_dvl(line: str) -> str:
+    """The sway map with ``line`` added to its ``[outputs.v]`` table."""
+    return re.sub(r"(?m)^(\[outputs\.v\].*)$", lambda m: f"{m.group(1)}\n{line}", SWAY_MAP)
+
+
+def _biased(trial, dv: float):
+    """The trial with a DVL that reads ``dv`` [m/s, FRD] too much (logged FLU: −dv)."""
+    s = trial.streams["/dvl/twist"]
+    s.values = {"v": s.values["v"] + dv}
+    return trial
+
+
+def test_a_known_bias_in_the_map_is_taken_off_and_an_unknown_one_estimated(sway, tmp_path):
+    # A DVL offset of 5 mm/s (12 sigma) is residual the plain fit can only call noise: its
+    # sigma of v is inflated. `bias = 0.005` in the map takes the offset off, `bias =
+    # "estimate"` estimates it with the derivatives: sigma back at the sensor's own, the
+    # derivatives within 3 CRLB, the estimated offset within a tenth of a millimetre/s.
+    trial = _biased(sway_trial(sway, np.random.default_rng(21)), 0.005)
+    bag = write_bag(trial, tmp_path / "bag")
+    plain = estimate_from_log(bag, loads_map(SWAY_MAP)).result
+    true_sigma = trial.sigma["v"]
+    assert plain.sigma[0] > 5 * true_sigma
+    for bias in ("0.005", '"estimate"'):
+        r = estimate_from_log(bag, loads_map(_with_dvl(f"bias = {bias}"))).result
+        assert r.converged and r.sigma[0] < 1.2 * true_sigma, (bias, r.sigma)
+        assert np.all(np.abs(r.theta - trial.theta) < 3 * r.crlb_std), bias
+    offset = float(re.search(r"offsets \(z − y\): v (\S+)\]", r.message).group(1))
+    assert abs(offset - 0.005) < 1e-4
+
+
+def test_the_initial_table_sets_the_start_and_refuses_what_it_cannot_use(sway, tmp_path):
+    from auv_excite.cli.logs import initial_state
+    from auv_excite.ingest.mapping import MappingError
+
+    bag = write_bag(sway_trial(sway, np.random.default_rng(22), duration=20.0), tmp_path / "b")
+    measured = loads_map(SWAY_MAP + '\n[initial]\nv = "measured"\n')
+    assert measured.initial == {"v": "measured"}
+    est = estimate_from_log(bag, measured)
+    data = est.series.to_data()
+    assert est.result.converged
+    assert initial_state(sway, measured, data)[0] == data.output_values[0][0]
+    given = loads_map(SWAY_MAP + "\n[initial]\nv = 0.01\n")
+    assert initial_state(sway, given, data)[0] == 0.01
+    assert initial_state(sway, loads_map(SWAY_MAP), data) is None
+    for text, message in (
+        ("[initial]\nr = 0.0\n", "the sway model has no state 'r'"),
+        ('[initial]\nv = "estimate"\n', 'v = "estimate" is not available for logs'),
+        ('[initial]\nv = "fast"\n', "v must be a finite number"),
+    ):
+        with pytest.raises(MappingError, match=re.escape(message)):
+            loads_map(SWAY_MAP + "\n" + text)
+    with pytest.raises(MappingError, match=re.escape("'bias' must be a finite number")):
+        loads_map(_with_dvl('bias = "big"'))

@@ -91,6 +91,21 @@ class LogEstimate:
         return d
 
 
+def initial_state(model, log_map: LogMap, data: MultiRateData):
+    """The state at the simulation start: the map's ``[initial]`` values, ``"measured"``
+    from the first sample of the output of that name, the model's rest or trim elsewhere
+    (None when the map sets none)."""
+    if not log_map.initial:
+        return None
+    x0 = np.asarray(model.x0, dtype=float).copy()
+    for state, value in log_map.initial.items():
+        if value == "measured":
+            values = data.output_values[data.output_names.index(state)]
+            value = float(values[0])
+        x0[list(model.state_names).index(state)] = value
+    return x0
+
+
 def estimate_from_log(
     log, log_map: LogMap, *, sigma=None, theta0=None, max_step: float | None = 0.05
 ) -> LogEstimate:
@@ -99,8 +114,9 @@ def estimate_from_log(
     model = log_map.build_model()
     data = series.to_data()
     result = estimate_multirate(
-        model, data, theta0=theta0, sigma=sigma, max_step=max_step, offsets=log_map.offsets
-    )
+        model, data, theta0=theta0, sigma=sigma, max_step=max_step, offsets=log_map.offsets,
+        x0=initial_state(model, log_map, data),
+    )  # fmt: skip
     return LogEstimate(result, series, model)
 
 

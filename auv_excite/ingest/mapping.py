@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from auv_excite.core.documents import excerpt, is_number, loads_toml, read_toml_file
@@ -59,6 +59,12 @@ _MODELS = {
         "outputs": SixDofAccelerometerModel.output_names,
     },
 }
+#: The states an ``[initial]`` table may set, per model kind (the 6-DOF model's without
+#: position, which no output sees).
+_STATES = {
+    "sway": SwayModel.state_names,
+    "6dof": ("phi", "theta", "psi", "u", "v", "w", "p", "q", "r"),
+}
 _UNITS_OF = {
     "sway": {
         "inputs": SwayModel.channel_units,
@@ -73,8 +79,9 @@ _UNITS_OF = {
 }
 _TOP_KEYS = (
     "model", "vehicle", "identified", "offsets", "inputs", "outputs", "vectors", "window",
+    "initial",
 )  # fmt: skip
-_CHANNEL_KEYS = ("topic", "field", "unit", "scale", "frame", "stamp", "rate")
+_CHANNEL_KEYS = ("topic", "field", "unit", "scale", "frame", "stamp", "rate", "bias")
 _VECTOR_KEYS = ("topic", "field", "frame", "outputs", "unit", "scale", "stamp", "rate", "position")
 _STAMPS = ("auto", "header", "log")
 _ANGLES = ("phi", "theta", "psi")
@@ -116,6 +123,10 @@ class ChannelSource:
         Planned sample rate [Hz] (``crlb --map``).
     table : str
         The map table it came from, for messages (``[outputs.v]``).
+    bias : float
+        A known sensor bias subtracted from every value [SI, in the model's frame, after
+        unit and scale] (``bias = NUMBER`` in the map; ``bias = "estimate"`` puts the
+        output in the map's ``offsets`` instead).
     """
 
     channel: str
@@ -130,6 +141,7 @@ class ChannelSource:
     stamp: str = "auto"
     rate: float | None = None
     table: str = ""
+    bias: float = 0.0
 
     @property
     def path(self) -> tuple:
@@ -164,7 +176,11 @@ class LogMap:
         Accelerometer position [m], body FRD, when specific force is mapped.
     offsets : tuple of str
         Outputs with an unknown constant offset, estimated with the parameters (a heading
-        that does not start at the model's ψ = 0, a sensor bias).
+        that does not start at the model's ψ = 0, a sensor bias): the ``offsets`` list and
+        every output with ``bias = "estimate"``.
+    initial : dict of str to float or "measured"
+        ``[initial]``: the state at the simulation start [SI], or ``"measured"`` (the first
+        sample of the output of that name); states not named start at rest (sway) or trim.
     """
 
     path: Path | None
@@ -176,6 +192,7 @@ class LogMap:
     window: tuple[float | None, float | None] = (None, None)
     imu_position: tuple[float, float, float] | None = None
     offsets: tuple[str, ...] = ()
+    initial: dict = field(default_factory=dict)
 
     @property
     def sources(self) -> tuple[ChannelSource, ...]:
@@ -289,7 +306,9 @@ def _channel_name(where, table, kind, role, name):
         )
 
 
-def _scalar(where, kind, role, name, d) -> ChannelSource:
+def _scalar(where, kind, role, name, d) -> tuple[ChannelSource, bool]:
+    """The channel of a ``[inputs.NAME]`` or ``[outputs.NAME]`` table, and whether its bias
+    is to be estimated."""
     table = f"[{role}.{name}]"
     _keys(where, table, d, _CHANNEL_KEYS)
     _channel_name(where, table, kind, role, name)
@@ -320,10 +339,16 @@ def _scalar(where, kind, role, name, d) -> ChannelSource:
     rate = _number(where, table, d, "rate", None, positive=True)
     if rate is not None and role == "inputs":
         _fail(where, table, "'rate' is for outputs (a planned sensor rate)")
+    bias = d.get("bias", 0.0)
+    if role == "inputs" and "bias" in d:
+        _fail(where, table, "'bias' is for outputs (a sensor's offset)")
+    if bias != "estimate" and not (is_number(bias) and math.isfinite(bias)):
+        _fail(where, table, f"'bias' must be a finite number [SI] or \"estimate\", got "
+                            f"{excerpt(bias)}")  # fmt: skip
     return ChannelSource(
         name, role[:-1], topic, field, unit, factor, stamp=_stamp(where, table, d),
-        rate=rate, table=table,
-    )  # fmt: skip
+        rate=rate, table=table, bias=0.0 if bias == "estimate" else float(bias),
+    ), bias == "estimate"  # fmt: skip
 
 
 def _vector(where, kind, name, d) -> tuple[list[ChannelSource], tuple | None]:
@@ -438,13 +463,16 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
         _fail(where, "", f"identified must be a list of parameter names, got {excerpt(identified)}")
     by_name: dict[str, ChannelSource] = {}
     inputs: dict[str, ChannelSource] = {}
+    bias_estimated: list[str] = []
     position = None
     for role in ("inputs", "outputs"):
         tables = doc.get(role, {})
         _keys(where, f"[{role}]", tables, tuple(tables) if isinstance(tables, dict) else ())
         for name, d in tables.items():
-            src = _scalar(where, kind, role, name, d)
+            src, estimated = _scalar(where, kind, role, name, d)
             (inputs if role == "inputs" else by_name)[name] = src
+            if estimated:
+                bias_estimated.append(name)
     vectors = doc.get("vectors", {})
     _keys(where, "[vectors]", vectors, tuple(vectors) if isinstance(vectors, dict) else ())
     for name, d in vectors.items():
@@ -478,6 +506,26 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
     unmapped = [n for n in offsets if n not in by_name]
     if unmapped:
         _fail(where, "", f"offsets {unmapped} are not mapped outputs; mapped: {list(by_name)}")
+    offsets = [*offsets, *bias_estimated]
+    initial = doc.get("initial", {})
+    if not isinstance(initial, dict):
+        _fail(where, "[initial]", f"expected a table of STATE = value, got {excerpt(initial)}")
+    states = _STATES[kind]
+    for state, value in initial.items():
+        if state not in states:
+            _fail(where, "[initial]", f"the {kind} model has no state {state!r}; its states "
+                                      f"are {list(states)}")  # fmt: skip
+        if value == "measured":
+            if state not in by_name:
+                _fail(where, "[initial]", f"{state} = \"measured\" needs output {state!r} "
+                                          f"mapped; mapped: {list(by_name)}")  # fmt: skip
+        elif value == "estimate":
+            _fail(where, "[initial]", f"{state} = \"estimate\" is not available for logs; give "
+                  "its value [SI] or \"measured\" (its output's first sample), or start the "
+                  "[window] where the vehicle is at rest (sway) or trim (6-DOF)")  # fmt: skip
+        elif not (is_number(value) and math.isfinite(value)):
+            _fail(where, "[initial]", f"{state} must be a finite number [SI] or \"measured\", "
+                                      f"got {excerpt(value)}")  # fmt: skip
     window = doc.get("window", {})
     _keys(where, "[window]", window, ("start", "end"))
     start = _number(where, "[window]", {"start": window.get("start")}, "start", None)
@@ -498,4 +546,5 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
         window=(start, end),
         imu_position=position,
         offsets=tuple(dict.fromkeys(offsets)),
+        initial={k: (v if isinstance(v, str) else float(v)) for k, v in initial.items()},
     )

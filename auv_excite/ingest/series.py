@@ -250,6 +250,8 @@ def read_series(path, log_map: LogMap) -> LogSeries:
                 values = euler_from_quaternion(q)[:, src.component]
                 if src.channel in _WRAPPED:
                     values = np.unwrap(values)
+            if src.bias:
+                values = values - src.bias  # a known sensor bias [SI, model frame]
             if not np.all(np.isfinite(values)):
                 i = int(np.flatnonzero(~np.isfinite(values))[0])
                 raise SeriesError(
