@@ -124,10 +124,10 @@ def run_evaluate_cli(args) -> int:
         status = 0
         with _cluster(args.scheduler) as executor:
             try:
+                on = {} if executor is None else {"executor": executor}  # a cluster's
                 result = monte_carlo(
-                    experiment, config, executor=executor, workers=args.workers,
-                    progress=show_progress(args),
-                )  # fmt: skip
+                    experiment, config, workers=args.workers, progress=show_progress(args), **on
+                )
             except CampaignInterrupted as stop:  # Ctrl-C: the finished runs are reported
                 result, status = stop.partial, 130
                 print(f"auv-excite evaluate: {stop}; reporting those", file=sys.stderr)
