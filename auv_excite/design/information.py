@@ -27,8 +27,8 @@ from auv_excite.core.documents import excerpt
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.models import Model
 from auv_excite.models.noise import NoiseModel
-from auv_excite.models.nuisances import Nuisances, marginal_information
-from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
+from auv_excite.models.nuisances import Nuisances, marginal_information, nuisance_sensitivities
+from auv_excite.models.sensitivity import output_sensitivities
 
 __all__ = [
     "CRITERIA",
@@ -215,14 +215,8 @@ def _nuisance_sensitivities(model, u, dt, theta, nuisances, x0, substeps):
     estimated initial states and biases."""
     nuisances.check(model)
     x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
-    y, S = initial_state_sensitivities(model, np.asarray(u, dtype=float), dt, theta, x0,
-                                       states=nuisances.estimated_states(model),
-                                       substeps=substeps)  # fmt: skip
-    biased = [list(model.output_names).index(o) for o in nuisances.estimated_biases(model)]
-    Sb = np.zeros((*y.shape, len(biased)))
-    for j, c in enumerate(biased):
-        Sb[:, c, j] = 1.0
-    return y + nuisances.known_bias(model), np.concatenate([S, Sb], axis=2)
+    y, S = nuisance_sensitivities(model, u, dt, theta, x0, nuisances, substeps=substeps)
+    return y + nuisances.known_bias(model), S
 
 
 def analyse(

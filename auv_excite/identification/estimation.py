@@ -47,8 +47,8 @@ from auv_excite.core.documents import (
 )
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import is_file, write_atomic
-from auv_excite.models.nuisances import NuisanceError, Nuisances
-from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
+from auv_excite.models.nuisances import NuisanceError, Nuisances, nuisance_sensitivities
+from auv_excite.models.sensitivity import output_sensitivities
 from auv_excite.models.simulation import simulate
 
 __all__ = [
@@ -320,8 +320,9 @@ class _NuisanceProblem(_Problem):
     def __init__(self, model, u, z, dt, scale, substeps, nuisances: Nuisances):
         super().__init__(model, u, z, dt, scale, substeps)
         self.p = model.n_parameters
-        self.states = nuisances.estimated_states(model)
-        self.where = [list(model.state_names).index(s) for s in self.states]
+        self.nuisances = nuisances
+        self.k0 = len(nuisances.estimated_states(model))
+        self.where = [list(model.state_names).index(s) for s in nuisances.estimated_states(model)]
         self.biased = [list(model.output_names).index(o) for o in
                        nuisances.estimated_biases(model)]  # fmt: skip
         self.x0 = nuisances.initial_state(model, z)
@@ -330,19 +331,14 @@ class _NuisanceProblem(_Problem):
     def evaluate(self, phi):
         key = phi.tobytes()
         if key != self._key:
-            p, k0 = self.p, len(self.states)
+            p, k0 = self.p, self.k0
             x0 = self.x0.copy()
             x0[self.where] = phi[p : p + k0]
-            y, S = initial_state_sensitivities(
-                self.model, self.u, self.dt, phi[:p], x0, states=self.states,
-                substeps=self.substeps,
-            )  # fmt: skip
+            y, S = nuisance_sensitivities(self.model, self.u, self.dt, phi[:p], x0,
+                                          self.nuisances, substeps=self.substeps)  # fmt: skip
             bias = self.known_bias.copy()
             bias[self.biased] += phi[p + k0 :]
-            Sb = np.zeros((*y.shape, len(self.biased)))
-            for j, c in enumerate(self.biased):
-                Sb[:, c, j] = 1.0
-            value = (y + bias, np.concatenate([S, Sb], axis=2))
+            value = (y + bias, S)
             self._key, self._value = key, value
             self._ykey, self._y = key, value[0]
         return self._value

@@ -41,8 +41,8 @@ from auv_excite.core.progress import progress_bar
 from auv_excite.identification.estimation import _crlb, estimate
 from auv_excite.models import build_model
 from auv_excite.models.noise import NoiseModel, add_noise
-from auv_excite.models.nuisances import Nuisances
-from auv_excite.models.sensitivity import initial_state_sensitivities, output_sensitivities
+from auv_excite.models.nuisances import Nuisances, nuisance_sensitivities
+from auv_excite.models.sensitivity import output_sensitivities
 from auv_excite.models.vehicle import Parameter, Vehicle
 from auv_excite.signals.profiles import load_profile
 
@@ -549,16 +549,11 @@ def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
     x0 = np.asarray(model.x0, dtype=float).copy()
     for name, value in (config.initial_state or {}).items():
         x0[list(model.state_names).index(name)] = value
-    nuis = config.nuisances or Nuisances()
-    y, S = initial_state_sensitivities(model, experiment.u, experiment.dt, theta_true, x0,
-                                       states=nuis.estimated_states(model),
-                                       substeps=experiment.substeps)  # fmt: skip
-    biased = [list(model.output_names).index(o) for o in nuis.estimated_biases(model)]
-    Sb = np.zeros((*y.shape, len(biased)))
-    for j, c in enumerate(biased):
-        Sb[:, c, j] = 1.0
+    y, S = nuisance_sensitivities(model, experiment.u, experiment.dt, theta_true, x0,
+                                  config.nuisances or Nuisances(),
+                                  substeps=experiment.substeps)  # fmt: skip
     bias = np.array([(config.sensor_bias or {}).get(o, 0.0) for o in model.output_names])
-    return y, np.concatenate([S, Sb], axis=2), bias
+    return y, S, bias
 
 
 def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, bounds, fit):

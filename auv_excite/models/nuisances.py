@@ -27,8 +27,9 @@ import numpy as np
 
 from auv_excite.core.documents import excerpt, is_number
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.models.sensitivity import initial_state_sensitivities
 
-__all__ = ["Nuisances", "NuisanceError", "marginal_information"]
+__all__ = ["Nuisances", "NuisanceError", "marginal_information", "nuisance_sensitivities"]
 
 _CHOICES = ("estimate", "measured")
 
@@ -178,6 +179,42 @@ class Nuisances:
         x0 = self.initial_state(model, z)
         idx = [list(model.state_names).index(s) for s in self.estimated_states(model)]
         return np.concatenate([x0[idx], np.zeros(len(self.estimated_biases(model)))])
+
+
+def nuisance_sensitivities(model, u, dt: float, theta, x0, nuisances: Nuisances, *,
+                           substeps: int = 1):  # fmt: skip
+    """Noise-free outputs from ``x0`` (no bias added) and their exact sensitivities to θ,
+    then to the estimated initial states, then to the estimated biases (one-hot columns):
+    the Jacobian of the output-error fit with ``nuisances``.
+
+    Parameters
+    ----------
+    model : Model
+    u : array_like [N, m]
+        Inputs [SI].
+    dt : float
+        Sample period [s].
+    theta : array_like [p]
+        Parameters [SI].
+    x0 : array_like [n]
+        Initial state [SI].
+    nuisances : Nuisances
+    substeps : int
+        RK4 steps per sample period.
+
+    Returns
+    -------
+    y : ndarray [N, ny]
+    S : ndarray [N, ny, p + k]
+    """
+    y, S = initial_state_sensitivities(model, np.asarray(u, dtype=float), dt, theta, x0,
+                                       states=nuisances.estimated_states(model),
+                                       substeps=substeps)  # fmt: skip
+    biased = [list(model.output_names).index(o) for o in nuisances.estimated_biases(model)]
+    Sb = np.zeros((*y.shape, len(biased)))
+    for j, c in enumerate(biased):
+        Sb[:, c, j] = 1.0
+    return y, np.concatenate([S, Sb], axis=2)
 
 
 def marginal_information(fim: np.ndarray, p: int) -> np.ndarray:
