@@ -15,8 +15,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
+from synthetic_logs import synthetic_sway_log
 
 import auv_excite.cli.design as cli_design
 import auv_excite.cli.evaluation as cli_evaluation
@@ -24,33 +24,10 @@ import auv_excite.cli.run as cli_run
 import auv_excite.cli.trial as cli_trial
 from auv_excite.cli.common import HelpFormatter, setup_logging, shown_default
 from auv_excite.cli.main import build_parser, main
-from auv_excite.middleware import contract as c
 from auv_excite.middleware.trial import TrialOutcome
 
 # a progress line of auv_excite.core.progress: "design:  50%|#####     | 1/2 [...]"
 PROGRESS = re.compile(r"\d+%\|")
-
-
-def _synthetic_sway_log(path, n=200, dt=0.05):
-    """A recorded sway trial without the nodes (as tests/test_review.py's)."""
-    from auv_excite.middleware.recording import McapRecorder
-    from auv_excite.models import build_model
-    from auv_excite.models.simulation import simulate
-
-    keys = c.Keys("hydrolab300")
-    model = build_model("sway")
-    u = np.zeros((n, 1))
-    u[20:80], u[80:140] = np.deg2rad(5), -np.deg2rad(5)
-    y = simulate(model, u, dt).y + np.random.default_rng(0).normal(0, [2e-5, 4e-5], (n, 2))
-    start = c.Trial(0, 1, "syn", "start", model="sway", vehicle="hydrolab300",
-                    channels=["delta_r"], identified=list(model.parameter_names),
-                    sample_period=dt, duration=n * dt)  # fmt: skip
-    with McapRecorder(path, keys) as rec:
-        rec.write(keys.trial, c.encode(start), log_time_ns=1, publish_time_ns=1, seq=0)
-        for k in range(n):
-            m = c.Measurement(k, 2 + k, "syn", k, k * dt, dt, {"v": y[k, 0], "vdot": y[k, 1]},
-                              {"delta_r": u[k, 0]})  # fmt: skip
-            rec.write(keys.meas, c.encode(m), log_time_ns=2 + k, publish_time_ns=2 + k, seq=k)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +38,7 @@ def inputs(tmp_path_factory):
     assert main(["signal", "aprbs", "--model", "sway", "--duration", "10", "--seed", "2",
                  "--out", str(profile)]) == 0  # fmt: skip
     log = d / "syn.mcap"
-    _synthetic_sway_log(log)
+    synthetic_sway_log(log)
     return SimpleNamespace(profile=str(profile), log=str(log))
 
 

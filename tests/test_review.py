@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic_logs import synthetic_sway_log
 
 from auv_excite.middleware import contract as c
 from auv_excite.middleware.review import (
@@ -155,30 +156,6 @@ def test_replay_review_follows_the_logs_first_trial(review_spy):
     assert b.events == ["trial B start"] and b.samples["outputs/v/measured"] == [(0.0, 1.0)]
 
 
-def _synthetic_sway_log(path, n=200, dt=0.05):
-    """A recorded sway trial without the nodes: 10 s of the nominal vehicle under a rudder
-    doublet, lightly noisy. Returns the model."""
-    from auv_excite.middleware.recording import McapRecorder
-    from auv_excite.models import build_model
-    from auv_excite.models.simulation import simulate
-
-    keys = c.Keys("hydrolab300")
-    model = build_model("sway")
-    u = np.zeros((n, 1))
-    u[20:80], u[80:140] = np.deg2rad(5), -np.deg2rad(5)
-    y = simulate(model, u, dt).y + np.random.default_rng(0).normal(0, [2e-5, 4e-5], (n, 2))
-    start = c.Trial(0, 1, "syn", "start", model="sway", vehicle="hydrolab300",
-                    channels=["delta_r"], identified=list(model.parameter_names),
-                    sample_period=dt, duration=n * dt)  # fmt: skip
-    with McapRecorder(path, keys) as rec:
-        rec.write(keys.trial, c.encode(start), log_time_ns=1, publish_time_ns=1, seq=0)
-        for k in range(n):
-            m = c.Measurement(k, 2 + k, "syn", k, k * dt, dt, {"v": y[k, 0], "vdot": y[k, 1]},
-                              {"delta_r": u[k, 0]})  # fmt: skip
-            rec.write(keys.meas, c.encode(m), log_time_ns=2 + k, publish_time_ns=2 + k, seq=k)
-    return model
-
-
 def test_replay_with_review_decodes_the_log_once(tmp_path, monkeypatch, capsys):
     # `replay LOG --rrd R` estimates and reviews from one decoding of the log.
     import json
@@ -187,7 +164,7 @@ def test_replay_with_review_decodes_the_log_once(tmp_path, monkeypatch, capsys):
     from auv_excite.middleware.recording import LogMessage
 
     path = tmp_path / "syn.mcap"
-    model = _synthetic_sway_log(path)
+    model = synthetic_sway_log(path)
     calls = []
     real = LogMessage.decode
     monkeypatch.setattr(LogMessage, "decode", lambda self: calls.append(self.kind) or real(self))
@@ -212,7 +189,7 @@ def test_replay_refuses_bad_options_before_reading_the_log(tmp_path, capsys, ext
     from auv_excite.cli.main import main
 
     path = tmp_path / "syn.mcap"
-    _synthetic_sway_log(path)
+    synthetic_sway_log(path)
     argv = ["replay", str(path)] + [a.replace("{tmp}", str(tmp_path)) for a in extra]
     assert main(argv) == 2
     cap = capsys.readouterr()
@@ -227,7 +204,7 @@ def test_replay_prints_the_estimate_even_if_the_review_cannot_be_written(
     from auv_excite.cli.main import main
 
     path = tmp_path / "syn.mcap"
-    _synthetic_sway_log(path)
+    synthetic_sway_log(path)
 
     def fail(*a, **kw):
         raise RuntimeError("Failed to create file")  # what rerun raises
