@@ -77,6 +77,14 @@ STATIC_FRAMES = (
 
 
 _DESCRIPTOR_SETS: dict[str, bytes] = {}  # message type -> its FileDescriptorSet
+_JSON_SCHEMAS: dict[str, tuple[str, bytes]] = {}  # kind -> (schema title, schema bytes)
+
+
+def _json_schema(kind: str) -> tuple[str, bytes]:
+    """The title and the JSON bytes of a contract kind's schema, serialised once."""
+    if kind not in _JSON_SCHEMAS:
+        _JSON_SCHEMAS[kind] = (contract.schema_of(kind)["title"], contract.schema_json(kind))
+    return _JSON_SCHEMAS[kind]
 
 
 def file_descriptor_set(message_class) -> bytes:
@@ -251,10 +259,11 @@ class McapRecorder:
         if cid is None:
             sid = self._schemas.get(kind)
             if sid is None:
+                name, data = _json_schema(kind)
                 sid = self._writer.register_schema(
-                    name=contract.schema_of(kind)["title"],
+                    name=name,
                     encoding="jsonschema",
-                    data=contract.schema_json(kind),
+                    data=data,
                 )
                 self._schemas[kind] = sid
             cid = self._writer.register_channel(
@@ -302,8 +311,8 @@ class McapRecorder:
 
     def _mirror_json(self, topic: str, kind: str, data: bytes, log_time_ns: int) -> None:
         if self.mirror is not None:
-            self._mirror(topic, "json", contract.schema_of(kind)["title"], "jsonschema",
-                         contract.schema_json(kind), data, log_time_ns)  # fmt: skip
+            name, schema = _json_schema(kind)
+            self._mirror(topic, "json", name, "jsonschema", schema, data, log_time_ns)
 
     def _mirror(self, *args) -> None:
         try:
@@ -360,16 +369,16 @@ class McapRecorder:
         """Record an :class:`ErrorReport` on the ``errors`` channel of this recorder."""
         topic = self.keys.errors
         cid = self._channel(topic, "errors")
+        data = contract.encode(report)
         self._writer.add_message(
             channel_id=cid,
             log_time=int(log_time_ns),
-            data=contract.encode(report),
+            data=data,
             publish_time=int(report.stamp_ns),
             sequence=report.seq & 0xFFFFFFFF,
         )
         self.counts[topic] += 1
-        if self.mirror is not None:
-            self._mirror_json(topic, "errors", contract.encode(report), log_time_ns)
+        self._mirror_json(topic, "errors", data, log_time_ns)
         self.maybe_flush()
 
     def _proto_channel(self, topic: str, message_class) -> int:
