@@ -96,12 +96,13 @@ def true_outputs(model, theta, fin_t, fin_u, t_out, x0=None):
 
 def sway_trial(
     model, rng, *, duration=60.0, lead=1.0, drop=0.05, fin_drop=0.0, jitter=2e-3, theta=None,
-    snr=30.0, hold=0.5, uniform=False,
+    snr=30.0, hold=0.5, uniform=False, x0=None,
 ) -> SimTrial:  # fmt: skip
     """DVL v at 5 Hz, IMU v̇ at 50 Hz, rudder feedback at 20 Hz (``uniform``: every stream
     on the 20 Hz grid, no jitter, no drops). ``drop`` is the fraction of sensor messages
     lost, ``fin_drop`` of fin-feedback messages: a lost feedback message at a switch leaves
-    the switch time unknown to any estimator (the estimator reports such gaps)."""
+    the switch time unknown to any estimator (the estimator reports such gaps). ``x0``: the
+    state at the first stamp [SI] (default at rest)."""
     theta = model.theta_nominal if theta is None else np.asarray(theta, float)
     T = lead + duration
     if uniform:
@@ -117,7 +118,7 @@ def sway_trial(
     imu_t = stamps(rng, periods["/imu/data"], T, jitter)
     if uniform:
         dvl_t, imu_t = fin_t.copy(), fin_t.copy()
-    y = true_outputs(model, theta, fin_t, u, np.concatenate([dvl_t, imu_t]))
+    y = true_outputs(model, theta, fin_t, u, np.concatenate([dvl_t, imu_t]), x0=x0)
     y_dvl, y_imu = y[: dvl_t.size, 0], y[dvl_t.size :, 1]
     sigma = {"v": _rms(y_dvl) / snr, "vdot": _rms(y_imu) / snr}
     z_dvl = y_dvl + rng.normal(0.0, sigma["v"], y_dvl.size)

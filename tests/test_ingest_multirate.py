@@ -60,6 +60,38 @@ def test_inputs_are_held_from_their_stamps_and_no_sample_is_invented(sway):
     assert np.allclose(np.sort(g.t[g.obs_event[g.obs_channel == 1]]), [0.1, 0.3, 0.31, 1.2])
 
 
+def test_switch_time_and_initial_state_sensitivities_are_those_of_finite_differences(sway):
+    """The Jacobian columns of an estimated initial state and of a switch time inside its
+    stretch (forward-mode autodiff through the steps either side of the switch event) agree
+    with central differences of the simulated outputs."""
+    from auv_excite.identification.multirate import _simulate, _Unknowns
+
+    t_in = np.array([0.0, 0.5, 1.0, 1.5])  # the stamp at 1.0 lost: a gap 0.5-1.5 s
+    d = MultiRateData(("delta_r",), (t_in,), (np.array([0.0, 0.1, 0.1, -0.1]),), ("v", "vdot"),
+                      (np.arange(0.0, 3.0, 0.2), np.arange(0.0, 3.0, 0.05)),
+                      (np.zeros(15), np.zeros(60)))  # fmt: skip
+    g = event_grid(sway, d)
+    gap = (0, 1.0, 1.5)  # the value 0.1 at 1.0, -0.1 seen at 1.5
+    unknowns = _Unknowns(np.zeros(1), np.array([0]), ((0, 1.2, 1.25),), (gap,))
+    phi = np.concatenate([sway.theta_nominal, [0.04], [0.01]])  # v(0), τ = 1.235 s
+    y, S = _simulate(sway, g, phi, unknowns, True)
+    for j, h in ((3, 1e-6), (4, 1e-6)):
+        up, down = phi.copy(), phi.copy()
+        up[j] += h
+        down[j] -= h
+        fd = _simulate(sway, g, up, unknowns, False) - _simulate(sway, g, down, unknowns, False)
+        fd /= 2 * h
+        assert np.allclose(S[:, j], fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max())
+        assert np.abs(S[:, j]).max() > 0
+    # before the switch the outputs are those of holding 0.1 to 1.5 s, after it they differ
+    held = _simulate(sway, g, phi, _Unknowns(np.zeros(1), np.array([0])), False)
+    t_obs = g.t[g.obs_event]
+    assert np.allclose(y[t_obs < 1.235], held[t_obs < 1.235], rtol=1e-12, atol=1e-15)
+    assert np.all(
+        y[(t_obs > 1.235) & (g.obs_channel == 1)] != held[(t_obs > 1.235) & (g.obs_channel == 1)]
+    )
+
+
 def test_outputs_before_the_first_input_are_left_out_and_counted(sway):
     d = MultiRateData(
         ("delta_r",), (np.array([0.2, 1.0]),), (np.array([0.0, 0.1]),),
@@ -97,14 +129,16 @@ def test_an_unknown_constant_offset_is_estimated_with_the_parameters(sway):
     r = estimate_multirate(sway, d, offsets=["v"])
     assert r.converged
     assert np.all(np.abs(r.theta - sway.theta_nominal) < 3 * r.crlb_std)
-    offset = float(r.message.split("[offsets (z − y): v ")[1].split("]")[0])
+    assert r.nuisance_names == ("bias_v",)
+    offset = r.nuisances[0]
     assert abs(offset - 0.01) < 3 * r.sigma[0] / np.sqrt(z.shape[0])
     grid = event_grid(sway, d)
     _, S = simulate_events(sway, grid, r.theta, sensitivities=True)
     w = 1.0 / r.sigma[grid.obs_channel]
     J = np.column_stack([S * w[:, None], w * (grid.obs_channel == 0)])
-    augmented = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))[:3]
-    assert np.allclose(r.crlb_std, augmented, rtol=1e-6)
+    augmented = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    assert np.allclose(r.crlb_std, augmented[:3], rtol=1e-6)
+    assert np.allclose(r.nuisance_crlb_std, augmented[3:], rtol=1e-6)
     with pytest.raises(MultiRateError, match="offsets: \\['r'\\] are not among"):
         estimate_multirate(sway, d, offsets=["r"])
 
@@ -150,23 +184,29 @@ def stamps_and_truth(sway):
 
 @pytest.mark.slow
 def test_monte_carlo_on_multirate_data_matches_the_crlb(sway, stamps_and_truth):
-    """200 runs, each with its own noise and its own 5 % of sensor samples lost: the scatter
-    of the estimates is their CRLB (±15 %) and θ̂ ± 1.96 CRLB covers the truth 95 % of the
-    time (within 3 binomial standard errors)."""
+    """200 runs, each with its own noise, its own 5 % of sensor samples lost and its own
+    5 % of fin-feedback messages lost (some at a switch, whose time is then estimated): the
+    scatter of the estimates is their CRLB (±15 %) and θ̂ ± 1.96 CRLB covers the truth 95 %
+    of the time (within 3 binomial standard errors)."""
     tr, t_v, t_a, y_v, y_a = stamps_and_truth
     rng = np.random.default_rng(99)
     sig = np.array([tr.sigma["v"], tr.sigma["vdot"]])
     runs = 200
     est, crlb = np.empty((runs, 3)), np.empty((runs, 3))
+    switches = 0
     for i in range(runs):
         kv, ka = rng.random(t_v.size) >= 0.05, rng.random(t_a.size) >= 0.05
+        kf = rng.random(tr.fin_t.size) >= 0.05
+        kf[0] = True
         zv = y_v[kv] + rng.normal(0.0, sig[0], kv.sum())
         za = y_a[ka] + rng.normal(0.0, sig[1], ka.sum())
-        d = MultiRateData(("delta_r",), (tr.fin_t,), (tr.fin_u[:, 0],), ("v", "vdot"),
+        d = MultiRateData(("delta_r",), (tr.fin_t[kf],), (tr.fin_u[kf, 0],), ("v", "vdot"),
                           (t_v[kv], t_a[ka]), (zv, za))  # fmt: skip
         r = estimate_multirate(sway, d)
         assert r.converged, r.message
         est[i], crlb[i] = r.theta, r.crlb_std
+        switches += sum(n.startswith("switch_") for n in r.nuisance_names)
+    assert switches > runs  # switch times were estimated in most runs
     ratio = est.std(axis=0, ddof=1) / crlb.mean(axis=0)
     assert np.all(np.abs(ratio - 1.0) < 0.15), ratio
     cover = np.mean(np.abs(est - tr.theta) <= 1.96 * crlb, axis=0)

@@ -43,5 +43,5 @@ def test_sixdof_estimates_from_odometry_imu_and_fins(bag):
     sigma = np.array([trial.sigma[n] for n in r.output_names])
     assert np.allclose(r.sigma, sigma, rtol=0.1)
     assert r.output_names[-3:] == ("f_x", "f_y", "f_z")
-    offset = float(r.message.split("[offsets (z − y): psi ")[1].split("]")[0])
+    offset = r.nuisances[list(r.nuisance_names).index("bias_psi")]
     assert abs(offset - 3.1) < 0.01

@@ -16,6 +16,7 @@ from ingest_trials import SWAY_MAP, T0_NS, sway_trial, write_bag
 
 from auv_excite.cli.logs import estimate_from_log
 from auv_excite.cli.main import main
+from auv_excite.identification.multirate import estimate_multirate
 from auv_excite.ingest.mapping import loads_map
 from auv_excite.ingest.series import read_series
 from auv_excite.middleware.contract import Keys, Measurement, Trial, encode
@@ -137,16 +138,56 @@ def test_a_single_mcap_file_of_the_bag_reads_the_same(trial, tmp_path):
     assert np.array_equal(a.theta, b.theta)
 
 
-def test_a_lost_feedback_message_at_a_switch_is_reported(sway, tmp_path):
+def test_a_lost_feedback_message_at_a_switch_has_its_switch_time_estimated(sway, tmp_path):
+    """20 % of the rudder feedback lost: where a switch fell in a gap, its time is a nuisance
+    (or fixed at a sample where the data leave it no freedom); the estimates stay within 3
+    CRLB and σ(v̇) at its true value. Holding the old value across the gaps instead
+    (``switch_times="hold"``) inflates σ(v̇) several times and names the gaps."""
     tr = sway_trial(sway, np.random.default_rng(3), duration=20.0, fin_drop=0.2)
     f = tr.streams["/fins/rudder"]
     u = tr.fin_u[:, 0]
-    # switches whose feedback message was lost: the value changes across a gap
     kept = np.flatnonzero(f.keep)
-    lost_switches = int(np.sum((np.diff(kept) > 1) & (np.diff(u[kept]) != 0)))
-    assert lost_switches > 0
-    r = estimate_from_log(write_bag(tr, tmp_path / "bag"), loads_map(SWAY_MAP)).result
-    assert f"[{lost_switches} input gap(s) across a change" in r.message
+    gaps = (np.diff(kept) > 1) & (np.diff(u[kept]) != 0)  # value changes across a gap
+    assert gaps.sum() > 0
+    est = estimate_from_log(write_bag(tr, tmp_path / "bag"), loads_map(SWAY_MAP))
+    r = est.result
+    assert r.converged, r.message
+    assert np.all(np.abs(r.theta - tr.theta) < 3 * r.crlb_std)
+    switched = [n for n in r.nuisance_names if n.startswith("switch_delta_r@")]
+    pinned = re.search(r"\[(\d+) switch time\(s\) in a gap fixed at a sample", r.message)
+    assert len(switched) + (int(pinned.group(1)) if pinned else 0) == gaps.sum()
+    true_switch = f.t[np.flatnonzero(np.diff(u) != 0) + 1]
+    for name, value, std in zip(r.nuisance_names, r.nuisances, r.nuisance_crlb_std):
+        start = float(name.split("@")[1])
+        truth = true_switch[true_switch > start - 1e-3][0]
+        assert abs(value - truth) < max(4 * std, 2e-3), (name, value, truth, std)
+    assert r.sigma[1] < 1.2 * tr.sigma["vdot"]
+    held = estimate_multirate(sway, est.series.to_data(), switch_times="hold")
+    assert f"[{gaps.sum()} input gap(s) across a change" in held.message
+    assert held.sigma[1] > 2 * tr.sigma["vdot"]
+
+
+def test_an_unknown_start_is_estimated_from_the_map(sway, tmp_path, capsys):
+    """The vehicle already moving at 0.15 m/s when the log starts: with ``v = "estimate"``
+    the start is a nuisance estimated within 3 CRLB, the derivatives stay within 3 CRLB,
+    and the JSON lists it; the plain fit from rest is far off."""
+    tr = sway_trial(sway, np.random.default_rng(8), duration=30.0, x0=np.array([0.15]))
+    bag = write_bag(tr, tmp_path / "bag")
+    text = SWAY_MAP + '\n[initial]\nv = "estimate"\n'
+    r = estimate_from_log(bag, loads_map(text)).result
+    assert r.converged, r.message
+    assert np.all(np.abs(r.theta - tr.theta) < 3 * r.crlb_std)
+    assert r.nuisance_names[0] == "x0_v"
+    assert abs(r.nuisances[0] - 0.15) < 3 * r.nuisance_crlb_std[0]
+    plain = estimate_from_log(bag, loads_map(SWAY_MAP)).result
+    assert np.max(np.abs(plain.theta - tr.theta) / r.crlb_std) > 5
+    assert plain.sigma[0] > 3 * tr.sigma["v"]
+    (tmp_path / "map.toml").write_text(text)
+    argv = ["estimate", "--log", str(bag), "--map", str(tmp_path / "map.toml"), "--json", "-"]
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["nuisances"][0]["name"] == "x0_v"
+    assert doc["nuisances"][0]["estimate"] == pytest.approx(r.nuisances[0], rel=1e-9)
 
 
 def test_a_window_selects_the_samples_inside_it(trial, bag):
@@ -191,8 +232,8 @@ def test_a_known_bias_in_the_map_is_taken_off_and_an_unknown_one_estimated(sway,
         r = estimate_from_log(bag, loads_map(_with_dvl(f"bias = {bias}"))).result
         assert r.converged and r.sigma[0] < 1.2 * true_sigma, (bias, r.sigma)
         assert np.all(np.abs(r.theta - trial.theta) < 3 * r.crlb_std), bias
-    offset = float(re.search(r"offsets \(z − y\): v (\S+)\]", r.message).group(1))
-    assert abs(offset - 0.005) < 1e-4
+    assert r.nuisance_names == ("bias_v",)
+    assert abs(r.nuisances[0] - 0.005) < min(1e-4, 3 * r.nuisance_crlb_std[0])
 
 
 def test_the_initial_table_sets_the_start_and_refuses_what_it_cannot_use(sway, tmp_path):
@@ -211,7 +252,6 @@ def test_the_initial_table_sets_the_start_and_refuses_what_it_cannot_use(sway, t
     assert initial_state(sway, loads_map(SWAY_MAP), data) is None
     for text, message in (
         ("[initial]\nr = 0.0\n", "the sway model has no state 'r'"),
-        ('[initial]\nv = "estimate"\n', 'v = "estimate" is not available for logs'),
         ('[initial]\nv = "fast"\n', "v must be a finite number"),
     ):
         with pytest.raises(MappingError, match=re.escape(message)):

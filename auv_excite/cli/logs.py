@@ -78,7 +78,10 @@ class LogEstimate:
             bool(r.converged), str(r.message)[:4096], "replay",
         )  # fmt: skip
         d = est.as_dict()
-        d["outputs"] = r.to_dict()["outputs"]
+        fit = r.to_dict()
+        d["outputs"] = fit["outputs"]
+        if "nuisances" in fit:
+            d["nuisances"] = fit["nuisances"]
         d["log"] = {
             "path": str(s.path),
             "map": None if s.log_map.path is None else str(s.log_map.path),
@@ -94,11 +97,13 @@ class LogEstimate:
 def initial_state(model, log_map: LogMap, data: MultiRateData):
     """The state at the simulation start: the map's ``[initial]`` values, ``"measured"``
     from the first sample of the output of that name, the model's rest or trim elsewhere
-    (None when the map sets none)."""
+    (None when the map sets none); ``"estimate"`` states start there and are estimated."""
     if not log_map.initial:
         return None
     x0 = np.asarray(model.x0, dtype=float).copy()
     for state, value in log_map.initial.items():
+        if value == "estimate":
+            continue
         if value == "measured":
             values = data.output_values[data.output_names.index(state)]
             value = float(values[0])
@@ -113,9 +118,10 @@ def estimate_from_log(
     series = read_series(log, log_map)
     model = log_map.build_model()
     data = series.to_data()
+    estimated = [s for s, v in log_map.initial.items() if v == "estimate"]
     result = estimate_multirate(
         model, data, theta0=theta0, sigma=sigma, max_step=max_step, offsets=log_map.offsets,
-        x0=initial_state(model, log_map, data),
+        x0=initial_state(model, log_map, data), initial=estimated,
     )  # fmt: skip
     return LogEstimate(result, series, model)
 
@@ -125,6 +131,8 @@ def _format(est: LogEstimate) -> str:
     lines = [f"{'parameter':<10} {'estimate':>14} {'crlb_std':>12} {'RU %':>8}"]
     for n, th, c, ru in zip(r.parameter_names, r.theta, r.crlb_std, r.relative_crlb_percent):
         lines.append(f"{n:<10} {th:>14.6g} {c:>12.4g} {ru:>8.3f}")
+    for n, v, c in zip(r.nuisance_names, r.nuisances, r.nuisance_crlb_std):
+        lines.append(f"{n:<10} {v:>14.6g} {c:>12.4g} {'(nuisance)':>8}")
     lines.append("")
     lines.append(f"{'output':<8} {'topic':<24} {'samples':>8} {'rate Hz':>8} {'sigma':>11}")
     rows = {row["channel"]: row for row in est.series.summary()}

@@ -28,7 +28,7 @@ state): the window should begin where the vehicle is in that state, or ``x0`` be
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -272,10 +272,23 @@ def event_grid(model, data: MultiRateData, *, max_step: float | None = 0.05) -> 
 
 
 def _trajectory(model):
-    """Traced (theta, u [E, m], h [E], x0, out_ev [n], out_ch [n]) -> y at the samples [n]."""
+    """Traced (phi, t [E], u [E, m], x0, out_ev [n], out_ch [n], x0_idx [k0], sw_idx [K],
+    sw_mid [K], sw_lo [K], sw_hi [K]) -> y at the samples [n].
 
-    def outputs(theta, u, h, x0, out_ev, out_ch):
+    ``phi`` is θ [p], then the estimated initial states (at ``x0_idx``), then the offsets
+    [s] of the K switch times from the middle of their gaps: each switch event's time is
+    ``clip(sw_mid + offset, sw_lo, sw_hi)``, so the steps either side of it, and the state
+    after it, depend on the offset (the sensitivity to a switch time)."""
+    p = model.n_parameters
+
+    def outputs(phi, t, u, x0, out_ev, out_ch, x0_idx, sw_idx, sw_mid, sw_lo, sw_hi):
+        k0 = x0_idx.shape[0]
+        theta = phi[:p]
         aux = model.prepare(theta)
+        x0 = x0.at[x0_idx].set(phi[p : p + k0])
+        tau = jnp.clip(sw_mid + phi[p + k0 :], sw_lo, sw_hi)
+        t = t.at[sw_idx].set(tau)
+        h = jnp.append(jnp.diff(t), 0.0)
 
         def rhs(x, ui):
             return model.rhs(x, ui, aux)
@@ -298,56 +311,141 @@ def _functions(model):
     def build():
         traj = _trajectory(model)
 
-        def with_sens(theta, *args):
-            def f(th):
-                y = traj(th, *args)
+        def with_sens(phi, *args):
+            def f(ph):
+                y = traj(ph, *args)
                 return y, y
 
-            S, y = jax.jacfwd(f, has_aux=True)(theta)
+            S, y = jax.jacfwd(f, has_aux=True)(phi)
             return y, S
 
         return jax.jit(traj), jax.jit(with_sens)
 
-    return _compiled(model, ("multirate",), build)
+    return _compiled(model, ("multirate", 2), build)
 
 
-def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivities=False):
-    """Model outputs at the samples of ``grid`` [n] (and ∂y/∂θ [n, p])."""
-    theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
-    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
-    if x0.shape != (model.n_states,) or not np.all(np.isfinite(x0)):
-        raise MultiRateError(
-            f"x0: expected {model.n_states} finite values ({list(model.state_names)}), "
-            f"got shape {x0.shape}"
-        )
+@dataclass(frozen=True)
+class _Unknowns:
+    """The unknowns beyond θ of a multi-rate fit, in the order of its vector.
+
+    Attributes
+    ----------
+    x0 : ndarray [n]
+        Initial state [SI]; the estimated components are replaced by the vector's values.
+    x0_index : ndarray of int [k0]
+        States estimated.
+    switches : tuple of (int, float, float)
+        Per estimated switch time: model input channel, and the bounds [s] it is kept in
+        (a stretch between samples inside its gap).
+    gaps : tuple of (int, float, float)
+        Per estimated switch time: model input channel, and the stamps [s] either side of
+        its gap (the old value held at the first, the new one seen at the second).
+    pinned : tuple of (int, float, float)
+        Switches not estimated: channel, switch time [s] (at the edge of the stretch the
+        fit put it in, where the data leave no freedom), and the later stamp of its gap.
+    """
+
+    x0: np.ndarray
+    x0_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    switches: tuple = ()
+    gaps: tuple = ()
+    pinned: tuple = ()
+
+    @property
+    def count(self) -> int:
+        return self.x0_index.size + len(self.switches)
+
+    def mid(self) -> np.ndarray:
+        return np.array([0.5 * (a + b) for _, a, b in self.switches])
+
+    def times(self, offsets) -> np.ndarray:
+        """Switch times [s] of the offsets [s] (clipped into their gaps)."""
+        lo = np.array([a for _, a, _ in self.switches])
+        hi = np.array([b for _, _, b in self.switches])
+        return np.clip(self.mid() + np.asarray(offsets, dtype=float), lo, hi)
+
+
+def _switched(grid: EventGrid, unknowns: _Unknowns, tau):
+    """Event times, held inputs and sample events with a switch event at each ``tau`` [s]
+    (the estimated switches) and at each pinned switch time.
+
+    Inputs follow the zero-order hold of the stamps, except that channel c of a switch
+    takes its new value from the switch time on (not from the later stamp of its gap); a
+    switch event at the time of an existing event sits right after it. Returns the
+    indexes of the estimated switches' events too."""
+    pins = np.array([t for _, t, _ in unknowns.pinned], dtype=float)
+    every = np.concatenate([np.asarray(tau, dtype=float), pins])
+    if not every.size:
+        return grid.t, grid.u, grid.obs_event, np.zeros(0, dtype=int)
+    order = np.argsort(every, kind="stable")
+    pos = np.searchsorted(grid.t, every[order], side="right")
+    t = np.insert(grid.t, pos, every[order])
+    u = grid.u[np.insert(np.arange(grid.t.size), pos, pos - 1)]
+    ends = [(c, b) for c, _, b in unknowns.gaps] + [(c, b) for c, _, b in unknowns.pinned]
+    for t_k, (c, b) in zip(every, ends):
+        u[(t >= t_k) & (t < b), c] = grid.u[np.searchsorted(grid.t, b), c]
+    idx = np.empty(every.size, dtype=int)
+    idx[order] = pos + np.arange(every.size)
+    obs = np.searchsorted(t, grid.t[grid.obs_event], side="left")
+    return t, u, obs, idx[: len(unknowns.switches)]
+
+
+def _simulate(model, grid: EventGrid, phi, unknowns: _Unknowns, sensitivities: bool):
+    """Outputs at the samples [n] (and their Jacobian [n, q]) of the vector ``phi`` [q]."""
+    p, k0 = model.n_parameters, unknowns.x0_index.size
+    tau = unknowns.times(phi[p + k0 :]) if unknowns.switches else np.zeros(0)
+    t, u, obs_event, sw_idx = _switched(grid, unknowns, tau)
     primal, sens = _functions(model)
     # Padded to whole blocks (zero-length steps hold the state; extra samples are dropped
     # below), so that data sets of nearly the same size share one compiled function.
-    E, n = grid.h.size, grid.z.size
+    E, n = t.size, grid.z.size
     pe, pn = -E % _PAD, -n % _PAD
-    u = np.concatenate([grid.u, np.repeat(grid.u[-1:], pe, axis=0)])
-    h = np.concatenate([grid.h, np.zeros(pe)])
-    ev = np.concatenate([grid.obs_event, np.zeros(pn, dtype=grid.obs_event.dtype)])
+    t = np.concatenate([t, np.repeat(t[-1:], pe)])
+    u = np.concatenate([u, np.repeat(u[-1:], pe, axis=0)])
+    ev = np.concatenate([obs_event, np.zeros(pn, dtype=obs_event.dtype)])
     ch = grid.output_index[np.concatenate([grid.obs_channel, np.zeros(pn, dtype=int)])]
-    args = (jnp.asarray(theta), jnp.asarray(u), jnp.asarray(h), jnp.asarray(x0),
-            jnp.asarray(ev), jnp.asarray(ch))  # fmt: skip
+    lo = np.array([a for _, a, _ in unknowns.switches], dtype=float)
+    hi = np.array([b for _, _, b in unknowns.switches], dtype=float)
+    args = (jnp.asarray(np.asarray(phi, dtype=float)), jnp.asarray(t), jnp.asarray(u),
+            jnp.asarray(unknowns.x0), jnp.asarray(ev), jnp.asarray(ch),
+            jnp.asarray(unknowns.x0_index, dtype=jnp.int32), jnp.asarray(sw_idx, dtype=jnp.int32),
+            jnp.asarray(unknowns.mid() if unknowns.switches else lo), jnp.asarray(lo),
+            jnp.asarray(hi))  # fmt: skip
     if sensitivities:
         y, S = sens(*args)
         return np.asarray(y)[:n], np.asarray(S)[:n]
     return np.asarray(primal(*args))[:n]
 
 
+def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivities=False):
+    """Model outputs at the samples of ``grid`` [n] (and ∂y/∂θ [n, p])."""
+    theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
+    return _simulate(model, grid, theta, _Unknowns(_x0(model, x0)), sensitivities)
+
+
+def _x0(model, x0) -> np.ndarray:
+    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
+    if x0.shape != (model.n_states,) or not np.all(np.isfinite(x0)):
+        raise MultiRateError(
+            f"x0: expected {model.n_states} finite values ({list(model.state_names)}), "
+            f"got shape {x0.shape}"
+        )
+    return x0
+
+
 class _MultiRateProblem:
     """Weighted residuals of the samples of an event grid and their exact Jacobian.
 
-    Channels in ``offsets`` (indexes of used outputs) have an unknown constant offset b_c,
-    profiled out: at every θ, b_c = mean(z − y) of the channel, so their residuals and
-    Jacobian rows are taken about the channel mean (the Jacobian then spans θ and b, and
-    the CRLB of θ is that with b unknown: the Schur complement of the augmented FIM).
+    The unknowns are θ and then those of ``unknowns`` (estimated initial states, switch
+    times). Channels in ``offsets`` (indexes of used outputs) have an unknown constant
+    offset b_c, profiled out: at every θ, b_c = mean(z − y) of the channel, so their
+    residuals and Jacobian rows are taken about the channel mean (the Jacobian then spans
+    θ and b, and the CRLB of θ is that with b unknown: the Schur complement of the
+    augmented FIM).
     """
 
-    def __init__(self, model, grid: EventGrid, x0, scale, offsets=()):
-        self.model, self.grid, self.x0, self.scale = model, grid, x0, scale
+    def __init__(self, model, grid: EventGrid, unknowns: _Unknowns, scale, offsets=()):
+        self.model, self.grid, self.unknowns, self.scale = model, grid, unknowns, scale
         self.offsets = [grid.obs_channel == c for c in offsets]
         self.inv_sigma = None
         self._key = self._ykey = None
@@ -356,8 +454,8 @@ class _MultiRateProblem:
     def evaluate(self, theta):
         key = theta.tobytes()
         if key != self._key:
-            y, S = simulate_events(self.model, self.grid, theta, x0=self.x0, sensitivities=True)
-            self._key, self._value = key, (y, S)
+            self._key = key
+            self._value = _simulate(self.model, self.grid, theta, self.unknowns, True)
         return self._value
 
     def outputs(self, theta):
@@ -367,7 +465,8 @@ class _MultiRateProblem:
         if self.scale.size <= _EAGER_JACOBIAN_MAX_P:
             return self.evaluate(theta)[0]
         if key != self._ykey:
-            self._ykey, self._y = key, simulate_events(self.model, self.grid, theta, x0=self.x0)
+            self._ykey, self._y = key, _simulate(self.model, self.grid, theta, self.unknowns,
+                                                 False)  # fmt: skip
         return self._y
 
     def _centred(self, a):
@@ -441,6 +540,8 @@ def estimate_multirate(
     estimate_noise: bool = False,
     x0=None,
     offsets=(),
+    initial=(),
+    switch_times: str = "estimate",
     max_step: float | None = 0.05,
     ftol: float = 1e-10,
     xtol: float = 1e-10,
@@ -468,7 +569,18 @@ def estimate_multirate(
     offsets : sequence of str
         Outputs with an unknown constant offset, estimated with θ (profiled out, see
         ``_MultiRateProblem``): a heading ψ whose start the model does not know (ψ feeds
-        back into nothing), a sensor bias. Their values are appended to the message.
+        back into nothing), a sensor bias. They are reported as nuisances ``bias_<output>``
+        (z − y) with their CRLB.
+    initial : sequence of str
+        States whose value at the simulation start is estimated with θ (nuisances
+        ``x0_<state>``), starting from the first sample of the output of that name where
+        there is one, else from ``x0``; the other states start from ``x0``.
+    switch_times : {"estimate", "hold"}
+        An input gap across a change (a lost fin-feedback message at a switch, see
+        :class:`EventGrid`) leaves the switch time unknown somewhere in the gap.
+        ``"estimate"``: each such switch time is a nuisance (``switch_<input>@<t> [s]``,
+        starting mid-gap, kept inside the gap), the input switching at it; ``"hold"``: the
+        old value is held to the later stamp (the message names the gaps).
     max_step : float or None
         Longest RK4 step [s] (see :func:`event_grid`).
     ftol, xtol, gtol, max_nfev, noise_rtol, max_noise_iterations
@@ -477,7 +589,9 @@ def estimate_multirate(
     Returns
     -------
     EstimationResult
-        Over the outputs used (``output_names``), σ and residual RMS per channel.
+        Over the outputs used (``output_names``), σ and residual RMS per channel; the
+        nuisances (initial states, switch times, offsets) with their CRLB, the derivatives'
+        CRLB that of the joint information (the nuisances estimated too).
 
     Examples
     --------
@@ -518,24 +632,184 @@ def estimate_multirate(
         raise MultiRateError(
             f"offsets: {bad} are not among the outputs used {list(grid.output_names)}"
         )
-    prob = _MultiRateProblem(model, grid, x0, scale, [grid.output_names.index(n) for n in offsets])
-    result = fit_problem(
-        prob, model, theta0, _sigma(sigma, grid.output_names), estimate_noise=estimate_noise,
-        ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
-        max_noise_iterations=max_noise_iterations, output_names=grid.output_names,
-    )  # fmt: skip
-    if offsets:
-        b = prob.offset_values(result.theta)
-        note = ", ".join(f"{n} {v:.6g}" for n, v in zip(offsets, b))
-        result = replace(result, message=f"{result.message} [offsets (z − y): {note}]")
-    if grid.input_gaps:
-        first = ", ".join(f"{n} {a:.3f}-{b:.3f} s" for n, a, b in grid.input_gaps[:5])
+    if switch_times not in ("estimate", "hold"):
+        raise MultiRateError(f'switch_times: expected "estimate" or "hold", got {switch_times!r}')
+    unknowns, start, x0_scale = _nuisances(model, data, grid, x0, initial, switch_times)
+    n_unknown = p + unknowns.count
+    if grid.z.size < 2 * n_unknown:
+        raise MultiRateError(
+            f"too few samples: {grid.z.size} residuals for {p} parameters and "
+            f"{unknowns.count} nuisances; at least {2 * n_unknown} are needed"
+        )
+    channels = [grid.output_names.index(n) for n in offsets]
+    sigma = _sigma(sigma, grid.output_names)
+    phi = np.concatenate([theta0, start])
+    noise = estimate_noise or sigma is None
+    if unknowns.switches:  # each switch time into the stretch between samples it fits best
+        unknowns, phi = _place_switches(model, grid, unknowns, phi, channels, sigma)
+    for _ in range(_SWITCH_ROUNDS):
+        width = np.array([b - a for _, a, b in unknowns.switches], dtype=float)
+        prob = _MultiRateProblem(model, grid, unknowns,
+                                 np.concatenate([scale, x0_scale, np.maximum(width, 1e-9)]),
+                                 channels)  # fmt: skip
+        result = fit_problem(
+            prob, model, phi, sigma, estimate_noise=noise, ftol=ftol, xtol=xtol, gtol=gtol,
+            max_nfev=max_nfev, noise_rtol=noise_rtol,
+            max_noise_iterations=max_noise_iterations, output_names=grid.output_names,
+            nuisance_names=_names(model, unknowns),
+        )  # fmt: skip
+        if not unknowns.switches:
+            break
+        placed, moved = _place_switches(model, grid, unknowns,
+                                        np.concatenate([result.theta, result.nuisances]),
+                                        channels, result.sigma)  # fmt: skip
+        if placed.switches == unknowns.switches and placed.pinned == unknowns.pinned:
+            break
+        unknowns, phi = placed, moved
+        if noise:
+            sigma = result.sigma
+    result = _reported_nuisances(result, prob, offsets)
+    pins = prob.unknowns.pinned
+    if pins:
+        first = ", ".join(f"{model.input_names[c]} {t:.3f} s" for c, t, _ in pins[:5])
         note = (
-            f" [{len(grid.input_gaps)} input gap(s) across a change, the switch time unknown "
-            f"and the old value held: {first}{' …' if len(grid.input_gaps) > 5 else ''}]"
+            f" [{len(pins)} switch time(s) in a gap fixed at a sample by the data: "
+            f"{first}{' …' if len(pins) > 5 else ''}]"
+        )
+        result = replace(result, message=result.message + note)
+    held = [g for g in grid.input_gaps if switch_times == "hold"]
+    if held:
+        first = ", ".join(f"{n} {a:.3f}-{b:.3f} s" for n, a, b in held[:5])
+        note = (
+            f" [{len(held)} input gap(s) across a change, the switch time unknown "
+            f"and the old value held: {first}{' …' if len(held) > 5 else ''}]"
         )
         result = replace(result, message=result.message + note)
     return result
+
+
+def _nuisances(model, data: MultiRateData, grid: EventGrid, x0, initial, switch_times):
+    """The unknowns beyond θ: their layout, start, scale and names."""
+    x0 = _x0(model, x0).copy()
+    states = list(model.state_names)
+    bad = [s for s in initial if s not in states]
+    if bad:
+        raise MultiRateError(
+            f"initial: the {model.kind} model has no state(s) {bad}; its states are {states}"
+        )
+    initial = list(dict.fromkeys(initial))
+    for s in initial:
+        if s in data.output_names:  # start an estimated state from its first sample
+            j = data.output_names.index(s)
+            x0[states.index(s)] = float(data.output_values[j][0])
+    idx = np.array([states.index(s) for s in initial], dtype=int)
+    switches = ()
+    if switch_times == "estimate":
+        inputs = list(model.input_names)
+        switches = tuple((inputs.index(n), a, b) for n, a, b in grid.input_gaps)
+    unknowns = _Unknowns(x0, idx, switches, switches)
+    start = np.concatenate([x0[idx], np.zeros(len(switches))])
+    x0_scale = np.array([max(abs(v), 1.0) for v in x0[idx]], dtype=float)
+    return unknowns, start, x0_scale
+
+
+def _names(model, unknowns: _Unknowns) -> tuple[str, ...]:
+    """``x0_<state>`` of the estimated states, then ``switch_<input>@<gap start [s]>``."""
+    return tuple(f"x0_{model.state_names[i]}" for i in unknowns.x0_index) + tuple(
+        f"switch_{model.input_names[c]}@{a:.3f}" for c, a, _ in unknowns.gaps
+    )
+
+
+#: Rounds of (place the switch times, fit) at most; a round ends the loop when no switch
+#: time moves to another stretch between samples.
+_SWITCH_ROUNDS = 4
+
+
+def _place_switches(model, grid, unknowns: _Unknowns, phi, channels, sigma):
+    """Each switch time moved, one gap after the other, to the stretch between the samples
+    in its gap where the weighted cost at ``phi`` is least; returns the unknowns bounded to
+    those stretches and ``phi`` with the switch offsets from their middles.
+
+    Within a stretch the outputs are smooth in the switch time; across a sample they jump
+    (that sample sees the other input value), so the choice of stretch is a search and
+    only the position inside it is left to the gradient fit. A switch time the fit left
+    at an edge of its stretch (the cost falls towards a sample, so the data fix it there
+    and its sensitivity is zero) is pinned there: no longer estimated."""
+    p, k0 = model.n_parameters, unknowns.x0_index.size
+    tau = unknowns.times(phi[p + k0 :])
+    sample_t = np.unique(grid.t[grid.obs_event])
+    pinned = list(unknowns.pinned)
+    if sigma is None:  # the weights of every candidate: σ from the residuals where it is now
+        e = _MultiRateProblem(model, grid, unknowns, np.ones(phi.size), channels)._centred(
+            grid.z - _simulate(model, grid, phi, unknowns, False)
+        )
+        ch = grid.obs_channel
+        rms = np.sqrt(np.bincount(ch, e**2) / np.bincount(ch))
+        sigma = np.where(np.isfinite(rms) & (rms > 0), rms, 1.0)
+    w = 1.0 / np.asarray(sigma, dtype=float)[grid.obs_channel]
+    head = phi[: p + k0]
+
+    def cost(t_sw):
+        # every switch pinned at t_sw: a primal simulation, no sensitivities
+        trial = replace(unknowns, switches=(), gaps=(),
+                        pinned=tuple(pinned) + tuple((c, t, b) for (c, _, b), t in
+                                                     zip(unknowns.gaps, t_sw)))  # fmt: skip
+        prob = _MultiRateProblem(model, grid, trial, np.ones(p + k0), channels)
+        r = prob._centred(grid.z - _simulate(model, grid, head, trial, False)) * w
+        return float(r @ r) if np.all(np.isfinite(r)) else np.inf
+
+    kept, bounds = [], []
+    for k, ((c, a, b), (_, lo0, hi0)) in enumerate(zip(unknowns.gaps, unknowns.switches)):
+        if hi0 > lo0 and tau[k] in (lo0, hi0) and lo0 < hi0 - (b - a) * 1e-9:
+            at_edge = True  # clipped by the fit: pinned below unless another stretch wins
+        else:
+            at_edge = False
+        edges = np.concatenate([[a], sample_t[(sample_t > a) & (sample_t < b)], [b]])
+        best, best_cost = (a, b, tau[k]), np.inf
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            t_k = tau[k] if lo <= tau[k] <= hi else 0.5 * (lo + hi)
+            trial_tau = tau.copy()
+            trial_tau[k] = t_k
+            c_k = cost(trial_tau)
+            if c_k < best_cost:
+                best, best_cost = (lo, hi, t_k), c_k
+        tau[k] = best[2]
+        if at_edge and best[2] in (best[0], best[1]):
+            pinned.append((c, float(best[2]), b))
+        else:
+            kept.append(k)
+            bounds.append((c, float(best[0]), float(best[1])))
+    placed = replace(unknowns, switches=tuple(bounds),
+                     gaps=tuple(unknowns.gaps[k] for k in kept), pinned=tuple(pinned))  # fmt: skip
+    return placed, np.concatenate([head, tau[kept] - placed.mid()])
+
+
+def _reported_nuisances(result: EstimationResult, prob: _MultiRateProblem, offsets):
+    """Switch times as times [s], and the profiled offsets with their CRLB (from the
+    information of θ, the other nuisances and the offsets together)."""
+    u = prob.unknowns
+    k0 = u.x0_index.size
+    values = np.array(result.nuisances, dtype=float)
+    if u.switches:
+        values[k0:] = u.times(values[k0:])
+    names, crlb = list(result.nuisance_names), np.array(result.nuisance_crlb_std, dtype=float)
+    if offsets:
+        phi = np.concatenate([result.theta, np.array(result.nuisances, dtype=float)])
+        _, S = prob.evaluate(phi)
+        w = 1.0 / result.sigma[prob.grid.obs_channel]
+        ones = np.column_stack([sel.astype(float) for sel in prob.offsets])
+        J = np.column_stack([S, ones]) * w[:, None]
+        try:
+            var = np.diag(np.linalg.inv(J.T @ J))
+            extra = np.sqrt(np.where(var >= 0, var, np.inf))[S.shape[1] :]
+        except np.linalg.LinAlgError:
+            extra = np.full(len(offsets), np.inf)
+        names += [f"bias_{n}" for n in offsets]
+        values = np.concatenate([values, prob.offset_values(phi)])
+        crlb = np.concatenate([crlb, extra])
+    if not names:
+        return result
+    return replace(result, nuisance_names=tuple(names), nuisances=values, nuisance_crlb_std=crlb)
 
 
 @dataclass(frozen=True)

@@ -178,9 +178,10 @@ class LogMap:
         Outputs with an unknown constant offset, estimated with the parameters (a heading
         that does not start at the model's ψ = 0, a sensor bias): the ``offsets`` list and
         every output with ``bias = "estimate"``.
-    initial : dict of str to float or "measured"
-        ``[initial]``: the state at the simulation start [SI], or ``"measured"`` (the first
-        sample of the output of that name); states not named start at rest (sway) or trim.
+    initial : dict of str to float, "measured" or "estimate"
+        ``[initial]``: the state at the simulation start [SI], ``"measured"`` (the first
+        sample of the output of that name), or ``"estimate"`` (estimated with the
+        parameters); states not named start at rest (sway) or trim.
     """
 
     path: Path | None
@@ -515,16 +516,15 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
         if state not in states:
             _fail(where, "[initial]", f"the {kind} model has no state {state!r}; its states "
                                       f"are {list(states)}")  # fmt: skip
+        if value == "estimate":
+            continue
         if value == "measured":
             if state not in by_name:
                 _fail(where, "[initial]", f"{state} = \"measured\" needs output {state!r} "
                                           f"mapped; mapped: {list(by_name)}")  # fmt: skip
-        elif value == "estimate":
-            _fail(where, "[initial]", f"{state} = \"estimate\" is not available for logs; give "
-                  "its value [SI] or \"measured\" (its output's first sample), or start the "
-                  "[window] where the vehicle is at rest (sway) or trim (6-DOF)")  # fmt: skip
         elif not (is_number(value) and math.isfinite(value)):
-            _fail(where, "[initial]", f"{state} must be a finite number [SI] or \"measured\", "
+            _fail(where, "[initial]", f"{state} must be a finite number [SI], \"measured\" or "
+                                      f"\"estimate\", "
                                       f"got {excerpt(value)}")  # fmt: skip
     window = doc.get("window", {})
     _keys(where, "[window]", window, ("start", "end"))
