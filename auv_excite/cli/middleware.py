@@ -1,4 +1,4 @@
-"""Command-line front of the middleware: ``auv-excite node player|sim|identify``,
+"""Command-line front of the middleware: ``auv-excite node player|sim|identify|ros2-bridge``,
 ``auv-excite trial`` and ``auv-excite replay``.
 
 For ``cli.py``: ``register_cli(subparsers)`` adds the three sub-commands, each with
@@ -30,6 +30,7 @@ from auv_excite.cli.replay import add_replay_arguments
 from auv_excite.cli.trial import add_trial_arguments, run_trial
 from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.ingest.mapping import load_map
 from auv_excite.middleware.nodes.common import (
     install_stop_handlers,
     is_finite_number,
@@ -44,12 +45,14 @@ from auv_excite.middleware.nodes.player import (
     plan_from_profile,
     run_player,
 )
+from auv_excite.middleware.nodes.ros2_bridge import BridgeConfig, run_bridge
 from auv_excite.middleware.nodes.sim import (
     SimConfig,
     noise_sigma_for_profile,
     run_sim,
     true_parameters,
 )
+from auv_excite.middleware.ros2 import LAYOUTS
 from auv_excite.middleware.zenoh_config import ZenohSettings, free_tcp_ports
 from auv_excite.models import build_model
 
@@ -159,14 +162,69 @@ def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def _add_bridge_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--map", required=True, help="mapping file (TOML) of the ROS topics")
+    p.add_argument(
+        "--topic-type", action="append", default=None, metavar="TOPIC=TYPE",
+        help="message type of a mapped topic, e.g. /dvl/twist=geometry_msgs/msg/TwistStamped "
+        "(one per topic)",
+    )  # fmt: skip
+    p.add_argument(
+        "--command-topic", action="append", default=None, metavar="CHANNEL=TOPIC",
+        help="send this input's commands to TOPIC and read its [inputs.*] topic as its fin "
+        "feedback; default: commands on the [inputs.*] topic",
+    )  # fmt: skip
+    p.add_argument(
+        "--layout",
+        choices=list(LAYOUTS),
+        default="rmw_zenoh",
+        help="key layout: rmw_zenoh's, or zenoh-bridge-ros2dds's plain topic keys",
+    )
+    p.add_argument("--domain", type=int, default=0, help="ROS domain id (ROS_DOMAIN_ID)")
+    p.add_argument("--ros-node-name", default="auv_excite_bridge", help="ROS node name shown")
+    p.add_argument(
+        "--dt",
+        type=float,
+        default=None,
+        help="sample period of the meas stream [s]; default: the trial's",
+    )
+    p.add_argument(
+        "--command-timeout", type=float, default=1.0,
+        help="neutral command and the trial released after this long without a command [s]",
+    )  # fmt: skip
+    p.add_argument(
+        "--key-vehicle", default=None, help="vehicle name in the keys; default: the map's"
+    )
+
+
+def _pairs(items, what: str) -> dict[str, str]:
+    out = {}
+    for item in items or ():
+        name, sep, value = str(item).partition("=")
+        if not sep or not name.strip() or not value.strip():
+            raise AuvExciteError(f"{what} {item!r} is not NAME=VALUE")
+        out[name.strip()] = value.strip()
+    return out
+
+
+def _bridge_config(args):
+    return BridgeConfig(
+        log_map=load_map(args.map), topic_types=_pairs(args.topic_type, "--topic-type"),
+        command_topics=_pairs(args.command_topic, "--command-topic"), layout=args.layout,
+        domain=args.domain, node_name=args.ros_node_name, dt=args.dt,
+        command_timeout=args.command_timeout, key_vehicle=args.key_vehicle, zenoh=_zenoh(args),
+    )  # fmt: skip
+
+
 def add_node_arguments(parser: argparse.ArgumentParser) -> None:
-    """Sub-commands ``player``, ``sim``, ``identify`` of ``auv-excite node``."""
+    """Sub-commands ``player``, ``sim``, ``identify``, ``ros2-bridge`` of ``auv-excite node``."""
 
     sub = parser.add_subparsers(dest="node", required=True)
     for name, adder, text in (
         ("player", _add_player_arguments, "play a profile onto the vehicle"),
         ("sim", _add_sim_arguments, "simulated AUV"),
         ("identify", _add_identifier_arguments, "record, re-estimate, review"),
+        ("ros2-bridge", _add_bridge_arguments, "a ROS 2 vehicle on rmw_zenoh keys as the vehicle"),
     ):
         p = sub.add_parser(name, help=text, description=text)
         adder(p)
@@ -260,6 +318,8 @@ def run_node(args: argparse.Namespace) -> int:
             summary = run_player(_player_config(args), stop)
         elif args.node == "identify":
             summary = run_identifier(_identifier_config(args), stop)
+        elif args.node == "ros2-bridge":
+            summary = run_bridge(_bridge_config(args), stop)
         else:  # argparse's choices make this unreachable
             raise AuvExciteError(f"unknown node {args.node!r}; choose player, sim or identify")
     except AuvExciteError as exc:
@@ -285,7 +345,9 @@ def register_cli(subparsers) -> None:
     """Add ``node``, ``trial`` and ``replay`` to ``cli.py``'s sub-parsers; each sets
     ``func(args) -> int``."""
 
-    p = subparsers.add_parser("node", help="run one node (player, sim, identify) on its own")
+    p = subparsers.add_parser(
+        "node", help="run one node (player, sim, identify, ros2-bridge) on its own"
+    )
     add_node_arguments(p)
     p.set_defaults(func=run_node)
     p = subparsers.add_parser("trial", help="run a trial: player, simulated AUV, identifier")

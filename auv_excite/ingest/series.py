@@ -31,7 +31,15 @@ from auv_excite.ingest.frames import (
 from auv_excite.ingest.mapping import ChannelSource, LogMap
 from auv_excite.ingest.reader import get_field, header_stamp_ns, open_log
 
-__all__ = ["LogSeries", "Series", "SeriesError", "read_series"]
+__all__ = [
+    "FIELD_WIDTH",
+    "LogSeries",
+    "Series",
+    "SeriesError",
+    "field_values",
+    "read_series",
+    "si_values",
+]
 
 _NS = 1_000_000_000
 _WRAPPED = ("phi", "psi")  # Euler angles given in (−π, π]; θ stays in [−π/2, π/2]
@@ -153,6 +161,41 @@ def _components(value, src: ChannelSource, msgtype: str, names: str) -> list[flo
     return out
 
 
+#: Numbers a channel reads from its field: a scalar, a vector's x, y, z, a quaternion's
+#: x, y, z, w.
+FIELD_WIDTH = {"scalar": 1, "vector": 3, "quaternion": 4}
+
+
+def field_values(data, src: ChannelSource, msgtype: str = "") -> list[float]:
+    """The raw numbers of ``src``'s field in one decoded message (:data:`FIELD_WIDTH`
+    of them), as the log import reads them; :class:`LogReadError` or :class:`SeriesError`
+    naming the topic and field when they are not there or not numbers."""
+    value = get_field(data, src.path, topic=src.topic, field=src.field, msgtype=msgtype)
+    if src.kind == "scalar":
+        return [_number(value, src, msgtype)]
+    return _components(value, src, msgtype, "xyzw"[: FIELD_WIDTH[src.kind]])
+
+
+def si_values(src: ChannelSource, raw) -> np.ndarray:
+    """A channel's values in the model's SI units and frames from its raw field numbers
+    ``raw`` [n · width] (:func:`field_values` of n messages, concatenated): unit, scale and
+    frame sign, FLU → FRD for a vector, q_ENU←FLU → ZYX Euler angles in NED/FRD for an
+    orientation (not unwrapped), less a known bias. The log import and the ROS 2 bridge
+    both convert with this."""
+    buf = np.asarray(raw, dtype=float)
+    if src.kind == "scalar":
+        values = buf * src.factor
+    elif src.kind == "vector":
+        values = body_vector_to_frd(buf.reshape(-1, 3), src.frame)[:, src.component]
+        values = values * src.factor
+    else:
+        q = quaternion_to_ned_frd(buf.reshape(-1, 4), src.frame)
+        values = euler_from_quaternion(q)[:, src.component]
+    if src.bias:
+        values = values - src.bias  # a known sensor bias [SI, model frame]
+    return values
+
+
 def read_series(path, log_map: LogMap) -> LogSeries:
     """Read the channels ``log_map`` names from the log at ``path``, cut to its window.
 
@@ -239,19 +282,9 @@ def read_series(path, log_map: LogMap) -> LogSeries:
                 "the log is not in time order on this topic"
             )
         for src in srcs:
-            buf = np.frombuffer(raw[(topic, src.field, src.kind)], dtype=float)
-            if src.kind == "scalar":
-                values = buf * src.factor
-            elif src.kind == "vector":
-                values = body_vector_to_frd(buf.reshape(-1, 3), src.frame)[:, src.component]
-                values = values * src.factor
-            else:
-                q = quaternion_to_ned_frd(buf.reshape(-1, 4), src.frame)
-                values = euler_from_quaternion(q)[:, src.component]
-                if src.channel in _WRAPPED:
-                    values = np.unwrap(values)
-            if src.bias:
-                values = values - src.bias  # a known sensor bias [SI, model frame]
+            values = si_values(src, np.frombuffer(raw[(topic, src.field, src.kind)], dtype=float))
+            if src.kind == "quaternion" and src.channel in _WRAPPED:
+                values = np.unwrap(values)
             if not np.all(np.isfinite(values)):
                 i = int(np.flatnonzero(~np.isfinite(values))[0])
                 raise SeriesError(

@@ -38,6 +38,7 @@ from auv_excite.middleware.contract import (
     Truth,
 )
 from auv_excite.middleware.recording import LogContents
+from auv_excite.middleware.ros2 import header as _header
 
 __all__ = ["MESSAGE_DEFINITIONS", "export_ros2", "RosbagExportError"]
 
@@ -99,15 +100,6 @@ def _typestore():
         types.update(get_types_from_msg(text, name))
     store.register(types)
     return store
-
-
-def _stamp(store, ns: int):
-    Time = store.types["builtin_interfaces/msg/Time"]
-    return Time(sec=int(ns // 10**9), nanosec=int(ns % 10**9))
-
-
-def _header(store, ns: int, frame: str = ""):
-    return store.types["std_msgs/msg/Header"](stamp=_stamp(store, ns), frame_id=frame)
 
 
 def _named(table) -> tuple[list[str], np.ndarray]:
