@@ -180,6 +180,17 @@ def test_the_bridge_sends_cdr_commands_reads_cdr_sensors_and_refuses_malformed_c
         for t, m in (("/fins/rudder", fb), ("/dvl/twist", tw), ("/imu/data", imu)):
             pubs[t].put(types.encode(m, TOPIC_TYPES[t]))
         got = c.decode("meas", meas.get()[1])
+        # a second sample 0.3 s later (dt is 0.05 s) with two IMU messages: the newest is
+        # taken, the other counted as superseded, the late sample as off its period
+        time.sleep(0.3)
+        for t, m, y in (("/imu/data", imu, -0.75), ("/imu/data", imu, -1.0),
+                        ("/dvl/twist", tw, 0.5), ("/fins/rudder", fb, -5.0)):  # fmt: skip
+            if t == "/imu/data":
+                m.linear_acceleration.y = y
+            elif t == "/dvl/twist":
+                m.twist.linear.y = y
+            pubs[t].put(types.encode(m, TOPIC_TYPES[t]))
+        second = c.decode("meas", meas.get()[1])
         lv.undeclare()
     summary = bridge.finish()
     assert summary.refused == {key["/dvl/twist"]: {"cdr": 1}}
@@ -188,7 +199,10 @@ def test_the_bridge_sends_cdr_commands_reads_cdr_sensors_and_refuses_malformed_c
     assert got.y == {"v": pytest.approx(-0.25), "vdot": pytest.approx(0.5)}
     assert got.u_applied == {"delta_r": pytest.approx(math.radians(5.0))}
     assert got.cmd_seq == 0
-    assert summary.commands == 1 and summary.measurements == 1
+    assert second.k == 1 and second.t == pytest.approx(0.05)
+    assert second.y == {"v": pytest.approx(-0.5), "vdot": pytest.approx(1.0)}
+    assert summary.commands == 1 and summary.measurements == 2
+    assert summary.superseded == 1 and summary.off_period == 1
 
 
 def test_zenoh_bridge_ros2dds_layout_uses_plain_keys_and_no_attachment():

@@ -23,9 +23,12 @@ given with ``topic_types``.
   vehicle that publishes every topic once per sample period gives one ``meas`` per sample,
   whatever the order of its messages; with sensors at different rates the ``meas`` come at
   the slowest topic's rate and carry the newest sample of the faster ones (the rest of
-  them are counted in ``superseded``). ``dt`` is the ``dt`` setting, else the running
-  trial's sample period. So every ``meas`` has every output, and the identifier and
-  replay use it as the simulator's.
+  them are counted in ``superseded``). ``dt`` is the ``dt`` setting (give it the slowest
+  sensor topic's period), else the running trial's sample period; during a trial a
+  ``meas`` that comes more than twice or less than half ``dt`` (vehicle time, the
+  trial's rate factor applied) after the previous one is counted in ``off_period`` and
+  the first is logged. So every ``meas`` has every output, and the identifier and replay
+  use it as the simulator's.
 - Malformed CDR, unknown keys and foreign commands are counted per key and reason and
   dropped; the node keeps running.
 
@@ -154,6 +157,7 @@ class BridgeSummary:
     ros_received: dict = field(default_factory=dict)
     measurements: int = 0
     superseded: int = 0
+    off_period: int = 0
     trials: int = 0
     command_timeouts: int = 0
     refused: dict = field(default_factory=dict)
@@ -305,6 +309,8 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
         owner: tuple[str, str] | None = None  # (trial id, zid of its player)
         due_ns = 0
         trial_id, k, dt = "", 0, config.dt or 0.05
+        speed = 1.0  # the running trial's rate factor [x real time]
+        last_emit = [0]  # monotonic time of the last meas of the trial [ns]
         handled = 0
 
         def send(u: dict) -> None:
@@ -325,7 +331,7 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
             send(u0)
 
         def on_contract(item) -> None:
-            nonlocal owner, trial_id, k, dt, held_cmd, due_ns
+            nonlocal owner, trial_id, k, dt, held_cmd, due_ns, speed
             msg = refusals.decode(keys, item)
             if isinstance(msg, Trial):
                 if msg.event == "start":
@@ -336,7 +342,9 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
                     if owner is None:
                         owner, trial_id, k = (msg.trial_id, item.zid), msg.trial_id, 0
                         dt = config.dt or float(msg.sample_period)
+                        speed = float(msg.rate_factor)
                         fresh.clear()
+                        last_emit[0] = 0
                         summary.trials += 1
                         lead = min(msg.lead, msg.duration, 60.0) / max(msg.rate_factor, 1e-3)
                         due_ns = time.monotonic_ns() + int(lead * 1e9) + timeout_ns
@@ -386,6 +394,19 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
             fresh.clear()
             y = {n: latest[n] for n in names_out if n in latest}
             u = {c: latest[c] if c in feedback else sent[c] for c in names_in}
+            now = time.monotonic_ns()
+            if owner is not None and last_emit[0]:
+                gap = (now - last_emit[0]) * 1e-9 * speed  # [s vehicle time]
+                if not 0.5 * dt <= gap <= 2.0 * dt:
+                    summary.off_period += 1
+                    if summary.off_period == 1:
+                        log.warning(
+                            "ros2 bridge: samples %.3g s apart where dt is %g s: give "
+                            "--dt the period of the slowest sensor topic",
+                            gap,
+                            dt,
+                        )
+            last_emit[0] = now if owner is not None else 0
             seq, stamp_ns = meas_pub.stamp()
             meas_pub.put(Measurement(seq, stamp_ns, trial_id, k, k * dt, dt, y, u, [],
                                      *held_cmd))  # fmt: skip
