@@ -147,16 +147,7 @@ def test_the_bridge_sends_cdr_commands_reads_cdr_sensors_and_refuses_malformed_c
         bridge.start()
         first = cmds.get()  # the neutral command on start
         assert types.decode(first[1], F64).data == 0.0
-        # a trial start and one command from this session, the trial's owner
-        trial_pub = SeqPublisher(s, KEYS.trial)
-        cmd_pub = SeqPublisher(s, KEYS.cmd)
-        time.sleep(0.5)
-        seq, stamp = trial_pub.stamp()
-        trial_pub.put(c.Trial(seq, stamp, "t-w", "start", "p", "0" * 64, "sway", "hydrolab300",
-                              ["delta_r"], ["Yv"], 0.05, 5.0, 0.0, 1.0, 100))  # fmt: skip
-        time.sleep(0.2)
-        seq, stamp = cmd_pub.stamp()
-        cmd_pub.put(c.Command(seq, stamp, "t-w", 0.0, {"delta_r": math.radians(5.0)}))
+        trial_pub = _start(s, "t-w")  # a start and one command from this session, the owner
         k, raw, att = cmds.get()
         assert k == key["/fins/rudder_cmd"]
         msg = types.decode(raw, F64)
@@ -191,6 +182,11 @@ def test_the_bridge_sends_cdr_commands_reads_cdr_sensors_and_refuses_malformed_c
                 m.twist.linear.y = y
             pubs[t].put(types.encode(m, TOPIC_TYPES[t]))
         second = c.decode("meas", meas.get()[1])
+        # the trial's end from its owner: the neutral command goes out
+        seq, stamp = trial_pub.stamp()
+        trial_pub.put(c.Trial(seq, stamp, "t-w", "end", "p", "0" * 64, "sway", "hydrolab300",
+                              ["delta_r"], ["Yv"], 0.05, 5.0, 0.0, 1.0, 1))  # fmt: skip
+        assert types.decode(cmds.get()[1], F64).data == 0.0
         lv.undeclare()
     summary = bridge.finish()
     assert summary.refused == {key["/dvl/twist"]: {"cdr": 1}}
@@ -205,17 +201,38 @@ def test_the_bridge_sends_cdr_commands_reads_cdr_sensors_and_refuses_malformed_c
     assert summary.superseded == 1 and summary.off_period == 1
 
 
-def test_zenoh_bridge_ros2dds_layout_uses_plain_keys_and_no_attachment():
+def _start(s, trial_id):
+    """A trial start and a 5° rudder command from session ``s`` (the trial's owner)."""
+    trial_pub, cmd_pub = SeqPublisher(s, KEYS.trial), SeqPublisher(s, KEYS.cmd)
+    time.sleep(0.5)
+    seq, stamp = trial_pub.stamp()
+    trial_pub.put(c.Trial(seq, stamp, trial_id, "start", "p", "0" * 64, "sway", "hydrolab300",
+                          ["delta_r"], ["Yv"], 0.05, 5.0, 0.0, 1.0, 100))  # fmt: skip
+    time.sleep(0.2)
+    seq, stamp = cmd_pub.stamp()
+    cmd_pub.put(c.Command(seq, stamp, trial_id, 0.0, {"delta_r": math.radians(5.0)}))
+    return trial_pub
+
+
+def test_zenoh_bridge_ros2dds_layout_uses_plain_keys_and_goes_neutral_without_commands():
     z_bridge, z_peer = mesh(free_tcp_ports(2))
     types = ros2.Ros2Types()
-    bridge = Node(run_bridge, _config(z_bridge, layout="zenoh-bridge-ros2dds"))
+    bridge = Node(run_bridge, _config(z_bridge, layout="zenoh-bridge-ros2dds",
+                                      command_timeout=0.5))  # fmt: skip
     with open_session(z_peer) as s:
         cmds = _Capture(s, "fins/rudder_cmd")
         bridge.start()
         key, raw, att = cmds.get()
         assert key == "fins/rudder_cmd" and att is None
         assert types.decode(raw, F64).data == 0.0
-    assert bridge.finish().exit_code == NodeExit.OK
+        _start(s, "t-quiet")
+        assert types.decode(cmds.get()[1], F64).data == pytest.approx(-5.0)
+        # no further command: after command_timeout the neutral command goes out
+        t0 = time.monotonic()
+        assert types.decode(cmds.get()[1], F64).data == 0.0
+        assert 0.3 < time.monotonic() - t0 < 3.0
+    summary = bridge.finish()
+    assert summary.exit_code == NodeExit.OK and summary.command_timeouts == 1
 
 
 def test_refusals_name_the_topic_type_or_field(tmp_path, capsys):
