@@ -42,8 +42,8 @@ COMMANDS = {"delta_r": "/fins/rudder_cmd"}
 
 
 def _config(settings, **kw):
-    return BridgeConfig(log_map=load_map(MAP), topic_types=TOPIC_TYPES,
-                        command_topics=COMMANDS, zenoh=settings, **kw)  # fmt: skip
+    return BridgeConfig(log_map=load_map(MAP), topic_types=TOPIC_TYPES, command_topics=COMMANDS,
+                        clock_topic="/imu/data", zenoh=settings, **kw)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
@@ -171,17 +171,20 @@ def test_the_bridge_sends_cdr_commands_reads_cdr_sensors_and_refuses_malformed_c
         for t, m in (("/fins/rudder", fb), ("/dvl/twist", tw), ("/imu/data", imu)):
             pubs[t].put(types.encode(m, TOPIC_TYPES[t]))
         got = c.decode("meas", meas.get()[1])
-        # a second sample 0.3 s later (dt is 0.05 s) with two IMU messages: the newest is
-        # taken, the other counted as superseded, the late sample as off its period
+        # a second sample 0.3 s later (dt is 0.05 s) with two DVL messages: the newest is
+        # taken, the other counted as superseded, the late sample as off its period; then a
+        # clock message alone: the other channels held (stale), too soon after (off period)
         time.sleep(0.3)
-        for t, m, y in (("/imu/data", imu, -0.75), ("/imu/data", imu, -1.0),
-                        ("/dvl/twist", tw, 0.5), ("/fins/rudder", fb, -5.0)):  # fmt: skip
+        for t, m, y in (("/dvl/twist", tw, 0.4), ("/dvl/twist", tw, 0.5),
+                        ("/fins/rudder", fb, -5.0), ("/imu/data", imu, -1.0),
+                        ("/imu/data", imu, -2.0)):  # fmt: skip
             if t == "/imu/data":
                 m.linear_acceleration.y = y
             elif t == "/dvl/twist":
                 m.twist.linear.y = y
             pubs[t].put(types.encode(m, TOPIC_TYPES[t]))
         second = c.decode("meas", meas.get()[1])
+        third = c.decode("meas", meas.get()[1])
         # the trial's end from its owner: the neutral command goes out
         seq, stamp = trial_pub.stamp()
         trial_pub.put(c.Trial(seq, stamp, "t-w", "end", "p", "0" * 64, "sway", "hydrolab300",
@@ -197,8 +200,9 @@ def test_the_bridge_sends_cdr_commands_reads_cdr_sensors_and_refuses_malformed_c
     assert got.cmd_seq == 0
     assert second.k == 1 and second.t == pytest.approx(0.05)
     assert second.y == {"v": pytest.approx(-0.5), "vdot": pytest.approx(1.0)}
-    assert summary.commands == 1 and summary.measurements == 2
-    assert summary.superseded == 1 and summary.off_period == 1
+    assert third.k == 2 and third.y == {"v": pytest.approx(-0.5), "vdot": pytest.approx(2.0)}
+    assert summary.commands == 1 and summary.measurements == 3
+    assert summary.superseded == 1 and summary.stale == 1 and summary.off_period == 2
 
 
 def _start(s, trial_id):
@@ -240,18 +244,27 @@ def test_refusals_name_the_topic_type_or_field(tmp_path, capsys):
     m = load_map(MAP)
     missing = {k: v for k, v in TOPIC_TYPES.items() if k != "/imu/data"}
     with pytest.raises(ros2.Ros2Error, match=r"no message type for topic\(s\) \['/imu/data'\]"):
-        plan_bridge(BridgeConfig(m, missing, COMMANDS), types)
+        plan_bridge(BridgeConfig(m, missing, COMMANDS, clock_topic="/imu/data"), types)
     with pytest.raises(ros2.Ros2Error, match="'foo_msgs/msg/Twist' is not a ROS 2 type"):
         plan_bridge(BridgeConfig(m, {**TOPIC_TYPES, "/dvl/twist": "foo_msgs/msg/Twist"},
-                                 COMMANDS), types)  # fmt: skip
+                                 COMMANDS, clock_topic="/imu/data"), types)  # fmt: skip
     with pytest.raises(ros2.Ros2Error, match=r"\[outputs.v\].*field 'twist.linear.y' does not"):
-        plan_bridge(BridgeConfig(m, {**TOPIC_TYPES, "/dvl/twist": F64}, COMMANDS), types)
+        plan_bridge(BridgeConfig(m, {**TOPIC_TYPES, "/dvl/twist": F64}, COMMANDS,
+                                 clock_topic="/imu/data"), types)  # fmt: skip
     with pytest.raises(ros2.Ros2Error, match="both commands and sensor data"):
         plan_bridge(BridgeConfig(m, TOPIC_TYPES, {"delta_r": "/dvl/twist"}), types)
+    with pytest.raises(ros2.Ros2Error, match=r"give --clock-topic.*\['/dvl/twist', '/fins/"):
+        plan_bridge(BridgeConfig(m, TOPIC_TYPES, COMMANDS), types)
+    with pytest.raises(ros2.Ros2Error, match="clock topic '/fins/rudder_cmd'"):
+        plan_bridge(BridgeConfig(m, TOPIC_TYPES, COMMANDS, clock_topic="/fins/rudder_cmd"),
+                    types)  # fmt: skip
     # the command line: exit 2 with the reason, no session opened
     argv = ["node", "ros2-bridge", "--map", str(MAP), "--topic-type", "/fins/rudder=" + F64]
     assert main(argv) == 2
     assert "no message type for topic(s)" in capsys.readouterr().err
+    missing_file = tmp_path / "nowhere.msg"
+    assert main([*argv, "--msg-def", f"auv_msgs/msg/FinState={missing_file}"]) == 2
+    assert "--msg-def auv_msgs/msg/FinState=" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------------------
@@ -285,9 +298,17 @@ def test_a_sway_trial_through_the_bridge_with_a_ros2_vehicle_is_within_3_crlb(tm
         b = bridge.finish()
         vehicle.finish()
     assert summary.exit_code == 0 and summary.final is not None, summary
-    # the profile's commands, and its neutral end unless it came after the end message
-    assert b.refused == {} and b.commands in (len(plan.u), len(plan.u) + 1), b
-    assert vehicle.bad_attachments == 0 and len(vehicle.commands) >= len(plan.u)
+    # every command the bridge took went out as CDR (with the neutral ones at its start and
+    # at the trial's end), and the vehicle received them all; Zenoh may drop commands on a
+    # loaded machine (the contract's cmd publisher drops under congestion, as every
+    # vehicle sees it), so their number is not the profile's here
+    assert b.refused == {} and b.dropped == 0, b
+    assert b.ros_sent == {"/fins/rudder_cmd": b.commands + 2}, b
+    # (the first neutral one may precede the vehicle's subscription): numbered from 1 with
+    # no gap in the attachments, up to the last
+    seqs = [fields[0] for _, fields in vehicle.commands]
+    assert vehicle.bad_attachments == 0 and seqs[0] <= 2
+    assert seqs == list(range(seqs[0], b.commands + 3))
     res = replay_log(tmp_path / "t-ros2.mcap")
     assert res.live_final is not None and res.max_relative_difference <= 1e-9
     # one meas per vehicle sample, none lost in the window (8.25 s at 0.05 s)
@@ -295,3 +316,30 @@ def test_a_sway_trial_through_the_bridge_with_a_ros2_vehicle_is_within_3_crlb(tm
     truth = dict(zip(model.parameter_names, np.asarray(theta).tolist(), strict=True))
     for p in res.estimate.parameters:
         assert abs(p.estimate - truth[p.name]) <= 3 * p.crlb_std, (p, truth[p.name])
+
+
+FIN_STATE = "std_msgs/Header header\nfloat64[4] angles_deg\nfloat64 thrust_n\n"
+
+
+def test_a_vehicles_own_message_type_is_typed_from_its_definition():
+    m = load_map(MAP.parent / "6dof.toml")
+    topics = {"/fins/state": "auv_msgs/msg/FinState", "/odom": "nav_msgs/msg/Odometry",
+              "/imu/data": IMU}  # fmt: skip
+    with pytest.raises(ros2.Ros2Error, match="'auv_msgs/msg/FinState' is not a ROS 2 type"):
+        plan_bridge(BridgeConfig(m, topics, clock_topic="/odom"), ros2.Ros2Types())
+    types = ros2.Ros2Types({"auv_msgs/msg/FinState": FIN_STATE})
+    out, sensed = plan_bridge(BridgeConfig(m, topics, clock_topic="/odom"), types)
+    (fins,) = out
+    assert fins.key.startswith("0/fins/state/auv_msgs::msg::dds_::FinState_/RIHS01_")
+    assert [s.channel for s in fins.sources] == ["delta_rT", "delta_rB", "delta_sR", "delta_sL",
+                                                 "X_prop"]  # fmt: skip
+    assert {t.topic for t in sensed} == {"/odom", "/imu/data"}
+    # a command message as the bridge builds it: each input's field, SI / factor
+    msg = types.default(fins.msgtype)
+    for s, u in zip(fins.sources, (0.1, -0.1, 0.05, 0.0, 12.0), strict=True):
+        ros2.set_field(msg, s.path, u / s.factor)
+    back = types.decode(types.encode(msg, fins.msgtype), fins.msgtype)
+    assert back.angles_deg.tolist() == pytest.approx(np.degrees([0.1, -0.1, 0.05, 0.0]))
+    assert back.thrust_n == 12.0
+    with pytest.raises(ros2.Ros2Error, match="does not parse"):
+        ros2.Ros2Types({"auv_msgs/msg/FinState": "float64[ angles"})

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from dataclasses import asdict
+from pathlib import Path
 
 from auv_excite.cli.common import (
     ArgumentParser,
@@ -175,6 +176,16 @@ def _add_bridge_arguments(p: argparse.ArgumentParser) -> None:
         "feedback; default: commands on the [inputs.*] topic",
     )  # fmt: skip
     p.add_argument(
+        "--clock-topic", default=None, metavar="TOPIC",
+        help="a meas on each message of this sensor topic, the one the vehicle publishes last "
+        "in each sample; default: the only sensor topic",
+    )  # fmt: skip
+    p.add_argument(
+        "--msg-def", action="append", default=None, metavar="TYPE=FILE.msg",
+        help="the .msg definition of a vehicle's own type, e.g. "
+        "auv_msgs/msg/FinState=FinState.msg",
+    )  # fmt: skip
+    p.add_argument(
         "--layout",
         choices=list(LAYOUTS),
         default="rmw_zenoh",
@@ -207,10 +218,22 @@ def _pairs(items, what: str) -> dict[str, str]:
     return out
 
 
+def _definitions(items) -> dict[str, str]:
+    out = {}
+    for name, path in _pairs(items, "--msg-def").items():
+        try:
+            out[name] = Path(path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise AuvExciteError(f"--msg-def {name}={path}: cannot read it ({exc})") from None
+    return out
+
+
 def _bridge_config(args):
     return BridgeConfig(
         log_map=load_map(args.map), topic_types=_pairs(args.topic_type, "--topic-type"),
-        command_topics=_pairs(args.command_topic, "--command-topic"), layout=args.layout,
+        command_topics=_pairs(args.command_topic, "--command-topic"),
+        definitions=_definitions(args.msg_def), clock_topic=args.clock_topic,
+        layout=args.layout,
         domain=args.domain, node_name=args.ros_node_name, dt=args.dt,
         command_timeout=args.command_timeout, key_vehicle=args.key_vehicle, zenoh=_zenoh(args),
     )  # fmt: skip

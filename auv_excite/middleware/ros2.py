@@ -198,14 +198,34 @@ def parse_attachment(raw: bytes) -> tuple[int, int, bytes]:
 
 class Ros2Types:
     """The ROS 2 message types of ``rosbags``' newest typestore: RIHS01 hashes, default
-    messages, fields, CDR."""
+    messages, fields, CDR.
 
-    def __init__(self):
+    Parameters
+    ----------
+    definitions : dict of str to str, optional
+        A vehicle's own types: ``package/msg/Name`` → its ``.msg`` text (ROS 2 syntax;
+        the standard types it uses need no definition).
+    """
+
+    def __init__(self, definitions: dict | None = None):
         try:  # the optional [ros] extra: only the bridge and the exports need it
-            from rosbags.typesys import Stores, get_typestore
+            from rosbags.typesys import Stores, get_types_from_msg, get_typestore
         except ImportError:
             raise Ros2Error("ROS 2 messages need rosbags: pip install 'auv-excite[ros]'") from None
         self.store = get_typestore(Stores.LATEST)
+        types: dict = {}
+        for name, text in (definitions or {}).items():
+            dds_type_name(name)  # package/msg/Name
+            try:
+                types.update(get_types_from_msg(text, name))
+            except Exception as exc:  # rosbags' parser errors have no common base
+                raise Ros2Error(
+                    f"the message definition of {name!r} does not parse: {str(exc)[:200]}"
+                ) from None
+        try:
+            self.store.register(types)
+        except Exception as exc:  # a field of a type nobody defined, a clash with a standard
+            raise Ros2Error(f"message definitions {sorted(types)}: {str(exc)[:200]}") from None
 
     def check(self, msgtype: str) -> None:
         """Refuse a type the typestore does not know, naming a few it does."""
@@ -215,7 +235,8 @@ class Ros2Types:
             hint = f"; did you mean {near}?" if near else ""
             raise Ros2Error(
                 f"message type {msgtype!r} is not a ROS 2 type rosbags knows (standard "
-                f"messages as package/msg/Name, e.g. 'std_msgs/msg/Float64'){hint}"
+                f"messages as package/msg/Name, e.g. 'std_msgs/msg/Float64'; give a "
+                f"vehicle's own type its .msg definition){hint}"
             )
 
     def type_hash(self, msgtype: str) -> str:

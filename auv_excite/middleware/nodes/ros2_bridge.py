@@ -16,19 +16,21 @@ given with ``topic_types``.
   from CDR and each of its channels converted to SI in the model's frames with the log
   import's own functions (:func:`auv_excite.ingest.series.field_values`,
   :func:`~auv_excite.ingest.series.si_values`).
-- **One ``meas`` per complete sample**: a ``meas`` is published once every sensor topic
-  has delivered a new message since the last one, with the newest value of each channel:
-  ``y`` the mapped outputs, ``u_applied`` the fin feedback (the command last sent for an
-  input without feedback), ``k`` counted from 0 at each trial start, ``t = k · dt``. A
-  vehicle that publishes every topic once per sample period gives one ``meas`` per sample,
-  whatever the order of its messages; with sensors at different rates the ``meas`` come at
-  the slowest topic's rate and carry the newest sample of the faster ones (the rest of
-  them are counted in ``superseded``). ``dt`` is the ``dt`` setting (give it the slowest
-  sensor topic's period), else the running trial's sample period; during a trial a
-  ``meas`` that comes more than twice or less than half ``dt`` (vehicle time, the
-  trial's rate factor applied) after the previous one is counted in ``off_period`` and
-  the first is logged. So every ``meas`` has every output, and the identifier and replay
-  use it as the simulator's.
+- **One ``meas`` per message of the clock topic** (``clock_topic``: the sensor topic the
+  vehicle publishes last in each sample; it may be left out when there is only one), with
+  the newest value of every channel: ``y`` the mapped outputs, ``u_applied`` the fin
+  feedback (the command last sent for an input without feedback), ``k`` counted from 0 at
+  each trial start, ``t = k · dt``. A vehicle that publishes every topic once per sample
+  period, the clock topic last, gives one ``meas`` per sample with every value of that
+  sample; a lost message leaves its channel at its previous sample for one ``meas``
+  (counted in ``stale``). With sensors at different rates, a slower topic is held from one
+  sample to the next (counted in ``stale``) and a faster one's samples between two clock
+  messages are left out (counted in ``superseded``): make the clock the slowest topic to
+  use only fresh values. ``dt`` is the ``dt`` setting (the clock topic's period), else the
+  running trial's sample period; during a trial a ``meas`` that comes more than twice or
+  less than half ``dt`` (vehicle time, the trial's rate factor applied) after the
+  previous one is counted in ``off_period`` and the first is logged. So every ``meas`` has
+  every output, and the identifier and replay use it as the simulator's.
 - Malformed CDR, unknown keys and foreign commands are counted per key and reason and
   dropped; the node keeps running.
 
@@ -101,6 +103,11 @@ class BridgeConfig:
     command_topics : dict of str to str
         Input channel → the topic its commands go to, when that is not its ``[inputs.*]``
         topic (which is then read as its fin feedback).
+    definitions : dict of str to str
+        The vehicle's own message types: ``package/msg/Name`` → ``.msg`` text.
+    clock_topic : str or None
+        The sensor topic whose every message makes a ``meas``: the one the vehicle
+        publishes last in each sample; None is allowed only with one sensor topic.
     layout : str
         ``"rmw_zenoh"`` or ``"zenoh-bridge-ros2dds"``.
     domain : int
@@ -122,6 +129,8 @@ class BridgeConfig:
     log_map: LogMap
     topic_types: dict = field(default_factory=dict)
     command_topics: dict = field(default_factory=dict)
+    definitions: dict = field(default_factory=dict)
+    clock_topic: str | None = None
     layout: str = "rmw_zenoh"
     domain: int = 0
     node_name: str = "auv_excite_bridge"
@@ -157,6 +166,7 @@ class BridgeSummary:
     ros_received: dict = field(default_factory=dict)
     measurements: int = 0
     superseded: int = 0
+    stale: int = 0
     off_period: int = 0
     trials: int = 0
     command_timeouts: int = 0
@@ -222,8 +232,15 @@ def plan_bridge(config: BridgeConfig, types: Ros2Types) -> tuple[list, list]:
         key = topic_key(topic, msgtype, type_hash, domain=config.domain, layout=config.layout)
         return BridgeTopic(topic, msgtype, type_hash, key, direction, tuple(srcs))
 
-    return ([typed(t, s, "out") for t, s in out.items()],
-            [typed(t, s, "in") for t, s in sensed.items()])  # fmt: skip
+    planned = ([typed(t, s, "out") for t, s in out.items()],
+               [typed(t, s, "in") for t, s in sensed.items()])  # fmt: skip
+    clock = config.clock_topic
+    if clock is None and len(sensed) > 1 or clock is not None and clock not in sensed:
+        raise Ros2Error(
+            f"clock topic {clock!r}: give --clock-topic, the sensor topic the vehicle "
+            f"publishes last in each sample; one of {sorted(sensed)}"
+        )
+    return planned
 
 
 class _RosPublisher:
@@ -256,7 +273,7 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
     stop : threading.Event
         Set by a signal handler or a test to end the run cleanly.
     """
-    types = Ros2Types()
+    types = Ros2Types(config.definitions)
     commands_out, sensors_in = plan_bridge(config, types)
     m = config.log_map
     model = m.build_model()
@@ -304,7 +321,8 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
 
         sent = dict(u0)  # the command last sent, per input [SI]
         latest: dict[str, float] = {}  # newest value per channel [SI]
-        fresh: set[str] = set()
+        clock = config.clock_topic or sensors_in[0].topic
+        fresh: set[str] = set()  # topics with a new message since the last meas
         held_cmd = (-1, 0, 0)
         owner: tuple[str, str] | None = None  # (trial id, zid of its player)
         due_ns = 0
@@ -343,7 +361,6 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
                         owner, trial_id, k = (msg.trial_id, item.zid), msg.trial_id, 0
                         dt = config.dt or float(msg.sample_period)
                         speed = float(msg.rate_factor)
-                        fresh.clear()
                         last_emit[0] = 0
                         summary.trials += 1
                         lead = min(msg.lead, msg.duration, 60.0) / max(msg.rate_factor, 1e-3)
@@ -385,12 +402,17 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
                 refusals.add(item.key, "value", f"non-finite value(s) {values}")
                 return
             summary.ros_received[t.topic] = summary.ros_received.get(t.topic, 0) + 1
-            if t.topic in fresh:
+            if t.topic in fresh and t.topic != clock:
                 summary.superseded += 1
             latest.update(values)
             fresh.add(t.topic)
-            if len(fresh) < len(sensors_in):
+            if t.topic != clock:
                 return
+            if len(latest) < sum(len(s.sources) for s in sensors_in):
+                fresh.clear()
+                return  # a channel never heard of yet: no meas
+            if len(fresh) < len(sensors_in):
+                summary.stale += 1
             fresh.clear()
             y = {n: latest[n] for n in names_out if n in latest}
             u = {c: latest[c] if c in feedback else sent[c] for c in names_in}
