@@ -14,6 +14,7 @@ from auv_excite.middleware.nodes.player import (
     plan_from_profile,
     run_player,
 )
+from auv_excite.middleware.nodes.ros2_bridge import BridgeConfig, BridgeSummary, run_bridge
 from auv_excite.middleware.nodes.sim import SimConfig, SimSummary, run_sim
 
 __all__ = [
@@ -26,6 +27,9 @@ __all__ = [
     "PlayPlan",
     "plan_from_profile",
     "run_player",
+    "BridgeConfig",
+    "BridgeSummary",
+    "run_bridge",
     "SimConfig",
     "SimSummary",
     "run_sim",
