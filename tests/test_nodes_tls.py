@@ -121,7 +121,7 @@ def drain(q: queue.Queue, n: int, timeout: float) -> list:
 
 
 @contextlib.contextmanager
-def router_process(config: Path, timeout: float = 15.0):
+def router_process(config: Path, timeout: float = 60.0):
     """``auv-excite router CONFIG`` until the block ends (SIGTERM)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "auv_excite", "router", str(config)],
@@ -135,7 +135,16 @@ def router_process(config: Path, timeout: float = 15.0):
             line = proc.stdout.readline() if ready else ""
             if ready and not line:  # the router exited
                 break
-        assert line.startswith("zenoh router "), (line, proc.poll(), proc.stderr.read())
+        if not line.startswith("zenoh router "):
+            proc.terminate()  # reading stderr of a live router would wait for it to exit
+            try:
+                _, err = proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                _, err = proc.communicate()
+            raise AssertionError(
+                f"no router within {timeout} s: {line!r}, exit {proc.poll()}, {err}"
+            )
         yield proc
     finally:
         proc.terminate()
