@@ -302,24 +302,26 @@ def _python_json(payload: bytes):
         return False, None
 
 
-def _stricter(doc, payload: bytes) -> str | None:
-    """Which deliberate rule beyond JSON Schema the document breaks, if any."""
+def _stricter(doc, payload: bytes) -> set[str]:
+    """The deliberate rules beyond JSON Schema the document breaks (empty if none)."""
     if len(payload) > c.MAX_PAYLOAD_BYTES:
-        return "size"
+        return {"size"}
+    broken = set()
     stack = [(doc, 0)]
     while stack:
         node, depth = stack.pop()
         if isinstance(node, (dict, list)):
             if depth + 1 > 8:
-                return "depth"
+                broken.add("depth")
+                continue
             stack.extend((v, depth + 1) for v in (node.values() if isinstance(node, dict)
                                                    else node))  # fmt: skip
         elif isinstance(node, float) and not math.isfinite(node):
-            return "finite"
+            broken.add("finite")
         elif isinstance(node, int) and not isinstance(node, bool):
             if not INT64[0] <= node <= INT64[1]:
-                return "int64"
-    return None
+                broken.add("int64")
+    return broken
 
 
 def _outcome(fn, kind, payload):
@@ -338,12 +340,13 @@ def test_decode_accepts_exactly_what_the_schema_accepts_but_for_the_stricter_rul
     if not parsed:  # not JSON; "schema" where a number rule fires first as it is read
         assert refused in {"utf8", "json", "schema"}, (payload, refused)
         return
-    rule = _stricter(doc, payload)
+    rules = _stricter(doc, payload)
     schema_ok = VALIDATORS[kind].is_valid(doc)
-    if rule is None:
+    if not rules:
         assert (refused is None) == schema_ok, (payload, refused, schema_ok)
-    else:
-        assert refused == {"size": "size", "depth": "json"}.get(rule, "schema"), (payload, rule)
+    else:  # refused by one of them, whichever the decoder meets first
+        kinds = {{"size": "size", "depth": "json"}.get(r, "schema") for r in rules}
+        assert refused in kinds, (payload, rules, refused)
     if msg is not None:
         assert c.decode(kind, c.encode(msg)) == msg
 
@@ -502,8 +505,8 @@ def test_encodings_name_the_kind_and_schema_version_as_zenoh_writes_them():
 
 def test_publisher_options_are_accepted_by_a_real_session_and_reach_the_subscriber():
     """Two peers on 127.0.0.1, multicast scouting off: each kind published with its options
-    arrives with its encoding; commands express at INTERACTIVE_HIGH, data at Zenoh's
-    defaults."""
+    arrives with its encoding; commands express at INTERACTIVE_HIGH, trial messages at
+    DATA_HIGH, data at Zenoh's defaults."""
     keys = c.Keys("schemabot")
     z_pub, z_sub = mesh(free_tcp_ports(2))
     with open_session(z_pub) as pub_session, open_session(z_sub) as sub_session:
@@ -512,7 +515,8 @@ def test_publisher_options_are_accepted_by_a_real_session_and_reach_the_subscrib
                 for kind in c.KINDS}  # fmt: skip
         for kind, pub in pubs.items():
             assert pub.encoding == c.ENCODINGS[kind]
-            want = zenoh.Priority.INTERACTIVE_HIGH if kind == "cmd" else zenoh.Priority.DEFAULT
+            want = {"cmd": zenoh.Priority.INTERACTIVE_HIGH, "trial": zenoh.Priority.DATA_HIGH}
+            want = want.get(kind, zenoh.Priority.DEFAULT)
             assert pub.priority == want
         got: dict[str, zenoh.Sample] = {}
         deadline = time.monotonic() + 10
@@ -579,8 +583,14 @@ GOLDEN = [
 
 
 def test_the_schemas_mcap_registers_are_those_earlier_logs_hold():
-    got = {kind: hashlib.sha256(c.schema_json(kind)).hexdigest()[:16] for kind in c.KINDS}
-    assert got == SCHEMA_SHA256
+    """But for the name pattern's ``(?!\\n)``, which refuses a name ending in a newline as
+    ECMA-262 does (earlier logs' messages have none)."""
+    old = {
+        kind: hashlib.sha256(c.schema_json(kind).replace(b"(?!\\\\n)", b"")).hexdigest()[:16]
+        for kind in c.KINDS
+    }
+    assert old == SCHEMA_SHA256
+    assert b"(?!\\\\n)$" in c.schema_json("meas")
 
 
 @pytest.mark.parametrize(("msg", "payload"), GOLDEN, ids=[m.kind for m, _ in GOLDEN])

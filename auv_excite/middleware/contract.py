@@ -81,9 +81,11 @@ KINDS = ("cmd", "meas", "truth", "trial", "estimate", "errors")
 #: a 60 s, 5-channel, 20 Hz profile), so this leaves room without inviting memory abuse.
 MAX_PAYLOAD_BYTES = 4 * 2**20
 
-_NAME = r"^[A-Za-z][A-Za-z0-9_]{0,63}$"
+#: A quantity name. ``(?!\n)`` before ``$`` makes Python's ``re`` (which lets ``$`` match
+#: before a final newline) refuse ``"a\n"`` as ECMA-262 regular expressions do.
+_NAME = r"^[A-Za-z][A-Za-z0-9_]{0,63}(?!\n)$"
 _NAME_RE = re.compile(_NAME)
-_VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
+_VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}(?!\n)$")
 _INT64_MAX = 2**63 - 1
 #: Deepest nesting of a payload [levels]; the deepest message (an estimate) has 3.
 _MAX_DEPTH = 8
@@ -1122,7 +1124,13 @@ ENCODINGS: dict[str, str] = {
 #: out express (not batched) at a priority above the data's; every other kind takes Zenoh's
 #: defaults (priority ``DATA``, congestion control ``DROP``, not express).
 QOS: dict[str, dict[str, Any]] = {
-    kind: ({"priority": "INTERACTIVE_HIGH", "express": True} if kind == "cmd" else {})
+    kind: (
+        {"priority": "INTERACTIVE_HIGH", "express": True}
+        if kind == "cmd"
+        else {"priority": "DATA_HIGH"}  # a trial's start, end and abort ahead of the data
+        if kind == "trial"
+        else {}
+    )
     for kind in KINDS
 }
 
@@ -1138,8 +1146,10 @@ def publisher_options(kind: str) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``encoding`` (a ``zenoh.Encoding`` of :data:`ENCODINGS`), and for ``cmd``
-        ``priority`` (``zenoh.Priority.INTERACTIVE_HIGH``) and ``express`` (True).
+        ``encoding`` (a ``zenoh.Encoding`` of :data:`ENCODINGS`); for ``cmd``
+        ``priority`` (``zenoh.Priority.INTERACTIVE_HIGH``) and ``express`` (True), for
+        ``trial`` ``priority`` (``zenoh.Priority.DATA_HIGH``: start, end and abort ahead
+        of the measurements).
 
     Examples
     --------
