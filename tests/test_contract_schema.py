@@ -14,6 +14,7 @@ Draft 2020-12), and its two decoding paths against each other.
 - The structs' msgspec constraints are the schemas' keywords (a drift guard).
 """
 
+import copy
 import hashlib
 import io
 import json
@@ -453,7 +454,7 @@ def _keywords(t) -> dict:
         assert t.forbid_unknown_fields
         props = {f.encode_name: _keywords(f.type) for f in t.fields}
         for name in getattr(t.cls, "_named", ()):  # names matched after the decoder
-            if name == "parameters":
+            if name in ("parameters", "nuisances"):
                 props[name]["items"]["properties"]["name"]["pattern"] = c._NAME
             elif props[name]["type"] == "object":
                 props[name]["propertyNames"] = {"type": "string", "pattern": c._NAME}
@@ -582,14 +583,20 @@ GOLDEN = [
 ]  # fmt: skip
 
 
+def _as_earlier(kind: str) -> bytes:
+    """``schema_json(kind)`` without what came after the dataclass contract: the estimate's
+    optional ``nuisances`` and the name pattern's ``(?!\\n)`` (which refuses a name ending
+    in a newline as ECMA-262 does)."""
+    schema = copy.deepcopy(c.schema_of(kind))  # schema_of gives the registered dict itself
+    schema["properties"].pop("nuisances", None)
+    return json.dumps(schema, sort_keys=True).encode().replace(b"(?!\\\\n)", b"")
+
+
 def test_the_schemas_mcap_registers_are_those_earlier_logs_hold():
-    """But for the name pattern's ``(?!\\n)``, which refuses a name ending in a newline as
-    ECMA-262 does (earlier logs' messages have none)."""
-    old = {
-        kind: hashlib.sha256(c.schema_json(kind).replace(b"(?!\\\\n)", b"")).hexdigest()[:16]
-        for kind in c.KINDS
-    }
+    """But for additions that every earlier message still satisfies (``_as_earlier``)."""
+    old = {kind: hashlib.sha256(_as_earlier(kind)).hexdigest()[:16] for kind in c.KINDS}
     assert old == SCHEMA_SHA256
+    assert "nuisances" not in c.schema_of("estimate")["required"]
     assert b"(?!\\\\n)$" in c.schema_json("meas")
 
 

@@ -156,6 +156,10 @@ def test_a_trial_at_sea_streams_live_and_identifies_with_its_nuisances(node_clie
     final = {p["name"]: p for p in ident["final"]["parameters"]}
     for name, truth in zip(m.parameter_names, m.theta_nominal, strict=True):
         assert abs(final[name]["estimate"] - truth) < 3 * final[name]["crlb_std"], name
+    # the final estimate carries the nuisances, each within 3 CRLB std of the sea's values
+    nuisances = {p["name"]: p for p in ident["final"]["nuisances"]}
+    for name, truth in (("x0_v", 0.15), ("bias_v", -0.002), ("bias_vdot", 0.004)):
+        assert abs(nuisances[name]["estimate"] - truth) < 3 * nuisances[name]["crlb_std"], name
     log = read_log(outcome.mcap)
     assert json.loads(log.metadata["identification"]["initial"]) == {"v": "estimate"}
     keys = c.Keys("hydrolab300")

@@ -795,6 +795,9 @@ class Estimate(_Message):
         The estimator's message.
     source : str
         ``"live"`` (identifier) or ``"replay"``.
+    nuisances : list of ParameterEstimate
+        The nuisances estimated with the parameters (``x0_<state>`` [SI], ``bias_<output>``
+        [output unit]) with their CRLB; empty (and left out of the payload) when none.
     """
 
     seq: _Count
@@ -808,9 +811,10 @@ class Estimate(_Message):
     converged: bool
     message: _Str4096 = ""
     source: Literal["live", "replay"] = "live"
+    nuisances: Annotated[list[ParameterEstimate], Meta(max_length=256)] = []
 
     kind: ClassVar[str] = "estimate"
-    _named: ClassVar[tuple[str, ...]] = ("parameters",)
+    _named: ClassVar[tuple[str, ...]] = ("parameters", "nuisances")
     schema: ClassVar[dict] = _object(
         "auv_excite.Estimate",
         "Output-error estimates with their CRLB standard deviations.",
@@ -824,20 +828,24 @@ class Estimate(_Message):
             "converged": {"type": "boolean"},
             "message": {"type": "string", "maxLength": 4096},
             "source": {"type": "string", "enum": ["live", "replay"]},
+            "nuisances": {"type": "array", "items": _PARAM_SCHEMA, "maxItems": 256},
         },
         ["trial_id", "final", "t_start", "t_end", "n_samples", "parameters", "converged"],
     )
 
     @classmethod
     def _from(cls, d: dict) -> Estimate:
-        params = [
-            ParameterEstimate(
-                p["name"],
-                float(p["estimate"]),
-                math.inf if p["crlb_std"] is None else float(p["crlb_std"]),
-            )
-            for p in d["parameters"]
-        ]
+        def entries(items):
+            return [
+                ParameterEstimate(
+                    p["name"],
+                    float(p["estimate"]),
+                    math.inf if p["crlb_std"] is None else float(p["crlb_std"]),
+                )
+                for p in items
+            ]
+
+        params = entries(d["parameters"])
         return cls(
             int(d["seq"]),
             int(d["stamp_ns"]),
@@ -850,17 +858,21 @@ class Estimate(_Message):
             d["converged"],
             d.get("message", ""),
             d.get("source", "live"),
+            entries(d.get("nuisances", [])),
         )
 
     def _dict(self) -> dict:
         d = msgspec.structs.asdict(self)
-        params = []
-        for p in d["parameters"]:
-            p = msgspec.structs.asdict(p) if isinstance(p, Struct) else dict(p)
-            if not math.isfinite(p["crlb_std"]):
-                p["crlb_std"] = None
-            params.append(p)
-        d["parameters"] = params
+        for field_name in ("parameters", "nuisances"):
+            out = []
+            for p in d[field_name]:
+                p = msgspec.structs.asdict(p) if isinstance(p, Struct) else dict(p)
+                if not math.isfinite(p["crlb_std"]):
+                    p["crlb_std"] = None
+                out.append(p)
+            d[field_name] = out
+        if not d["nuisances"]:  # the payload of a fit without nuisances, as before
+            del d["nuisances"]
         return d
 
     def as_dict(self) -> dict:
@@ -946,7 +958,7 @@ def _names_match(msg: _Message) -> bool:
     the maps, ``items`` of the name lists, a parameter's ``name``)."""
     for attr in msg._named:
         names = getattr(msg, attr)
-        if attr == "parameters":
+        if attr in ("parameters", "nuisances"):
             names = [p.name for p in names]
         if not names or _KNOWN_NAMES.issuperset(names):
             continue

@@ -235,13 +235,18 @@ def nuisances_from_metadata(record: dict | None) -> Nuisances | None:
 def estimate_message(
     result, data: TrialData, trial_id: str, *, final: bool, seq: int, source: str = "live"
 ) -> Estimate:
-    """The :class:`Estimate` message of an estimation result."""
-    params = [
-        ParameterEstimate(
-            str(n), float(th), float(c) if np.isfinite(c) and c >= 0 else float("inf")
-        )
-        for n, th, c in zip(result.parameter_names, result.theta, result.crlb_std, strict=True)
-    ]
+    """The :class:`Estimate` message of an estimation result (its nuisances included)."""
+
+    def entries(names, values, crlb):
+        return [
+            ParameterEstimate(
+                str(n), float(th), float(c) if np.isfinite(c) and c >= 0 else float("inf")
+            )
+            for n, th, c in zip(names, values, crlb, strict=True)
+        ]
+
+    params = entries(result.parameter_names, result.theta, result.crlb_std)
+    nuisances = entries(result.nuisance_names, result.nuisances, result.nuisance_crlb_std)
     msg = str(result.message)
     if data.missing:
         msg += f" [{data.missing} samples after a gap left out]"
@@ -250,5 +255,5 @@ def estimate_message(
         msg += f" [window cut short: {data.n_samples} of {data.planned} planned samples{why}]"
     return Estimate(
         seq, time.time_ns(), trial_id, final, data.t_start, data.t_end, data.n_samples,
-        params, bool(result.converged), msg[:4096], source,
+        params, bool(result.converged), msg[:4096], source, nuisances,
     )  # fmt: skip
