@@ -47,6 +47,7 @@ from auv_excite.core.documents import (
 )
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import is_file, write_atomic
+from auv_excite.identification.filter_error import fit_filter_error
 from auv_excite.models.nuisances import NuisanceError, Nuisances, nuisance_sensitivities
 from auv_excite.models.sensitivity import output_sensitivities
 from auv_excite.models.simulation import simulate
@@ -55,6 +56,7 @@ __all__ = [
     "MEASUREMENT_FORMAT",
     "EstimationError",
     "EstimationResult",
+    "METHODS",
     "estimate",
     "fit_problem",
     "load_measurement",
@@ -66,6 +68,9 @@ __all__ = [
 _BLOWUP_RESIDUAL = 1e8
 # Up to this many parameters the Jacobian is computed with every residual (see _Problem).
 _EAGER_JACOBIAN_MAX_P = 8
+#: The estimation methods of :func:`estimate`: output error (the default, the fast path)
+#: and filter error (process noise, :mod:`auv_excite.identification.filter_error`).
+METHODS = ("output-error", "filter-error")
 
 
 class EstimationError(AuvExciteError):
@@ -92,7 +97,8 @@ class EstimationResult:
         Noise standard deviation per output channel used in the final fit [output units];
         estimated from the residuals when ``noise_estimated``.
     residual_rms : ndarray [ny]
-        RMS of ``z − y(θ̂)`` per output channel [output units].
+        RMS of ``z − y(θ̂)`` per output channel [output units] (filter error: of the
+        innovations).
     cost : float
         ½ Σ ((y − z)/σ)² at the estimate [-].
     nfev, njev : int
@@ -114,6 +120,11 @@ class EstimationResult:
         The estimated nuisances (``x0_<state>``, ``bias_<output>``), in ``fim``'s order.
     nuisances, nuisance_crlb_std : ndarray [k]
         Their estimates and Cramér–Rao standard deviations [state or output units].
+    method : str
+        ``"output-error"`` or ``"filter-error"``; with filter error the one nuisance is
+        ``process_variance_Y_w``, the variance of the disturbance force [N²], ``fim`` is
+        the innovations' information of (θ, V) and then σ² per output when σ was
+        estimated, and ``process_cutoff`` the forces' corner frequency [rad/s].
     """
 
     parameter_names: tuple[str, ...]
@@ -135,6 +146,8 @@ class EstimationResult:
     nuisance_names: tuple[str, ...] = ()
     nuisances: np.ndarray = field(default_factory=lambda: np.zeros(0))
     nuisance_crlb_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    method: str = "output-error"
+    process_cutoff: float | None = None
 
     @property
     def nit(self) -> int:
@@ -192,6 +205,16 @@ class EstimationResult:
                     self.nuisance_names, self.nuisances, self.nuisance_crlb_std, strict=True
                 )
             ]
+        if self.method != "output-error":
+            out["method"] = self.method
+            var, var_std = self.nuisances[0], self.nuisance_crlb_std[0]
+            out["process_noise"] = {
+                "force": "Y_w",
+                "variance": num(var),
+                "variance_crlb_std": num(var_std),
+                "std": num(np.sqrt(max(var, 0.0))),
+                "cutoff": num(self.process_cutoff),
+            }
         return out
 
 
@@ -395,6 +418,8 @@ def estimate(
     max_noise_iterations: int = 10,
     substeps: int = 1,
     nuisances: Nuisances | None = None,
+    method: str = "output-error",
+    process_cutoff: float = 2.0,
 ) -> EstimationResult:
     """Fit the identified parameters of ``model`` to measured outputs (output error, ML).
 
@@ -430,6 +455,15 @@ def estimate(
     nuisances : Nuisances, optional
         Output biases and initial states estimated (or known) with θ; default none (the
         data start from ``model.x0`` and have no bias).
+    method : {"output-error", "filter-error"}
+        Output error (the default), or filter error for data with process noise
+        (:mod:`auv_excite.identification.filter_error`): a Kalman filter in the
+        likelihood, the variance of the sway disturbance force estimated with θ (and σ
+        when not given). Filter error takes no ``nuisances``; ``ftol`` is its tolerance
+        and ``max_nfev`` its iteration limit.
+    process_cutoff : float
+        Filter error: the corner frequency of the disturbance forces' first-order
+        low-pass [rad/s] (known; :mod:`auv_excite.models.process_noise`).
 
     Returns
     -------
@@ -462,6 +496,16 @@ def estimate(
     (True, True)
     """
     u, z, dt, theta0, sigma = _check_data(model, u, z, dt, theta0, sigma)
+    if method not in METHODS:
+        raise EstimationError(f"method: expected one of {list(METHODS)}, got {method!r}")
+    if method == "filter-error":
+        if nuisances is not None and (nuisances.bias or nuisances.initial):
+            raise EstimationError(
+                "method 'filter-error' estimates no biases or initial states; drop the "
+                "nuisances or use method 'output-error'"
+            )
+        return _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, ftol, max_nfev,
+                             substeps, process_cutoff)  # fmt: skip
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
     p = model.n_parameters
@@ -491,6 +535,38 @@ def estimate(
         gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
         max_noise_iterations=max_noise_iterations, nuisance_names=names,
     )  # fmt: skip
+
+
+def _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, tol, max_iterations,
+                  substeps, cutoff) -> EstimationResult:  # fmt: skip
+    """:func:`estimate` by the filter-error method."""
+    fit = fit_filter_error(
+        model, u, z, dt, theta0=theta0, sigma=None if estimate_noise else sigma, cutoff=cutoff,
+        substeps=substeps, tol=tol, max_iterations=max_iterations or 100,
+    )  # fmt: skip
+    return EstimationResult(
+        parameter_names=tuple(model.parameter_names),
+        theta=fit.theta,
+        crlb_std=fit.crlb_std,
+        theta0=np.asarray(theta0, dtype=float),
+        output_names=tuple(model.output_names),
+        sigma=fit.sigma,
+        residual_rms=fit.innovation_rms,
+        cost=fit.cost,
+        nfev=fit.evaluations,
+        njev=fit.iterations,
+        converged=fit.converged,
+        status=1 if fit.converged else 0,
+        message=fit.message,
+        noise_estimated=fit.sigma_estimated,
+        noise_iterations=1,
+        fim=fit.fim,
+        nuisance_names=("process_variance_Y_w",),
+        nuisances=np.array([fit.variance]),
+        nuisance_crlb_std=np.array([fit.variance_crlb_std]),
+        method="filter-error",
+        process_cutoff=float(cutoff),
+    )
 
 
 def fit_problem(
