@@ -38,10 +38,12 @@ from auv_excite.core.documents import excerpt, is_number, lookup
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.jaxtools import jnp
 from auv_excite.core.progress import progress_bar
-from auv_excite.identification.estimation import _crlb, estimate
+from auv_excite.identification.estimation import METHODS, _crlb, estimate
+from auv_excite.identification.filter_error import filter_error_information
 from auv_excite.models import build_model
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.nuisances import Nuisances, nuisance_sensitivities
+from auv_excite.models.process_noise import ProcessNoise, force_sequence, simulate_forced
 from auv_excite.models.sensitivity import output_sensitivities
 from auv_excite.models.vehicle import Parameter, Vehicle
 from auv_excite.signals.profiles import load_profile
@@ -286,6 +288,15 @@ class MonteCarloConfig:
         (:class:`~auv_excite.models.nuisances.Nuisances`); the true CRLB is then the joint
         one. Default none: the
         plain fit, which ignores any bias or start given above.
+    process_noise : ProcessNoise, optional
+        Band-limited random forces on the simulated vehicle
+        (:class:`~auv_excite.models.process_noise.ProcessNoise`: its ``ratio`` of
+        process-induced to measurement output variance, at each run's true θ and σ, and its
+        cutoff); default none.
+    method : {"output-error", "filter-error"}
+        The estimator's method (:func:`~auv_excite.identification.estimation.estimate`);
+        with filter error the true CRLB is that of the innovations' information at the
+        true θ and process-noise variance, and the filter takes the forces' cutoff as known.
     """
 
     runs: int
@@ -300,6 +311,8 @@ class MonteCarloConfig:
     sensor_bias: Mapping[str, float] | None = None
     initial_state: Mapping[str, float] | None = None
     nuisances: Nuisances | None = None
+    process_noise: ProcessNoise | None = None
+    method: str = "output-error"
 
     def __post_init__(self):
         if isinstance(self.runs, bool) or not isinstance(self.runs, (int, np.integer)):
@@ -337,6 +350,14 @@ class MonteCarloConfig:
             object.__setattr__(self, what, {str(k): float(v) for k, v in table.items()})
         if self.nuisances is not None and not isinstance(self.nuisances, Nuisances):
             raise EvaluationError(f"nuisances: expected a Nuisances, got {self.nuisances!r}")
+        if self.process_noise is not None and not isinstance(self.process_noise, ProcessNoise):
+            raise EvaluationError(
+                f"process_noise: expected a ProcessNoise, got {self.process_noise!r}"
+            )
+        if self.method not in METHODS:
+            raise EvaluationError(f"method: expected one of {list(METHODS)}, got {self.method!r}")
+        if self.method == "filter-error" and self.nuisances is not None:
+            raise EvaluationError("method 'filter-error' estimates no nuisances; drop them")
 
     def check_names(self, model) -> None:
         """Refuse a biased output or a start state the model does not have."""
@@ -384,6 +405,8 @@ class RunRecord:
     constraint_kept: bool | None
     nfev: int
     message: str
+    process_variance_true: float | None = None
+    process_variance_hat: float | None = None
 
     @classmethod
     def failed(
@@ -485,6 +508,8 @@ class MonteCarloResult:
     output_bounds: dict
     records: list[RunRecord] = field(repr=False)
     runs_requested: int | None = None  # the configured runs, when fewer were completed
+    method: str = "output-error"
+    process_noise_ratio: float = 0.0
 
     def to_dict(self, *, include_runs: bool = False) -> dict:
         """JSON-able form; ``include_runs`` adds every run's record under ``"run_records"``."""
@@ -507,6 +532,9 @@ class MonteCarloResult:
                 {"run": r.run, "message": r.message} for r in self.records if not r.converged
             ][:50],
         }
+        if self.method != "output-error" or self.process_noise_ratio:
+            out["method"] = self.method
+            out["process_noise_ratio"] = self.process_noise_ratio
         if include_runs:
             out["run_records"] = [asdict(r) for r in self.records]
         return out
@@ -556,6 +584,22 @@ def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
     return y, S, bias
 
 
+def _forced_measurement(experiment, model, config, theta_true, y, bias, sigma, rng):
+    """Measurements under the configured process noise (none at ratio 0), drawn after the
+    true θ: the forces, then the measurement noise. Returns ``(z, V)``, V = q² [N²]."""
+    pn = config.process_noise or ProcessNoise()
+    n = experiment.u.shape[0]
+    q = pn.force_std(model, experiment.dt, theta_true, sigma, n)
+    if q > 0:
+        x0 = np.asarray(model.x0, dtype=float).copy()
+        for name, value in (config.initial_state or {}).items():
+            x0[list(model.state_names).index(name)] = value
+        w = force_sequence(model, n, experiment.dt, q, pn.cutoff, rng)
+        y = simulate_forced(model, experiment.u, experiment.dt, w, theta_true, x0=x0,
+                            substeps=experiment.substeps).y  # fmt: skip
+    return add_noise(y + bias, sigma, rng), q * q
+
+
 def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, bounds, fit):
 
     rng = np.random.default_rng(seed_seq)
@@ -573,6 +617,9 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         theta0 = rng.uniform(lo, hi)
     checked, kept = False, None
     sea = config.sensor_bias or config.initial_state or config.nuisances
+    forced = config.process_noise is not None and config.process_noise.active
+    filtered = config.method == "filter-error"
+    variance_true = None
     try:
         if sea:
             y, S, bias = _sea_truth(experiment, model, config, theta_true)
@@ -585,7 +632,11 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             raise FloatingPointError("the simulation at the true θ is not finite")
         noise = NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
         sigma = np.asarray(noise.sigma(y), dtype=float)
-        z = add_noise(y + bias, sigma, rng) if sea else add_noise(y, sigma, rng)
+        if forced or filtered:
+            z, variance_true = _forced_measurement(experiment, model, config, theta_true, y,
+                                                   bias, sigma, rng)  # fmt: skip
+        else:
+            z = add_noise(y + bias, sigma, rng) if sea else add_noise(y, sigma, rng)
         checked = True
         kept = True
         for name, (lo_b, hi_b) in bounds.items():
@@ -593,6 +644,13 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             kept = kept and bool(np.all((z[:, c] >= lo_b) & (z[:, c] <= hi_b)))
         crlb_true = _crlb_at(model, S, sigma)[: model.n_parameters]
         extra = {} if config.nuisances is None else {"nuisances": config.nuisances}
+        if filtered:
+            cutoff = (config.process_noise or ProcessNoise()).cutoff
+            extra = {"method": "filter-error", "process_cutoff": cutoff}
+            fim = filter_error_information(model, experiment.u, z, experiment.dt, theta_true,
+                                           variance_true, sigma, cutoff=cutoff,
+                                           substeps=experiment.substeps)[2]  # fmt: skip
+            crlb_true = np.sqrt(np.diag(np.linalg.inv(fim)))[: model.n_parameters]
         res = fit(
             model,
             experiment.u,
@@ -616,6 +674,8 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             constraint_kept=kept,
             nfev=int(res.nfev),
             message=res.message,
+            process_variance_true=variance_true,
+            process_variance_hat=float(res.nuisances[0]) if filtered else None,
         )
     except Exception as exc:  # one failed run never stops the campaign
         return RunRecord.failed(
@@ -712,6 +772,8 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
         model=model.kind,
         output_bounds={k: tuple(v) for k, v in bounds.items()},
         records=records,
+        method=config.method,
+        process_noise_ratio=float(config.process_noise.ratio if config.process_noise else 0.0),
     )
 
 
