@@ -28,12 +28,16 @@ from auv_excite.core.files import (
     table_stream,
     write_json_result,
 )
+from auv_excite.identification.estimation import METHODS
 from auv_excite.models.nuisances import Nuisances
+from auv_excite.models.process_noise import ProcessNoise
 
 __all__ = [
+    "add_method_argument",
     "add_nuisance_arguments",
     "add_sea_arguments",
     "nuisances_from_args",
+    "process_noise_from_args",
     "ArgumentParser",
     "HelpFormatter",
     "add_json_argument",
@@ -227,6 +231,39 @@ def add_sea_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--initial-state", action="append", default=None, metavar="STATE=VALUE",
         help="where the vehicle starts [SI], e.g. v=0.15; default rest (6-DOF: trim)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--process-noise", type=float, default=0.0, metavar="RATIO",
+        help="band-limited random forces on the vehicle, as the ratio of process-induced to "
+        "measurement output variance [-] (0 none, 0.5 moderate, 2 strong)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--process-cutoff", type=float, default=2.0, metavar="RAD_S",
+        help="corner frequency of the forces' first-order low-pass [rad/s]",
+    )  # fmt: skip
+
+
+def process_noise_from_args(args: argparse.Namespace) -> ProcessNoise | None:
+    """The :class:`~auv_excite.models.process_noise.ProcessNoise` of ``--process-noise``
+    and ``--process-cutoff`` (None when off)."""
+    pn = ProcessNoise(ratio=args.process_noise, cutoff=args.process_cutoff)
+    return pn if pn.active else None
+
+
+def add_method_argument(parser: argparse.ArgumentParser, *, cutoff: bool = True) -> None:
+    """``--method {output-error,filter-error}`` and (with ``cutoff``) ``--method-cutoff``:
+    how a fit estimates (filter error for data with process noise)."""
+    parser.add_argument(
+        "--method", choices=METHODS, default=METHODS[0],
+        help="output-error (fast) or filter-error (a Kalman filter in the likelihood, the "
+        "sway force's variance estimated too: for data with process noise)",
+    )  # fmt: skip
+    if not cutoff:
+        return
+    parser.add_argument(
+        "--method-cutoff", type=float, default=None, metavar="RAD_S",
+        help="filter-error: corner of the forces' low-pass it assumes [rad/s]; default "
+        "--process-cutoff",
     )  # fmt: skip
 
 

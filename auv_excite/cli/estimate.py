@@ -9,12 +9,14 @@ import numpy as np
 
 from auv_excite.cli.common import (
     add_json_argument,
+    add_method_argument,
     add_nuisance_arguments,
     add_quiet_argument,
     add_sea_arguments,
     check_json,
     emit_result,
     nuisances_from_args,
+    process_noise_from_args,
 )
 from auv_excite.identification.estimation import (
     MEASUREMENT_FORMAT,
@@ -24,7 +26,8 @@ from auv_excite.identification.estimation import (
     load_measurement,
 )
 from auv_excite.middleware.nodes.common import parse_assignments
-from auv_excite.models.noise import NoiseModel, add_noise
+from auv_excite.models.noise import NoiseModel, add_noise, as_generator
+from auv_excite.models.process_noise import force_sequence, simulate_forced
 from auv_excite.models.simulation import simulate
 from auv_excite.signals.profiles import input_files, load_profile
 
@@ -61,6 +64,7 @@ def add_estimate_arguments(parser) -> None:
         metavar="THETA",
         help="start values of the identified parameters [SI]; default nominal",
     )
+    add_method_argument(parser)
     add_nuisance_arguments(parser)
     add_sea_arguments(parser)  # what --synthetic simulates
     add_json_argument(parser, "the estimate")
@@ -82,6 +86,9 @@ def _format_estimate(res: EstimationResult, nominal) -> str:
         lines.append(f"{n:<10} {th0:>12.5g} {th:>12.5g} {c:>11.4g} {ru:>8.3f}")
     for n, v, c in zip(res.nuisance_names, res.nuisances, res.nuisance_crlb_std, strict=True):
         lines.append(f"{n:<10} {'':>12} {v:>12.5g} {c:>11.4g} {'':>8}")
+    if res.method != "output-error":
+        lines.append(f"({res.method}: process_variance_Y_w is the variance of the sway "
+                     f"force [N^2], corner {res.process_cutoff:g} rad/s)")  # fmt: skip
     lines.append("")
     lines.append(f"{'output':<10} {'sigma':>12} {'residual rms':>13}")
     for n, s, r in zip(res.output_names, res.sigma, res.residual_rms, strict=True):
@@ -111,8 +118,11 @@ def run_estimate_cli(args) -> int:
             raise EstimationError("give either a MEASUREMENT file or --synthetic SEED, not both")
         sea_bias = parse_assignments(args.sensor_bias, "--sensor-bias")
         sea_start = parse_assignments(args.initial_state, "--initial-state")
-        if (sea_bias or sea_start) and args.synthetic is None:
-            raise EstimationError("--sensor-bias and --initial-state shape --synthetic data only")
+        process = process_noise_from_args(args)
+        if (sea_bias or sea_start or process) and args.synthetic is None:
+            raise EstimationError(
+                "--sensor-bias, --initial-state and --process-noise shape --synthetic data only"
+            )
         if args.synthetic is not None:
             x0 = np.asarray(model.x0, dtype=float).copy()
             for name, value in sea_start.items():
@@ -131,7 +141,14 @@ def run_estimate_cli(args) -> int:
             y = simulate(model, u, dt, x0=x0).y
             sigma_true = NoiseModel(snr=args.snr).sigma(y)
             bias = np.array([sea_bias.get(o, 0.0) for o in model.output_names])
-            z = add_noise(y, sigma_true, args.synthetic) + bias
+            if process is None:
+                z = add_noise(y, sigma_true, args.synthetic) + bias
+            else:  # the forces, then the measurement noise, from the one seed
+                rng = as_generator(args.synthetic, "--synthetic")
+                q = process.force_std(model, dt, model.theta_nominal, sigma_true, len(u))
+                w = force_sequence(model, len(u), dt, q, process.cutoff, rng)
+                y = simulate_forced(model, u, dt, w, x0=x0).y
+                z = add_noise(y, sigma_true, rng) + bias
         else:
             t, z = load_measurement(args.measurement, model.output_names)
             if t is not None:
@@ -141,8 +158,10 @@ def run_estimate_cli(args) -> int:
                         f"{args.measurement}: its time column does not match the profile's "
                         f"grid ({tp.size} samples, dt = {dt} s)"
                     )
+        cutoff = args.process_cutoff if args.method_cutoff is None else args.method_cutoff
         res = estimate(model, u, z, dt, theta0=args.start, sigma=args.sigma,
-                       nuisances=nuisances_from_args(args))  # fmt: skip
+                       nuisances=nuisances_from_args(args), method=args.method,
+                       process_cutoff=cutoff)  # fmt: skip
     except (ValueError, OSError) as exc:
         print(f"auv-excite estimate: {exc}", file=sys.stderr)
         return 2

@@ -14,12 +14,14 @@ import sys
 
 from auv_excite.cli.common import (
     add_json_argument,
+    add_method_argument,
     add_nuisance_arguments,
     add_quiet_argument,
     add_sea_arguments,
     check_json,
     emit_result,
     nuisances_from_args,
+    process_noise_from_args,
     show_progress,
 )
 from auv_excite.identification.evaluation import (
@@ -32,6 +34,7 @@ from auv_excite.identification.evaluation import (
     monte_carlo,
 )
 from auv_excite.middleware.nodes.common import parse_assignments
+from auv_excite.models.process_noise import ProcessNoise
 from auv_excite.signals.profiles import input_files, load_profile
 
 __all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
@@ -64,6 +67,7 @@ def add_evaluate_arguments(parser) -> None:
         "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
     )
     add_sea_arguments(parser)
+    add_method_argument(parser, cutoff=False)
     add_nuisance_arguments(parser)
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     parser.add_argument(
@@ -100,6 +104,17 @@ def _cluster(address: str | None):
         yield client.get_executor()
 
 
+def _process_settings(args) -> dict:
+    """The configuration's ``process_noise`` and ``method`` (none when both are default,
+    so the default campaign is configured as before)."""
+    process = process_noise_from_args(args)
+    out = {} if process is None else {"process_noise": process}
+    if args.method != "output-error":  # the filter assumes the simulated forces' corner
+        out["method"] = args.method
+        out["process_noise"] = process or ProcessNoise(cutoff=args.process_cutoff)
+    return out
+
+
 def run_evaluate_cli(args) -> int:
     """Run ``auv-excite evaluate``; returns 0 on success, 2 on bad input, 130 when
     interrupted (after reporting the runs that finished)."""
@@ -115,6 +130,7 @@ def run_evaluate_cli(args) -> int:
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias") or None,
             initial_state=parse_assignments(args.initial_state, "--initial-state") or None,
             nuisances=nuisances_from_args(args),
+            **_process_settings(args),
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")
