@@ -1,0 +1,181 @@
+"""Process noise in the simulator and the filter-error method (Jategaonkar 2015, ch. 5).
+
+The claims: the forces are off by default and change nothing then; they are seeded and
+have the spectrum and the variance ratio asked for; the filter-error cost's exact gradient
+matches central differences; at zero process noise filter error gives output error's
+estimates and bounds; under process noise filter error's 95 % intervals hold the truth as
+often as they say while output error's do not.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from auv_excite.identification.estimation import EstimationError, estimate
+from auv_excite.identification.evaluation import (
+    EvaluationError,
+    Experiment,
+    MonteCarloConfig,
+    monte_carlo,
+)
+from auv_excite.identification.filter_error import (
+    filter_error_cost,
+    filter_error_information,
+    innovations,
+)
+from auv_excite.models.noise import NoiseModel, add_noise
+from auv_excite.models.nuisances import Nuisances
+from auv_excite.models.process_noise import (
+    ProcessNoise,
+    ProcessNoiseError,
+    force_sequence,
+    markov_coefficient,
+    simulate_forced,
+)
+from auv_excite.models.simulation import simulate
+from auv_excite.signals.designs import robust_design
+from auv_excite.signals.profiles import load_profile
+
+
+@pytest.fixture(scope="module")
+def sway():
+    """The shipped robust sway design: model, inputs, dt, noise-free y and SNR-30 σ."""
+    profile = load_profile(robust_design("sway"))
+    model = profile.build_model()
+    u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
+    y = simulate(model, u, dt).y
+    return model, u, dt, y, NoiseModel().sigma(y)
+
+
+def _measure(sway, ratio, seed, cutoff=2.0):
+    model, u, dt, y, sigma = sway
+    rng = np.random.default_rng(seed)
+    q = ProcessNoise(ratio=ratio, cutoff=cutoff).force_std(model, dt, model.theta_nominal,
+                                                           sigma, len(u))  # fmt: skip
+    w = force_sequence(model, len(u), dt, q, cutoff, rng)
+    return add_noise(simulate_forced(model, u, dt, w).y, sigma, rng), q * q
+
+
+def test_no_force_changes_nothing(sway):
+    model, u, dt, y, _ = sway
+    tr = simulate_forced(model, u, dt, np.zeros((len(u), 1)))
+    np.testing.assert_allclose(tr.y, y, rtol=0, atol=1e-12)
+    assert not ProcessNoise().active and ProcessNoise(ratio=0.5).active
+    experiment = Experiment.from_profile(robust_design("sway"))
+    with ThreadPoolExecutor(1) as ex:
+        plain = monte_carlo(experiment, MonteCarloConfig(runs=3, seed=4), executor=ex,
+                            progress=False)  # fmt: skip
+        off_config = MonteCarloConfig(runs=3, seed=4, process_noise=ProcessNoise())
+        off = monte_carlo(experiment, off_config, executor=ex, progress=False)
+    np.testing.assert_allclose(off.array("theta_hat"), plain.array("theta_hat"), rtol=1e-12,
+                               atol=0)  # fmt: skip
+    assert plain.to_dict() == off.to_dict()
+
+
+def test_forces_are_seeded_and_have_the_spectrum_asked_for(sway):
+    model = sway[0]
+    w = force_sequence(model, 200_000, 0.05, 3.0, 2.0, 11)
+    np.testing.assert_array_equal(w, force_sequence(model, 200_000, 0.05, 3.0, 2.0, 11))
+    assert w.shape == (200_000, 1)
+    assert abs(np.std(w) / 3.0 - 1) < 0.03
+    lag1 = np.corrcoef(w[1:, 0], w[:-1, 0])[0, 1]
+    assert abs(lag1 - markov_coefficient(2.0, 0.05)) < 0.01
+
+
+def test_the_ratio_is_that_of_the_output_variances(sway):
+    model, u, dt, y, sigma = sway
+    q = ProcessNoise(ratio=2.0).force_std(model, dt, model.theta_nominal, sigma, len(u))
+    rng = np.random.default_rng(2)
+    ratios = []
+    for _ in range(40):
+        w = force_sequence(model, len(u), dt, q, 2.0, rng)
+        d = simulate_forced(model, u, dt, w).y - y
+        ratios.append(np.mean(np.mean(d**2, axis=0) / sigma**2))
+    # the linearised variance at rest describes the run within a few per cent
+    assert abs(np.mean(ratios) / 2.0 - 1) < 0.1
+
+
+def test_bad_process_noise_is_refused(sway):
+    model = sway[0]
+    for bad in ({"ratio": -1.0}, {"cutoff": 0.0}, {"ratio": math.nan}, {"std": -2.0},
+                {"ratio": 1.0, "std": 1.0}):  # fmt: skip
+        with pytest.raises(ProcessNoiseError):
+            ProcessNoise(**bad)
+    with pytest.raises(ProcessNoiseError, match="expected shape"):
+        simulate_forced(model, np.zeros((10, 1)), 0.05, np.zeros((9, 1)))
+    with pytest.raises(EvaluationError, match="method"):
+        MonteCarloConfig(runs=1, method="kalman")
+
+
+def test_filter_error_gradient_matches_central_differences(sway):
+    model, u, dt, _, sigma = sway
+    z, var = _measure(sway, 0.5, 1)
+    theta = model.theta_nominal * np.array([1.02, 0.99, 1.05])
+    J, g, M = filter_error_information(model, u, z, dt, theta, var, sigma)
+    assert J == pytest.approx(filter_error_cost(model, u, z, dt, theta, var, sigma), rel=1e-12)
+    phi = np.concatenate([theta, [var]])
+    for j in range(phi.size):
+        h = 1e-5 * abs(phi[j])
+        hi, lo = phi.copy(), phi.copy()
+        hi[j] += h
+        lo[j] -= h
+        fd = (filter_error_cost(model, u, z, dt, hi[:3], hi[3], sigma)
+              - filter_error_cost(model, u, z, dt, lo[:3], lo[3], sigma)) / (2 * h)  # fmt: skip
+        assert g[j] == pytest.approx(fd, rel=2e-5), j
+    assert np.all(np.linalg.eigvalsh(M) > 0)
+    e, B = innovations(model, u, z, dt, theta, var, sigma)
+    assert e.shape == z.shape and B.shape == (len(z), 2, 2)
+    # with no process noise the innovations are the output errors and B is R
+    e0, B0 = innovations(model, u, z, dt, theta, 0.0, sigma)
+    np.testing.assert_allclose(e0, z - simulate(model, u, dt, theta).y, atol=1e-12)
+    np.testing.assert_allclose(B0, np.broadcast_to(np.diag(sigma**2), B0.shape), rtol=1e-12)
+
+
+def test_at_zero_process_noise_filter_error_is_output_error(sway):
+    model, u, dt, _, sigma = sway
+    z, _ = _measure(sway, 0.0, 8)
+    oe = estimate(model, u, z, dt, sigma=sigma)
+    fe = estimate(model, u, z, dt, sigma=sigma, method="filter-error")
+    assert oe.converged and fe.converged, fe.message
+    # the variance estimate is noise about zero: a small V moves θ̂ by a fraction of a bound
+    assert np.all(np.abs(fe.theta - oe.theta) < 0.25 * oe.crlb_std)
+    np.testing.assert_allclose(fe.crlb_std, oe.crlb_std, rtol=0.1)
+    assert fe.crlb_std.min() > 0 and fe.nuisances[0] >= 0
+    doc = fe.to_dict()
+    assert doc["method"] == "filter-error" and doc["process_noise"]["cutoff"] == 2.0
+    assert doc["nuisances"][0]["name"] == "process_variance_Y_w"
+    assert "method" not in oe.to_dict() and "process_noise" not in oe.to_dict()
+
+
+def test_filter_error_refuses_what_it_cannot_do(sway):
+    model, u, dt, y, sigma = sway
+    with pytest.raises(EstimationError, match="method"):
+        estimate(model, u, y, dt, sigma=sigma, method="kalman")
+    with pytest.raises(EstimationError, match="biases or initial states"):
+        estimate(model, u, y, dt, sigma=sigma, method="filter-error",
+                 nuisances=Nuisances(bias={"v": "estimate"}))  # fmt: skip
+
+
+def test_under_process_noise_filter_error_is_honest_and_output_error_is_not():
+    runs = 40
+    se3 = 3 * math.sqrt(0.95 * 0.05 / runs)
+    experiment = Experiment.from_profile(robust_design("sway"))
+    out = {}
+    with ThreadPoolExecutor(1) as ex:
+        for method in ("output-error", "filter-error"):
+            config = MonteCarloConfig(runs=runs, seed=21, method=method,
+                                      process_noise=ProcessNoise(ratio=2.0))  # fmt: skip
+            out[method] = monte_carlo(experiment, config, executor=ex, progress=False)
+    fe, oe = out["filter-error"], out["output-error"]
+    assert fe.converged == runs and oe.converged == runs
+    for p_fe, p_oe in zip(fe.parameters, oe.parameters, strict=True):
+        assert abs(p_fe.coverage_95 - 0.95) <= se3, p_fe
+        assert 0.75 < p_fe.std_over_crlb < 1.3, p_fe
+        assert p_oe.coverage_95 < 0.95 - se3, p_oe
+    variance = np.array([(r.process_variance_hat, r.process_variance_true) for r in fe.records])
+    assert abs(np.mean(variance[:, 0]) / variance[0, 1] - 1) < 0.05
+    assert fe.to_dict()["method"] == "filter-error"
