@@ -10,11 +10,14 @@ often as they say while output error's do not.
 from __future__ import annotations
 
 import math
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
 
+from auv_excite.core.errors import AuvExciteError
 from auv_excite.identification.estimation import EstimationError, estimate
 from auv_excite.identification.evaluation import (
     EvaluationError,
@@ -27,9 +30,14 @@ from auv_excite.identification.filter_error import (
     filter_error_information,
     innovations,
 )
+from auv_excite.middleware.contract import Keys, decode
+from auv_excite.middleware.nodes import SimConfig, run_sim
+from auv_excite.middleware.trial import _process_arguments
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.process_noise import (
+    ForceProcess,
     ProcessNoise,
     ProcessNoiseError,
     force_sequence,
@@ -179,3 +187,43 @@ def test_under_process_noise_filter_error_is_honest_and_output_error_is_not():
     variance = np.array([(r.process_variance_hat, r.process_variance_true) for r in fe.records])
     assert abs(np.mean(variance[:, 0]) / variance[0, 1] - 1) < 0.05
     assert fe.to_dict()["method"] == "filter-error"
+
+
+def test_the_live_force_process_draws_what_the_sequence_draws(sway):
+    model = sway[0]
+    live = ForceProcess(model, 0.05, 0.3, 2.0, 7)
+    got = np.array([live.next() for _ in range(500)])
+    np.testing.assert_allclose(got, force_sequence(model, 500, 0.05, 0.3, 2.0, 7), atol=1e-13)
+
+
+def test_the_trial_hands_the_forces_to_the_sim_node_and_the_node_checks_them():
+    assert _process_arguments(None) == [] and _process_arguments(ProcessNoise()) == []
+    assert _process_arguments(ProcessNoise(ratio=0.5, cutoff=1.5)) == [
+        "--process-noise", "0.5", "--process-cutoff", "1.5"]  # fmt: skip
+    with pytest.raises(AuvExciteError, match="sigma > 0 for every output"):
+        SimConfig(sigma={"v": 1e-4}, process_noise=ProcessNoise(ratio=0.5))
+
+
+@pytest.mark.realtime
+def test_the_sim_node_pushes_a_vehicle_at_rest_under_process_noise():
+    # No commands: without forces the vehicle stays exactly at v = 0; with them it moves.
+    z_sim, z_probe = mesh(free_tcp_ports(2))
+    config = SimConfig(rate_factor=10.0, zenoh=z_sim, sigma={"v": 5e-4, "vdot": 2e-4},
+                       process_noise=ProcessNoise(ratio=2.0))  # fmt: skip
+    stop = threading.Event()
+    done = []
+    node = threading.Thread(target=lambda: done.append(run_sim(config, stop)), daemon=True)
+    node.start()
+    got = []
+    with open_session(z_probe) as session:
+        sub = session.declare_subscriber(Keys("hydrolab300").truth,
+                                         lambda s: got.append(s.payload.to_bytes()))  # fmt: skip
+        deadline = time.monotonic() + 60
+        while len(got) < 60 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sub.undeclare()
+    stop.set()
+    node.join(30)
+    truth = [decode("truth", payload) for payload in list(got)]
+    v = np.array([t.x["v"] for t in truth])
+    assert len(v) >= 60 and np.std(v) > 1e-5 and done and done[0].exit_code == 0

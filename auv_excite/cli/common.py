@@ -222,8 +222,9 @@ def setup_logging(verbose: bool = False) -> None:
 
 
 def add_sea_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--sensor-bias OUT=VALUE`` and ``--initial-state STATE=VALUE``: the simulated
-    vehicle's sensor offsets and start (the truth, not what a fit assumes)."""
+    """``--sensor-bias OUT=VALUE``, ``--initial-state STATE=VALUE``, ``--process-noise
+    RATIO`` and ``--process-cutoff RAD_S``: the simulated vehicle's sensor offsets, start
+    and random forces (the truth, not what a fit assumes)."""
     parser.add_argument(
         "--sensor-bias", action="append", default=None, metavar="OUT=VALUE",
         help="constant offset of an output's sensor [output units, SI], e.g. vdot=0.004",
@@ -255,8 +256,8 @@ def add_method_argument(parser: argparse.ArgumentParser, *, cutoff: bool = True)
     how a fit estimates (filter error for data with process noise)."""
     parser.add_argument(
         "--method", choices=METHODS, default=METHODS[0],
-        help="output-error (fast) or filter-error (a Kalman filter in the likelihood, the "
-        "sway force's variance estimated too: for data with process noise)",
+        help="the estimator: output error (fast), or filter error for data with process "
+        "noise (a Kalman filter in the likelihood, the force variance estimated too)",
     )  # fmt: skip
     if not cutoff:
         return

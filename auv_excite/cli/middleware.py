@@ -23,6 +23,7 @@ from auv_excite.cli.common import (
     add_sea_arguments,
     nuisances_from_args,
     parse_args,
+    process_noise_from_args,
     setup_logging,
 )
 from auv_excite.cli.logs import add_replay_map_arguments, run_replay_dispatch
@@ -198,6 +199,7 @@ def _sim_config(args):
         max_ticks=args.max_ticks, command_timeout=args.command_timeout,
         sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
         initial_state=parse_assignments(args.initial_state, "--initial-state"),
+        process_noise=process_noise_from_args(args),
     )  # fmt: skip
 
 

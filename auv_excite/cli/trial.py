@@ -16,6 +16,7 @@ from auv_excite.cli.common import (
     check_json,
     emit_result,
     nuisances_from_args,
+    process_noise_from_args,
 )
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.middleware.nodes.common import (
@@ -107,6 +108,7 @@ def run_trial(args: argparse.Namespace) -> int:
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
             initial_state=parse_assignments(args.initial_state, "--initial-state"),
             nuisances=nuisances_from_args(args),
+            process_noise=process_noise_from_args(args),
         )  # fmt: skip
         outcome = launch_trial(spec, stop)
     except AuvExciteError as exc:

@@ -44,6 +44,7 @@ from auv_excite.middleware.recording import free_log_stem
 from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models import build_model
 from auv_excite.models.nuisances import Nuisances
+from auv_excite.models.process_noise import ProcessNoise
 from auv_excite.signals.profiles import input_files
 
 __all__ = [
@@ -93,6 +94,9 @@ class TrialSpec:
         [SI] (sea effects; default none, rest).
     nuisances : Nuisances or None
         What the identifier estimates (or knows) besides the derivatives.
+    process_noise : ProcessNoise or None
+        Random forces on the simulated vehicle (:mod:`auv_excite.models.process_noise`);
+        default none.
     foxglove : str or None
         ``[HOST:]PORT`` of the identifier's live Foxglove WebSocket server; None for none.
     """
@@ -115,6 +119,7 @@ class TrialSpec:
     initial_state: Mapping[str, float] = field(default_factory=dict)
     nuisances: Nuisances | None = None
     foxglove: str | None = None
+    process_noise: ProcessNoise | None = None
 
     def __post_init__(self) -> None:
         def positive(name, allow_zero=False):
@@ -162,6 +167,16 @@ def _env() -> dict:
 def node_command(name: str, *args: str) -> list[str]:
     """The command line that starts node ``name`` in a fresh interpreter."""
     return [sys.executable, "-m", "auv_excite.cli.middleware", "node", name, *args]
+
+
+def _process_arguments(process_noise) -> list[str]:
+    """The sim node's ``--process-noise`` and ``--process-cutoff`` (none when off)."""
+    if process_noise is None or not process_noise.active:
+        return []
+    if process_noise.std is not None:
+        raise AuvExciteError("trial process noise: give it as a ratio, not as a force std")
+    return ["--process-noise", repr(float(process_noise.ratio)),
+            "--process-cutoff", repr(float(process_noise.cutoff))]  # fmt: skip
 
 
 def _assignments(flag: str, table) -> list[str]:
@@ -266,6 +281,7 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             "--sigma", ",".join(f"{k}={v!r}" for k, v in sigma.items()), "-v",
             *_assignments("--sensor-bias", spec.sensor_bias),
             *_assignments("--initial-state", spec.initial_state),
+            *_process_arguments(spec.process_noise),
             *_zenoh_args(z_sim),
         ),
         "player": node_command(

@@ -45,6 +45,7 @@ from auv_excite.models.simulation import Trajectory, _check_dt, _compiled, rk4_s
 
 __all__ = [
     "FORCE_NAMES",
+    "ForceProcess",
     "PROCESS_NOISE_LEVELS",
     "ProcessNoise",
     "ProcessNoiseError",
@@ -52,6 +53,7 @@ __all__ = [
     "force_sequence",
     "force_shape",
     "forced_functions",
+    "make_forced_stepper",
     "markov_coefficient",
     "process_output_variance",
     "simulate_forced",
@@ -308,3 +310,56 @@ def process_output_variance(model: Model, dt: float, theta, cutoff: float, n: in
         total += var
         P = P_next
     return total / int(n)
+
+
+def make_forced_stepper(model: Model, dt: float, *, substeps: int = 1):
+    """A jitted single step ``step(x [n], u [m], w [nf], theta [p]) -> (x_next, y)`` with
+    the disturbance forces ``w`` [N, N m] held (the simulator node's, under process noise);
+    numpy arrays in and out."""
+    dt = _check_dt(dt)
+
+    def build():
+        step, observe = forced_functions(model, dt, substeps)
+
+        def one(x, u, w, theta):
+            aux = model.prepare(theta)
+            return step(x, u, w, aux), observe(x, u, w, aux)
+
+        jitted = jax.jit(one)
+
+        def run(x, u, w, theta):
+            xn, y = jitted(*(jnp.asarray(a, float) for a in (x, u, w, theta)))
+            return np.asarray(xn), np.asarray(y)
+
+        return run
+
+    return _compiled(model, ("forced_stepper", dt, substeps), build)
+
+
+class ForceProcess:
+    """The forces of :func:`force_sequence` drawn one sample at a time (a live simulator).
+
+    Parameters
+    ----------
+    model : Model
+    dt : float
+        Sample period [s].
+    std : float
+        Stationary std ``q`` of ``Y_w`` [N].
+    cutoff : float
+        Corner frequency ω_c [rad/s].
+    rng : None, int, SeedSequence or Generator
+    """
+
+    def __init__(self, model: Model, dt: float, std: float, cutoff: float, rng=None):
+        self._gen = as_generator(rng)
+        self._shape = force_shape(model) * float(std)
+        self._a = markov_coefficient(cutoff, _check_dt(dt))
+        self._b = math.sqrt(1.0 - self._a**2)
+        self._eps = None
+
+    def next(self) -> np.ndarray:
+        """The force of the next sample [nf] [N, N m]."""
+        draw = self._gen.standard_normal(self._shape.size)
+        self._eps = draw if self._eps is None else self._a * self._eps + self._b * draw
+        return self._eps * self._shape

@@ -59,6 +59,7 @@ from auv_excite.middleware.nodes.common import (
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
 from auv_excite.models import MODEL_KINDS, build_model
 from auv_excite.models.noise import NoiseModel
+from auv_excite.models.process_noise import ForceProcess, ProcessNoise, make_forced_stepper
 from auv_excite.models.simulation import make_stepper, simulate
 
 __all__ = ["SimConfig", "SimSummary", "run_sim", "true_parameters", "noise_sigma_for_profile"]
@@ -111,6 +112,11 @@ class SimConfig:
     initial_state : dict of str to float
         Where the vehicle starts, at power-on and at every trial start [SI]; states not
         named start from the model's ``x0`` (rest, or trim for the 6-DOF model).
+    process_noise : ProcessNoise or None
+        Band-limited random forces on the vehicle
+        (:mod:`auv_excite.models.process_noise`), drawn from their own stream of ``seed``;
+        a ``ratio`` is that of the process-induced to the measurement output variance of
+        ``sigma`` over 60 s (the shipped designs' length). Default none.
     """
 
     model: str = "sway"
@@ -130,6 +136,7 @@ class SimConfig:
     ring_size: int = 2048
     sensor_bias: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
+    process_noise: ProcessNoise | None = None
 
     def __post_init__(self):
         if not (is_finite_number(self.command_timeout) and self.command_timeout > 0):
@@ -183,6 +190,12 @@ class SimConfig:
             bad = {n: v for n, v in table.items() if not is_finite_number(v)}
             if bad:
                 raise AuvExciteError(f"{what} values must be finite numbers, got {bad}")
+        pn = self.process_noise
+        if pn is not None and pn.ratio > 0 and not all(self.sigma.get(n, 0) > 0 for n in outputs):
+            raise AuvExciteError(
+                f"process noise ratio {pn.ratio}: a ratio to the measurement variance needs a "
+                f"noise sigma > 0 for every output {list(outputs)}"
+            )
 
 
 @dataclass
@@ -287,6 +300,17 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     for name, value in config.initial_state.items():
         x_start[model.state_names.index(name)] = value
     step = make_stepper(model, config.dt)
+    pn = config.process_noise
+    if pn is not None and pn.active:  # the forces from a third stream of the seed
+        q = pn.force_std(model, config.dt, theta, sigma, int(round(60.0 / config.dt)))
+        forces = ForceProcess(model, config.dt, q, pn.cutoff,
+                              np.random.SeedSequence(config.seed).spawn(3)[2])  # fmt: skip
+        forced = make_forced_stepper(model, config.dt)
+
+        def step(x, u, theta):
+            return forced(x, u, forces.next(), theta)
+
+        log.info("sim: process noise, Y_w std %.4g N, corner %g rad/s", q, pn.cutoff)
     step(model.x0, model.u0, theta)  # compile before going live
     gc.collect()
     gc.freeze()  # keep the long-lived JAX heap out of the collector's pauses
