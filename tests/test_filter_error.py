@@ -9,6 +9,7 @@ often as they say while output error's do not.
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -17,6 +18,9 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from auv_excite.cli.common import ArgumentParser
+from auv_excite.cli.evaluation import _process_settings, add_evaluate_arguments
+from auv_excite.cli.main import main
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.identification.estimation import EstimationError, estimate
 from auv_excite.identification.evaluation import (
@@ -227,3 +231,31 @@ def test_the_sim_node_pushes_a_vehicle_at_rest_under_process_noise():
     truth = [decode("truth", payload) for payload in list(got)]
     v = np.array([t.x["v"] for t in truth])
     assert len(v) >= 60 and np.std(v) > 1e-5 and done and done[0].exit_code == 0
+
+
+def test_the_commands_simulate_the_forces_and_report_the_variance(tmp_path, capsys):
+    profile = str(robust_design("sway"))
+    out = tmp_path / "fe.json"
+    argv = ["estimate", profile, "--synthetic", "3", "--process-noise", "0.5", "--method",
+            "filter-error", "--sigma", "5.3048e-4", "1.689e-4", "--json", str(out),
+            "-q"]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads(out.read_text())
+    noise = doc["process_noise"]
+    assert doc["method"] == "filter-error" and noise["force"] == "Y_w" and noise["cutoff"] == 2.0
+    # the synthetic force's variance (ratio 0.5 at SNR 30) is about 0.011 N²
+    assert abs(noise["variance"] - 0.0111) < 3 * noise["variance_crlb_std"]
+    assert doc["nuisances"] == [{"name": "process_variance_Y_w", "estimate": noise["variance"],
+                                 "crlb_std": noise["variance_crlb_std"]}]  # fmt: skip
+    capsys.readouterr()
+    assert main(["estimate", profile, str(out), "--process-noise", "0.5"]) == 2
+    assert "--synthetic data only" in capsys.readouterr().err
+    assert main(["estimate", profile, "--synthetic", "1", "--process-noise", "-1"]) == 2
+    assert "ratio" in capsys.readouterr().err
+    parser = ArgumentParser()
+    add_evaluate_arguments(parser)
+    args = parser.parse_args([profile, "--runs", "2", "--process-noise", "2", "--method",
+                              "filter-error"])  # fmt: skip
+    assert _process_settings(args) == {"method": "filter-error",
+                                       "process_noise": ProcessNoise(ratio=2.0)}  # fmt: skip
+    assert _process_settings(parser.parse_args([profile, "--runs", "2"])) == {}
