@@ -337,19 +337,9 @@ def make_forced_stepper(model: Model, dt: float, *, substeps: int = 1):
 
 
 class ForceProcess:
-    """The forces of :func:`force_sequence` drawn one sample at a time (a live simulator).
-
-    Parameters
-    ----------
-    model : Model
-    dt : float
-        Sample period [s].
-    std : float
-        Stationary std ``q`` of ``Y_w`` [N].
-    cutoff : float
-        Corner frequency ω_c [rad/s].
-    rng : None, int, SeedSequence or Generator
-    """
+    """The forces of :func:`force_sequence` drawn one sample at a time (a live simulator):
+    the same numbers for the same arguments (``dt`` [s], ``std`` [N], ``cutoff`` [rad/s],
+    ``rng``), without the sample count."""
 
     def __init__(self, model: Model, dt: float, std: float, cutoff: float, rng=None):
         self._gen = as_generator(rng)
