@@ -139,6 +139,17 @@ def test_filter_error_gradient_matches_central_differences(sway):
               - filter_error_cost(model, u, z, dt, lo[:3], lo[3], sigma)) / (2 * h)  # fmt: skip
         assert g[j] == pytest.approx(fd, rel=2e-5), j
     assert np.all(np.linalg.eigvalsh(M) > 0)
+    # with σ among the unknowns: the same cost, and its gradient in each σ_c² too
+    Js, gs, Ms = filter_error_information(model, u, z, dt, theta, var, sigma, estimate_sigma=True)
+    assert Js == pytest.approx(J, rel=1e-12) and gs.shape == (6,) and Ms.shape == (6, 6)
+    np.testing.assert_allclose(gs[:4], g, rtol=1e-9)
+    for c in range(2):
+        h = 1e-5 * sigma[c] ** 2
+        hi, lo = sigma.copy(), sigma.copy()
+        hi[c], lo[c] = np.sqrt(sigma[c] ** 2 + h), np.sqrt(sigma[c] ** 2 - h)
+        fd = (filter_error_cost(model, u, z, dt, theta, var, hi)
+              - filter_error_cost(model, u, z, dt, theta, var, lo)) / (2 * h)  # fmt: skip
+        assert gs[4 + c] == pytest.approx(fd, rel=2e-5), c
     e, B = innovations(model, u, z, dt, theta, var, sigma)
     assert e.shape == z.shape and B.shape == (len(z), 2, 2)
     # with no process noise the innovations are the output errors and B is R
