@@ -924,6 +924,11 @@ def format_result(result: MonteCarloResult) -> str:
         f"{result.converged} converged; constraint kept in {result.constraint_kept} of "
         f"{result.constraint_checked} runs checked"
     )
+    if result.method != "output-error" or result.process_noise_ratio:
+        lines.append(
+            f"estimated by {result.method}; process noise at a ratio of "
+            f"{result.process_noise_ratio:g} to the measurement output variance"
+        )
     lines.append(
         "cover95: share of runs whose reported interval estimate +/- 1.96 crlb std (each "
         "run's own) holds the true value; 95 when the reported uncertainties are honest"
