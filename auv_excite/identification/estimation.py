@@ -26,6 +26,10 @@ With ``nuisances`` (:class:`~auv_excite.models.nuisances.Nuisances`), output bia
 and initial states are estimated jointly with θ (Jategaonkar 2015, §4.13–4.14), and the
 derivatives' CRLB is that of the joint information (the Schur complement of the
 nuisances). Without them the fit is the plain one above, number for number.
+
+With ``method="filter-error"`` the fit is instead the filter-error method of
+:mod:`auv_excite.identification.filter_error` (process noise: a Kalman filter inside the
+likelihood, the disturbance force's variance estimated with θ).
 """
 
 from __future__ import annotations
@@ -100,7 +104,8 @@ class EstimationResult:
         RMS of ``z − y(θ̂)`` per output channel [output units] (filter error: of the
         innovations).
     cost : float
-        ½ Σ ((y − z)/σ)² at the estimate [-].
+        ½ Σ ((y − z)/σ)² at the estimate [-] (filter error: the innovations' negative
+        log-likelihood J of :mod:`~auv_excite.identification.filter_error`).
     nfev, njev : int
         Residual and Jacobian evaluations of the final fit (``njev`` counts LM iterations).
     converged : bool
