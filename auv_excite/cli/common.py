@@ -222,9 +222,8 @@ def setup_logging(verbose: bool = False) -> None:
 
 
 def add_sea_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--sensor-bias OUT=VALUE``, ``--initial-state STATE=VALUE``, ``--process-noise
-    RATIO`` and ``--process-cutoff RAD_S``: the simulated vehicle's sensor offsets, start
-    and random forces (the truth, not what a fit assumes)."""
+    """``--sensor-bias OUT=VALUE`` and ``--initial-state STATE=VALUE``: the simulated
+    vehicle's sensor offsets and start (the truth, not what a fit assumes)."""
     parser.add_argument(
         "--sensor-bias", action="append", default=None, metavar="OUT=VALUE",
         help="constant offset of an output's sensor [output units, SI], e.g. vdot=0.004",

@@ -116,13 +116,13 @@ def run_estimate_cli(args) -> int:
         u, dt = np.asarray(profile.u, dtype=float), float(profile.sample_period)
         if (args.measurement is None) == (args.synthetic is None):
             raise EstimationError("give either a MEASUREMENT file or --synthetic SEED, not both")
+        process = process_noise_from_args(args)  # random forces on the --synthetic vehicle
+        if process is not None and args.synthetic is None:
+            raise EstimationError("--process-noise shapes --synthetic data only")
         sea_bias = parse_assignments(args.sensor_bias, "--sensor-bias")
         sea_start = parse_assignments(args.initial_state, "--initial-state")
-        process = process_noise_from_args(args)
-        if (sea_bias or sea_start or process) and args.synthetic is None:
-            raise EstimationError(
-                "--sensor-bias, --initial-state and --process-noise shape --synthetic data only"
-            )
+        if (sea_bias or sea_start) and args.synthetic is None:
+            raise EstimationError("--sensor-bias and --initial-state shape --synthetic data only")
         if args.synthetic is not None:
             x0 = np.asarray(model.x0, dtype=float).copy()
             for name, value in sea_start.items():

@@ -127,10 +127,10 @@ def run_evaluate_cli(args) -> int:
             seed=args.seed,
             start=args.start,
             estimate_noise=args.estimate_noise,
+            **_process_settings(args),
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias") or None,
             initial_state=parse_assignments(args.initial_state, "--initial-state") or None,
             nuisances=nuisances_from_args(args),
-            **_process_settings(args),
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")

@@ -197,9 +197,9 @@ def _sim_config(args):
         rate_factor=args.rate_factor, sigma=sigma, true_params=args.true_params,
         seed=args.seed, rate_limit=rate, key_vehicle=args.key_vehicle, zenoh=zs,
         max_ticks=args.max_ticks, command_timeout=args.command_timeout,
+        process_noise=process_noise_from_args(args),
         sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
         initial_state=parse_assignments(args.initial_state, "--initial-state"),
-        process_noise=process_noise_from_args(args),
     )  # fmt: skip
 
 

@@ -105,10 +105,10 @@ def run_trial(args: argparse.Namespace) -> int:
             snr=args.snr, rolling_period=args.rolling_period, envelope=tuple(args.envelope),
             silence_timeout=args.silence_timeout, rerun_connect=args.rerun_connect,
             rrd=not args.no_rrd, timeout=args.timeout, foxglove=args.foxglove,
+            process_noise=process_noise_from_args(args),
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
             initial_state=parse_assignments(args.initial_state, "--initial-state"),
             nuisances=nuisances_from_args(args),
-            process_noise=process_noise_from_args(args),
         )  # fmt: skip
         outcome = launch_trial(spec, stop)
     except AuvExciteError as exc:

@@ -422,9 +422,9 @@ def estimate(
     noise_rtol: float = 1e-3,
     max_noise_iterations: int = 10,
     substeps: int = 1,
-    nuisances: Nuisances | None = None,
     method: str = "output-error",
     process_cutoff: float = 2.0,
+    nuisances: Nuisances | None = None,
 ) -> EstimationResult:
     """Fit the identified parameters of ``model`` to measured outputs (output error, ML).
 
@@ -457,9 +457,6 @@ def estimate(
         Most fits done while estimating σ.
     substeps : int
         RK4 steps per sample period of the simulated model.
-    nuisances : Nuisances, optional
-        Output biases and initial states estimated (or known) with θ; default none (the
-        data start from ``model.x0`` and have no bias).
     method : {"output-error", "filter-error"}
         Output error (the default), or filter error for data with process noise
         (:mod:`auv_excite.identification.filter_error`): a Kalman filter in the
@@ -469,6 +466,9 @@ def estimate(
     process_cutoff : float
         Filter error: the corner frequency of the disturbance forces' first-order
         low-pass [rad/s] (known; :mod:`auv_excite.models.process_noise`).
+    nuisances : Nuisances, optional
+        Output biases and initial states estimated (or known) with θ; default none (the
+        data start from ``model.x0`` and have no bias).
 
     Returns
     -------

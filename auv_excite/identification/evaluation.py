@@ -310,9 +310,9 @@ class MonteCarloConfig:
     output_bounds: Mapping[str, tuple[float, float]] | None = None
     sensor_bias: Mapping[str, float] | None = None
     initial_state: Mapping[str, float] | None = None
-    nuisances: Nuisances | None = None
     process_noise: ProcessNoise | None = None
     method: str = "output-error"
+    nuisances: Nuisances | None = None
 
     def __post_init__(self):
         if isinstance(self.runs, bool) or not isinstance(self.runs, (int, np.integer)):
@@ -348,8 +348,6 @@ class MonteCarloConfig:
             if bad or not isinstance(table, Mapping):
                 raise EvaluationError(f"{what}: expected name -> finite number, got {table!r}")
             object.__setattr__(self, what, {str(k): float(v) for k, v in table.items()})
-        if self.nuisances is not None and not isinstance(self.nuisances, Nuisances):
-            raise EvaluationError(f"nuisances: expected a Nuisances, got {self.nuisances!r}")
         if self.process_noise is not None and not isinstance(self.process_noise, ProcessNoise):
             raise EvaluationError(
                 f"process_noise: expected a ProcessNoise, got {self.process_noise!r}"
@@ -358,6 +356,8 @@ class MonteCarloConfig:
             raise EvaluationError(f"method: expected one of {list(METHODS)}, got {self.method!r}")
         if self.method == "filter-error" and self.nuisances is not None:
             raise EvaluationError("method 'filter-error' estimates no nuisances; drop them")
+        if self.nuisances is not None and not isinstance(self.nuisances, Nuisances):
+            raise EvaluationError(f"nuisances: expected a Nuisances, got {self.nuisances!r}")
 
     def check_names(self, model) -> None:
         """Refuse a biased output or a start state the model does not have."""
@@ -603,6 +603,9 @@ def _forced_measurement(experiment, model, config, theta_true, y, bias, sigma, r
 def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, bounds, fit):
 
     rng = np.random.default_rng(seed_seq)
+    forced = config.process_noise is not None and config.process_noise.active
+    filtered = config.method == "filter-error"
+    variance_true = None
     nominal = model.theta_nominal
     half = config.uncertainty * np.abs(nominal)
     theta_true = nominal if config.uncertainty == 0 else rng.uniform(nominal - half, nominal + half)
@@ -617,9 +620,6 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         theta0 = rng.uniform(lo, hi)
     checked, kept = False, None
     sea = config.sensor_bias or config.initial_state or config.nuisances
-    forced = config.process_noise is not None and config.process_noise.active
-    filtered = config.method == "filter-error"
-    variance_true = None
     try:
         if sea:
             y, S, bias = _sea_truth(experiment, model, config, theta_true)

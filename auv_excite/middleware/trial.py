@@ -115,11 +115,11 @@ class TrialSpec:
     rrd: bool = True
     timeout: float = 600.0
     stop_timeout: float = 10.0
+    process_noise: ProcessNoise | None = None
     sensor_bias: Mapping[str, float] = field(default_factory=dict)
     initial_state: Mapping[str, float] = field(default_factory=dict)
     nuisances: Nuisances | None = None
     foxglove: str | None = None
-    process_noise: ProcessNoise | None = None
 
     def __post_init__(self) -> None:
         def positive(name, allow_zero=False):
@@ -279,9 +279,9 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             "--rate-factor", repr(spec.rate_factor), "--true-params", spec.true_params,
             "--seed", str(spec.seed), "--key-vehicle", key_vehicle,
             "--sigma", ",".join(f"{k}={v!r}" for k, v in sigma.items()), "-v",
+            *_process_arguments(spec.process_noise),
             *_assignments("--sensor-bias", spec.sensor_bias),
             *_assignments("--initial-state", spec.initial_state),
-            *_process_arguments(spec.process_noise),
             *_zenoh_args(z_sim),
         ),
         "player": node_command(

@@ -59,7 +59,12 @@ from auv_excite.middleware.nodes.common import (
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
 from auv_excite.models import MODEL_KINDS, build_model
 from auv_excite.models.noise import NoiseModel
-from auv_excite.models.process_noise import ForceProcess, ProcessNoise, make_forced_stepper
+from auv_excite.models.process_noise import (
+    FORCE_NAMES,
+    ForceProcess,
+    ProcessNoise,
+    make_forced_stepper,
+)
 from auv_excite.models.simulation import make_stepper, simulate
 
 __all__ = ["SimConfig", "SimSummary", "run_sim", "true_parameters", "noise_sigma_for_profile"]
@@ -106,17 +111,17 @@ class SimConfig:
         Most payloads handled per key and tick [-]; the rest wait for the next tick.
     ring_size : int
         Payloads kept per key before the oldest are dropped [-].
+    process_noise : ProcessNoise or None
+        Band-limited random forces on the vehicle
+        (:mod:`auv_excite.models.process_noise`), drawn from their own stream of ``seed``;
+        a ``ratio`` is that of the process-induced to the measurement output variance of
+        ``sigma`` over 60 s (the shipped designs' length). Default none.
     sensor_bias : dict of str to float
         Constant offset of each named output's sensor [output units], added to every
         measurement (not to the truth); default none.
     initial_state : dict of str to float
         Where the vehicle starts, at power-on and at every trial start [SI]; states not
         named start from the model's ``x0`` (rest, or trim for the 6-DOF model).
-    process_noise : ProcessNoise or None
-        Band-limited random forces on the vehicle
-        (:mod:`auv_excite.models.process_noise`), drawn from their own stream of ``seed``;
-        a ``ratio`` is that of the process-induced to the measurement output variance of
-        ``sigma`` over 60 s (the shipped designs' length). Default none.
     """
 
     model: str = "sway"
@@ -134,9 +139,9 @@ class SimConfig:
     command_timeout: float = 1.0
     max_items_per_tick: int = 2048
     ring_size: int = 2048
+    process_noise: ProcessNoise | None = None
     sensor_bias: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
-    process_noise: ProcessNoise | None = None
 
     def __post_init__(self):
         if not (is_finite_number(self.command_timeout) and self.command_timeout > 0):
@@ -177,6 +182,12 @@ class SimConfig:
         for name, s in self.sigma.items():
             if not (np.isfinite(s) and s >= 0):
                 raise AuvExciteError(f"noise sigma of {name!r} must be finite and >= 0, got {s}")
+        pn = self.process_noise
+        if pn is not None and pn.ratio > 0 and not all(self.sigma.get(n, 0) > 0 for n in outputs):
+            raise AuvExciteError(
+                f"process noise ratio {pn.ratio}: a ratio to the measurement variance needs a "
+                f"noise sigma > 0 for every output {list(outputs)}"
+            )
         unknown = sorted(set(self.sensor_bias) - set(outputs))
         if unknown:
             raise AuvExciteError(
@@ -190,12 +201,6 @@ class SimConfig:
             bad = {n: v for n, v in table.items() if not is_finite_number(v)}
             if bad:
                 raise AuvExciteError(f"{what} values must be finite numbers, got {bad}")
-        pn = self.process_noise
-        if pn is not None and pn.ratio > 0 and not all(self.sigma.get(n, 0) > 0 for n in outputs):
-            raise AuvExciteError(
-                f"process noise ratio {pn.ratio}: a ratio to the measurement variance needs a "
-                f"noise sigma > 0 for every output {list(outputs)}"
-            )
 
 
 @dataclass
@@ -300,6 +305,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     for name, value in config.initial_state.items():
         x_start[model.state_names.index(name)] = value
     step = make_stepper(model, config.dt)
+    step(model.x0, model.u0, theta)  # compile before going live
     pn = config.process_noise
     if pn is not None and pn.active:  # the forces from a third stream of the seed
         q = pn.force_std(model, config.dt, theta, sigma, int(round(60.0 / config.dt)))
@@ -311,7 +317,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
             return forced(x, u, forces.next(), theta)
 
         log.info("sim: process noise, Y_w std %.4g N, corner %g rad/s", q, pn.cutoff)
-    step(model.x0, model.u0, theta)  # compile before going live
+        forced(model.x0, model.u0, np.zeros(len(FORCE_NAMES[model.kind])), theta)  # compile
     gc.collect()
     gc.freeze()  # keep the long-lived JAX heap out of the collector's pauses
     names_in, names_out, names_x = model.input_names, model.output_names, model.state_names
