@@ -44,6 +44,7 @@ from auv_excite.middleware.recording import free_log_stem
 from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models import build_model
 from auv_excite.models.nuisances import Nuisances
+from auv_excite.models.process_noise import ProcessNoise
 from auv_excite.signals.profiles import input_files
 
 __all__ = [
@@ -93,6 +94,9 @@ class TrialSpec:
         [SI] (sea effects; default none, rest).
     nuisances : Nuisances or None
         What the identifier estimates (or knows) besides the derivatives.
+    process_noise : ProcessNoise or None
+        Random forces on the simulated vehicle (:mod:`auv_excite.models.process_noise`);
+        default none.
     foxglove : str or None
         ``[HOST:]PORT`` of the identifier's live Foxglove WebSocket server; None for none.
     """
@@ -111,6 +115,7 @@ class TrialSpec:
     rrd: bool = True
     timeout: float = 600.0
     stop_timeout: float = 10.0
+    process_noise: ProcessNoise | None = None
     sensor_bias: Mapping[str, float] = field(default_factory=dict)
     initial_state: Mapping[str, float] = field(default_factory=dict)
     nuisances: Nuisances | None = None
@@ -162,6 +167,16 @@ def _env() -> dict:
 def node_command(name: str, *args: str) -> list[str]:
     """The command line that starts node ``name`` in a fresh interpreter."""
     return [sys.executable, "-m", "auv_excite.cli.middleware", "node", name, *args]
+
+
+def _process_arguments(process_noise) -> list[str]:
+    """The sim node's ``--process-noise`` and ``--process-cutoff`` (none when off)."""
+    if process_noise is None or not process_noise.active:
+        return []
+    if process_noise.std is not None:
+        raise AuvExciteError("trial process noise: give it as a ratio, not as a force std")
+    return ["--process-noise", repr(float(process_noise.ratio)),
+            "--process-cutoff", repr(float(process_noise.cutoff))]  # fmt: skip
 
 
 def _assignments(flag: str, table) -> list[str]:
@@ -264,6 +279,7 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             "--rate-factor", repr(spec.rate_factor), "--true-params", spec.true_params,
             "--seed", str(spec.seed), "--key-vehicle", key_vehicle,
             "--sigma", ",".join(f"{k}={v!r}" for k, v in sigma.items()), "-v",
+            *_process_arguments(spec.process_noise),
             *_assignments("--sensor-bias", spec.sensor_bias),
             *_assignments("--initial-state", spec.initial_state),
             *_zenoh_args(z_sim),
