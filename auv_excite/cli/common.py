@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -33,6 +34,7 @@ from auv_excite.models.nuisances import Nuisances
 __all__ = [
     "add_nuisance_arguments",
     "add_sea_arguments",
+    "current_from_args",
     "nuisances_from_args",
     "ArgumentParser",
     "HelpFormatter",
@@ -220,6 +222,7 @@ def setup_logging(verbose: bool = False) -> None:
 def add_sea_arguments(parser: argparse.ArgumentParser) -> None:
     """``--sensor-bias OUT=VALUE`` and ``--initial-state STATE=VALUE``: the simulated
     vehicle's sensor offsets and start (the truth, not what a fit assumes)."""
+    _add_current_argument(parser)
     parser.add_argument(
         "--sensor-bias", action="append", default=None, metavar="OUT=VALUE",
         help="constant offset of an output's sensor [output units, SI], e.g. vdot=0.004",
@@ -228,6 +231,50 @@ def add_sea_arguments(parser: argparse.ArgumentParser) -> None:
         "--initial-state", action="append", default=None, metavar="STATE=VALUE",
         help="where the vehicle starts [SI], e.g. v=0.15; default rest (6-DOF: trim)",
     )  # fmt: skip
+
+
+def _add_current_argument(parser: argparse.ArgumentParser) -> None:
+    """``--current N,E,D | SPEED@DIRdeg | SPEED``: the simulated vehicle's ocean current."""
+    parser.add_argument(
+        "--current", default=None, metavar="N,E,D|SPEED@DIRdeg|SPEED",
+        help="constant ocean current [m/s]: NED components, a horizontal speed flowing toward "
+        "DIR degrees clockwise from north (0.3@90deg), or a speed across the start heading "
+        "(0.3 = 0.3@90deg; the sway model sees the east component); default still water",
+    )  # fmt: skip
+
+
+def current_from_args(args: argparse.Namespace) -> tuple[float, float, float] | None:
+    """The NED current [m/s] of ``--current`` (None when not given); degrees only here.
+
+    Examples
+    --------
+    >>> current_from_args(argparse.Namespace(current="0.3@90deg"))[1]
+    0.3
+    >>> current_from_args(argparse.Namespace(current="0.1,0.2,0"))
+    (0.1, 0.2, 0.0)
+    """
+    text = getattr(args, "current", None)
+    if text is None:
+        return None
+    text = str(text).strip()
+    speed, at, direction = text.partition("@")
+    try:
+        if at:
+            deg = direction.strip().removesuffix("deg").strip()
+            s, d = float(speed), math.radians(float(deg))
+            ned = (s * math.cos(d), s * math.sin(d), 0.0)
+        else:
+            parts = [float(p) for p in text.split(",")]
+            if len(parts) not in (1, 3):
+                raise ValueError
+            ned = (0.0, parts[0], 0.0) if len(parts) == 1 else tuple(parts)
+    except ValueError:
+        raise AuvExciteError(
+            f"--current: {text!r} is not N,E,D, SPEED@DIRdeg or SPEED (numbers, m/s and degrees)"
+        ) from None
+    if not all(math.isfinite(c) for c in ned):
+        raise AuvExciteError(f"--current: {text!r} must be finite numbers")
+    return tuple(float(c) for c in ned)
 
 
 def add_nuisance_arguments(parser: argparse.ArgumentParser) -> None:
@@ -242,6 +289,13 @@ def add_nuisance_arguments(parser: argparse.ArgumentParser) -> None:
         "--initial", action="append", default=None, metavar="STATE[=VALUE|measured]",
         help="estimate the initial state (STATE), take it from its output's first sample "
         "(STATE=measured) or give it (STATE=VALUE) [SI]; repeat or comma-separate",
+    )  # fmt: skip
+    parser.add_argument(
+        "--current-estimate", action="append", default=None, nargs="?", const="all",
+        metavar="COMP[=VALUE]",
+        help="estimate the ocean current's component (COMP: v for sway, N, E, D for 6-DOF; "
+        "no value or 'all': every one) with the derivatives, or give it (COMP=VALUE) [m/s]; "
+        "needs an output of velocity over ground",
     )  # fmt: skip
 
 
@@ -268,8 +322,11 @@ def _choices(items, what: str, words: tuple[str, ...]) -> dict:
 
 
 def nuisances_from_args(args: argparse.Namespace) -> Nuisances | None:
-    """The :class:`~auv_excite.models.nuisances.Nuisances` of ``--bias`` and ``--initial``
-    (None when neither is given)."""
+    """The :class:`~auv_excite.models.nuisances.Nuisances` of ``--bias``, ``--initial`` and
+    ``--current-estimate`` (None when none is given)."""
     bias = _choices(getattr(args, "bias", None), "--bias", ())
     initial = _choices(getattr(args, "initial", None), "--initial", ("measured",))
-    return Nuisances(bias=bias, initial=initial) if bias or initial else None
+    current = _choices(getattr(args, "current_estimate", None), "--current-estimate", ())
+    if not (bias or initial or current):
+        return None
+    return Nuisances(bias=bias, initial=initial, current=current)

@@ -13,6 +13,7 @@ from auv_excite.cli.common import (
     add_quiet_argument,
     add_sea_arguments,
     check_json,
+    current_from_args,
     emit_result,
     nuisances_from_args,
 )
@@ -111,8 +112,11 @@ def run_estimate_cli(args) -> int:
             raise EstimationError("give either a MEASUREMENT file or --synthetic SEED, not both")
         sea_bias = parse_assignments(args.sensor_bias, "--sensor-bias")
         sea_start = parse_assignments(args.initial_state, "--initial-state")
-        if (sea_bias or sea_start) and args.synthetic is None:
-            raise EstimationError("--sensor-bias and --initial-state shape --synthetic data only")
+        sea_current = current_from_args(args)
+        if (sea_bias or sea_start or sea_current) and args.synthetic is None:
+            raise EstimationError(
+                "--sensor-bias, --initial-state and --current shape --synthetic data only"
+            )
         if args.synthetic is not None:
             x0 = np.asarray(model.x0, dtype=float).copy()
             for name, value in sea_start.items():
@@ -128,7 +132,7 @@ def run_estimate_cli(args) -> int:
                     f"--sensor-bias {bad}: the {model.kind} model's outputs are "
                     f"{list(model.output_names)}"
                 )
-            y = simulate(model, u, dt, x0=x0).y
+            y = simulate(model, u, dt, x0=x0, current=sea_current).y
             sigma_true = NoiseModel(snr=args.snr).sigma(y)
             bias = np.array([sea_bias.get(o, 0.0) for o in model.output_names])
             z = add_noise(y, sigma_true, args.synthetic) + bias

@@ -18,6 +18,7 @@ from auv_excite.cli.common import (
     add_quiet_argument,
     add_sea_arguments,
     check_json,
+    current_from_args,
     emit_result,
     nuisances_from_args,
     show_progress,
@@ -115,6 +116,7 @@ def run_evaluate_cli(args) -> int:
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias") or None,
             initial_state=parse_assignments(args.initial_state, "--initial-state") or None,
             nuisances=nuisances_from_args(args),
+            current=current_from_args(args),
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")

@@ -21,6 +21,7 @@ from auv_excite.cli.common import (
     ArgumentParser,
     add_nuisance_arguments,
     add_sea_arguments,
+    current_from_args,
     nuisances_from_args,
     parse_args,
     setup_logging,
@@ -198,6 +199,7 @@ def _sim_config(args):
         max_ticks=args.max_ticks, command_timeout=args.command_timeout,
         sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
         initial_state=parse_assignments(args.initial_state, "--initial-state"),
+        current=current_from_args(args),
     )  # fmt: skip
 
 

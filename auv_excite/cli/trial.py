@@ -14,6 +14,7 @@ from auv_excite.cli.common import (
     add_quiet_argument,
     add_sea_arguments,
     check_json,
+    current_from_args,
     emit_result,
     nuisances_from_args,
 )
@@ -106,7 +107,7 @@ def run_trial(args: argparse.Namespace) -> int:
             rrd=not args.no_rrd, timeout=args.timeout, foxglove=args.foxglove,
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
             initial_state=parse_assignments(args.initial_state, "--initial-state"),
-            nuisances=nuisances_from_args(args),
+            nuisances=nuisances_from_args(args), current=current_from_args(args),
         )  # fmt: skip
         outcome = launch_trial(spec, stop)
     except AuvExciteError as exc:

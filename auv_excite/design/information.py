@@ -247,7 +247,7 @@ def analyse(
     sigma : array_like [ny], optional
         Absolute noise standard deviation per channel [SI]; overrides ``noise``.
     nuisances : Nuisances, optional
-        Output biases and initial states the estimator will estimate too: the result is
+        Output biases, initial states and a current the estimator will estimate too: the result is
         then the derivatives' information with them marginalised (the Schur complement of
         :func:`~auv_excite.models.nuisances.marginal_information`), so its CRLB is the one
         a fit that estimates them attains.

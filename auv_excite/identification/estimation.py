@@ -22,8 +22,9 @@ With ``estimate_noise=True`` (or no ``sigma``), R is estimated from the residual
 SIDPAC's ``oe`` (relaxation): fit with the current σ, set ``σ_c`` to the RMS residual of
 channel c, and fit again until σ changes by less than ``noise_rtol``.
 
-With ``nuisances`` (:class:`~auv_excite.models.nuisances.Nuisances`), output biases
-and initial states are estimated jointly with θ (Jategaonkar 2015, §4.13–4.14), and the
+With ``nuisances`` (:class:`~auv_excite.models.nuisances.Nuisances`), output biases,
+initial states and an ocean current are estimated jointly with θ (Jategaonkar 2015,
+§4.13–4.14; Fossen 2011, §10.3 for the current), and the
 derivatives' CRLB is that of the joint information (the Schur complement of the
 nuisances). Without them the fit is the plain one above, number for number.
 """
@@ -315,7 +316,8 @@ class _Problem:
 
 
 class _NuisanceProblem(_Problem):
-    """:class:`_Problem` of the vector (θ, estimated initial states, estimated biases)."""
+    """:class:`_Problem` of the vector (θ, estimated initial states, estimated current
+    components, estimated biases)."""
 
     def __init__(self, model, u, z, dt, scale, substeps, nuisances: Nuisances):
         super().__init__(model, u, z, dt, scale, substeps)
@@ -327,17 +329,25 @@ class _NuisanceProblem(_Problem):
                        nuisances.estimated_biases(model)]  # fmt: skip
         self.x0 = nuisances.initial_state(model, z)
         self.known_bias = nuisances.known_bias(model)
+        self.current = nuisances.known_current(model)
+        self.cwhere = [list(model.current_components).index(c) for c in
+                       nuisances.estimated_current(model)]  # fmt: skip
 
     def evaluate(self, phi):
         key = phi.tobytes()
         if key != self._key:
-            p, k0 = self.p, self.k0
+            p, k0, kc = self.p, self.k0, len(self.cwhere)
             x0 = self.x0.copy()
             x0[self.where] = phi[p : p + k0]
+            current = None
+            if self.current is not None:
+                current = self.current.copy()
+                current[self.cwhere] = phi[p + k0 : p + k0 + kc]
             y, S = nuisance_sensitivities(self.model, self.u, self.dt, phi[:p], x0,
-                                          self.nuisances, substeps=self.substeps)  # fmt: skip
+                                          self.nuisances, substeps=self.substeps,
+                                          current=current)  # fmt: skip
             bias = self.known_bias.copy()
-            bias[self.biased] += phi[p + k0 :]
+            bias[self.biased] += phi[p + k0 + kc :]
             value = (y + bias, S)
             self._key, self._value = key, value
             self._ykey, self._y = key, value[0]
@@ -428,8 +438,8 @@ def estimate(
     substeps : int
         RK4 steps per sample period of the simulated model.
     nuisances : Nuisances, optional
-        Output biases and initial states estimated (or known) with θ; default none (the
-        data start from ``model.x0`` and have no bias).
+        Output biases, initial states and an ocean current estimated (or known) with θ;
+        default none (the data start from ``model.x0``, have no bias and no current).
 
     Returns
     -------
@@ -466,7 +476,7 @@ def estimate(
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
     p = model.n_parameters
     names = ()
-    if nuisances is None or not (nuisances.bias or nuisances.initial):
+    if nuisances is None or not (nuisances.bias or nuisances.initial or nuisances.current):
         prob = _Problem(model, u, z, dt, scale, substeps)
         start = theta0
     else:
@@ -478,7 +488,7 @@ def estimate(
                 f"nuisances; at least {2 * (p + len(names))} are needed"
             )
         start = np.concatenate([theta0, nuisances.start(model, z)])
-        k0 = len(nuisances.estimated_states(model))
+        k0 = len(nuisances.estimated_states(model)) + len(nuisances.estimated_current(model))
         z_rms = _rms(z)
         n_scale = [max(abs(v), 1.0) for v in start[p : p + k0]] + [
             z_rms[list(model.output_names).index(o)] or 1.0

@@ -35,11 +35,12 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from auv_excite.core.documents import excerpt, is_number, lookup
-from auv_excite.core.errors import AuvExciteError
+from auv_excite.core.errors import AuvExciteError, ModelError
 from auv_excite.core.jaxtools import jnp
 from auv_excite.core.progress import progress_bar
 from auv_excite.identification.estimation import _crlb, estimate
 from auv_excite.models import build_model
+from auv_excite.models.current import current_components
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.nuisances import Nuisances, nuisance_sensitivities
 from auv_excite.models.sensitivity import output_sensitivities
@@ -281,6 +282,10 @@ class MonteCarloConfig:
     initial_state : mapping state name -> float, optional
         Where the vehicle starts [SI] (a start away from rest or trim); default the
         model's ``x0``.
+    current : sequence of float, optional
+        A constant ocean current the vehicle moves in [m/s]: NED (N, E, D), or one value
+        per component of the model's ``current_components`` (the sway model's: ``v``,
+        across its heading); default still water (:mod:`auv_excite.models.current`).
     nuisances : Nuisances, optional
         What the estimator estimates besides θ
         (:class:`~auv_excite.models.nuisances.Nuisances`); the true CRLB is then the joint
@@ -300,6 +305,7 @@ class MonteCarloConfig:
     sensor_bias: Mapping[str, float] | None = None
     initial_state: Mapping[str, float] | None = None
     nuisances: Nuisances | None = None
+    current: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if isinstance(self.runs, bool) or not isinstance(self.runs, (int, np.integer)):
@@ -337,6 +343,8 @@ class MonteCarloConfig:
             object.__setattr__(self, what, {str(k): float(v) for k, v in table.items()})
         if self.nuisances is not None and not isinstance(self.nuisances, Nuisances):
             raise EvaluationError(f"nuisances: expected a Nuisances, got {self.nuisances!r}")
+        if self.current is not None:
+            object.__setattr__(self, "current", _check_current(self.current))
 
     def check_names(self, model) -> None:
         """Refuse a biased output or a start state the model does not have."""
@@ -351,6 +359,11 @@ class MonteCarloConfig:
                 )
         if self.nuisances is not None:
             self.nuisances.check(model)
+        if self.current is not None:
+            try:
+                current_components(model, self.current)
+            except ModelError as exc:
+                raise EvaluationError(str(exc)) from None
 
     def bounds_for(self, kind: str, output_names, given=None) -> dict[str, tuple[float, float]]:
         """The output constraints: this config's, else ``given`` (the experiment's), else
@@ -543,15 +556,33 @@ def _crlb_at(model, S, sigma) -> np.ndarray:
     return _crlb(J, scale)[1]
 
 
+def _check_current(current) -> tuple[float, ...]:
+    """A current of finite numbers [m/s] (the model checks how many, in ``check_names``)."""
+    try:
+        values = tuple(float(c) for c in current)
+    except (TypeError, ValueError):
+        values = ()
+    if not values or not all(math.isfinite(c) for c in values):
+        raise EvaluationError(
+            f"current: expected finite numbers [m/s], NED (N, E, D) or one per component of "
+            f"the model's current, got {current!r}"
+        )
+    return values
+
+
 def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
     """Noise-free outputs from the configured start, their sensitivities to θ and to the
     nuisances the fit estimates (bias columns one-hot), and the sensor biases [per output]."""
     x0 = np.asarray(model.x0, dtype=float).copy()
     for name, value in (config.initial_state or {}).items():
         x0[list(model.state_names).index(name)] = value
+    nuisances = config.nuisances or Nuisances()
+    current = config.current
+    if current is not None:  # the truth's, with what the fit knows of it replaced
+        current = current_components(model, current)
     y, S = nuisance_sensitivities(model, experiment.u, experiment.dt, theta_true, x0,
-                                  config.nuisances or Nuisances(),
-                                  substeps=experiment.substeps)  # fmt: skip
+                                  nuisances, substeps=experiment.substeps,
+                                  current=current)  # fmt: skip
     bias = np.array([(config.sensor_bias or {}).get(o, 0.0) for o in model.output_names])
     return y, S, bias
 
@@ -572,7 +603,7 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         lo, hi = model.prior_bounds()
         theta0 = rng.uniform(lo, hi)
     checked, kept = False, None
-    sea = config.sensor_bias or config.initial_state or config.nuisances
+    sea = config.sensor_bias or config.initial_state or config.nuisances or config.current
     try:
         if sea:
             y, S, bias = _sea_truth(experiment, model, config, theta_true)

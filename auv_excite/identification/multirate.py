@@ -42,6 +42,7 @@ from auv_excite.identification.estimation import (  # the same LM residual conve
     EstimationResult,
     fit_problem,
 )
+from auv_excite.models.sensitivity import with_jacobian
 from auv_excite.models.simulation import _compiled, rk4_step
 
 __all__ = [
@@ -297,16 +298,7 @@ def _trajectory(model):
 def _functions(model):
     def build():
         traj = _trajectory(model)
-
-        def with_sens(theta, *args):
-            def f(th):
-                y = traj(th, *args)
-                return y, y
-
-            S, y = jax.jacfwd(f, has_aux=True)(theta)
-            return y, S
-
-        return jax.jit(traj), jax.jit(with_sens)
+        return jax.jit(traj), jax.jit(with_jacobian(traj))
 
     return _compiled(model, ("multirate",), build)
 

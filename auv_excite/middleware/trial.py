@@ -91,6 +91,9 @@ class TrialSpec:
     sensor_bias, initial_state : mapping of str to float
         The simulated vehicle's sensor offsets per output [output units] and its start
         [SI] (sea effects; default none, rest).
+    current : tuple of float or None
+        The simulated vehicle's constant ocean current, NED [m/s] (or the model's
+        components); None: still water.
     nuisances : Nuisances or None
         What the identifier estimates (or knows) besides the derivatives.
     foxglove : str or None
@@ -115,6 +118,7 @@ class TrialSpec:
     initial_state: Mapping[str, float] = field(default_factory=dict)
     nuisances: Nuisances | None = None
     foxglove: str | None = None
+    current: tuple | None = None
 
     def __post_init__(self) -> None:
         def positive(name, allow_zero=False):
@@ -135,6 +139,13 @@ class TrialSpec:
             raise AuvExciteError(f"trial seed: expected an integer >= 0, got {self.seed!r}")
         if self.trial_id is not None:
             check_trial_id(self.trial_id, "trial --trial-id")
+        if self.current is not None:
+            values = tuple(self.current) if isinstance(self.current, (tuple, list)) else ()
+            if len(values) not in (1, 3) or not all(map(is_finite_number, values)):
+                raise AuvExciteError(
+                    f"trial current: expected NED (N, E, D) or one sway value, finite numbers "
+                    f"[m/s], got {self.current!r}"
+                )
 
 
 @dataclass
@@ -266,6 +277,8 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             "--sigma", ",".join(f"{k}={v!r}" for k, v in sigma.items()), "-v",
             *_assignments("--sensor-bias", spec.sensor_bias),
             *_assignments("--initial-state", spec.initial_state),
+            *(["--current", ",".join(repr(float(c)) for c in spec.current)]
+              if spec.current is not None else []),
             *_zenoh_args(z_sim),
         ),
         "player": node_command(

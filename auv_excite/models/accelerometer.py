@@ -19,6 +19,7 @@ import numpy as np
 
 from auv_excite.core.errors import ModelError
 from auv_excite.core.jaxtools import jnp
+from auv_excite.models.current import split_current
 from auv_excite.models.sixdof import SixDofModel
 
 __all__ = ["SPECIFIC_FORCE_OUTPUTS", "SixDofAccelerometerModel"]
@@ -52,7 +53,7 @@ class SixDofAccelerometerModel(SixDofModel):
         object.__setattr__(self, "imu_position", tuple(float(c) for c in r))
 
     def _observe(self, x, uact, aux):
-        P = aux[0]
+        P = split_current(aux)[0][0]
         k = 3 if self.position else 0
         phi, theta = x[k], x[k + 1]
         rates = self._rhs(x, uact, aux)

@@ -22,6 +22,7 @@ import numpy as np
 from auv_excite.core.documents import excerpt
 from auv_excite.core.errors import ModelError
 from auv_excite.core.jaxtools import jnp
+from auv_excite.models.current import InCurrent
 from auv_excite.models.vehicle import Vehicle
 
 __all__ = ["Model"]
@@ -56,6 +57,10 @@ class Model:
     output_units: ClassVar[tuple[str, ...]] = ()
     all_channels: ClassVar[tuple[str, ...]] = ()
     channel_units: ClassVar[dict] = {}
+    #: Components of an ocean current the model moves in (:mod:`auv_excite.models.current`).
+    current_components: ClassVar[tuple[str, ...]] = ()
+    #: Outputs that measure velocity over ground (a DVL), which a current needs to be seen.
+    ground_velocity_outputs: ClassVar[tuple[str, ...]] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(self.channels))
@@ -173,20 +178,31 @@ class Model:
     def x0(self) -> np.ndarray:
         raise NotImplementedError
 
-    def prepare(self, theta):
+    def prepare(self, theta, current=None):
         """Per-parameter-set work done once (traced): returns the ``aux`` of :meth:`rhs`.
+
+        With ``current`` [k] (the model's :attr:`current_components`, m/s; traced or not)
+        the ``aux`` is an :class:`~auv_excite.models.current.InCurrent` and the dynamics
+        are those in that constant current; without it, those in still water.
 
         Raises :class:`~auv_excite.core.errors.ModelError` where the vehicle's values leave the
         floating-point range in this work (``U ** 2`` of ``U = 1e300``, a zero divisor).
         """
         try:
-            return self._prepare(self.full_parameters(theta))
+            aux = self._prepare(self.full_parameters(theta))
         except ArithmeticError as exc:  # Python floats raise where arrays give inf
             raise ModelError(
                 f"the {self.kind} model of vehicle {excerpt(self.vehicle.name)}: its parameter "
                 f"values leave the floating-point range ({type(exc).__name__}: {exc}); give "
                 "values of physical size"
             ) from None
+        if current is None:
+            return aux
+        return InCurrent(aux, jnp.asarray(current, dtype=float))
+
+    def current_from_ned(self, ned) -> np.ndarray:
+        """A NED current (N, E, D) [m/s] in the model's :attr:`current_components`."""
+        raise ModelError(f"the {self.kind} model has no ocean current")
 
     def rhs(self, x, u, aux):
         """State derivative ẋ for input ``u`` of the model's channels (traced)."""
@@ -196,13 +212,13 @@ class Model:
         """Outputs y (traced)."""
         return self._observe(x, self._expand(u), aux)
 
-    def dynamics(self, x, u, theta):
-        """ẋ = f(x, u, θ) (traced; one sample)."""
-        return self.rhs(x, u, self.prepare(theta))
+    def dynamics(self, x, u, theta, current=None):
+        """ẋ = f(x, u, θ) (traced; one sample), in ``current`` [m/s] if given."""
+        return self.rhs(x, u, self.prepare(theta, current))
 
-    def outputs(self, x, u, theta):
-        """y = g(x, u, θ) (traced; one sample)."""
-        return self.observe(x, u, self.prepare(theta))
+    def outputs(self, x, u, theta, current=None):
+        """y = g(x, u, θ) (traced; one sample), in ``current`` [m/s] if given."""
+        return self.observe(x, u, self.prepare(theta, current))
 
     def describe(self) -> str:
         return (

@@ -36,6 +36,7 @@ from auv_excite.models.simulation import (
 )
 
 __all__ = [
+    "with_jacobian",
     "gram_function",
     "initial_state_sensitivities",
     "output_gram",
@@ -96,8 +97,9 @@ def output_sensitivities(
 
 
 def initial_state_sensitivities(
-    model: Model, u, dt: float, theta=None, x0=None, *, states=(), substeps: int = 1
-):
+    model: Model, u, dt: float, theta=None, x0=None, *, states=(), substeps: int = 1,
+    current=None, current_estimated=(),
+):  # fmt: skip
     """Exact output sensitivities to the identified parameters and to chosen initial states.
 
     The sensitivities of the output-error method with initial conditions among the unknowns
@@ -119,13 +121,19 @@ def initial_state_sensitivities(
         The initial states differentiated (names of ``model.state_names``).
     substeps : int
         RK4 steps per sample period.
+    current : array_like [k], optional
+        A constant ocean current in the model's ``current_components`` [m/s]; default
+        none (still water, the function without a current argument).
+    current_estimated : sequence of str
+        The components of ``current`` differentiated (its columns follow the states').
 
     Returns
     -------
     y : ndarray [N, ny]
         Noise-free outputs from ``x0`` [SI].
-    S : ndarray [N, ny, p + len(states)]
-        ∂y/∂θ, then ∂y/∂x_0 of ``states`` [output unit / parameter or state unit].
+    S : ndarray [N, ny, p + len(states) + len(current_estimated)]
+        ∂y/∂θ, then ∂y/∂x_0 of ``states``, then ∂y/∂V_c of ``current_estimated``
+        [output unit / parameter, state or current unit].
 
     Examples
     --------
@@ -152,31 +160,72 @@ def initial_state_sensitivities(
         traj = trajectory_function(model, dt, substeps)
         where = np.array(idx, dtype=int)
 
-        def one(phi, u, x0):
-            def f(phi):
-                y = traj(phi[:p], u, x0.at[where].set(phi[p:]))[1]
-                return y, y
+        def outputs(phi, u, x0):
+            return traj(phi[:p], u, x0.at[where].set(phi[p:]))[1]
 
-            S, y = jax.jacfwd(f, has_aux=True)(phi)
-            return y, S
+        return jax.jit(with_jacobian(outputs))
 
-        return jax.jit(one)
-
+    if current is not None or current_estimated:
+        return _current_sensitivities(model, u, dt, theta, x0, idx, substeps, current,
+                                      current_estimated)  # fmt: skip
     fn = _compiled(model, ("sens-x0", dt, substeps, idx), build)
     phi = np.concatenate([theta, x0[list(idx)]])
     y, S = fn(jnp.asarray(phi), jnp.asarray(np.asarray(u, dtype=float)), jnp.asarray(x0))
     return np.asarray(y), np.asarray(S)
 
 
+def with_jacobian(outputs):
+    """``(phi, *args) -> (y, ∂y/∂phi)`` of a traced ``outputs(phi, *args)``: the outputs
+    and their exact Jacobian in the first argument (forward mode), to be jitted."""
+
+    def one(phi, *args):
+        def f(phi):
+            y = outputs(phi, *args)
+            return y, y
+
+        S, y = jax.jacfwd(f, has_aux=True)(phi)
+        return y, S
+
+    return one
+
+
+def _current_sensitivities(model, u, dt, theta, x0, idx, substeps, current, estimated):
+    """:func:`initial_state_sensitivities` in a current, with ∂y/∂V_c of ``estimated``."""
+    names = list(model.current_components)
+    cidx = tuple(_index(names, estimated, "current components", f"the {model.kind} model's"))
+    c = np.zeros(len(names)) if current is None else np.asarray(current, dtype=float)
+    if c.shape != (len(names),):
+        raise ValueError(f"current: expected shape [{len(names)}] ({names}), got {c.shape}")
+    p, k = model.n_parameters, len(idx)
+
+    def build():
+        traj = trajectory_function(model, dt, substeps)
+        where, cwhere = np.array(idx, dtype=int), np.array(cidx, dtype=int)
+
+        def outputs(phi, u, x0, c):
+            xs = x0.at[where].set(phi[p : p + k])
+            return traj(phi[:p], u, xs, c.at[cwhere].set(phi[p + k :]))[1]
+
+        return jax.jit(with_jacobian(outputs))
+
+    fn = _compiled(model, ("sens-x0-current", dt, substeps, idx, cidx), build)
+    phi = np.concatenate([theta, x0[list(idx)], c[list(cidx)]])
+    y, S = fn(jnp.asarray(phi), jnp.asarray(np.asarray(u, dtype=float)), jnp.asarray(x0),
+              jnp.asarray(c))  # fmt: skip
+    return np.asarray(y), np.asarray(S)
+
+
 def _state_index(model: Model, states) -> list[int]:
-    names = list(model.state_names)
-    bad = [s for s in states if s not in names]
-    if bad or len(set(states)) != len(states):
-        raise ValueError(
-            f"initial states {list(states)}: choose distinct names of the {model.kind} "
-            f"model's states {names}"
-        )
-    return [names.index(s) for s in states]
+    return _index(list(model.state_names), states, "initial states", f"the {model.kind} "
+                  "model's states")  # fmt: skip
+
+
+def _index(names: list, chosen, label: str, what: str) -> list[int]:
+    """Positions of ``chosen`` in ``names``; distinct names of ``names`` or a ValueError."""
+    bad = [s for s in chosen if s not in names]
+    if bad or len(set(chosen)) != len(chosen):
+        raise ValueError(f"{label} {list(chosen)}: choose distinct names of {what} {names}")
+    return [names.index(s) for s in chosen]
 
 
 def output_gram(

@@ -25,6 +25,7 @@ import numpy as np
 from auv_excite.core.errors import ModelError
 from auv_excite.core.jaxtools import fenced, jax, jnp
 from auv_excite.models import Model
+from auv_excite.models.current import current_components
 
 __all__ = ["Trajectory", "simulate", "make_stepper", "rk4_step", "broadcast_batch"]
 
@@ -45,7 +46,9 @@ def trajectory_function(model: Model, dt: float, substeps: int = 1, *, reduce=No
     """The traced map (theta [p], u [N, m]) -> (x [N, n], y [N, ny]) of one trajectory.
 
     The trajectory starts from ``model.x0``; an optional third argument ``x0`` [n]
-    starts it elsewhere. The step is traced with :func:`auv_excite.core.jaxtools.fenced` (the
+    starts it elsewhere, and an optional fourth, ``current`` [k], runs it in that constant
+    ocean current (:mod:`auv_excite.models.current`). The step is traced with
+    :func:`auv_excite.core.jaxtools.fenced` (the
     models' fusion boundaries on: 20 % faster for the 6-DOF primal, 2× for its
     forward-mode sensitivities; the same numbers).
 
@@ -57,9 +60,9 @@ def trajectory_function(model: Model, dt: float, substeps: int = 1, *, reduce=No
     """
     default_x0 = jnp.asarray(model.x0, dtype=float)
 
-    def trajectory(theta, u, x0=None):
+    def trajectory(theta, u, x0=None, current=None):
         x0 = default_x0 if x0 is None else x0
-        aux = model.prepare(theta)
+        aux = model.prepare(theta, current)
 
         def rhs(x, ui):
             return model.rhs(x, ui, aux)
@@ -202,7 +205,9 @@ def _compiled(model: Model, key, build):
     return cache[key]
 
 
-def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1, x0=None) -> Trajectory:
+def simulate(
+    model: Model, u, dt: float, theta=None, *, substeps: int = 1, x0=None, current=None
+) -> Trajectory:
     """Simulate ``model`` from its initial state under the sampled input ``u``.
 
     Parameters
@@ -220,6 +225,10 @@ def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1, x0=No
     x0 : array_like [n], optional
         Initial state [SI] (order ``model.state_names``); default ``model.x0`` (rest
         or trim). The same for every member of a batch.
+    current : array_like [k] or [3], optional
+        A constant ocean current [m/s], in the model's ``current_components`` or NED
+        (:func:`~auv_excite.models.current.current_components`); default none (still water).
+        The same for every member of a batch.
 
     Examples
     --------
@@ -242,12 +251,21 @@ def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1, x0=No
             f"x0 must be a finite array of shape [{model.n_states}] "
             f"(states {list(model.state_names)}), got shape {x0.shape}"
         )
-    fn = _compiled(
-        model,
-        ("simulate", dt, substeps),
-        lambda: jax.jit(jax.vmap(trajectory_function(model, dt, substeps), (0, 0, None))),
-    )
-    xs, ys = fn(jnp.asarray(thb), jnp.asarray(ub), jnp.asarray(x0))
+    if current is None:
+        fn = _compiled(
+            model,
+            ("simulate", dt, substeps),
+            lambda: jax.jit(jax.vmap(trajectory_function(model, dt, substeps), (0, 0, None))),
+        )
+        xs, ys = fn(jnp.asarray(thb), jnp.asarray(ub), jnp.asarray(x0))
+    else:
+        fn = _compiled(
+            model,
+            ("simulate-current", dt, substeps),
+            lambda: jax.jit(jax.vmap(trajectory_function(model, dt, substeps), (0, 0, None, None))),
+        )
+        c = jnp.asarray(current_components(model, current))
+        xs, ys = fn(jnp.asarray(thb), jnp.asarray(ub), jnp.asarray(x0), c)
     xs, ys = np.asarray(xs), np.asarray(ys)
     t = dt * np.arange(ub.shape[1])
     if not batched:
@@ -255,13 +273,16 @@ def simulate(model: Model, u, dt: float, theta=None, *, substeps: int = 1, x0=No
     return Trajectory(t, xs, ys, np.array(ub))
 
 
-def make_stepper(model: Model, dt: float, *, substeps: int = 1):
+def make_stepper(model: Model, dt: float, *, substeps: int = 1, current=None):
     """A jitted single step ``step(x [n], u [m], theta [p]) -> (x_next [n], y [ny])``.
 
     For programs that advance the vehicle sample by sample (the simulator node, the
-    zigzag controller); numpy arrays in and out.
+    zigzag controller); numpy arrays in and out. With ``current`` [k] or [3] (m/s, as
+    :func:`simulate` takes it) every step is in that constant ocean current.
     """
     dt = _check_dt(dt)
+    if current is not None:
+        return _current_stepper(model, dt, substeps, current_components(model, current))
 
     def build():
         def step(x, u, theta):
@@ -279,3 +300,25 @@ def make_stepper(model: Model, dt: float, *, substeps: int = 1):
         return run
 
     return _compiled(model, ("stepper", dt, substeps), build)
+
+
+def _current_stepper(model: Model, dt: float, substeps: int, current: np.ndarray):
+    """:func:`make_stepper` in a constant current [k] (the current a traced argument)."""
+
+    def build():
+        def step(x, u, theta, c):
+            aux = model.prepare(theta, c)
+            y = model.observe(x, u, aux)
+            return rk4_step(lambda s, v: model.rhs(s, v, aux), x, u, dt, substeps), y
+
+        return jax.jit(step)
+
+    jitted = _compiled(model, ("stepper-current", dt, substeps), build)
+    c = jnp.asarray(current, float)
+
+    def run(x, u, theta=None):
+        th = model.theta_nominal if theta is None else theta
+        xn, y = jitted(jnp.asarray(x, float), jnp.asarray(u, float), jnp.asarray(th, float), c)
+        return np.asarray(xn), np.asarray(y)
+
+    return run

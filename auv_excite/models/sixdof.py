@@ -12,6 +12,12 @@ its trim value, a known input).
 restoring term with the wrong sign (Munk moment stabilising, bottom-heavy vehicle
 unstable). The standard signs of Fossen (2011) are used here, as in Prestero (2001);
 ``tests/test_models.py`` shows the Munk moment destabilising and the vehicle righting itself.
+
+In a constant NED current V_c (:mod:`auv_excite.models.current`, Fossen 2011 §10.3) the
+added-mass, Coriolis-of-added-mass, damping and fin terms use ν_r = ν − ν_c,
+ν_c = [R(Θ)ᵀ V_c; 0], the rigid-body terms ν, and M_A ν̇_c = M_A [−ω × v_c; 0] joins τ;
+the outputs stay ν over ground (a DVL) and the attitude. Fin lift uses the relative surge
+speed u_r (the flow over the fins).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import numpy as np
 from auv_excite.core.errors import ModelError
 from auv_excite.core.jaxtools import fence, jnp
 from auv_excite.models.base import Model
+from auv_excite.models.current import split_current
 
 __all__ = ["SixDofModel", "mass_matrices", "mass_matrices_rows", "skew"]
 
@@ -264,6 +271,18 @@ def euler_rates(trig, pqr):
     return (p + a * sth, cphi * q - sphi * r, a)
 
 
+def body_current(trig, psi, ned):
+    """v_c = R(Θ)ᵀ V_c: a NED current ``ned`` (3 scalars) [m/s] in the body frame."""
+    sphi, cphi, sth, cth = trig
+    cpsi, spsi = jnp.cos(psi), jnp.sin(psi)
+    Rt = (
+        (cpsi * cth, spsi * cth, -sth),
+        (-spsi * cphi + cpsi * sth * sphi, cpsi * cphi + sphi * sth * spsi, cth * sphi),
+        (spsi * sphi + cpsi * cphi * sth, -cpsi * sphi + sth * spsi * cphi, cth * cphi),
+    )
+    return _matvec(Rt, ned)
+
+
 def position_rates(trig, psi, uvw):
     """ṗ = R(Θ) v, the NED velocity of the body origin (Fossen 2011, Eq. 2.18)."""
     sphi, cphi, sth, cth = trig
@@ -281,6 +300,8 @@ class SixDofModel(Model):
     position: bool = False
 
     kind = "6dof"
+    current_components = ("N", "E", "D")
+    ground_velocity_outputs = ("u", "v", "w")
     output_names = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi")
     output_units = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "rad", "rad", "rad")
     all_channels = ("delta_rT", "delta_rB", "delta_sR", "delta_sL", "X_prop")
@@ -331,24 +352,35 @@ class SixDofModel(Model):
         x[self.state_names.index("u")] = self.vehicle.value("U")
         return x
 
+    def current_from_ned(self, ned) -> np.ndarray:
+        """The NED current itself [m/s] (the model's components are N, E, D)."""
+        return np.asarray(ned, dtype=float).copy()
+
     def _prepare(self, P):
         M, M_A = _mass_rows(P)
         return P, M_A, _spd_inverse(M)
 
     def _rhs(self, x, uact, aux):
-        P, MA, Minv = aux
+        (P, MA, Minv), current = split_current(aux)
         k = 3 if self.position else 0
         phi, theta, psi = x[k], x[k + 1], x[k + 2]
         nu = tuple(x[k + 3 + i] for i in range(6))
         trig = (jnp.sin(phi), jnp.cos(phi), jnp.sin(theta), jnp.cos(theta))
+        nu_r, extra = nu, (0.0,) * 6
+        if current is not None:  # Fossen 2011, §10.3: hydrodynamics on ν_r = ν − ν_c
+            vc = body_current(trig, psi, tuple(current[i] for i in range(3)))
+            nu_r = tuple(a - b for a, b in zip(nu[:3], vc)) + nu[3:]
+            vc_dot = tuple(_neg(e) for e in _cross(nu[3:], vc))
+            extra = _matvec(MA, (*vc_dot, 0.0, 0.0, 0.0))  # M_A ν̇_c
         terms = zip(
-            control_forces(nu, uact, P),
-            damping_forces(nu, P),
+            control_forces(nu_r, uact, P),
+            damping_forces(nu_r, P),
             coriolis_rigid_body(nu, P),
-            coriolis_added_mass(nu, MA),
+            coriolis_added_mass(nu_r, MA),
             restoring_forces(trig, P),
+            extra,
         )
-        tau = tuple(_sub(_add(c, d), _add(crb, ca, g)) for c, d, crb, ca, g in terms)
+        tau = tuple(_sub(_add(c, d, e), _add(crb, ca, g)) for c, d, crb, ca, g, e in terms)
         tau = fence(tau)  # computed once, not once per row of M⁻¹ τ (see _jax.fence)
         rates = (*euler_rates(trig, nu[3:]), *_matvec(Minv, tau))
         if self.position:

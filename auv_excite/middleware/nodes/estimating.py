@@ -211,10 +211,13 @@ def nuisances_metadata(nuisances: Nuisances | None) -> dict:
     """The MCAP metadata record (``identification``) that says which nuisances a log's
     identifier estimated or knew, so that a replay fits the same model."""
     n = nuisances or Nuisances()
-    return {
+    record = {
         "bias": json.dumps(n.bias, sort_keys=True),
         "initial": json.dumps(n.initial, sort_keys=True),
     }
+    if n.current:  # an ocean current (a record without the key: still water)
+        record["current"] = json.dumps(n.current, sort_keys=True)
+    return record
 
 
 def nuisances_from_metadata(record: dict | None) -> Nuisances | None:
@@ -223,13 +226,16 @@ def nuisances_from_metadata(record: dict | None) -> Nuisances | None:
     if not record:
         return None
     try:
-        bias, initial = (
+        bias, initial, current = (
             json.loads(record.get("bias", "{}")),
             json.loads(record.get("initial", "{}")),
+            json.loads(record.get("current", "{}")),
         )
     except ValueError as exc:
         raise AuvExciteError(f"the log's identification metadata is not JSON: {exc}") from None
-    return Nuisances(bias=bias, initial=initial) if bias or initial else None
+    if not (bias or initial or current):
+        return None
+    return Nuisances(bias=bias, initial=initial, current=current)
 
 
 def estimate_message(

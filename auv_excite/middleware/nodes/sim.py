@@ -111,6 +111,10 @@ class SimConfig:
     initial_state : dict of str to float
         Where the vehicle starts, at power-on and at every trial start [SI]; states not
         named start from the model's ``x0`` (rest, or trim for the 6-DOF model).
+    current : tuple of float or None
+        A constant ocean current the vehicle moves in [m/s]: NED (N, E, D) or one value per
+        component of the model's ``current_components`` (:mod:`auv_excite.models.current`);
+        the measured velocities are over ground. None: still water.
     """
 
     model: str = "sway"
@@ -130,6 +134,7 @@ class SimConfig:
     ring_size: int = 2048
     sensor_bias: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
+    current: tuple | None = None
 
     def __post_init__(self):
         if not (is_finite_number(self.command_timeout) and self.command_timeout > 0):
@@ -183,6 +188,15 @@ class SimConfig:
             bad = {n: v for n, v in table.items() if not is_finite_number(v)}
             if bad:
                 raise AuvExciteError(f"{what} values must be finite numbers, got {bad}")
+        if self.current is not None:
+            comps = MODEL_KINDS[self.model].current_components
+            values = tuple(self.current) if isinstance(self.current, (tuple, list)) else ()
+            if len(values) not in (3, len(comps)) or not all(map(is_finite_number, values)):
+                raise AuvExciteError(
+                    f"current must be {len(comps)} finite number(s) {list(comps)} or NED "
+                    f"(N, E, D) [m/s] for model {self.model!r}, got {self.current!r}"
+                )
+            self.current = tuple(float(c) for c in values)
 
 
 @dataclass
@@ -286,7 +300,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     x_start = np.array(model.x0, dtype=float)
     for name, value in config.initial_state.items():
         x_start[model.state_names.index(name)] = value
-    step = make_stepper(model, config.dt)
+    step = make_stepper(model, config.dt, current=config.current)
     step(model.x0, model.u0, theta)  # compile before going live
     gc.collect()
     gc.freeze()  # keep the long-lived JAX heap out of the collector's pauses

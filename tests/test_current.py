@@ -1,0 +1,208 @@
+"""A constant ocean current: the relative-velocity dynamics and the current as a nuisance.
+
+Still water is the current-free function number for number; a vehicle in a current moves
+through the water as it would in still water (the frame check of Fossen 2011, §10.3); the
+exact sensitivities to the current agree with central differences; the current is
+identifiable on the shipped sway design (finite CRLB) and refused where no output measures
+velocity over ground or where a DVL offset cannot be told from it; and a small Monte Carlo
+with sensor offsets, an unknown start and a 0.3 m/s current, estimated, has honest intervals.
+"""
+
+import argparse
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from auv_excite.cli.common import current_from_args, nuisances_from_args
+from auv_excite.core.errors import AuvExciteError, ModelError
+from auv_excite.identification.estimation import estimate
+from auv_excite.identification.evaluation import MonteCarloConfig, monte_carlo
+from auv_excite.models import build_model
+from auv_excite.models.current import current_components
+from auv_excite.models.nuisances import NuisanceError, Nuisances
+from auv_excite.models.sensitivity import initial_state_sensitivities
+from auv_excite.models.simulation import make_stepper, simulate
+from auv_excite.models.sixdof import body_current
+from auv_excite.signals.designs import robust_design
+from auv_excite.signals.profiles import load_profile
+
+SIGMA = np.array([1e-3, 3e-3])  # [m/s, m/s²]: about SNR 30 on the shipped sway design
+CURRENT = 0.3  # [m/s] across the heading
+SEA = {"sensor_bias": {"v": -0.002, "vdot": 0.004}, "initial_state": {"v": 0.15}}
+FIT = Nuisances(bias={"vdot": "estimate"}, initial={"v": "estimate"}, current="estimate")
+
+
+@pytest.fixture(scope="module")
+def sway():
+    profile = load_profile(robust_design("sway"))
+    return profile.build_model(), np.asarray(profile.u), profile.sample_period
+
+
+def _fins(n):
+    t = np.arange(n) * 0.05
+    return np.column_stack([0.1 * np.sin(0.7 * t + k) for k in range(4)])
+
+
+def test_still_water_is_the_current_free_function_number_for_number(sway, sixdof):
+    model, u, dt = sway
+    a = simulate(model, u, dt)
+    b = simulate(model, u, dt, current=[0.0])
+    np.testing.assert_allclose(b.y, a.y, rtol=0, atol=1e-12)
+    u6 = _fins(300)
+    a6 = simulate(sixdof, u6, 0.05)
+    b6 = simulate(sixdof, u6, 0.05, current=[0.0, 0.0, 0.0])
+    np.testing.assert_allclose(b6.y, a6.y, rtol=0, atol=1e-12)
+    _, S0 = initial_state_sensitivities(model, u, dt, states=["v"])
+    _, S1 = initial_state_sensitivities(model, u, dt, states=["v"], current=np.zeros(1))
+    np.testing.assert_allclose(S1, S0, rtol=0, atol=1e-12 * np.abs(S0).max())
+    z = a.y + np.random.default_rng(0).normal(0.0, SIGMA, a.y.shape)
+    plain = estimate(model, u, z, dt, sigma=SIGMA, nuisances=Nuisances(initial={"v": 0.0}))
+    known = estimate(model, u, z, dt, sigma=SIGMA,
+                     nuisances=Nuisances(initial={"v": 0.0}, current={"v": 0.0}))  # fmt: skip
+    np.testing.assert_allclose(known.theta, plain.theta, rtol=1e-12)
+    np.testing.assert_allclose(known.crlb_std, plain.crlb_std, rtol=1e-12)
+
+
+def test_in_a_current_the_vehicle_moves_through_the_water_as_in_still_water(sixdof):
+    # Galilean invariance: from ν(0) = trim + ν_c, the velocity relative to the water,
+    # ν − R(Θ)ᵀ V_c, and the attitude follow the still-water trajectory from trim (to the
+    # RK4 error of integrating ν rather than ν_r, ~1e-7 here, against a 0.3 m/s current).
+    ned = np.array([0.25, -0.2, 0.05])
+    u6 = _fins(300)
+    still = simulate(sixdof, u6, 0.05)
+    x0 = sixdof.x0.copy()
+    trig0 = (0.0, 1.0, 0.0, 1.0)
+    x0[3:6] += np.array([float(c) for c in body_current(trig0, 0.0, tuple(ned))])
+    moving = simulate(sixdof, u6, 0.05, x0=x0, current=ned)
+    phi, th, psi = moving.x[:, 0], moving.x[:, 1], moving.x[:, 2]
+    trig = (np.sin(phi), np.cos(phi), np.sin(th), np.cos(th))
+    vc = np.column_stack(body_current(trig, psi, tuple(ned)))
+    np.testing.assert_allclose(moving.x[:, :3], still.x[:, :3], atol=1e-6)
+    np.testing.assert_allclose(moving.x[:, 3:6] - vc, still.x[:, 3:6], atol=1e-6)
+    np.testing.assert_allclose(moving.x[:, 6:], still.x[:, 6:], atol=1e-6)
+    assert np.abs(moving.y[:, 1] - still.y[:, 1]).max() > 0.1  # the DVL sees the current
+
+
+def test_the_sway_model_drifts_with_the_current_and_the_stepper_agrees(sway):
+    model, u, dt = sway
+    still = simulate(model, u, dt)
+    moving = simulate(model, u, dt, x0=[CURRENT], current=[CURRENT])
+    np.testing.assert_allclose(moving.y[:, 0] - CURRENT, still.y[:, 0], atol=1e-12)
+    np.testing.assert_allclose(moving.y[:, 1], still.y[:, 1], atol=1e-12)
+    # NED: the sway model (heading north) sees the east component
+    east = simulate(model, u, dt, x0=[CURRENT], current=[0.4, CURRENT, 0.0])
+    np.testing.assert_array_equal(east.y, moving.y)
+    step = make_stepper(model, dt, current=[CURRENT])
+    x = np.array([CURRENT])
+    for k in range(50):
+        x, y = step(x, u[k])
+        np.testing.assert_allclose(y, moving.y[k], atol=1e-12)
+
+
+def test_current_sensitivities_agree_with_central_differences(sway, sixdof):
+    model, u, dt = sway
+    u = u[:400]
+    c, h = np.array([CURRENT]), 1e-6
+    y, S = initial_state_sensitivities(model, u, dt, x0=[0.1], states=["v"], current=c,
+                                       current_estimated=["v"])  # fmt: skip
+    np.testing.assert_allclose(y, simulate(model, u, dt, x0=[0.1], current=c).y, atol=1e-14)
+    fd = (simulate(model, u, dt, x0=[0.1], current=c + h).y
+          - simulate(model, u, dt, x0=[0.1], current=c - h).y) / (2 * h)  # fmt: skip
+    np.testing.assert_allclose(S[..., 4], fd, rtol=1e-6, atol=1e-8)
+    u6, ned = _fins(300), np.array([0.2, 0.3, 0.02])
+    few = build_model("6dof", identified=["Yv", "Nr"])  # few columns: a quick compile
+    _, S6 = initial_state_sensitivities(few, u6, 0.05, current=ned,
+                                        current_estimated=["N", "E", "D"])  # fmt: skip
+    p = few.n_parameters
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = h
+        fd = (simulate(sixdof, u6, 0.05, current=ned + e).y
+              - simulate(sixdof, u6, 0.05, current=ned - e).y) / (2 * h)  # fmt: skip
+        np.testing.assert_allclose(S6[..., p + j], fd, rtol=1e-5, atol=1e-8)
+
+
+def _sway_data(model, u, dt, seed):
+    y = simulate(model, u, dt, x0=[0.15], current=[CURRENT]).y
+    b = np.array([SEA["sensor_bias"][o] for o in model.output_names])
+    return y + b + np.random.default_rng(seed).normal(0.0, SIGMA, y.shape)
+
+
+@pytest.mark.parametrize(
+    "nuisances, names",
+    [
+        (Nuisances(current="estimate", initial={"v": 0.15}, bias={"v": -0.002, "vdot": 0.004}),
+         ["current_v"]),
+        (FIT, ["x0_v", "current_v", "bias_vdot"]),
+    ],
+)  # fmt: skip
+def test_the_current_is_identifiable_on_the_shipped_sway_design(sway, nuisances, names):
+    model, u, dt = sway
+    r = estimate(model, u, _sway_data(model, u, dt, 4), dt, sigma=SIGMA, nuisances=nuisances)
+    assert r.converged and list(r.nuisance_names) == names
+    assert np.all(np.isfinite(r.nuisance_crlb_std)) and np.all(r.nuisance_crlb_std > 0)
+    assert np.all(np.isfinite(r.crlb_std))
+    k = names.index("current_v")
+    # with v(0) estimated too the DVL offset joins the current (one unknown, see below)
+    truth = CURRENT + (SEA["sensor_bias"]["v"] if len(names) > 1 else 0.0)
+    assert abs(r.nuisances[k] - truth) < 4 * r.nuisance_crlb_std[k]
+    assert np.all(np.abs(r.theta - model.theta_nominal) < 4 * r.crlb_std)
+    doc = {d["name"]: d for d in r.to_dict()["nuisances"]}
+    assert doc["current_v"]["crlb_std"] == pytest.approx(r.nuisance_crlb_std[k])
+
+
+def test_a_current_no_output_can_see_is_refused(sway, sixdof):
+    model, u, dt = sway
+    z = _sway_data(model, u, dt, 5)
+    with pytest.raises(NuisanceError, match=r"\['v'\]: not identifiable from outputs \['vdot'\]"):
+        Nuisances(current="estimate").check(model, outputs=("vdot",))
+    with pytest.raises(NuisanceError, match="none of which measures velocity over ground"):
+        Nuisances(current={"N": "estimate"}).check(sixdof, outputs=("p", "q", "r", "phi"))
+    # v(0), the DVL offset and the current all estimated: the sway data see only their sum
+    both = Nuisances(bias={"v": "estimate"}, initial={"v": "estimate"}, current="estimate")
+    with pytest.raises(NuisanceError, match=r"'current_v'.*cannot be identified"):
+        estimate(model, u, z, dt, sigma=SIGMA, nuisances=both)
+    with pytest.raises(NuisanceError, match=r"current \['N'\].*components are \['v'\]"):
+        Nuisances(current={"N": "estimate"}).check(model)
+    with pytest.raises(NuisanceError, match="expected a finite number"):
+        Nuisances(current={"v": "fast"})
+
+
+def test_the_command_line_current_is_ned_with_degrees_only_at_the_edge(sway):
+    model = sway[0]
+    ns = argparse.Namespace
+    assert current_from_args(ns(current=None)) is None
+    np.testing.assert_allclose(current_from_args(ns(current="0.3@45deg")),
+                               [0.3 / np.sqrt(2), 0.3 / np.sqrt(2), 0.0])  # fmt: skip
+    assert current_from_args(ns(current="0.3")) == (0.0, 0.3, 0.0)
+    assert current_components(model, current_from_args(ns(current="0.3@90"))) == pytest.approx(
+        [0.3]
+    )
+    for bad in ("0.3@north", "1,2", "nan,0,0"):
+        with pytest.raises(AuvExciteError, match="--current"):
+            current_from_args(ns(current=bad))
+    with pytest.raises(ModelError, match="expected 1 finite number"):
+        current_components(model, [0.1, 0.2])
+    n = nuisances_from_args(ns(bias=None, initial=["v"], current_estimate=["all"]))
+    assert n.names(model) == ("x0_v", "current_v")
+    assert n.arguments() == ["--initial", "v", "--current-estimate", "all"]
+
+
+def test_monte_carlo_with_a_current_estimated_has_honest_intervals():
+    # 120 runs of the shipped sway design with DVL and IMU offsets, v(0) = 0.15 m/s and a
+    # 0.3 m/s current: std/CRLB within ±25 % and 95 % coverage within 3 binomial standard
+    # errors (studies/sway_nuisances.py gives the 500-run campaign); the plain fit on the
+    # same data misses the truth by many times its bound.
+    runs = 100
+    config = MonteCarloConfig(runs=runs, seed=11, current=(CURRENT,), nuisances=FIT, **SEA)
+    plain = MonteCarloConfig(runs=10, seed=11, current=(CURRENT,), **SEA)
+    with ThreadPoolExecutor(1) as ex:
+        fit = monte_carlo(str(robust_design("sway")), config, executor=ex, progress=False)
+        bad = monte_carlo(str(robust_design("sway")), plain, executor=ex, progress=False)
+    assert fit.converged == runs
+    band = 3 * np.sqrt(0.95 * 0.05 / runs)
+    for p in fit.parameters:
+        assert abs(p.std_over_crlb - 1) <= 0.25, (p.name, p.std_over_crlb)
+        assert abs(p.coverage_95 - 0.95) <= band, (p.name, p.coverage_95)
+    assert all(abs(p.error_mean) > 100 * p.crlb_std for p in bad.parameters)
