@@ -8,7 +8,17 @@ table of the mean error / CRLB, std / CRLB and 95 %-interval coverage per deriva
 both fits, and the derivatives' CRLB of the design with and without the nuisances
 (``auv-excite crlb``), and draws ``--figure`` (default docs/figures/fig_sway_nuisances.png).
 
+With ``--current SPEED`` the vehicle moves in a constant current of SPEED [m/s] across its
+heading too (``--current`` of ``auv-excite evaluate``), and four fits are set side by side:
+the plain one, one that estimates the start and the IMU offset but ignores the current, the
+offsets-and-start fit above (in the sway model the DVL offset absorbs the current exactly:
+both are a constant added to the v over ground), and one that estimates the current, the
+start and the IMU offset (``--current-estimate --initial v --bias vdot``; a DVL offset is
+then part of the estimated current, and estimating both is refused).
+
     python studies/sway_nuisances.py --runs 500 --seed 3
+    python studies/sway_nuisances.py --runs 500 --seed 3 --current 0.3 \
+        --figure docs/figures/fig_sway_current.png
 """
 
 from __future__ import annotations
@@ -30,11 +40,26 @@ from auv_excite.signals.profiles import load_profile  # noqa: E402
 
 SEA = {"sensor_bias": {"v": -0.002, "vdot": 0.004}, "initial_state": {"v": 0.15}}
 NUISANCES = Nuisances(bias={"v": "estimate", "vdot": "estimate"}, initial={"v": "estimate"})
+CURRENT_IGNORED = Nuisances(bias={"vdot": "estimate"}, initial={"v": "estimate"})
+WITH_CURRENT = Nuisances(bias={"vdot": "estimate"}, initial={"v": "estimate"}, current="estimate")
 
 
-def campaign(runs: int, seed: int, nuisances, workers: int):
-    config = MonteCarloConfig(runs=runs, seed=seed, nuisances=nuisances, **SEA)
+def campaign(runs: int, seed: int, nuisances, workers: int, current: float = 0.0):
+    sea = {**SEA, "current": (current,)} if current else SEA
+    config = MonteCarloConfig(runs=runs, seed=seed, nuisances=nuisances, **sea)
     return monte_carlo(str(robust_design("sway")), config, workers=workers, progress=True)
+
+
+def fits(current: float) -> dict:
+    """The fits set side by side: label -> what each estimates besides θ."""
+    if not current:
+        return {"plain fit": None, "offsets and start estimated": NUISANCES}
+    return {
+        "plain fit": None,
+        "start and IMU offset estimated, current ignored": CURRENT_IGNORED,
+        "offsets and start estimated": NUISANCES,
+        "current, start and IMU offset estimated": WITH_CURRENT,
+    }
 
 
 def main(argv=None) -> int:
@@ -43,6 +68,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=3, help="base seed")
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument("--figure", default="docs/figures/fig_sway_nuisances.png")
+    parser.add_argument(
+        "--current", type=float, default=0.0, help="current across the heading [m/s]"
+    )
     args = parser.parse_args(argv)
 
     profile = load_profile(robust_design("sway"))
@@ -55,31 +83,35 @@ def main(argv=None) -> int:
         print(f"  {name:<6} start and offsets known {a:6.2f}   estimated too {b:6.2f}")
 
     rows = {}
-    for label, nuisances in (("plain fit", None), ("offsets and start estimated", NUISANCES)):
-        result = campaign(args.runs, args.seed, nuisances, args.workers)
+    band = 3 * np.sqrt(0.95 * 0.05 / args.runs) * 100
+    for label, nuisances in fits(args.current).items():
+        result = campaign(args.runs, args.seed, nuisances, args.workers, args.current)
         rows[label] = result
         print(f"\n{label}: {result.converged} of {result.runs} converged")
-        print(f"  {'param':<6} {'mean err/CRLB':>14} {'std/CRLB':>9} {'cover95 %':>10}")
+        print(f"  {'param':<6} {'mean err/CRLB':>14} {'std/CRLB':>9} {'cover95 %':>10}  honest")
         for p in result.parameters:
             bias = np.nan if p.error_mean is None else p.error_mean / p.crlb_std
             ratio = np.nan if p.std_over_crlb is None else p.std_over_crlb
             cover = np.nan if p.coverage_95 is None else 100 * p.coverage_95
-            print(f"  {p.name:<6} {bias:14.2f} {ratio:9.3f} {cover:10.1f}")
+            honest = abs(ratio - 1) <= 0.15 and abs(cover - 95) <= band
+            print(f"  {p.name:<6} {bias:14.3g} {ratio:9.3g} {cover:10.1f}  {honest}")
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8) if args.current else (9, 3.4))
     names = list(model.parameter_names)
     x = np.arange(len(names))
+    width = 0.76 / len(rows)
     for k, (label, result) in enumerate(rows.items()):
         cover = [100 * (p.coverage_95 or 0.0) for p in result.parameters]
         err = [abs(p.error_mean or 0.0) / p.crlb_std for p in result.parameters]
-        axes[0].bar(x + 0.38 * (k - 0.5), cover, 0.38, label=label)
-        axes[1].bar(x + 0.38 * (k - 0.5), err, 0.38, label=label)
-    band = 3 * np.sqrt(0.95 * 0.05 / args.runs) * 100
+        offset = width * (k - (len(rows) - 1) / 2)
+        axes[0].bar(x + offset, cover, width, label=label)
+        axes[1].bar(x + offset, err, width, label=label)
     axes[0].axhspan(95 - band, 95 + band, color="0.85", zorder=0)
     axes[0].set(xticks=x, xticklabels=names, ylabel="95 % interval coverage [%]", ylim=(0, 100))
     axes[1].set(xticks=x, xticklabels=names, ylabel="|mean error| / CRLB [-]", yscale="log")
-    axes[0].legend(fontsize=8, loc="lower left")
-    fig.suptitle(f"sway design, v(0) = 0.15 m/s, DVL −2 mm/s, IMU 4 mm/s², {args.runs} runs")
+    axes[0].legend(fontsize=7, loc="lower left")
+    sea = f", current {args.current:g} m/s" if args.current else ""
+    fig.suptitle(f"sway design, v(0) = 0.15 m/s, DVL −2 mm/s, IMU 4 mm/s²{sea}, {args.runs} runs")
     fig.tight_layout()
     Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.figure, dpi=110)
