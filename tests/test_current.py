@@ -243,3 +243,21 @@ def test_a_multi_rate_fit_estimates_the_current_and_a_map_asks_for_it(sway):
     ):
         with pytest.raises(MappingError, match=re.escape(message)):
             loads_map(text)
+
+
+def test_the_sim_node_and_the_trial_launcher_take_a_current():
+    from auv_excite.cli.common import ArgumentParser
+    from auv_excite.cli.middleware import _sim_config, add_node_arguments
+    from auv_excite.middleware.nodes.sim import SimConfig
+    from auv_excite.middleware.trial import TrialSpec
+
+    parser = ArgumentParser(prog="auv-excite node")
+    add_node_arguments(parser)
+    config = _sim_config(parser.parse_args(["sim", "--current", "0.3@90deg"]))
+    np.testing.assert_allclose(config.current, (0.0, 0.3, 0.0), atol=1e-15)
+    assert _sim_config(parser.parse_args(["sim"])).current is None
+    assert SimConfig(model="6dof", current=[0.1, 0.2, 0.0]).current == (0.1, 0.2, 0.0)
+    with pytest.raises(AuvExciteError, match=r"current must be 1 finite number\(s\) \['v'\]"):
+        SimConfig(current=(0.1, 0.2))
+    with pytest.raises(AuvExciteError, match="trial current: expected NED"):
+        TrialSpec(profile="p.json", current=(float("nan"),))

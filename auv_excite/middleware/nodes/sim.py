@@ -196,7 +196,7 @@ class SimConfig:
                     f"current must be {len(comps)} finite number(s) {list(comps)} or NED "
                     f"(N, E, D) [m/s] for model {self.model!r}, got {self.current!r}"
                 )
-            self.current = tuple(float(c) for c in values)
+            object.__setattr__(self, "current", tuple(float(c) for c in values))
 
 
 @dataclass
