@@ -78,10 +78,7 @@ class LogEstimate:
             bool(r.converged), str(r.message)[:4096], "replay",
         )  # fmt: skip
         d = est.as_dict()
-        full = r.to_dict()
-        d["outputs"] = full["outputs"]
-        if "nuisances" in full:  # the [current] estimated with the derivatives
-            d["nuisances"] = full["nuisances"]
+        d["outputs"] = r.to_dict()["outputs"]
         d["log"] = {
             "path": str(s.path),
             "map": None if s.log_map.path is None else str(s.log_map.path),
@@ -118,7 +115,7 @@ def estimate_from_log(
     data = series.to_data()
     result = estimate_multirate(
         model, data, theta0=theta0, sigma=sigma, max_step=max_step, offsets=log_map.offsets,
-        x0=initial_state(model, log_map, data), current=log_map.current,
+        x0=initial_state(model, log_map, data),
     )  # fmt: skip
     return LogEstimate(result, series, model)
 
@@ -128,8 +125,6 @@ def _format(est: LogEstimate) -> str:
     lines = [f"{'parameter':<10} {'estimate':>14} {'crlb_std':>12} {'RU %':>8}"]
     for n, th, c, ru in zip(r.parameter_names, r.theta, r.crlb_std, r.relative_crlb_percent):
         lines.append(f"{n:<10} {th:>14.6g} {c:>12.4g} {ru:>8.3f}")
-    for n, v, c in zip(r.nuisance_names, r.nuisances, r.nuisance_crlb_std, strict=True):
-        lines.append(f"{n:<10} {v:>14.6g} {c:>12.4g} {'(nuisance)':>8}")
     lines.append("")
     lines.append(f"{'output':<8} {'topic':<24} {'samples':>8} {'rate Hz':>8} {'sigma':>11}")
     rows = {row["channel"]: row for row in est.series.summary()}

@@ -42,7 +42,6 @@ from auv_excite.identification.estimation import (  # the same LM residual conve
     EstimationResult,
     fit_problem,
 )
-from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.sensitivity import with_jacobian
 from auv_excite.models.simulation import _compiled, rk4_step
 
@@ -274,11 +273,10 @@ def event_grid(model, data: MultiRateData, *, max_step: float | None = 0.05) -> 
 
 
 def _trajectory(model):
-    """Traced (theta, u [E, m], h [E], x0, out_ev [n], out_ch [n]) -> y at the samples [n];
-    an optional ``current`` [k] [m/s] runs it in that ocean current."""
+    """Traced (theta, u [E, m], h [E], x0, out_ev [n], out_ch [n]) -> y at the samples [n]."""
 
-    def outputs(theta, u, h, x0, out_ev, out_ch, current=None):
-        aux = model.prepare(theta, current)
+    def outputs(theta, u, h, x0, out_ev, out_ch):
+        aux = model.prepare(theta)
 
         def rhs(x, ui):
             return model.rhs(x, ui, aux)
@@ -305,29 +303,8 @@ def _functions(model):
     return _compiled(model, ("multirate",), build)
 
 
-def _current_functions(model, where: tuple):
-    """:func:`_functions` of ``phi`` = (θ, the current's components at ``where``), the
-    current's other components given."""
-
-    def build():
-        traj = _trajectory(model)
-        p, idx = model.n_parameters, np.array(where, dtype=int)
-
-        def outputs(phi, u, h, x0, out_ev, out_ch, current):
-            return traj(phi[:p], u, h, x0, out_ev, out_ch, current.at[idx].set(phi[p:]))
-
-        return jax.jit(outputs), jax.jit(with_jacobian(outputs))
-
-    return _compiled(model, ("multirate-current", where), build)
-
-
-def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivities=False,
-                    current=None, current_estimated=()):  # fmt: skip
-    """Model outputs at the samples of ``grid`` [n] (and ∂y/∂θ [n, p]).
-
-    With ``current`` [k] (the model's ``current_components``, m/s) in that ocean current;
-    ``theta`` is then θ followed by the components ``current_estimated`` (their values in
-    ``current`` ignored), and the sensitivities are to all of them."""
+def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivities=False):
+    """Model outputs at the samples of ``grid`` [n] (and ∂y/∂θ [n, p])."""
     theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
     x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
     if x0.shape != (model.n_states,) or not np.all(np.isfinite(x0)):
@@ -335,14 +312,7 @@ def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivitie
             f"x0: expected {model.n_states} finite values ({list(model.state_names)}), "
             f"got shape {x0.shape}"
         )
-    if current is None:
-        primal, sens = _functions(model)
-        extra = ()
-    else:
-        names = list(model.current_components)
-        where = tuple(names.index(c) for c in current_estimated)
-        primal, sens = _current_functions(model, where)
-        extra = (jnp.asarray(np.asarray(current, dtype=float)),)
+    primal, sens = _functions(model)
     # Padded to whole blocks (zero-length steps hold the state; extra samples are dropped
     # below), so that data sets of nearly the same size share one compiled function.
     E, n = grid.h.size, grid.z.size
@@ -352,7 +322,7 @@ def simulate_events(model, grid: EventGrid, theta=None, *, x0=None, sensitivitie
     ev = np.concatenate([grid.obs_event, np.zeros(pn, dtype=grid.obs_event.dtype)])
     ch = grid.output_index[np.concatenate([grid.obs_channel, np.zeros(pn, dtype=int)])]
     args = (jnp.asarray(theta), jnp.asarray(u), jnp.asarray(h), jnp.asarray(x0),
-            jnp.asarray(ev), jnp.asarray(ch), *extra)  # fmt: skip
+            jnp.asarray(ev), jnp.asarray(ch))  # fmt: skip
     if sensitivities:
         y, S = sens(*args)
         return np.asarray(y)[:n], np.asarray(S)[:n]
@@ -368,11 +338,9 @@ class _MultiRateProblem:
     the CRLB of θ is that with b unknown: the Schur complement of the augmented FIM).
     """
 
-    def __init__(self, model, grid: EventGrid, x0, scale, offsets=(), current=None,
-                 current_estimated=()):  # fmt: skip
+    def __init__(self, model, grid: EventGrid, x0, scale, offsets=()):
         self.model, self.grid, self.x0, self.scale = model, grid, x0, scale
         self.offsets = [grid.obs_channel == c for c in offsets]
-        self.current = {"current": current, "current_estimated": tuple(current_estimated)}
         self.inv_sigma = None
         self._key = self._ykey = None
         self._value = self._y = None
@@ -380,8 +348,7 @@ class _MultiRateProblem:
     def evaluate(self, theta):
         key = theta.tobytes()
         if key != self._key:
-            y, S = simulate_events(self.model, self.grid, theta, x0=self.x0, sensitivities=True,
-                                   **self.current)  # fmt: skip
+            y, S = simulate_events(self.model, self.grid, theta, x0=self.x0, sensitivities=True)
             self._key, self._value = key, (y, S)
         return self._value
 
@@ -392,8 +359,7 @@ class _MultiRateProblem:
         if self.scale.size <= _EAGER_JACOBIAN_MAX_P:
             return self.evaluate(theta)[0]
         if key != self._ykey:
-            y = simulate_events(self.model, self.grid, theta, x0=self.x0, **self.current)
-            self._ykey, self._y = key, y
+            self._ykey, self._y = key, simulate_events(self.model, self.grid, theta, x0=self.x0)
         return self._y
 
     def _centred(self, a):
@@ -474,7 +440,6 @@ def estimate_multirate(
     max_nfev: int | None = None,
     noise_rtol: float = 1e-3,
     max_noise_iterations: int = 10,
-    current=None,
 ) -> EstimationResult:
     """Output-error fit of ``model`` to multi-rate, irregular samples (module docstring).
 
@@ -500,11 +465,6 @@ def estimate_multirate(
         Longest RK4 step [s] (see :func:`event_grid`).
     ftol, xtol, gtol, max_nfev, noise_rtol, max_noise_iterations
         As :func:`auv_excite.identification.estimation.estimate`.
-    current : mapping of str to float or "estimate", optional
-        A constant ocean current, component of ``model.current_components`` -> its value
-        [m/s] or ``"estimate"`` (as :class:`~auv_excite.models.nuisances.Nuisances` takes it:
-        estimated with θ, reported in ``nuisances`` with its CRLB); default still water. An
-        estimated current needs a used output of velocity over ground (refused otherwise).
 
     Returns
     -------
@@ -550,25 +510,14 @@ def estimate_multirate(
         raise MultiRateError(
             f"offsets: {bad} are not among the outputs used {list(grid.output_names)}"
         )
-    water, names, start = {}, (), theta0
-    if current is not None:
-        chosen = Nuisances(current=current)
-        chosen.check(model, outputs=grid.output_names)
-        estimated = chosen.estimated_current(model)
-        water = {"current": chosen.known_current(model), "current_estimated": estimated}
-        names = tuple(f"current_{c}" for c in estimated)
-        start = np.concatenate([theta0, np.zeros(len(estimated))])
-        scale = np.concatenate([scale, np.ones(len(estimated))])  # [m/s]
-    prob = _MultiRateProblem(model, grid, x0, scale, [grid.output_names.index(n) for n in offsets],
-                             **water)  # fmt: skip
+    prob = _MultiRateProblem(model, grid, x0, scale, [grid.output_names.index(n) for n in offsets])
     result = fit_problem(
-        prob, model, start, _sigma(sigma, grid.output_names), estimate_noise=estimate_noise,
+        prob, model, theta0, _sigma(sigma, grid.output_names), estimate_noise=estimate_noise,
         ftol=ftol, xtol=xtol, gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
         max_noise_iterations=max_noise_iterations, output_names=grid.output_names,
-        nuisance_names=names,
     )  # fmt: skip
     if offsets:
-        b = prob.offset_values(np.concatenate([result.theta, result.nuisances]))
+        b = prob.offset_values(result.theta)
         note = ", ".join(f"{n} {v:.6g}" for n, v in zip(offsets, b))
         result = replace(result, message=f"{result.message} [offsets (z − y): {note}]")
     if grid.input_gaps:
