@@ -42,7 +42,6 @@ from auv_excite.identification.estimation import (  # the same LM residual conve
     EstimationResult,
     fit_problem,
 )
-from auv_excite.models.sensitivity import with_jacobian
 from auv_excite.models.simulation import _compiled, rk4_step
 
 __all__ = [
@@ -298,7 +297,16 @@ def _trajectory(model):
 def _functions(model):
     def build():
         traj = _trajectory(model)
-        return jax.jit(traj), jax.jit(with_jacobian(traj))
+
+        def with_sens(theta, *args):
+            def f(th):
+                y = traj(th, *args)
+                return y, y
+
+            S, y = jax.jacfwd(f, has_aux=True)(theta)
+            return y, S
+
+        return jax.jit(traj), jax.jit(with_sens)
 
     return _compiled(model, ("multirate",), build)
 
