@@ -9,6 +9,7 @@ with sensor offsets, an unknown start and a 0.3 m/s current, estimated, has hone
 """
 
 import argparse
+import re
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -224,3 +225,39 @@ def test_the_sim_node_and_the_trial_launcher_take_a_current():
         SimConfig(current=(0.1, 0.2))
     with pytest.raises(AuvExciteError, match="trial current: expected NED"):
         TrialSpec(profile="p.json", current=(float("nan"),))
+
+
+def test_a_multi_rate_fit_estimates_the_current_and_a_map_asks_for_it(sway):
+    from ingest_trials import SWAY_MAP
+
+    from auv_excite.identification.multirate import MultiRateData, estimate_multirate
+    from auv_excite.ingest.mapping import MappingError, loads_map
+
+    model, u, dt = sway
+    u = u[:600]
+    y = simulate(model, u, dt, x0=[CURRENT], current=[CURRENT], substeps=5).y
+    rng = np.random.default_rng(8)
+    t = dt * np.arange(u.shape[0])
+    zv = y[::4, 0] + rng.normal(0.0, SIGMA[0], t[::4].size)  # a DVL at 5 Hz, an IMU at 20
+    za = y[:, 1] + rng.normal(0.0, SIGMA[1], t.size)
+    data = MultiRateData(("delta_r",), (t,), (u[:, 0],), ("v", "vdot"), (t[::4], t), (zv, za))
+    r = estimate_multirate(model, data, sigma=SIGMA, x0=[CURRENT], current={"v": "estimate"})
+    assert r.converged and r.nuisance_names == ("current_v",)
+    assert abs(r.nuisances[0] - CURRENT) < 4 * r.nuisance_crlb_std[0]
+    assert np.all(np.abs(r.theta - model.theta_nominal) < 4 * r.crlb_std)
+    imu = MultiRateData(("delta_r",), (t,), (u[:, 0],), ("vdot",), (t,), (za,))
+    with pytest.raises(NuisanceError, match="none of which measures velocity over ground"):
+        estimate_multirate(model, imu, sigma=SIGMA[1:], current={"v": "estimate"})
+    assert loads_map(SWAY_MAP + "\n[current]\nestimate = true\n").current == {"v": "estimate"}
+    assert loads_map(SWAY_MAP + "\n[current]\nv = 0.2\n").current == {"v": 0.2}
+    assert loads_map(SWAY_MAP).current is None
+    no_dvl = (
+        SWAY_MAP[: SWAY_MAP.index("[outputs.v]")] + SWAY_MAP[SWAY_MAP.index("[outputs.vdot]") :]
+    )
+    for text, message in (
+        (no_dvl + "\n[current]\nestimate = true\n", "none measures velocity over ground"),
+        (SWAY_MAP + "\n[current]\nN = 0.1\n", "unknown key(s) ['N']"),
+        (SWAY_MAP + '\n[current]\nv = "fast"\n', 'v must be "estimate" or a finite number'),
+    ):
+        with pytest.raises(MappingError, match=re.escape(message)):
+            loads_map(text)

@@ -121,7 +121,7 @@ def estimate_from_log(
     estimated = [s for s, v in log_map.initial.items() if v == "estimate"]
     result = estimate_multirate(
         model, data, theta0=theta0, sigma=sigma, max_step=max_step, offsets=log_map.offsets,
-        x0=initial_state(model, log_map, data), initial=estimated,
+        x0=initial_state(model, log_map, data), initial=estimated, current=log_map.current,
     )  # fmt: skip
     return LogEstimate(result, series, model)
 

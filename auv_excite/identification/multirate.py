@@ -42,6 +42,8 @@ from auv_excite.identification.estimation import (  # the same LM residual conve
     EstimationResult,
     fit_problem,
 )
+from auv_excite.models.nuisances import Nuisances
+from auv_excite.models.sensitivity import with_jacobian
 from auv_excite.models.simulation import _compiled, rk4_step
 
 __all__ = [
@@ -278,15 +280,20 @@ def _trajectory(model):
     ``phi`` is θ [p], then the estimated initial states (at ``x0_idx``), then the offsets
     [s] of the K switch times from the middle of their gaps: each switch event's time is
     ``clip(sw_mid + offset, sw_lo, sw_hi)``, so the steps either side of it, and the state
-    after it, depend on the offset (the sensitivity to a switch time)."""
+    after it, depend on the offset (the sensitivity to a switch time). With ``current``
+    [k] (m/s) and ``c_idx`` [kc] the run is in that ocean current, the components at
+    ``c_idx`` estimated: they follow the initial states in ``phi``."""
     p = model.n_parameters
 
-    def outputs(phi, t, u, x0, out_ev, out_ch, x0_idx, sw_idx, sw_mid, sw_lo, sw_hi):
+    def outputs(phi, t, u, x0, out_ev, out_ch, x0_idx, sw_idx, sw_mid, sw_lo, sw_hi,
+                current=None, c_idx=None):  # fmt: skip
         k0 = x0_idx.shape[0]
+        kc = 0 if c_idx is None else c_idx.shape[0]
         theta = phi[:p]
-        aux = model.prepare(theta)
+        water = None if current is None else current.at[c_idx].set(phi[p + k0 : p + k0 + kc])
+        aux = model.prepare(theta, water)
         x0 = x0.at[x0_idx].set(phi[p : p + k0])
-        tau = jnp.clip(sw_mid + phi[p + k0 :], sw_lo, sw_hi)
+        tau = jnp.clip(sw_mid + phi[p + k0 + kc :], sw_lo, sw_hi)
         t = t.at[sw_idx].set(tau)
         h = jnp.append(jnp.diff(t), 0.0)
 
@@ -310,16 +317,7 @@ def _trajectory(model):
 def _functions(model):
     def build():
         traj = _trajectory(model)
-
-        def with_sens(phi, *args):
-            def f(ph):
-                y = traj(ph, *args)
-                return y, y
-
-            S, y = jax.jacfwd(f, has_aux=True)(phi)
-            return y, S
-
-        return jax.jit(traj), jax.jit(with_sens)
+        return jax.jit(traj), jax.jit(with_jacobian(traj))
 
     return _compiled(model, ("multirate", 2), build)
 
@@ -343,6 +341,10 @@ class _Unknowns:
     pinned : tuple of (int, float, float)
         Switches not estimated: channel, switch time [s] (at the edge of the stretch the
         fit put it in, where the data leave no freedom), and the later stamp of its gap.
+    current : ndarray [k] or None
+        A constant ocean current [m/s] (the model's components; None: still water); the
+        components at ``current_index`` are estimated, after the initial states.
+    current_index : ndarray of int [kc]
     """
 
     x0: np.ndarray
@@ -350,10 +352,17 @@ class _Unknowns:
     switches: tuple = ()
     gaps: tuple = ()
     pinned: tuple = ()
+    current: np.ndarray | None = None
+    current_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+    @property
+    def head(self) -> int:
+        """Unknowns between θ and the switch times: initial states, current components."""
+        return self.x0_index.size + self.current_index.size
 
     @property
     def count(self) -> int:
-        return self.x0_index.size + len(self.switches)
+        return self.head + len(self.switches)
 
     def mid(self) -> np.ndarray:
         return np.array([0.5 * (a + b) for _, a, b in self.switches])
@@ -392,7 +401,7 @@ def _switched(grid: EventGrid, unknowns: _Unknowns, tau):
 
 def _simulate(model, grid: EventGrid, phi, unknowns: _Unknowns, sensitivities: bool):
     """Outputs at the samples [n] (and their Jacobian [n, q]) of the vector ``phi`` [q]."""
-    p, k0 = model.n_parameters, unknowns.x0_index.size
+    p, k0 = model.n_parameters, unknowns.head
     tau = unknowns.times(phi[p + k0 :]) if unknowns.switches else np.zeros(0)
     t, u, obs_event, sw_idx = _switched(grid, unknowns, tau)
     primal, sens = _functions(model)
@@ -411,6 +420,9 @@ def _simulate(model, grid: EventGrid, phi, unknowns: _Unknowns, sensitivities: b
             jnp.asarray(unknowns.x0_index, dtype=jnp.int32), jnp.asarray(sw_idx, dtype=jnp.int32),
             jnp.asarray(unknowns.mid() if unknowns.switches else lo), jnp.asarray(lo),
             jnp.asarray(hi))  # fmt: skip
+    if unknowns.current is not None:
+        args += (jnp.asarray(unknowns.current, dtype=float),
+                 jnp.asarray(unknowns.current_index, dtype=jnp.int32))  # fmt: skip
     if sensitivities:
         y, S = sens(*args)
         return np.asarray(y)[:n], np.asarray(S)[:n]
@@ -549,6 +561,7 @@ def estimate_multirate(
     max_nfev: int | None = None,
     noise_rtol: float = 1e-3,
     max_noise_iterations: int = 10,
+    current=None,
 ) -> EstimationResult:
     """Output-error fit of ``model`` to multi-rate, irregular samples (module docstring).
 
@@ -585,6 +598,12 @@ def estimate_multirate(
         Longest RK4 step [s] (see :func:`event_grid`).
     ftol, xtol, gtol, max_nfev, noise_rtol, max_noise_iterations
         As :func:`auv_excite.identification.estimation.estimate`.
+
+    current : mapping of str to float or "estimate", optional
+        A constant ocean current, component of ``model.current_components`` -> its value
+        [m/s] or ``"estimate"`` (as :class:`~auv_excite.models.nuisances.Nuisances` takes it:
+        estimated with θ, reported in ``nuisances`` with its CRLB); default still water. An
+        estimated current needs a used output of velocity over ground (refused otherwise).
 
     Returns
     -------
@@ -635,6 +654,15 @@ def estimate_multirate(
     if switch_times not in ("estimate", "hold"):
         raise MultiRateError(f'switch_times: expected "estimate" or "hold", got {switch_times!r}')
     unknowns, start, x0_scale = _nuisances(model, data, grid, x0, initial, switch_times)
+    if current is not None:  # an ocean current, its estimated components after the states
+        chosen = Nuisances(current=current)
+        chosen.check(model, outputs=grid.output_names)
+        names = list(model.current_components)
+        where = np.array([names.index(c) for c in chosen.estimated_current(model)], dtype=int)
+        unknowns = replace(unknowns, current=chosen.known_current(model), current_index=where)
+        k0 = unknowns.x0_index.size
+        start = np.concatenate([start[:k0], np.zeros(where.size), start[k0:]])
+        x0_scale = np.concatenate([x0_scale, np.ones(where.size)])  # [m/s]
     n_unknown = p + unknowns.count
     if grid.z.size < 2 * n_unknown:
         raise MultiRateError(
@@ -714,9 +742,12 @@ def _nuisances(model, data: MultiRateData, grid: EventGrid, x0, initial, switch_
 
 
 def _names(model, unknowns: _Unknowns) -> tuple[str, ...]:
-    """``x0_<state>`` of the estimated states, then ``switch_<input>@<gap start [s]>``."""
-    return tuple(f"x0_{model.state_names[i]}" for i in unknowns.x0_index) + tuple(
-        f"switch_{model.input_names[c]}@{a:.3f}" for c, a, _ in unknowns.gaps
+    """``x0_<state>`` of the estimated states, ``current_<component>`` of the estimated
+    current, then ``switch_<input>@<gap start [s]>``."""
+    return (
+        tuple(f"x0_{model.state_names[i]}" for i in unknowns.x0_index)
+        + tuple(f"current_{model.current_components[i]}" for i in unknowns.current_index)
+        + tuple(f"switch_{model.input_names[c]}@{a:.3f}" for c, a, _ in unknowns.gaps)
     )
 
 
@@ -735,7 +766,7 @@ def _place_switches(model, grid, unknowns: _Unknowns, phi, channels, sigma):
     only the position inside it is left to the gradient fit. A switch time the fit left
     at an edge of its stretch (the cost falls towards a sample, so the data fix it there
     and its sensitivity is zero) is pinned there: no longer estimated."""
-    p, k0 = model.n_parameters, unknowns.x0_index.size
+    p, k0 = model.n_parameters, unknowns.head
     tau = unknowns.times(phi[p + k0 :])
     sample_t = np.unique(grid.t[grid.obs_event])
     pinned = list(unknowns.pinned)
@@ -788,7 +819,7 @@ def _reported_nuisances(result: EstimationResult, prob: _MultiRateProblem, offse
     """Switch times as times [s], and the profiled offsets with their CRLB (from the
     information of θ, the other nuisances and the offsets together)."""
     u = prob.unknowns
-    k0 = u.x0_index.size
+    k0 = u.head
     values = np.array(result.nuisances, dtype=float)
     if u.switches:
         values[k0:] = u.times(values[k0:])

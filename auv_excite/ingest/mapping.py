@@ -30,6 +30,15 @@ message has one, else the log time), ``rate`` [Hz] per output (a planned sensor 
 for a log that does not start heading north) and ``[window]`` with ``start`` and ``end`` [s]
 from the first mapped sample.
 
+A ``[current]`` table sets a constant ocean current (:mod:`auv_excite.models.current`) per
+component of the model (sway: ``v``, across the heading; 6-DOF: ``N``, ``E``, ``D``), each
+``"estimate"`` (estimated with the derivatives, reported with its CRLB) or a known value
+[m/s]; ``estimate = true`` estimates every component. An estimated current needs an output
+of velocity over ground mapped (a DVL: sway ``v``; 6-DOF ``u``, ``v``, ``w``)::
+
+    [current]
+    estimate = true
+
 Every refusal is a :class:`MappingError` naming the table and key and what is allowed.
 """
 
@@ -43,7 +52,7 @@ from pathlib import Path
 from auv_excite.core.documents import excerpt, is_number, loads_toml, read_toml_file
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.ingest.frames import BODY_FRAMES, QUATERNION_FRAMES, body_vector_to_frd, unit_factor
-from auv_excite.models import build_model
+from auv_excite.models import MODEL_KINDS, build_model
 from auv_excite.models.accelerometer import SPECIFIC_FORCE_OUTPUTS, SixDofAccelerometerModel
 from auv_excite.models.sixdof import SixDofModel
 from auv_excite.models.sway import SwayModel
@@ -79,7 +88,7 @@ _UNITS_OF = {
 }
 _TOP_KEYS = (
     "model", "vehicle", "identified", "offsets", "inputs", "outputs", "vectors", "window",
-    "initial",
+    "initial", "current",
 )  # fmt: skip
 _CHANNEL_KEYS = ("topic", "field", "unit", "scale", "frame", "stamp", "rate", "bias")
 _VECTOR_KEYS = ("topic", "field", "frame", "outputs", "unit", "scale", "stamp", "rate", "position")
@@ -182,6 +191,9 @@ class LogMap:
         ``[initial]``: the state at the simulation start [SI], ``"measured"`` (the first
         sample of the output of that name), or ``"estimate"`` (estimated with the
         parameters); states not named start at rest (sway) or trim.
+    current : dict of str to float or "estimate", or None
+        ``[current]``: the ocean current's components [m/s] or ``"estimate"``; None: still
+        water.
     """
 
     path: Path | None
@@ -194,6 +206,7 @@ class LogMap:
     imu_position: tuple[float, float, float] | None = None
     offsets: tuple[str, ...] = ()
     initial: dict = field(default_factory=dict)
+    current: dict | None = None
 
     @property
     def sources(self) -> tuple[ChannelSource, ...]:
@@ -535,6 +548,7 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
             _fail(where, "[window]", f"{key} must be >= 0 [s], got {value}")
     if start is not None and end is not None and not end > start:
         _fail(where, "[window]", f"end ({end} s) must be after start ({start} s)")
+    current = _current(where, kind, doc.get("current"), by_name)
     order = _MODELS[kind]
     return LogMap(
         path=Path(path) if path else None,
@@ -547,4 +561,32 @@ def parse_map(doc: dict, *, where: str = "map", base=None, model=None, path=None
         imu_position=position,
         offsets=tuple(dict.fromkeys(offsets)),
         initial={k: (v if isinstance(v, str) else float(v)) for k, v in initial.items()},
+        current=current,
     )
+
+
+def _current(where: str, kind: str, table, mapped) -> dict | None:
+    """The ``[current]`` table: component -> value [m/s] or "estimate" (None: none)."""
+    if table is None:
+        return None
+    comps = MODEL_KINDS[kind].current_components
+    _keys(where, "[current]", table, (*comps, "estimate"))
+    out: dict = {}
+    every = table.get("estimate", False)
+    if not isinstance(every, bool):
+        _fail(where, "[current]", f"estimate must be true or false, got {excerpt(every)}")
+    for comp in comps:
+        value = "estimate" if every and comp not in table else table.get(comp)
+        if value is None:
+            continue
+        if not (value == "estimate" or is_number(value) and math.isfinite(value)):
+            _fail(where, "[current]", f"{comp} must be \"estimate\" or a finite number [m/s], "
+                                      f"got {excerpt(value)}")  # fmt: skip
+        out[comp] = value if isinstance(value, str) else float(value)
+    seen = [o for o in MODEL_KINDS[kind].ground_velocity_outputs if o in mapped]
+    if "estimate" in out.values() and not seen:
+        _fail(where, "[current]", f"an estimated current is not identifiable from the mapped "
+              f"outputs {list(mapped)}: none measures velocity over ground "
+              f"({list(MODEL_KINDS[kind].ground_velocity_outputs)}, a DVL); map one or give "
+              "the current's value [m/s]")  # fmt: skip
+    return out
