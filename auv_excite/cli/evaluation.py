@@ -19,6 +19,7 @@ from auv_excite.cli.common import (
     add_quiet_argument,
     add_sea_arguments,
     check_json,
+    current_from_args,
     emit_result,
     nuisances_from_args,
     process_noise_from_args,
@@ -131,6 +132,7 @@ def run_evaluate_cli(args) -> int:
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias") or None,
             initial_state=parse_assignments(args.initial_state, "--initial-state") or None,
             nuisances=nuisances_from_args(args),
+            current=current_from_args(args),
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")

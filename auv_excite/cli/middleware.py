@@ -22,6 +22,7 @@ from auv_excite.cli.common import (
     ArgumentParser,
     add_nuisance_arguments,
     add_sea_arguments,
+    current_from_args,
     nuisances_from_args,
     parse_args,
     process_noise_from_args,
@@ -281,6 +282,7 @@ def _sim_config(args):
         process_noise=process_noise_from_args(args),
         sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
         initial_state=parse_assignments(args.initial_state, "--initial-state"),
+        current=current_from_args(args),
     )  # fmt: skip
 
 

@@ -14,6 +14,7 @@ from auv_excite.cli.common import (
     add_quiet_argument,
     add_sea_arguments,
     check_json,
+    current_from_args,
     emit_result,
     nuisances_from_args,
     process_noise_from_args,
@@ -108,7 +109,7 @@ def run_trial(args: argparse.Namespace) -> int:
             process_noise=process_noise_from_args(args),
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
             initial_state=parse_assignments(args.initial_state, "--initial-state"),
-            nuisances=nuisances_from_args(args),
+            nuisances=nuisances_from_args(args), current=current_from_args(args),
         )  # fmt: skip
         outcome = launch_trial(spec, stop)
     except AuvExciteError as exc:
