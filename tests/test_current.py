@@ -261,3 +261,34 @@ def test_a_multi_rate_fit_estimates_the_current_and_a_map_asks_for_it(sway):
     ):
         with pytest.raises(MappingError, match=re.escape(message)):
             loads_map(text)
+
+
+@pytest.mark.parametrize("kind", ["sway", "6dof"])
+def test_process_noise_in_a_current_is_the_current_s_motion_plus_the_forces(kind):
+    """With zero disturbance forces, the forced simulation and the forced stepper in a
+    current are the plain ones in that current (the forces act on the body whatever water it
+    moves in); with forces, the trajectory differs from still water's forced one."""
+    from auv_excite.models.process_noise import (
+        force_sequence,
+        force_shape,
+        make_forced_stepper,
+        simulate_forced,
+    )
+
+    profile = load_profile(robust_design(kind))
+    model = build_model(kind, channels=tuple(profile.channels))
+    u = np.asarray(profile.u)[:200]
+    dt = profile.sample_period
+    c = (0.2, 0.2, 0.0) if kind == "6dof" else (0.3,)
+    w0 = np.zeros((u.shape[0], force_shape(model).size))
+    plain = simulate(model, u, dt, current=c).y
+    forced = simulate_forced(model, u, dt, w0, current=c).y
+    assert np.allclose(forced, plain, rtol=1e-12, atol=1e-12)
+    x1, y1 = make_forced_stepper(model, dt, current=c)(model.x0, u[0], w0[0], model.theta_nominal)
+    x1_plain, y1_plain = make_stepper(model, dt, current=c)(model.x0, u[0], model.theta_nominal)
+    assert np.allclose(x1, x1_plain, rtol=1e-12, atol=1e-15)
+    assert np.allclose(y1, y1_plain, rtol=1e-12, atol=1e-15)
+    w = force_sequence(model, u.shape[0], dt, 5.0, 2.0, rng=1)
+    in_current = simulate_forced(model, u, dt, w, current=c).y
+    assert not np.allclose(in_current, simulate_forced(model, u, dt, w).y)
+    assert not np.allclose(in_current, plain)

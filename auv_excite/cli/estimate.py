@@ -151,7 +151,7 @@ def run_estimate_cli(args) -> int:
                 rng = as_generator(args.synthetic, "--synthetic")
                 q = process.force_std(model, dt, model.theta_nominal, sigma_true, len(u))
                 w = force_sequence(model, len(u), dt, q, process.cutoff, rng)
-                y = simulate_forced(model, u, dt, w, x0=x0).y
+                y = simulate_forced(model, u, dt, w, x0=x0, current=sea_current).y
                 z = add_noise(y, sigma_true, rng) + bias
         else:
             t, z = load_measurement(args.measurement, model.output_names)

@@ -627,7 +627,7 @@ def _forced_measurement(experiment, model, config, theta_true, y, bias, sigma, r
             x0[list(model.state_names).index(name)] = value
         w = force_sequence(model, n, experiment.dt, q, pn.cutoff, rng)
         y = simulate_forced(model, experiment.u, experiment.dt, w, theta_true, x0=x0,
-                            substeps=experiment.substeps).y  # fmt: skip
+                            substeps=experiment.substeps, current=config.current).y  # fmt: skip
     return add_noise(y + bias, sigma, rng), q * q
 
 

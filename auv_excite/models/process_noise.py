@@ -41,6 +41,7 @@ from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.jaxtools import jax, jnp
 from auv_excite.core.rng import as_generator
 from auv_excite.models.base import Model
+from auv_excite.models.current import current_components, split_current
 from auv_excite.models.simulation import Trajectory, _check_dt, _compiled, rk4_step
 
 __all__ = [
@@ -164,7 +165,9 @@ def force_shape(model: Model) -> np.ndarray:
 
 def force_maps(model: Model, aux):
     """(G [n, nf], D [ny, nf]) (traced): ẋ gains ``G w`` and the outputs ``D w`` from the
-    disturbance forces ``w``, at the prepared parameters ``aux`` of ``model``."""
+    disturbance forces ``w``, at the prepared parameters ``aux`` of ``model`` (in a
+    current or not: the forces act on the body, whatever water it moves in)."""
+    aux = split_current(aux)[0]
     if model.kind == "sway":
         inv_mass = 1.0 / aux[0]
         return jnp.reshape(inv_mass, (1, 1)), jnp.stack([0.0 * inv_mass, inv_mass])[:, None]
@@ -218,7 +221,8 @@ def force_sequence(model: Model, n: int, dt: float, std: float, cutoff: float, r
     return w * shape
 
 
-def simulate_forced(model: Model, u, dt: float, w, theta=None, *, x0=None, substeps: int = 1):
+def simulate_forced(model: Model, u, dt: float, w, theta=None, *, x0=None, substeps: int = 1,
+                    current=None):  # fmt: skip
     """:func:`~auv_excite.models.simulation.simulate` of one run with the disturbance
     forces ``w`` [N, nf] [N, N m] held over each sample period.
 
@@ -237,6 +241,9 @@ def simulate_forced(model: Model, u, dt: float, w, theta=None, *, x0=None, subst
         Initial state [SI]; default ``model.x0``.
     substeps : int
         RK4 steps per sample period.
+    current : array_like [k] or [3], optional
+        A constant ocean current [m/s], as :func:`~auv_excite.models.simulation.simulate`
+        takes it; default still water.
     """
     dt = _check_dt(dt)
     u = np.asarray(u, dtype=float)
@@ -252,11 +259,13 @@ def simulate_forced(model: Model, u, dt: float, w, theta=None, *, x0=None, subst
     theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
     x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
 
+    c = None if current is None else jnp.asarray(current_components(model, current))
+
     def build():
         step, observe = forced_functions(model, dt, substeps)
 
-        def run(theta, u, w, x0):
-            aux = model.prepare(theta)
+        def run(theta, u, w, x0, c):
+            aux = model.prepare(theta, c)
 
             def one(x, inp):
                 ui, wi = inp
@@ -266,8 +275,9 @@ def simulate_forced(model: Model, u, dt: float, w, theta=None, *, x0=None, subst
 
         return jax.jit(run)
 
-    fn = _compiled(model, ("simulate_forced", dt, substeps), build)
-    xs, ys = fn(jnp.asarray(theta), jnp.asarray(u), jnp.asarray(w), jnp.asarray(x0))
+    key = ("simulate_forced", dt, substeps, current is None)
+    fn = _compiled(model, key, build)
+    xs, ys = fn(jnp.asarray(theta), jnp.asarray(u), jnp.asarray(w), jnp.asarray(x0), c)
     return Trajectory(dt * np.arange(u.shape[0]), np.asarray(xs), np.asarray(ys), u)
 
 
@@ -312,28 +322,30 @@ def process_output_variance(model: Model, dt: float, theta, cutoff: float, n: in
     return total / int(n)
 
 
-def make_forced_stepper(model: Model, dt: float, *, substeps: int = 1):
+def make_forced_stepper(model: Model, dt: float, *, substeps: int = 1, current=None):
     """A jitted single step ``step(x [n], u [m], w [nf], theta [p]) -> (x_next, y)`` with
-    the disturbance forces ``w`` [N, N m] held (the simulator node's, under process noise);
-    numpy arrays in and out."""
+    the disturbance forces ``w`` [N, N m] held (the simulator node's, under process noise),
+    in a constant ocean ``current`` [m/s] (as :func:`simulate_forced` takes it) or still
+    water; numpy arrays in and out."""
     dt = _check_dt(dt)
+    c = None if current is None else jnp.asarray(current_components(model, current))
 
     def build():
         step, observe = forced_functions(model, dt, substeps)
 
-        def one(x, u, w, theta):
-            aux = model.prepare(theta)
+        def one(x, u, w, theta, c):
+            aux = model.prepare(theta, c)
             return step(x, u, w, aux), observe(x, u, w, aux)
 
-        jitted = jax.jit(one)
+        return jax.jit(one)
 
-        def run(x, u, w, theta):
-            xn, y = jitted(*(jnp.asarray(a, float) for a in (x, u, w, theta)))
-            return np.asarray(xn), np.asarray(y)
+    jitted = _compiled(model, ("forced_stepper", dt, substeps, current is None), build)
 
-        return run
+    def run(x, u, w, theta):
+        xn, y = jitted(*(jnp.asarray(a, float) for a in (x, u, w, theta)), c)
+        return np.asarray(xn), np.asarray(y)
 
-    return _compiled(model, ("forced_stepper", dt, substeps), build)
+    return run
 
 
 class ForceProcess:

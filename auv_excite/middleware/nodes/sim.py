@@ -325,7 +325,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
         q = pn.force_std(model, config.dt, theta, sigma, int(round(60.0 / config.dt)))
         forces = ForceProcess(model, config.dt, q, pn.cutoff,
                               np.random.SeedSequence(config.seed).spawn(3)[2])  # fmt: skip
-        forced = make_forced_stepper(model, config.dt)
+        forced = make_forced_stepper(model, config.dt, current=config.current)
 
         def step(x, u, theta):
             return forced(x, u, forces.next(), theta)
