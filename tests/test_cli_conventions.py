@@ -171,7 +171,8 @@ def test_design_writes_its_summary_to_stdout_by_default(inputs, tmp_path, capsys
     cap = capsys.readouterr()
     doc = json.loads(cap.out)
     assert set(doc) == {"profile", "criterion_expected", "criterion_nominal",
-                        "constraint_satisfaction", "maxcv", "success", "wall_time_s"}  # fmt: skip
+                        "constraint_satisfaction", "maxcv", "success", "wall_time_s",
+                        "method"}  # fmt: skip
     assert "design succeeded" in cap.err
 
 

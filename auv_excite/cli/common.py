@@ -15,10 +15,12 @@ The convention (docs/CLI.md):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 from auv_excite.core.errors import AuvExciteError
@@ -273,3 +275,36 @@ def nuisances_from_args(args: argparse.Namespace) -> Nuisances | None:
     bias = _choices(getattr(args, "bias", None), "--bias", ())
     initial = _choices(getattr(args, "initial", None), "--initial", ("measured",))
     return Nuisances(bias=bias, initial=initial) if bias or initial else None
+
+
+def add_scheduler_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--scheduler ADDRESS`` (default: ``DASK_SCHEDULER_ADDRESS``): run ``what`` on a
+    Dask cluster's workers."""
+    parser.add_argument(
+        "--scheduler", default=os.environ.get("DASK_SCHEDULER_ADDRESS"), metavar="ADDRESS",
+        help=f"spread {what} over a Dask cluster, e.g. tcp://10.0.0.5:8786 (taken from "
+        "DASK_SCHEDULER_ADDRESS when set; unset: this machine); the numbers are the same "
+        "for a seed (needs the dask extra)",
+    )  # fmt: skip
+
+
+@contextlib.contextmanager
+def dask_cluster(address: str | None, error: type[Exception]) -> Iterator[tuple[Any, int]]:
+    """(executor, worker threads) of the Dask cluster at ``address``; (None, 0) for none.
+
+    A missing ``dask.distributed`` or an address that does not answer raises ``error``
+    naming ``--scheduler``.
+    """
+    if not address:
+        yield None, 0
+        return
+    try:  # the optional dask extra: only where a cluster is asked for
+        from dask.distributed import Client
+    except ImportError:
+        raise error("--scheduler needs dask.distributed: pip install 'auv-excite[dask]'") from None
+    try:
+        client = Client(address, timeout=30)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise error(f"--scheduler {address}: cannot connect ({exc})") from None
+    with client:
+        yield client.get_executor(), max(1, sum(client.nthreads().values()))

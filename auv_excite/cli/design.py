@@ -16,7 +16,9 @@ from pathlib import Path
 from auv_excite.cli.common import (
     add_json_argument,
     add_quiet_argument,
+    add_scheduler_argument,
     check_json,
+    dask_cluster,
     emit_result,
     show_progress,
 )
@@ -26,6 +28,7 @@ from auv_excite.design.problem import (
     _NOISE,
     _ROBUST,
     _SAMPLING,
+    METHODS,
     ChannelSpec,
     DesignError,
     DesignProblem,
@@ -35,10 +38,17 @@ from auv_excite.design.problem import (
     warm_start_positions,
 )
 from auv_excite.design.pso import PenaltySchedule, PSOOptions
+from auv_excite.design.refine import RefineOptions
 from auv_excite.models import build_model
 from auv_excite.models.vehicle import vehicle_file
 
 __all__ = ["add_design_arguments", "channels_from_arguments", "run_design_cli"]
+
+# Per model: the method `design` runs without --method, and the swarm's default budget
+# (particles, iterations) under each method.
+DEFAULT_METHOD = {"sway": "pso", "6dof": "hybrid"}
+SWARM = {("sway", "pso"): (40, 200), ("6dof", "pso"): (30, 100),
+         ("sway", "hybrid"): (20, 30), ("6dof", "hybrid"): (30, 10)}  # fmt: skip
 
 
 def channels_from_arguments(
@@ -83,10 +93,41 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
         "--samples", type=int, default=None, help="k prior samples (default 20 sway, 8 6-DOF)"
     )
     parser.add_argument(
-        "--particles", type=int, default=None, help="swarm size (default 40 sway, 30 6-DOF)"
+        "--method",
+        choices=METHODS,
+        default=None,
+        help="pso: the swarm alone; hybrid: a short swarm, then exact-gradient L-BFGS-B on "
+        "the levels and switch times (default: "
+        + ", ".join(f"{m} {v}" for m, v in DEFAULT_METHOD.items())
+        + ")",
     )
     parser.add_argument(
-        "--iterations", type=int, default=None, help="PSO moves (default 200 sway, 100 6-DOF)"
+        "--particles",
+        type=int,
+        default=None,
+        help="swarm size (default "
+        + ", ".join(f"{m} {meth} {SWARM[m, meth][0]}" for m, meth in SWARM)
+        + ")",
+    )
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        default=None,
+        help="PSO moves (default "
+        + ", ".join(f"{m} {meth} {SWARM[m, meth][1]}" for m, meth in SWARM)
+        + ")",
+    )
+    parser.add_argument(
+        "--refine-iterations",
+        type=int,
+        default=RefineOptions().iterations,
+        help="hybrid: L-BFGS-B iterations per penalty round",
+    )
+    parser.add_argument(
+        "--refine-rounds",
+        type=int,
+        default=RefineOptions().rounds,
+        help="hybrid: penalty rounds (the weight grows tenfold from one to the next)",
     )
     parser.add_argument(
         "--channels",
@@ -136,6 +177,7 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the whole design")
     parser.add_argument("--checkpoint", default=None, help="PSO checkpoint file (.npz)")
     parser.add_argument("--resume", action="store_true", help="continue from --checkpoint")
+    add_scheduler_argument(parser, "the population's evaluations")
     parser.add_argument("--out", required=True, help="profile JSON to write")
     add_json_argument(
         parser, "the summary (profile, criteria, constraint satisfaction, success)", default="-"
@@ -208,21 +250,29 @@ def run_design_cli(args: argparse.Namespace) -> int:
             sampling=args.sampling,
             resample=args.resample,
         )
+        method = args.method or DEFAULT_METHOD[args.model]
+        particles, iterations = SWARM[args.model, method]
         pso = PSOOptions(
-            particles=args.particles if args.particles is not None else (40 if sway else 30),
-            iterations=args.iterations if args.iterations is not None else (200 if sway else 100),
+            particles=args.particles if args.particles is not None else particles,
+            iterations=args.iterations if args.iterations is not None else iterations,
             constraint_handling=args.constraint_handling,
             penalty=PenaltySchedule(scale=10.0),
         )
-        result = design(
-            problem,
-            pso=pso,
-            rng=args.seed,
-            progress=show_progress(args),
-            checkpoint=args.checkpoint,
-            resume=args.resume,
-            x_init=_warm_start_swarm(args.warm_start, problem, pso.particles),
-        )
+        refine = RefineOptions(iterations=args.refine_iterations, rounds=args.refine_rounds)
+        with dask_cluster(args.scheduler, DesignError) as (executor, threads):
+            result = design(
+                problem,
+                pso=pso,
+                rng=args.seed,
+                progress=show_progress(args),
+                checkpoint=args.checkpoint,
+                resume=args.resume,
+                x_init=_warm_start_swarm(args.warm_start, problem, pso.particles),
+                method=method,
+                refine=refine,
+                executor=executor,
+                tasks=threads or None,
+            )
         out = Path(args.out)
         if not result.pso.success and out.exists():
             out = _failed_design_path(out)
@@ -242,6 +292,7 @@ def run_design_cli(args: argparse.Namespace) -> int:
         "constraint_satisfaction": result.constraint_satisfaction,
         "maxcv": result.pso.maxcv,
         "success": result.pso.success,
+        "method": method,
         "wall_time_s": round(result.wall_time, 2),
     }
     table = (

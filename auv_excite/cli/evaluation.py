@@ -8,16 +8,16 @@ JSON with ``--json``); the campaign itself is the library's.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import sys
 
 from auv_excite.cli.common import (
     add_json_argument,
     add_nuisance_arguments,
     add_quiet_argument,
+    add_scheduler_argument,
     add_sea_arguments,
     check_json,
+    dask_cluster,
     emit_result,
     nuisances_from_args,
     show_progress,
@@ -66,38 +66,12 @@ def add_evaluate_arguments(parser) -> None:
     add_sea_arguments(parser)
     add_nuisance_arguments(parser)
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    parser.add_argument(
-        "--scheduler", default=os.environ.get("DASK_SCHEDULER_ADDRESS"), metavar="ADDRESS",
-        help="run the campaign on a Dask cluster, e.g. tcp://10.0.0.5:8786 (taken from "
-        "DASK_SCHEDULER_ADDRESS when set; unset: this machine's processes); the numbers are "
-        "the same for a seed (needs the dask extra)",
-    )  # fmt: skip
+    add_scheduler_argument(parser, "the campaign's runs")
     add_json_argument(parser, "the campaign's result")
     parser.add_argument(
         "--include-runs", action="store_true", help="add every run's record to the JSON"
     )
     add_quiet_argument(parser, progress_alias="--no-progress")
-
-
-@contextlib.contextmanager
-def _cluster(address: str | None):
-    """The executor of a Dask cluster at ``address`` (None: none, the campaign's own
-    process pool)."""
-    if not address:
-        yield None
-        return
-    try:  # the optional dask extra: only where a cluster is asked for
-        from dask.distributed import Client
-    except ImportError:
-        raise EvaluationError(
-            "--scheduler needs dask.distributed: pip install 'auv-excite[dask]'"
-        ) from None
-    try:
-        client = Client(address, timeout=30)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise EvaluationError(f"--scheduler {address}: cannot connect ({exc})") from None
-    with client:
-        yield client.get_executor()
 
 
 def run_evaluate_cli(args) -> int:
@@ -122,7 +96,7 @@ def run_evaluate_cli(args) -> int:
         check_json(args, input_files(args.profile, profile.vehicle))  # before the campaign
         experiment = Experiment.from_profile(profile)
         status = 0
-        with _cluster(args.scheduler) as executor:
+        with dask_cluster(args.scheduler, EvaluationError) as (executor, _threads):
             try:
                 on = {} if executor is None else {"executor": executor}  # a cluster's
                 result = monte_carlo(

@@ -63,6 +63,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,7 @@ from auv_excite.design.pso import (
     PSOResult,
     minimize_pso,
 )
+from auv_excite.design.refine import LevelMap, RefineOptions, SmoothObjective, refine_levels
 from auv_excite.models import build_model
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.sensitivity import gram_function
@@ -105,6 +107,7 @@ _CRITERIA = ("trace", "maxeig", "det")
 _ROBUST = ("none", "bayesian", "minimax")
 _SAMPLING = ("random", "lhs", "sobol")
 _NOISE = ("reference", "own")
+METHODS = ("hybrid", "pso")
 
 
 class DesignError(AuvExciteError):
@@ -457,6 +460,53 @@ class _Evaluator:
         return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
 
 
+class _ClusterEvaluator:
+    """The :class:`_Evaluator` interface with the rows spread over an executor's workers.
+
+    The batch is cut into ``tasks`` contiguous pieces; each task carries the problem (its
+    settings, a few hundred bytes) and its rows (θ [c, p], u [c, N, m]) and returns the
+    rows' statistics, computed on the worker by the same kernels (built once per worker
+    process, :func:`_worker_rows`). A row's numbers do not depend on the batch it is in,
+    so the result is the single-machine one bit for bit.
+    """
+
+    def __init__(self, executor: Executor, problem: DesignProblem, tasks: int):
+        self.executor, self.problem = executor, problem
+        self.tasks = max(1, int(tasks))
+        self.workers = 1
+
+    def _spread(self, kind: str, theta, u):
+        b = theta.shape[0]
+        size = -(-b // self.tasks)
+        futures = [
+            self.executor.submit(
+                _worker_rows, self.problem, kind, theta[i : i + size], u[i : i + size]
+            )
+            for i in range(0, b, size)
+        ]
+        parts = [f.result() for f in futures]
+        return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
+
+    def sens(self, theta, u, chunk: int | None = None):
+        return self._spread("sens", np.asarray(theta), np.asarray(u))
+
+    def sim(self, theta, u, chunk: int | None = None):
+        return self._spread("sim", np.asarray(theta), np.asarray(u))
+
+
+_WORKER_SETUPS: dict[str, _Setup] = {}
+
+
+def _worker_rows(problem: DesignProblem, kind: str, theta: np.ndarray, u: np.ndarray):
+    """On a worker: the statistics of rows θ, u (``kind`` "sens" or "sim"), the kernels
+    built on the first task of a problem and reused by the next ones."""
+    key = json.dumps(problem.to_dict(), sort_keys=True)
+    if key not in _WORKER_SETUPS:
+        _WORKER_SETUPS[key] = _Setup(problem, min(4, os.cpu_count() or 1))
+    ev = _WORKER_SETUPS[key].ev
+    return (ev.sens if kind == "sens" else ev.sim)(theta, u)
+
+
 # ----------------------------------------------------------------------------- problem setup
 
 
@@ -466,7 +516,13 @@ _EVALUATORS: dict[tuple, _Evaluator] = {}
 class _Setup:
     """Everything derived from a DesignProblem once: model, bounds, prior, kernels."""
 
-    def __init__(self, problem: DesignProblem, workers: int):
+    def __init__(
+        self,
+        problem: DesignProblem,
+        workers: int,
+        executor: Executor | None = None,
+        tasks: int = 1,
+    ):
 
         self.problem = problem
         names = [c.name for c in problem.channels]
@@ -524,6 +580,8 @@ class _Setup:
         if key not in _EVALUATORS:
             _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers)
         self.ev = _EVALUATORS[key]
+        # the population's evaluations: here, or spread over a cluster's workers
+        self.pop = self.ev if executor is None else _ClusterEvaluator(executor, problem, tasks)
         self.lb, self.ub = _bounds(problem)
         self.sigma_known = None  # [ny] σ of the information when noise="reference"
         if problem.noise == "reference":
@@ -605,7 +663,7 @@ class _Objective:
         s, pr = self.s, self.s.problem
         P, k = U.shape[0], crit_th.shape[0]
         th = np.tile(crit_th, (P, 1))
-        G, ss, dev = s.ev.sens(th, np.repeat(U, k, axis=0))
+        G, ss, dev = s.pop.sens(th, np.repeat(U, k, axis=0))
         F = s.criteria(G, ss, th).reshape(P, k)
         V = s.violation(ss, dev).reshape(P, k)
         minimax = pr.robustness == "minimax"
@@ -619,7 +677,7 @@ class _Objective:
             if not n:
                 return np.empty(0)
             # fixed-size calls (one compiled shape whatever the number of particles asked)
-            ss2, dev2 = s.ev.sim(
+            ss2, dev2 = s.pop.sim(
                 np.tile(con_th, (n, 1)), np.repeat(U[mask], kc, axis=0), chunk=self.sim_chunk
             )
             Vc = np.concatenate([V[mask], s.violation(ss2, dev2).reshape(n, kc)], axis=1)
@@ -781,8 +839,13 @@ def design(
     resume: bool = False,
     workers: int | None = None,
     x_init: Any = None,
+    method: str = "pso",
+    refine: RefineOptions | None = None,
+    executor: Executor | None = None,
+    tasks: int | None = None,
 ) -> DesignResult:
-    """Design a (robust) APRBS input by constraint-robust PSO (Table 1).
+    """Design a (robust) APRBS input by constraint-robust PSO (Table 1), optionally
+    refined by exact gradients (``method="hybrid"``).
 
     Parameters
     ----------
@@ -802,6 +865,20 @@ def design(
         CPU threads for the batched evaluation; default min(4, os.cpu_count()).
     x_init : array_like [n0, d], optional
         Positions to seed the swarm with.
+    method : {"pso", "hybrid"}
+        "pso": the swarm alone. "hybrid": the swarm (give it a short budget) fixes the
+        switch times, then L-BFGS-B moves the levels down the exact gradient of the smooth
+        objective of :mod:`auv_excite.design.refine` over the same prior samples, and the
+        result is the best point by the exact feasibility rule among the swarm's best and
+        the end of every refinement round (robustness "bayesian" or "none", fixed samples).
+    refine : RefineOptions, optional
+        Settings of the refinement (``method="hybrid"``).
+    executor : concurrent.futures.Executor, optional
+        Spread the population's evaluations over its workers (a Dask client's
+        ``get_executor()``); the result is the same for a seed.
+    tasks : int, optional
+        Pieces each population is cut into on the executor (default: 1 per worker of
+        ``os.cpu_count()``; give the cluster's worker threads).
 
     Examples
     --------
@@ -827,8 +904,17 @@ def design(
         seed = int(rng)
     else:
         raise DesignError(f"rng must be a non-negative int, a numpy Generator or None, got {rng!r}")
+    if method not in METHODS:
+        raise DesignError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "hybrid" and (problem.robustness == "minimax" or problem.resample):
+        raise DesignError(
+            "method 'hybrid' refines the mean criterion over one fixed sample set: use "
+            "robustness 'bayesian' or 'none' without resample, or method 'pso'"
+        )
+    refine = RefineOptions() if refine is None else refine
     workers = min(4, os.cpu_count() or 1) if workers is None else workers
-    setup = _Setup(problem, workers)
+    tasks = (os.cpu_count() or 1) if tasks is None else tasks
+    setup = _Setup(problem, workers, executor=executor, tasks=tasks)
     ref = _reference_cost(setup)
     objective = _Objective(setup, seed, ref)
     bar = progress_bar(pso.iterations, desc="design", unit="it", enabled=progress is True)
@@ -849,6 +935,9 @@ def design(
             resume=resume,
             checkpoint_tag=_fingerprint(problem, seed),
         )
+    refined = None
+    if method == "hybrid":
+        res, refined = _refine(setup, objective, res, refine, pso, workers, progress is True)
     wall = time.perf_counter() - t0
     u = aprbs_input(problem, res.x, setup.u0)
     schedule = _schedule(problem, res.x, setup.u0)
@@ -863,7 +952,13 @@ def design(
     )
     sat = constraint_satisfaction(setup, u, problem.check_samples, np.random.default_rng([seed, 3]))
     block = {
-        "method": "constraint-robust PSO (Nouri & Valadi 2017, Table 1)",
+        "method": (
+            "constraint-robust PSO (Nouri & Valadi 2017, Table 1)"
+            if method == "pso"
+            else "hybrid: constraint-robust PSO for the switch times, then exact-gradient "
+            "L-BFGS-B on the levels (auv_excite.design.refine)"
+        ),
+        "design_method": method,
         "problem": problem.to_dict(),
         "pso": pso.to_dict(),
         "seed": seed,
@@ -904,6 +999,7 @@ def design(
             "message": res.message,
         },
         "aprbs": schedule.to_dict(),
+        **({} if refined is None else {"refinement": refined}),
         "wall_time_s": wall,
         "software": {"name": "auv-excite", "version": __version__},
     }
@@ -921,6 +1017,81 @@ def design(
         wall_time=wall,
         design_block=block,
     )
+
+
+def _refine(setup, objective, res: PSOResult, options: RefineOptions, pso: PSOOptions,
+            workers: int, show: bool) -> tuple[PSOResult, dict]:  # fmt: skip
+    """The gradient stage of ``method="hybrid"``: the PSO result with its levels refined,
+    scored by the exact objective (the same samples, the same feasibility rule)."""
+    pr, x = setup.problem, np.asarray(res.x, dtype=float)
+    crit_th, con_th = objective.fixed
+    coords, off = [], 0
+    for spec in pr.channels:
+        coords.append(x[off : off + 2 * spec.segments].copy())
+        off += 2 * spec.segments
+    level_map = LevelMap(
+        pr.n_samples,
+        [_hold_samples(c, pr.sample_period) for c in pr.channels],
+        [c.bound for c in pr.channels],
+        [c.encoding == "increments" for c in pr.channels],
+        setup.u0,
+    )
+
+    def position(cs):
+        return np.concatenate(cs)
+
+    def score(cs):
+        F, V = objective.raw(aprbs_input(pr, position(cs)[None], setup.u0), crit_th, con_th)
+        return float(objective.normalise(F)[0]), float(V[0])
+
+    smooth = _smooth_objective(setup, objective.ref, options)
+    bar = progress_bar(options.rounds * options.iterations, desc="refine", unit="it",
+                       enabled=show)  # fmt: skip
+    with bar, ThreadPoolExecutor(max(1, workers)) as pool:
+        best, f, v, rounds = refine_levels(
+            smooth, level_map, coords, crit_th, con_th, options, score,
+            workers=workers, pool=pool, on_iteration=lambda i, _v: bar.update_to(i),
+        )  # fmt: skip
+        bar.set_postfix(f"criterion {f:.5g}, violation {v:.3g}")
+    z = position(best)
+    feasible = v <= pso.feasibility_tol
+    start = score(coords)
+    moved = not np.array_equal(z, x)
+    message = (
+        f"{res.message}; levels refined by L-BFGS-B ({len(rounds)} rounds)"
+        if moved
+        else f"{res.message}; no refined point beat the swarm's best by the feasibility rule"
+    )
+    if not feasible:
+        message += f"; best point violates the constraints (maxcv={v:.6g})"
+    out = dataclasses.replace(res, x=z, fun=f, criterion=f, maxcv=v,
+                              success=bool(feasible), message=message)  # fmt: skip
+    record = {
+        "options": options.to_dict(),
+        "start": {"criterion_normalised": start[0], "maxcv": start[1]},
+        "rounds": rounds,
+        "refined": bool(moved),
+    }
+    return out, record
+
+
+_SMOOTH: dict[tuple, SmoothObjective] = {}
+
+
+def _smooth_objective(setup, ref: float, options: RefineOptions) -> SmoothObjective:
+    """The refinement's smooth objective, compiled once per model, grid and settings."""
+    pr = setup.problem
+    sig = None if setup.sigma_known is None else tuple(setup.sigma_known.tolist())
+    key = (pr.model, str(pr.vehicle), tuple(c.name for c in pr.channels), pr.sample_period,
+           pr.n_samples, tuple(setup.cidx), tuple(setup.lam), pr.margin_sigmas, pr.snr, sig,
+           pr.criterion, ref, options.softness, options.slack)  # fmt: skip
+    if key not in _SMOOTH:
+        _SMOOTH[key] = SmoothObjective(
+            setup.model, pr.sample_period, setup.cidx, setup.y0, setup.lam, pr.margin_sigmas,
+            pr.n_samples, setup.noise.amplitude_ratio, setup.noise.sigma_floor,
+            setup.sigma_known, pr.criterion, ref, options.softness, options.slack,
+        )  # fmt: skip
+    return _SMOOTH[key]
 
 
 def _fingerprint(problem: DesignProblem, seed: int) -> str:
