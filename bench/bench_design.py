@@ -10,12 +10,21 @@ Prints, in one run, with a baseline measured in the same run:
   of the whole call (compilation, re-scoring on 1000 draws and the 1000-draw measured
   constraint check included);
 - with ``--sixdof``: the 6-DOF robust design (k = 8, 30 particles, 100 iterations);
-  ``--sixdof-iterations`` runs fewer iterations and also prints the per-iteration cost.
+  ``--sixdof-iterations`` runs fewer iterations and also prints the per-iteration cost;
+- with ``--method hybrid``: the same designs by ``method="hybrid"`` (a short swarm, then
+  exact-gradient refinement; the swarm budgets of ``auv-excite design``'s hybrid
+  defaults) beside the PSO's, with both times, both expected criteria and the ratios.
+  ``--problem shipped`` designs the shipped 6-DOF problem instead (four fins and X_prop,
+  D-optimal, 20 levels per channel: ``reproduce.report.design_problem("6dof-robust")``,
+  seed 1, as the shipped profile), and ``--no-baseline`` skips the PSO run of the 6-DOF
+  case and compares with the shipped profile's recorded figures.
 
-Targets: sway < 10 s, 6-DOF < 5 min on the 2-core CI machine. The figures
+Targets: sway < 10 s, 6-DOF < 5 min on the 2-core CI machine (PSO); hybrid: sway ≤ 3 s
+within 0.5 % of the PSO's criterion, 6-DOF ≤ 60 s no worse than the PSO's. The figures
 depend on what else the machine runs; the ratios do not.
 
-    python bench/bench_design.py [--sixdof] [--sixdof-iterations 100] [--json out.json]
+    python bench/bench_design.py [--sixdof] [--method hybrid] [--problem shipped]
+        [--no-baseline] [--json out.json]
 """
 
 from __future__ import annotations
@@ -27,11 +36,17 @@ import time
 
 import numpy as np
 
+from auv_excite.cli.design import SWARM
 from auv_excite.design.information import criterion, fisher_information
 from auv_excite.design.problem import DesignProblem, _reference_cost, _Setup, aprbs_input, design
 from auv_excite.design.pso import PenaltySchedule, PSOOptions
+from auv_excite.design.refine import RefineOptions
 from auv_excite.models.noise import NoiseModel
 from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.reproduce.options import FULL
+from auv_excite.reproduce.report import design_problem
+from auv_excite.signals.designs import robust_design
+from auv_excite.signals.profiles import load_profile
 
 
 def population_ratio(problem: DesignProblem, particles: int) -> dict:
@@ -83,14 +98,24 @@ def population_ratio(problem: DesignProblem, particles: int) -> dict:
     }
 
 
-def run_design(problem: DesignProblem, particles: int, iterations: int) -> dict:
+def run_design(
+    problem: DesignProblem,
+    particles: int,
+    iterations: int,
+    method: str = "pso",
+    seed: int = 0,
+    scale: float = 10.0,
+) -> dict:
     opt = PSOOptions(
-        particles=particles, iterations=iterations, penalty=PenaltySchedule(scale=10.0)
+        particles=particles, iterations=iterations, penalty=PenaltySchedule(scale=scale)
     )
     t0 = time.perf_counter()
-    r = design(problem, pso=opt, rng=0)
+    r = design(problem, pso=opt, rng=seed, method=method, refine=RefineOptions())
     total = time.perf_counter() - t0
     return {
+        "method": method,
+        "particles": particles,
+        "iterations": iterations,
         "pso_wall_s": r.wall_time,
         "total_s": total,
         "per_iteration_s": r.wall_time / (iterations + 1),
@@ -98,6 +123,39 @@ def run_design(problem: DesignProblem, particles: int, iterations: int) -> dict:
         "criterion_nominal": r.criterion_nominal,
         "constraint_satisfaction": r.constraint_satisfaction,
         "success": r.pso.success,
+        "criterion_normalised": r.pso.criterion,
+    }
+
+
+def compare(name: str, pso: dict, hybrid: dict) -> dict:
+    """Both methods' figures and the ratios (time PSO / hybrid; criterion change [%] of
+    the hybrid against the PSO, relative to |PSO|, negative = better)."""
+    change = (
+        100.0
+        * (hybrid["criterion_expected"] - pso["criterion_expected"])
+        / abs(pso["criterion_expected"])
+    )
+    out = {
+        "pso": pso,
+        "hybrid": hybrid,
+        "speedup_total": pso["total_s"] / hybrid["total_s"],
+        "speedup_optimisation": pso["pso_wall_s"] / hybrid["pso_wall_s"],
+        "criterion_change_percent": change,
+    }
+    print(f"{name}: {json.dumps(out)}", flush=True)
+    return out
+
+
+def shipped_baseline() -> dict:
+    """The shipped 6-DOF profile's recorded figures (30 × 100 PSO, seed 1)."""
+    b = load_profile(robust_design("6dof")).design
+    return {
+        "method": "pso (shipped profile)",
+        "pso_wall_s": b["wall_time_s"],
+        "total_s": b["wall_time_s"],
+        "criterion_expected": b["criterion"]["expected"],
+        "constraint_satisfaction": b["constraint_satisfaction"]["fraction"],
+        "criterion_normalised": b["pso_result"]["criterion_normalised"],
     }
 
 
@@ -105,6 +163,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sixdof", action="store_true", help="also run the 6-DOF design")
     ap.add_argument("--sixdof-iterations", type=int, default=100)
+    ap.add_argument("--method", choices=("pso", "hybrid"), default="pso",
+                    help="hybrid: also run the hybrid method and print the ratios")  # fmt: skip
+    ap.add_argument("--problem", choices=("bench", "shipped"), default="bench",
+                    help="6-DOF problem: the bench's (4 fins, trace) or the shipped")  # fmt: skip
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="6-DOF hybrid: compare with the shipped profile, no PSO run")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
     from auv_excite.core.jaxtools import jax
@@ -122,7 +186,19 @@ def main() -> None:
     print(
         "sway robust design k=20, 40 particles, 200 it:", json.dumps(out["sway_design"]), flush=True
     )
-    if a.sixdof:
+    if a.method == "hybrid":
+        hyb = run_design(sway, *SWARM["sway", "hybrid"], method="hybrid")
+        out["sway_hybrid"] = compare("sway hybrid vs PSO", out["sway_design"], hyb)
+    if a.sixdof and a.problem == "shipped":
+        six = design_problem("6dof-robust", FULL)
+        base = (
+            shipped_baseline()
+            if a.no_baseline
+            else run_design(six, 30, a.sixdof_iterations, seed=1, scale=1.0)
+        )
+        hyb = run_design(six, *SWARM["6dof", "hybrid"], method="hybrid", seed=1, scale=1.0)
+        out["sixdof_hybrid"] = compare("6-DOF (shipped problem) hybrid vs PSO", base, hyb)
+    elif a.sixdof:
         six = DesignProblem(model="6dof", samples=8, constraint_samples=64)
         out["sixdof_population"] = population_ratio(six, 30)
         print("6-DOF population (30 x 8):", json.dumps(out["sixdof_population"]), flush=True)
@@ -132,6 +208,9 @@ def main() -> None:
             json.dumps(out["sixdof_design"]),
             flush=True,
         )
+        if a.method == "hybrid":
+            hyb = run_design(six, *SWARM["6dof", "hybrid"], method="hybrid")
+            out["sixdof_hybrid"] = compare("6-DOF hybrid vs PSO", out["sixdof_design"], hyb)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=2, default=float)

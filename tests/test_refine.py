@@ -179,3 +179,31 @@ def test_threads_of_the_refinement_give_the_same_sums():
         two = smooth.value_and_grad(u, u, crit, con, 1e3, workers=2, pool=pool)
     assert one[0] == two[0]
     assert np.array_equal(one[1], two[1]) and np.array_equal(one[2], two[2])
+
+
+def test_design_cli_takes_a_method_and_refuses_a_scheduler_that_does_not_answer(tmp_path, capsys):
+    from auv_excite.cli.main import main
+
+    out = str(tmp_path / "d.json")
+    argv = ["design", "--out", out, "-q", "--segments", "6", "--min-hold", "0.5"]
+    with pytest.raises(SystemExit):
+        main([*argv, "--method", "newton"])
+    assert main([*argv, "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "--scheduler tcp://127.0.0.1:1: cannot connect" in capsys.readouterr().err
+
+
+def test_hybrid_resumes_its_swarm_from_a_checkpoint(tmp_path):
+    # the swarm stage resumes as the PSO does; the refinement reruns from its result
+    pr = _short_sway()
+
+    def run(iterations, **kw):
+        return design(pr, pso=PSOOptions(particles=5, iterations=iterations), rng=2,
+                      method="hybrid", refine=RefineOptions(iterations=4, rounds=1),
+                      **kw)  # fmt: skip
+
+    full = run(4)
+    ck = tmp_path / "design.npz"
+    run(2, checkpoint=ck)
+    resumed = run(4, checkpoint=ck, resume=True)
+    assert np.array_equal(resumed.x, full.x)
+    assert resumed.design_block["refinement"] == full.design_block["refinement"]

@@ -51,6 +51,12 @@ discretisation as :func:`auv_excite.models.sensitivity.output_sensitivities`, th
 accumulated inside the scan and the output statistics folded into it, so neither S
 [B, N, ny, p] nor y is stored), split across CPU threads. ``tests/test_design.py`` checks
 the fused FIM against ``output_sensitivities`` → ``fisher_information`` to 1e-10.
+
+``design(method="hybrid")`` follows a short swarm with exact-gradient refinement of the
+levels and switch times (:mod:`auv_excite.design.refine`) on the same samples, the result
+scored by the same objective and feasibility rule (``tests/test_refine.py``). With an
+``executor`` (a Dask client's) the populations are evaluated on its workers, the same
+numbers for a seed (docs/DASK.md).
 """
 
 from __future__ import annotations
@@ -712,7 +718,7 @@ class DesignResult:
     ----------
     problem : DesignProblem
     x : ndarray [d]
-        Best PSO position (levels [SI] and duration weights [-], channel by channel).
+        Best position (levels [SI] and duration weights [-], channel by channel).
     t : ndarray [N]
         Sample times [s].
     u : ndarray [N, m]
@@ -720,7 +726,9 @@ class DesignResult:
     schedule : AprbsSchedule
         Levels and switch times (on the grid) of ``u``.
     pso : PSOResult
-        The optimiser's result (normalised cost; see the module docstring).
+        The optimiser's result (normalised cost; see the module docstring); under
+        ``method="hybrid"`` the refined point with its exact criterion and violation on
+        the run's samples, and the swarm's history.
     criterion_expected : float
         Mean F(M_rel⁻¹) over ``rescore_samples`` independent prior draws [-].
     criterion_nominal : float
