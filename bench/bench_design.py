@@ -105,12 +105,13 @@ def run_design(
     method: str = "pso",
     seed: int = 0,
     scale: float = 10.0,
+    refine: RefineOptions | None = None,
 ) -> dict:
     opt = PSOOptions(
         particles=particles, iterations=iterations, penalty=PenaltySchedule(scale=scale)
     )
     t0 = time.perf_counter()
-    r = design(problem, pso=opt, rng=seed, method=method, refine=RefineOptions())
+    r = design(problem, pso=opt, rng=seed, method=method, refine=refine)
     total = time.perf_counter() - t0
     return {
         "method": method,
@@ -169,8 +170,13 @@ def main() -> None:
                     help="6-DOF problem: the bench's (4 fins, trace) or the shipped")  # fmt: skip
     ap.add_argument("--no-baseline", action="store_true",
                     help="6-DOF hybrid: compare with the shipped profile, no PSO run")  # fmt: skip
+    ap.add_argument("--refine-iterations", type=int, default=RefineOptions().iterations,
+                    help="hybrid: L-BFGS-B iterations per round")  # fmt: skip
+    ap.add_argument("--refine-rounds", type=int, default=RefineOptions().rounds,
+                    help="hybrid: penalty rounds")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
+    refine = RefineOptions(iterations=a.refine_iterations, rounds=a.refine_rounds)
     from auv_excite.core.jaxtools import jax
 
     out = {
@@ -187,7 +193,7 @@ def main() -> None:
         "sway robust design k=20, 40 particles, 200 it:", json.dumps(out["sway_design"]), flush=True
     )
     if a.method == "hybrid":
-        hyb = run_design(sway, *SWARM["sway", "hybrid"], method="hybrid")
+        hyb = run_design(sway, *SWARM["sway", "hybrid"], method="hybrid", refine=refine)
         out["sway_hybrid"] = compare("sway hybrid vs PSO", out["sway_design"], hyb)
     if a.sixdof and a.problem == "shipped":
         six = design_problem("6dof-robust", FULL)
@@ -196,7 +202,8 @@ def main() -> None:
             if a.no_baseline
             else run_design(six, 30, a.sixdof_iterations, seed=1, scale=1.0)
         )
-        hyb = run_design(six, *SWARM["6dof", "hybrid"], method="hybrid", seed=1, scale=1.0)
+        hyb = run_design(six, *SWARM["6dof", "hybrid"], method="hybrid", seed=1, scale=1.0,
+                         refine=refine)  # fmt: skip
         out["sixdof_hybrid"] = compare("6-DOF (shipped problem) hybrid vs PSO", base, hyb)
     elif a.sixdof:
         six = DesignProblem(model="6dof", samples=8, constraint_samples=64)
@@ -209,7 +216,7 @@ def main() -> None:
             flush=True,
         )
         if a.method == "hybrid":
-            hyb = run_design(six, *SWARM["6dof", "hybrid"], method="hybrid")
+            hyb = run_design(six, *SWARM["6dof", "hybrid"], method="hybrid", refine=refine)
             out["sixdof_hybrid"] = compare("6-DOF hybrid vs PSO", out["sixdof_design"], hyb)
     if a.json:
         with open(a.json, "w") as fh:

@@ -9,11 +9,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from test_design import _short_sway as short_sway
 
 from auv_excite.design.problem import (
     ChannelSpec,
     DesignError,
-    DesignProblem,
     _hold_samples,
     _Objective,
     _reference_cost,
@@ -29,17 +29,9 @@ D10 = math.radians(10.0)
 
 
 def _short_sway(encoding="increments", **kw):
-    base = dict(
-        model="sway",
-        horizon=6.0,
-        channels=(ChannelSpec("delta_r", D10, segments=6, min_hold=0.5, encoding=encoding),),
-        samples=3,
-        constraint_samples=4,
-        rescore_samples=16,
-        check_samples=32,
-    )
-    base.update(kw)
-    return DesignProblem(**base)
+    # test_design's short case, with the level encoding chosen
+    chan = ChannelSpec("delta_r", D10, segments=6, min_hold=0.5, encoding=encoding)
+    return short_sway(**{"channels": (chan,), **kw})
 
 
 def _level_map(pr, setup):

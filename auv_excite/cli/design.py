@@ -44,9 +44,10 @@ from auv_excite.models.vehicle import vehicle_file
 
 __all__ = ["add_design_arguments", "channels_from_arguments", "run_design_cli"]
 
-# Per model: the method `design` runs without --method, and the swarm's default budget
-# (particles, iterations) under each method.
-DEFAULT_METHOD = {"sway": "pso", "6dof": "hybrid"}
+# Per model: the method `design` runs without --method (the PSO for both: at the budgets
+# below the hybrid's expected criterion is not yet the PSO's, docs/performance.md), and the
+# swarm's default budget (particles, iterations) under each method.
+DEFAULT_METHOD = {"sway": "pso", "6dof": "pso"}
 SWARM = {("sway", "pso"): (40, 200), ("6dof", "pso"): (30, 100),
          ("sway", "hybrid"): (20, 30), ("6dof", "hybrid"): (30, 10)}  # fmt: skip
 
@@ -101,22 +102,9 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
         + ", ".join(f"{m} {v}" for m, v in DEFAULT_METHOD.items())
         + ")",
     )
-    parser.add_argument(
-        "--particles",
-        type=int,
-        default=None,
-        help="swarm size (default "
-        + ", ".join(f"{m} {meth} {SWARM[m, meth][0]}" for m, meth in SWARM)
-        + ")",
-    )
-    parser.add_argument(
-        "--iterations",
-        type=int,
-        default=None,
-        help="PSO moves (default "
-        + ", ".join(f"{m} {meth} {SWARM[m, meth][1]}" for m, meth in SWARM)
-        + ")",
-    )
+    for flag, what, i in (("--particles", "swarm size", 0), ("--iterations", "PSO moves", 1)):
+        budget = ", ".join(f"{m} {meth} {SWARM[m, meth][i]}" for m, meth in SWARM)
+        parser.add_argument(flag, type=int, default=None, help=f"{what} (default {budget})")
     parser.add_argument(
         "--refine-iterations",
         type=int,

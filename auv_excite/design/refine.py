@@ -5,7 +5,7 @@ moves the continuous levels down the exact gradient of a smooth version of the d
 objective over the same prior samples:
 
     J(a) = mean_j F_norm(M_rel⁻¹(θ_j, u(a)))
-           + μ · mean_r Σ_c relu((softmax_i |y_ic − y0_c| − b_rc) / λ_c + ε)²
+           + μ · Σ_r Σ_c relu((softmax_i |y_ic − y0_c| − b_rc) / λ_c + ε)²
 
 with b_rc = λ_c − margin_sigmas · σ_rc the tightened envelope of
 :mod:`auv_excite.design.problem`, r over the criterion samples and the constraint-only
@@ -310,12 +310,13 @@ class SmoothObjective:
 
     def value_and_grad(self, u, u_exact, crit_theta, con_theta, mu, *, workers=1, pool=None):
         """(J, dJ/du [N, m], dJ/du_exact [N, m]): the mean criterion over the rows θ [k, p]
-        at u (the relaxed input) and μ times the envelope penalty averaged over all
+        at u (the relaxed input) and μ times the envelope penalty summed over all
         k + kc rows at ``u_exact`` (the envelope of the grid's input, which a relaxed
-        input, blending the levels about a switch, would understate)."""
-        k, kc = crit_theta.shape[0], con_theta.shape[0]
+        input, blending the levels about a switch, would understate). A sum, not a mean:
+        the penalty's pull on one violating row does not fade with the number of rows."""
+        k = crit_theta.shape[0]
         every = np.concatenate([crit_theta, con_theta])
-        wp = 1.0 / (k + kc)
+        wp = 1.0
         tasks = [(self._crit, 0, th, (wf, wf * 0.0)) for th, (wf,) in
                  _chunks(crit_theta, workers, [1.0 / k])]  # fmt: skip
         tasks += [(self._con, 1, th, ws) for th, ws in _chunks(every, workers, [wp])]
