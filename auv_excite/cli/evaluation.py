@@ -12,6 +12,7 @@ import sys
 
 from auv_excite.cli.common import (
     add_json_argument,
+    add_method_argument,
     add_nuisance_arguments,
     add_quiet_argument,
     add_scheduler_argument,
@@ -20,6 +21,7 @@ from auv_excite.cli.common import (
     dask_cluster,
     emit_result,
     nuisances_from_args,
+    process_noise_from_args,
     show_progress,
 )
 from auv_excite.identification.evaluation import (
@@ -32,6 +34,7 @@ from auv_excite.identification.evaluation import (
     monte_carlo,
 )
 from auv_excite.middleware.nodes.common import parse_assignments
+from auv_excite.models.process_noise import ProcessNoise
 from auv_excite.signals.profiles import input_files, load_profile
 
 __all__ = ["add_evaluate_arguments", "run_evaluate_cli"]
@@ -64,6 +67,7 @@ def add_evaluate_arguments(parser) -> None:
         "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
     )
     add_sea_arguments(parser)
+    add_method_argument(parser, cutoff=False)
     add_nuisance_arguments(parser)
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     add_scheduler_argument(parser, "the campaign's runs")
@@ -72,6 +76,17 @@ def add_evaluate_arguments(parser) -> None:
         "--include-runs", action="store_true", help="add every run's record to the JSON"
     )
     add_quiet_argument(parser, progress_alias="--no-progress")
+
+
+def _process_settings(args) -> dict:
+    """The configuration's ``process_noise`` and ``method`` (none when both are default,
+    so the default campaign is configured as before)."""
+    process = process_noise_from_args(args)
+    out = {} if process is None else {"process_noise": process}
+    if args.method != "output-error":  # the filter assumes the simulated forces' corner
+        out["method"] = args.method
+        out["process_noise"] = process or ProcessNoise(cutoff=args.process_cutoff)
+    return out
 
 
 def run_evaluate_cli(args) -> int:
@@ -86,6 +101,7 @@ def run_evaluate_cli(args) -> int:
             seed=args.seed,
             start=args.start,
             estimate_noise=args.estimate_noise,
+            **_process_settings(args),
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias") or None,
             initial_state=parse_assignments(args.initial_state, "--initial-state") or None,
             nuisances=nuisances_from_args(args),

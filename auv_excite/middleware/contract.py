@@ -81,9 +81,11 @@ KINDS = ("cmd", "meas", "truth", "trial", "estimate", "errors")
 #: a 60 s, 5-channel, 20 Hz profile), so this leaves room without inviting memory abuse.
 MAX_PAYLOAD_BYTES = 4 * 2**20
 
-_NAME = r"^[A-Za-z][A-Za-z0-9_]{0,63}$"
+#: A quantity name. ``(?!\n)`` before ``$`` makes Python's ``re`` (which lets ``$`` match
+#: before a final newline) refuse ``"a\n"`` as ECMA-262 regular expressions do.
+_NAME = r"^[A-Za-z][A-Za-z0-9_]{0,63}(?!\n)$"
 _NAME_RE = re.compile(_NAME)
-_VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
+_VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}(?!\n)$")
 _INT64_MAX = 2**63 - 1
 #: Deepest nesting of a payload [levels]; the deepest message (an estimate) has 3.
 _MAX_DEPTH = 8
@@ -793,6 +795,9 @@ class Estimate(_Message):
         The estimator's message.
     source : str
         ``"live"`` (identifier) or ``"replay"``.
+    nuisances : list of ParameterEstimate
+        The nuisances estimated with the parameters (``x0_<state>`` [SI], ``bias_<output>``
+        [output unit]) with their CRLB; empty (and left out of the payload) when none.
     """
 
     seq: _Count
@@ -806,9 +811,10 @@ class Estimate(_Message):
     converged: bool
     message: _Str4096 = ""
     source: Literal["live", "replay"] = "live"
+    nuisances: Annotated[list[ParameterEstimate], Meta(max_length=256)] = []
 
     kind: ClassVar[str] = "estimate"
-    _named: ClassVar[tuple[str, ...]] = ("parameters",)
+    _named: ClassVar[tuple[str, ...]] = ("parameters", "nuisances")
     schema: ClassVar[dict] = _object(
         "auv_excite.Estimate",
         "Output-error estimates with their CRLB standard deviations.",
@@ -822,20 +828,24 @@ class Estimate(_Message):
             "converged": {"type": "boolean"},
             "message": {"type": "string", "maxLength": 4096},
             "source": {"type": "string", "enum": ["live", "replay"]},
+            "nuisances": {"type": "array", "items": _PARAM_SCHEMA, "maxItems": 256},
         },
         ["trial_id", "final", "t_start", "t_end", "n_samples", "parameters", "converged"],
     )
 
     @classmethod
     def _from(cls, d: dict) -> Estimate:
-        params = [
-            ParameterEstimate(
-                p["name"],
-                float(p["estimate"]),
-                math.inf if p["crlb_std"] is None else float(p["crlb_std"]),
-            )
-            for p in d["parameters"]
-        ]
+        def entries(items):
+            return [
+                ParameterEstimate(
+                    p["name"],
+                    float(p["estimate"]),
+                    math.inf if p["crlb_std"] is None else float(p["crlb_std"]),
+                )
+                for p in items
+            ]
+
+        params = entries(d["parameters"])
         return cls(
             int(d["seq"]),
             int(d["stamp_ns"]),
@@ -848,17 +858,21 @@ class Estimate(_Message):
             d["converged"],
             d.get("message", ""),
             d.get("source", "live"),
+            entries(d.get("nuisances", [])),
         )
 
     def _dict(self) -> dict:
         d = msgspec.structs.asdict(self)
-        params = []
-        for p in d["parameters"]:
-            p = msgspec.structs.asdict(p) if isinstance(p, Struct) else dict(p)
-            if not math.isfinite(p["crlb_std"]):
-                p["crlb_std"] = None
-            params.append(p)
-        d["parameters"] = params
+        for field_name in ("parameters", "nuisances"):
+            out = []
+            for p in d[field_name]:
+                p = msgspec.structs.asdict(p) if isinstance(p, Struct) else dict(p)
+                if not math.isfinite(p["crlb_std"]):
+                    p["crlb_std"] = None
+                out.append(p)
+            d[field_name] = out
+        if not d["nuisances"]:  # the payload of a fit without nuisances, as before
+            del d["nuisances"]
         return d
 
     def as_dict(self) -> dict:
@@ -944,7 +958,7 @@ def _names_match(msg: _Message) -> bool:
     the maps, ``items`` of the name lists, a parameter's ``name``)."""
     for attr in msg._named:
         names = getattr(msg, attr)
-        if attr == "parameters":
+        if attr in ("parameters", "nuisances"):
             names = [p.name for p in names]
         if not names or _KNOWN_NAMES.issuperset(names):
             continue
@@ -1122,7 +1136,13 @@ ENCODINGS: dict[str, str] = {
 #: out express (not batched) at a priority above the data's; every other kind takes Zenoh's
 #: defaults (priority ``DATA``, congestion control ``DROP``, not express).
 QOS: dict[str, dict[str, Any]] = {
-    kind: ({"priority": "INTERACTIVE_HIGH", "express": True} if kind == "cmd" else {})
+    kind: (
+        {"priority": "INTERACTIVE_HIGH", "express": True}
+        if kind == "cmd"
+        else {"priority": "DATA_HIGH"}  # a trial's start, end and abort ahead of the data
+        if kind == "trial"
+        else {}
+    )
     for kind in KINDS
 }
 
@@ -1138,8 +1158,10 @@ def publisher_options(kind: str) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``encoding`` (a ``zenoh.Encoding`` of :data:`ENCODINGS`), and for ``cmd``
-        ``priority`` (``zenoh.Priority.INTERACTIVE_HIGH``) and ``express`` (True).
+        ``encoding`` (a ``zenoh.Encoding`` of :data:`ENCODINGS`); for ``cmd``
+        ``priority`` (``zenoh.Priority.INTERACTIVE_HIGH``) and ``express`` (True), for
+        ``trial`` ``priority`` (``zenoh.Priority.DATA_HIGH``: start, end and abort ahead
+        of the measurements).
 
     Examples
     --------
