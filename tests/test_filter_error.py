@@ -178,7 +178,7 @@ def test_filter_error_refuses_what_it_cannot_do(sway):
     model, u, dt, y, sigma = sway
     with pytest.raises(EstimationError, match="method"):
         estimate(model, u, y, dt, sigma=sigma, method="kalman")
-    with pytest.raises(EstimationError, match="biases or initial states"):
+    with pytest.raises(EstimationError, match="biases, initial states or current"):
         estimate(model, u, y, dt, sigma=sigma, method="filter-error",
                  nuisances=Nuisances(bias={"v": "estimate"}))  # fmt: skip
 
@@ -270,3 +270,24 @@ def test_the_commands_simulate_the_forces_and_report_the_variance(tmp_path, caps
     assert _process_settings(args) == {"method": "filter-error",
                                        "process_noise": ProcessNoise(ratio=2.0)}  # fmt: skip
     assert _process_settings(parser.parse_args([profile, "--runs", "2"])) == {}
+
+
+def test_filter_error_refuses_a_current_and_process_noise_an_accelerometer_model():
+    """The filter models still water, so a current asked of it is refused, not dropped; and
+    the 6-DOF model with specific-force outputs has no disturbance-force map for them."""
+    from auv_excite.models import build_model
+    from auv_excite.models.process_noise import force_shape
+
+    sway = build_model("sway")
+    u = np.zeros((40, 1))
+    z = np.zeros((40, 2))
+    with pytest.raises(EstimationError, match="estimates no biases, initial states or current"):
+        estimate(sway, u, z, 0.05, method="filter-error",
+                 nuisances=Nuisances(current={"v": "estimate"}))  # fmt: skip
+    from auv_excite.models.accelerometer import SixDofAccelerometerModel
+
+    six = build_model("6dof")
+    assert force_shape(six).size == 6  # the plain 6-DOF model: forces and moments
+    accel = SixDofAccelerometerModel(six.vehicle, six.channels, six.identified)
+    with pytest.raises(ProcessNoiseError, match="specific-force outputs"):
+        force_shape(accel)

@@ -83,6 +83,14 @@ def test_switch_time_and_initial_state_sensitivities_are_those_of_finite_differe
         fd /= 2 * h
         assert np.allclose(S[:, j], fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max())
         assert np.abs(S[:, j]).max() > 0
+    # a switch pinned exactly at a sample's time: that sample still sees the old input, as
+    # anywhere inside the stretch before it (the switch event sits after the sample's)
+    from auv_excite.identification.multirate import _switched
+
+    at_sample = _Unknowns(np.zeros(1), pinned=((0, 1.25, 1.5),))
+    t_sw, u_sw, obs_sw, _ = _switched(g, at_sample, np.zeros(0))
+    seen = dict(zip(np.round(t_sw[obs_sw], 12), u_sw[obs_sw, 0]))
+    assert seen[1.25] == 0.1 and seen[1.3] == -0.1 and seen[1.2] == 0.1
     # before the switch the outputs are those of holding 0.1 to 1.5 s, after it they differ
     held = _simulate(sway, g, phi, _Unknowns(np.zeros(1), np.array([0])), False)
     t_obs = g.t[g.obs_event]

@@ -153,13 +153,13 @@ def test_a_lost_feedback_message_at_a_switch_has_its_switch_time_estimated(sway,
     r = est.result
     assert r.converged, r.message
     assert np.all(np.abs(r.theta - tr.theta) < 3 * r.crlb_std)
-    switched = [n for n in r.nuisance_names if n.startswith("switch_delta_r@")]
+    switched = [n for n in r.nuisance_names if n.startswith("switch_delta_r_")]
+    assert all(re.fullmatch(r"switch_delta_r_\d+", n) for n in switched)  # contract names
     pinned = re.search(r"\[(\d+) switch time\(s\) in a gap fixed at a sample", r.message)
     assert len(switched) + (int(pinned.group(1)) if pinned else 0) == gaps.sum()
     true_switch = f.t[np.flatnonzero(np.diff(u) != 0) + 1]
     for name, value, std in zip(r.nuisance_names, r.nuisances, r.nuisance_crlb_std):
-        start = float(name.split("@")[1])
-        truth = true_switch[true_switch > start - 1e-3][0]
+        truth = true_switch[np.argmin(np.abs(true_switch - value))]  # switches ≥ 0.5 s apart
         assert abs(value - truth) < max(4 * std, 2e-3), (name, value, truth, std)
     assert r.sigma[1] < 1.2 * tr.sigma["vdot"]
     held = estimate_multirate(sway, est.series.to_data(), switch_times="hold")

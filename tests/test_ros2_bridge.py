@@ -343,3 +343,21 @@ def test_a_vehicles_own_message_type_is_typed_from_its_definition():
     assert back.thrust_n == 12.0
     with pytest.raises(ros2.Ros2Error, match="does not parse"):
         ros2.Ros2Types({"auv_msgs/msg/FinState": "float64[ angles"})
+
+
+def test_a_bridge_stopped_mid_trial_leaves_the_fins_neutral():
+    """Stopped while a trial owns it (a signal, a crash of its loop), the bridge sends the
+    neutral command before it goes: a real vehicle never keeps the last fin deflection."""
+    z_bridge, z_peer = mesh(free_tcp_ports(2))
+    types = ros2.Ros2Types()
+    bridge = Node(run_bridge, _config(z_bridge, layout="zenoh-bridge-ros2dds",
+                                      command_timeout=60.0))  # fmt: skip
+    with open_session(z_peer) as s:
+        cmds = _Capture(s, "fins/rudder_cmd")
+        bridge.start()
+        assert types.decode(cmds.get()[1], F64).data == 0.0  # on start
+        _start(s, "t-stop")
+        assert types.decode(cmds.get()[1], F64).data == pytest.approx(-5.0)
+        summary = bridge.finish()  # mid-trial, long before the command timeout
+        assert types.decode(cmds.get(timeout=5.0)[1], F64).data == 0.0
+    assert summary.command_timeouts == 0

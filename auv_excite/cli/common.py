@@ -277,8 +277,9 @@ def _add_current_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--current", default=None, metavar="N,E,D|SPEED@DIRdeg|SPEED",
         help="constant ocean current [m/s]: NED components, a horizontal speed flowing toward "
-        "DIR degrees clockwise from north (0.3@90deg), or a speed across the start heading "
-        "(0.3 = 0.3@90deg; the sway model sees the east component); default still water",
+        "DIR degrees clockwise from north (0.3@90deg), or a speed toward east "
+        "(0.3 = 0.3@90deg: across the heading of a vehicle starting at psi = 0; the sway "
+        "model sees the east component); default still water",
     )  # fmt: skip
 
 

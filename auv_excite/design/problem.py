@@ -1059,6 +1059,7 @@ def _refine(setup, objective, res: PSOResult, options: RefineOptions, pso: PSOOp
         best, f, v, rounds = refine_levels(
             smooth, level_map, coords, crit_th, con_th, options, score,
             workers=workers, pool=pool, on_iteration=lambda i, _v: bar.update_to(i),
+            feasibility_tol=pso.feasibility_tol,
         )  # fmt: skip
         bar.set_postfix(f"criterion {f:.5g}, violation {v:.3g}")
     z = position(best)

@@ -377,6 +377,7 @@ def refine_levels(
     workers: int = 1,
     pool=None,
     on_iteration: Callable[[int, float], None] | None = None,
+    feasibility_tol: float = 0.0,
 ) -> tuple[list[np.ndarray], float, float, list[dict]]:
     """Rounds of L-BFGS-B on the levels and switch times; the best point by the exact rule.
 
@@ -387,9 +388,12 @@ def refine_levels(
         weights [-].
     score : callable
         ``score(coords) -> (criterion, violation)``: the exact objective (normalised
-        cost, violation) of :mod:`auv_excite.design.problem`; feasible when violation <= 0.
+        cost, violation) of :mod:`auv_excite.design.problem`; feasible when violation <=
+        ``feasibility_tol``.
     on_iteration : callable, optional
         ``on_iteration(count, value)`` after every L-BFGS-B iteration.
+    feasibility_tol : float
+        Largest violation counted as feasible [-], the PSO's ``feasibility_tol``.
 
     Returns
     -------
@@ -422,10 +426,11 @@ def refine_levels(
     best = (z.copy(), *score(split(z)))
     count, mu, record = 0, options.penalty, []
 
-    def better(f, v, bf, bv):
-        if (v <= 0) != (bv <= 0):
-            return v <= 0
-        return f < bf if v <= 0 else v < bv
+    def better(f, v, bf, bv):  # the PSO's rule: feasible (within the tolerance) first
+        ok, best_ok = v <= feasibility_tol, bv <= feasibility_tol
+        if ok != best_ok:
+            return ok
+        return f < bf if ok else v < bv
 
     levels = np.concatenate([np.r_[np.ones(n // 2, bool), np.zeros(n // 2, bool)]
                              for n in sizes])  # fmt: skip

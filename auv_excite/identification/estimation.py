@@ -514,10 +514,10 @@ def estimate(
     if method not in METHODS:
         raise EstimationError(f"method: expected one of {list(METHODS)}, got {method!r}")
     if method == "filter-error":
-        if nuisances is not None and (nuisances.bias or nuisances.initial):
+        if nuisances is not None and (nuisances.bias or nuisances.initial or nuisances.current):
             raise EstimationError(
-                "method 'filter-error' estimates no biases or initial states; drop the "
-                "nuisances or use method 'output-error'"
+                "method 'filter-error' estimates no biases, initial states or current, and "
+                "models still water; drop the nuisances or use method 'output-error'"
             )
         return _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, ftol, max_nfev,
                              substeps, process_cutoff)  # fmt: skip

@@ -606,7 +606,7 @@ def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
         x0[list(model.state_names).index(name)] = value
     nuisances = config.nuisances or Nuisances()
     current = config.current
-    if current is not None:  # the truth's, with what the fit knows of it replaced
+    if current is not None:  # the truth's current, in the model's components
         current = current_components(model, current)
     y, S = nuisance_sensitivities(model, experiment.u, experiment.dt, theta_true, x0,
                                   nuisances, substeps=experiment.substeps,

@@ -40,6 +40,7 @@ from auv_excite.identification.estimation import (  # the same LM residual conve
     _EAGER_JACOBIAN_MAX_P,
     EstimationError,
     EstimationResult,
+    _not_identifiable,
     fit_problem,
 )
 from auv_excite.models.nuisances import Nuisances
@@ -390,11 +391,12 @@ def _switched(grid: EventGrid, unknowns: _Unknowns, tau):
     pos = np.searchsorted(grid.t, every[order], side="right")
     t = np.insert(grid.t, pos, every[order])
     u = grid.u[np.insert(np.arange(grid.t.size), pos, pos - 1)]
-    ends = [(c, b) for c, _, b in unknowns.gaps] + [(c, b) for c, _, b in unknowns.pinned]
-    for t_k, (c, b) in zip(every, ends):
-        u[(t >= t_k) & (t < b), c] = grid.u[np.searchsorted(grid.t, b), c]
     idx = np.empty(every.size, dtype=int)
     idx[order] = pos + np.arange(every.size)
+    ends = [(c, b) for c, _, b in unknowns.gaps] + [(c, b) for c, _, b in unknowns.pinned]
+    at = np.arange(t.size)
+    for i_k, (c, b) in zip(idx, ends):  # from the switch event on (not an event before it
+        u[(at >= i_k) & (t < b), c] = grid.u[np.searchsorted(grid.t, b), c]  # at its time)
     obs = np.searchsorted(t, grid.t[grid.obs_event], side="left")
     return t, u, obs, idx[: len(unknowns.switches)]
 
@@ -591,8 +593,9 @@ def estimate_multirate(
     switch_times : {"estimate", "hold"}
         An input gap across a change (a lost fin-feedback message at a switch, see
         :class:`EventGrid`) leaves the switch time unknown somewhere in the gap.
-        ``"estimate"``: each such switch time is a nuisance (``switch_<input>@<t> [s]``,
-        starting mid-gap, kept inside the gap), the input switching at it; ``"hold"``: the
+        ``"estimate"``: each such switch time is a nuisance (``switch_<input>_<k>``, the
+        k-th gap of that input, its value the time [s]; kept inside the gap), the input
+        switching at it (one the data cannot identify is held where it is); ``"hold"``: the
         old value is held to the later stamp (the message names the gaps).
     max_step : float or None
         Longest RK4 step [s] (see :func:`event_grid`).
@@ -676,6 +679,7 @@ def estimate_multirate(
     if unknowns.switches:  # each switch time into the stretch between samples it fits best
         unknowns, phi = _place_switches(model, grid, unknowns, phi, channels, sigma)
     for _ in range(_SWITCH_ROUNDS):
+        unknowns, phi = _pin_unseen(model, grid, unknowns, phi, channels, sigma)
         width = np.array([b - a for _, a, b in unknowns.switches], dtype=float)
         prob = _MultiRateProblem(model, grid, unknowns,
                                  np.concatenate([scale, x0_scale, np.maximum(width, 1e-9)]),
@@ -684,7 +688,7 @@ def estimate_multirate(
             prob, model, phi, sigma, estimate_noise=noise, ftol=ftol, xtol=xtol, gtol=gtol,
             max_nfev=max_nfev, noise_rtol=noise_rtol,
             max_noise_iterations=max_noise_iterations, output_names=grid.output_names,
-            nuisance_names=_names(model, unknowns),
+            nuisance_names=_names(model, grid, unknowns),
         )  # fmt: skip
         if not unknowns.switches:
             break
@@ -727,9 +731,11 @@ def _nuisances(model, data: MultiRateData, grid: EventGrid, x0, initial, switch_
         )
     initial = list(dict.fromkeys(initial))
     for s in initial:
-        if s in data.output_names:  # start an estimated state from its first sample
+        if s in data.output_names:  # start an estimated state from its first sample used
             j = data.output_names.index(s)
-            x0[states.index(s)] = float(data.output_values[j][0])
+            used = data.output_times[j] >= grid.t[0]
+            if np.any(used):
+                x0[states.index(s)] = float(data.output_values[j][used][0])
     idx = np.array([states.index(s) for s in initial], dtype=int)
     switches = ()
     if switch_times == "estimate":
@@ -741,19 +747,65 @@ def _nuisances(model, data: MultiRateData, grid: EventGrid, x0, initial, switch_
     return unknowns, start, x0_scale
 
 
-def _names(model, unknowns: _Unknowns) -> tuple[str, ...]:
+def _names(model, grid: EventGrid, unknowns: _Unknowns) -> tuple[str, ...]:
     """``x0_<state>`` of the estimated states, ``current_<component>`` of the estimated
-    current, then ``switch_<input>@<gap start [s]>``."""
+    current, then ``switch_<input>_<k>``: the k-th gap (from 1, in time) of that input's
+    :attr:`EventGrid.input_gaps`, its estimate the switch time [s]."""
+    ordinal = {}
+    for name, a, _ in grid.input_gaps:
+        ordinal[(name, a)] = sum(1 for n, _, _ in grid.input_gaps if n == name) - sum(
+            1 for n, a2, _ in grid.input_gaps if n == name and a2 > a
+        )
     return (
         tuple(f"x0_{model.state_names[i]}" for i in unknowns.x0_index)
         + tuple(f"current_{model.current_components[i]}" for i in unknowns.current_index)
-        + tuple(f"switch_{model.input_names[c]}@{a:.3f}" for c, a, _ in unknowns.gaps)
+        + tuple(
+            f"switch_{model.input_names[c]}_{ordinal[(model.input_names[c], a)]}"
+            for c, a, _ in unknowns.gaps
+        )
     )
 
 
 #: Rounds of (place the switch times, fit) at most; a round ends the loop when no switch
 #: time moves to another stretch between samples.
 _SWITCH_ROUNDS = 4
+
+
+def _weights(model, grid, unknowns: _Unknowns, phi, channels, sigma) -> np.ndarray:
+    """1/σ of each sample [n]: ``sigma`` per channel, or the residual RMS at ``phi``."""
+    if sigma is None:
+        e = _MultiRateProblem(model, grid, unknowns, np.ones(phi.size), channels)._centred(
+            grid.z - _simulate(model, grid, phi, unknowns, False)
+        )
+        ch = grid.obs_channel
+        rms = np.sqrt(np.bincount(ch, e**2) / np.bincount(ch))
+        sigma = np.where(np.isfinite(rms) & (rms > 0), rms, 1.0)
+    return 1.0 / np.asarray(sigma, dtype=float)[grid.obs_channel]
+
+
+def _pin_unseen(model, grid, unknowns: _Unknowns, phi, channels, sigma):
+    """The switch times the data cannot identify at ``phi`` (their sensitivity zero, or that
+    of the other unknowns: a fin switched while its force is nil) pinned where they are,
+    instead of refusing the whole fit; the rest unchanged."""
+    if not unknowns.switches:
+        return unknowns, phi
+    p = model.n_parameters
+    head = p + unknowns.head
+    prob = _MultiRateProblem(model, grid, unknowns, np.ones(phi.size), channels)
+    _, S = prob.evaluate(phi)
+    J = prob._centred(S) * _weights(model, grid, unknowns, phi, channels, sigma)[:, None]
+    keys = list(range(len(unknowns.switches)))
+    lost = set(_not_identifiable(J, keys, head))
+    if not lost:
+        return unknowns, phi
+    tau = unknowns.times(phi[head:])
+    kept = [k for k in keys if k not in lost]
+    pinned = list(unknowns.pinned) + [
+        (unknowns.gaps[k][0], float(tau[k]), unknowns.gaps[k][2]) for k in sorted(lost)
+    ]
+    placed = replace(unknowns, switches=tuple(unknowns.switches[k] for k in kept),
+                     gaps=tuple(unknowns.gaps[k] for k in kept), pinned=tuple(pinned))  # fmt: skip
+    return placed, np.concatenate([phi[:head], tau[kept] - placed.mid()])
 
 
 def _place_switches(model, grid, unknowns: _Unknowns, phi, channels, sigma):
@@ -770,14 +822,7 @@ def _place_switches(model, grid, unknowns: _Unknowns, phi, channels, sigma):
     tau = unknowns.times(phi[p + k0 :])
     sample_t = np.unique(grid.t[grid.obs_event])
     pinned = list(unknowns.pinned)
-    if sigma is None:  # the weights of every candidate: σ from the residuals where it is now
-        e = _MultiRateProblem(model, grid, unknowns, np.ones(phi.size), channels)._centred(
-            grid.z - _simulate(model, grid, phi, unknowns, False)
-        )
-        ch = grid.obs_channel
-        rms = np.sqrt(np.bincount(ch, e**2) / np.bincount(ch))
-        sigma = np.where(np.isfinite(rms) & (rms > 0), rms, 1.0)
-    w = 1.0 / np.asarray(sigma, dtype=float)[grid.obs_channel]
+    w = _weights(model, grid, unknowns, phi, channels, sigma)  # the same for every candidate
     head = phi[: p + k0]
 
     def cost(t_sw):
@@ -824,12 +869,14 @@ def _reported_nuisances(result: EstimationResult, prob: _MultiRateProblem, offse
     if u.switches:
         values[k0:] = u.times(values[k0:])
     names, crlb = list(result.nuisance_names), np.array(result.nuisance_crlb_std, dtype=float)
+    fim = result.fim
     if offsets:
         phi = np.concatenate([result.theta, np.array(result.nuisances, dtype=float)])
         _, S = prob.evaluate(phi)
         w = 1.0 / result.sigma[prob.grid.obs_channel]
         ones = np.column_stack([sel.astype(float) for sel in prob.offsets])
         J = np.column_stack([S, ones]) * w[:, None]
+        fim = J.T @ J  # θ, the nuisances and the offsets: in the order of the names
         try:
             var = np.diag(np.linalg.inv(J.T @ J))
             extra = np.sqrt(np.where(var >= 0, var, np.inf))[S.shape[1] :]
@@ -840,7 +887,8 @@ def _reported_nuisances(result: EstimationResult, prob: _MultiRateProblem, offse
         crlb = np.concatenate([crlb, extra])
     if not names:
         return result
-    return replace(result, nuisance_names=tuple(names), nuisances=values, nuisance_crlb_std=crlb)
+    return replace(result, nuisance_names=tuple(names), nuisances=values, nuisance_crlb_std=crlb,
+                   fim=fim)  # fmt: skip
 
 
 @dataclass(frozen=True)

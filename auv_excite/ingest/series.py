@@ -36,13 +36,14 @@ __all__ = [
     "LogSeries",
     "Series",
     "SeriesError",
+    "WRAPPED",
     "field_values",
     "read_series",
     "si_values",
 ]
 
 _NS = 1_000_000_000
-_WRAPPED = ("phi", "psi")  # Euler angles given in (−π, π]; θ stays in [−π/2, π/2]
+WRAPPED = ("phi", "psi")  # Euler angles given in (−π, π]; θ stays in [−π/2, π/2]
 
 
 class SeriesError(AuvExciteError):
@@ -283,7 +284,7 @@ def read_series(path, log_map: LogMap) -> LogSeries:
             )
         for src in srcs:
             values = si_values(src, np.frombuffer(raw[(topic, src.field, src.kind)], dtype=float))
-            if src.kind == "quaternion" and src.channel in _WRAPPED:
+            if src.kind == "quaternion" and src.channel in WRAPPED:
                 values = np.unwrap(values)
             if not np.all(np.isfinite(values)):
                 i = int(np.flatnonzero(~np.isfinite(values))[0])

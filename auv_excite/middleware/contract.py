@@ -797,7 +797,9 @@ class Estimate(_Message):
         ``"live"`` (identifier) or ``"replay"``.
     nuisances : list of ParameterEstimate
         The nuisances estimated with the parameters (``x0_<state>`` [SI], ``bias_<output>``
-        [output unit]) with their CRLB; empty (and left out of the payload) when none.
+        [output unit], ``current_<component>`` [m/s], ``switch_<input>_<k>`` [s],
+        ``process_variance_Y_w`` [N²]) with their CRLB; empty (and left out of the
+        payload) when none.
     """
 
     seq: _Count

@@ -154,6 +154,12 @@ def force_shape(model: Model) -> np.ndarray:
     if model.kind == "sway":
         return np.ones(1)
     if model.kind == "6dof":
+        if any(o.startswith("f_") for o in model.output_names):
+            raise ProcessNoiseError(
+                "process noise: the 6-DOF model with specific-force outputs (f_x, f_y, f_z) "
+                "is not supported (its accelerometer would not feel the disturbance); use "
+                "the 6-DOF model without them"
+            )
         Minv = np.array(model.prepare(model.theta_nominal)[2], dtype=float)
         diag = np.diag(np.linalg.inv(Minv))
         return diag / diag[1]

@@ -50,7 +50,7 @@ import zenoh
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.ingest.mapping import ChannelSource, LogMap
-from auv_excite.ingest.series import field_values, si_values
+from auv_excite.ingest.series import WRAPPED, field_values, si_values
 from auv_excite.middleware.contract import (
     Command,
     Keys,
@@ -398,6 +398,10 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
             except AuvExciteError as exc:
                 refusals.add(item.key, "cdr", str(exc))
                 return
+            for s in t.sources:  # φ, ψ of a quaternion continued past ±π, as the log import
+                if s.kind == "quaternion" and s.channel in WRAPPED and s.channel in latest:
+                    turns = np.round((latest[s.channel] - values[s.channel]) / (2 * np.pi))
+                    values[s.channel] += 2 * np.pi * turns
             if not all(np.isfinite(v) for v in values.values()):
                 refusals.add(item.key, "value", f"non-finite value(s) {values}")
                 return
@@ -461,6 +465,12 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
             summary.exit_code = NodeExit.FAILED
             summary.message = f"internal error {type(exc).__name__}: {exc}"
         finally:
+            if owner is not None:  # stopped or failed mid-trial: leave the fins neutral
+                try:
+                    send(u0)
+                    log.info("trial %s: bridge stopping; neutral command sent", owner[0])
+                except Exception:  # best effort: the session may be gone already
+                    log.exception("ros2 bridge: the neutral command on stopping failed")
             for s in subs:
                 s.undeclare()
             for tok in tokens:
