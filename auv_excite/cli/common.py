@@ -20,6 +20,7 @@ import json
 import logging
 import math
 import os
+import socket
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
@@ -397,6 +398,12 @@ def dask_cluster(address: str | None, error: type[Exception]) -> Iterator[tuple[
         from dask.distributed import Client
     except ImportError:
         raise error("--scheduler needs dask.distributed: pip install 'auv-excite[dask]'") from None
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    if host and port.isdigit():  # a refused port fails now, not after Dask's 30 s of retries
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
+        except OSError as exc:
+            raise error(f"--scheduler {address}: cannot connect ({exc})") from None
     try:
         client = Client(address, timeout=30)
     except (OSError, TimeoutError, ValueError) as exc:

@@ -417,14 +417,15 @@ def _simulate(model, grid: EventGrid, phi, unknowns: _Unknowns, sensitivities: b
     ch = grid.output_index[np.concatenate([grid.obs_channel, np.zeros(pn, dtype=int)])]
     lo = np.array([a for _, a, _ in unknowns.switches], dtype=float)
     hi = np.array([b for _, _, b in unknowns.switches], dtype=float)
-    args = (jnp.asarray(np.asarray(phi, dtype=float)), jnp.asarray(t), jnp.asarray(u),
-            jnp.asarray(unknowns.x0), jnp.asarray(ev), jnp.asarray(ch),
-            jnp.asarray(unknowns.x0_index, dtype=jnp.int32), jnp.asarray(sw_idx, dtype=jnp.int32),
-            jnp.asarray(unknowns.mid() if unknowns.switches else lo), jnp.asarray(lo),
-            jnp.asarray(hi))  # fmt: skip
+    # numpy arrays straight to the jitted function: its C++ path converts them faster than
+    # jnp.asarray would (a third of a switch search's time went there)
+    f64, i32 = np.float64, np.int32
+    args = (np.asarray(phi, f64), np.asarray(t, f64), np.asarray(u, f64),
+            np.asarray(unknowns.x0, f64), np.asarray(ev, i32), np.asarray(ch, i32),
+            np.asarray(unknowns.x0_index, i32), np.asarray(sw_idx, i32),
+            np.asarray(unknowns.mid() if unknowns.switches else lo, f64), lo, hi)  # fmt: skip
     if unknowns.current is not None:
-        args += (jnp.asarray(unknowns.current, dtype=float),
-                 jnp.asarray(unknowns.current_index, dtype=jnp.int32))  # fmt: skip
+        args += (np.asarray(unknowns.current, f64), np.asarray(unknowns.current_index, i32))
     if sensitivities:
         y, S = sens(*args)
         return np.asarray(y)[:n], np.asarray(S)[:n]
@@ -678,8 +679,8 @@ def estimate_multirate(
     noise = estimate_noise or sigma is None
     if unknowns.switches:  # each switch time into the stretch between samples it fits best
         unknowns, phi = _place_switches(model, grid, unknowns, phi, channels, sigma)
+    unknowns, phi = _pin_unseen(model, grid, unknowns, phi, channels, sigma)
     for _ in range(_SWITCH_ROUNDS):
-        unknowns, phi = _pin_unseen(model, grid, unknowns, phi, channels, sigma)
         width = np.array([b - a for _, a, b in unknowns.switches], dtype=float)
         prob = _MultiRateProblem(model, grid, unknowns,
                                  np.concatenate([scale, x0_scale, np.maximum(width, 1e-9)]),
