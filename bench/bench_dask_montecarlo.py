@@ -5,7 +5,7 @@ Prints, in one run: the wall time of the same seeded campaign on one worker and 
 compile), the speed-up (target: 2 workers on 2 cores >= 1.7 x one worker), and whether the
 two give the same records bit for bit.
 
-    python bench/bench_dask_montecarlo.py [--runs 400] [--seed 4]
+    python bench/bench_dask_montecarlo.py [--runs 1000] [--seed 4]
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def campaign(experiment, runs: int, seed: int, workers: int) -> tuple[float, str
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=400, help="runs per campaign (400)")
+    ap.add_argument("--runs", type=int, default=1000, help="runs per campaign (1000)")
     ap.add_argument("--seed", type=int, default=4, help="campaign seed (4)")
     args = ap.parse_args()
     experiment = Experiment.from_profile(load_profile(robust_design("sway")))
