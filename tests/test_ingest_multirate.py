@@ -220,3 +220,23 @@ def test_monte_carlo_on_multirate_data_matches_the_crlb(sway, stamps_and_truth):
     cover = np.mean(np.abs(est - tr.theta) <= 1.96 * crlb, axis=0)
     se = np.sqrt(0.95 * 0.05 / runs)
     assert np.all(np.abs(cover - 0.95) <= 3 * se), cover
+
+
+def test_beyond_the_cap_the_smallest_switch_changes_are_held(sway, monkeypatch):
+    """More lost switches than :data:`MAX_SWITCH_TIMES`: those of the largest input changes
+    are estimated, the rest held, and the message counts them."""
+    from auv_excite.identification import multirate
+
+    tr = sway_trial(sway, np.random.default_rng(3), duration=20.0, fin_drop=0.2)
+    f, s_v, s_a = tr.streams["/fins/rudder"], tr.streams["/dvl/twist"], tr.streams["/imu/data"]
+    d = MultiRateData(("delta_r",), (f.t[f.keep],), (tr.fin_u[f.keep, 0],), ("v", "vdot"),
+                      (s_v.t[s_v.keep], s_a.t[s_a.keep]),
+                      (s_v.values["v"][s_v.keep], s_a.values["vdot"][s_a.keep]))  # fmt: skip
+    gaps = event_grid(sway, d).input_gaps
+    assert len(gaps) > 2
+    monkeypatch.setattr(multirate, "MAX_SWITCH_TIMES", 2)
+    r = estimate_multirate(sway, d)
+    estimated = [n for n in r.nuisance_names if n.startswith("switch_")]
+    pinned = re.search(r"\[(\d+) switch time\(s\) in a gap fixed", r.message)
+    assert len(estimated) + (int(pinned.group(1)) if pinned else 0) == 2
+    assert f"[{len(gaps) - 2} input gap(s) across a change" in r.message

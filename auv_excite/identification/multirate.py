@@ -342,6 +342,9 @@ class _Unknowns:
     pinned : tuple of (int, float, float)
         Switches not estimated: channel, switch time [s] (at the edge of the stretch the
         fit put it in, where the data leave no freedom), and the later stamp of its gap.
+    held : tuple of (str, float, float)
+        Input gaps beyond :data:`MAX_SWITCH_TIMES` (the smallest changes): the old value
+        held to the later stamp, as :class:`EventGrid` names them.
     current : ndarray [k] or None
         A constant ocean current [m/s] (the model's components; None: still water); the
         components at ``current_index`` are estimated, after the initial states.
@@ -355,6 +358,7 @@ class _Unknowns:
     pinned: tuple = ()
     current: np.ndarray | None = None
     current_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    held: tuple = ()
 
     @property
     def head(self) -> int:
@@ -596,8 +600,9 @@ def estimate_multirate(
         :class:`EventGrid`) leaves the switch time unknown somewhere in the gap.
         ``"estimate"``: each such switch time is a nuisance (``switch_<input>_<k>``, the
         k-th gap of that input, its value the time [s]; kept inside the gap), the input
-        switching at it (one the data cannot identify is held where it is); ``"hold"``: the
-        old value is held to the later stamp (the message names the gaps).
+        switching at it (one the data cannot identify is held where it is; beyond
+        :data:`MAX_SWITCH_TIMES`, those of the smallest changes are held); ``"hold"``: the
+        old value is held to the later stamp (the message names the gaps held).
     max_step : float or None
         Longest RK4 step [s] (see :func:`event_grid`).
     ftol, xtol, gtol, max_nfev, noise_rtol, max_noise_iterations
@@ -710,7 +715,7 @@ def estimate_multirate(
             f"{first}{' …' if len(pins) > 5 else ''}]"
         )
         result = replace(result, message=result.message + note)
-    held = [g for g in grid.input_gaps if switch_times == "hold"]
+    held = list(grid.input_gaps) if switch_times == "hold" else list(prob.unknowns.held)
     if held:
         first = ", ".join(f"{n} {a:.3f}-{b:.3f} s" for n, a, b in held[:5])
         note = (
@@ -719,6 +724,11 @@ def estimate_multirate(
         )
         result = replace(result, message=result.message + note)
     return result
+
+
+#: Most switch times estimated in one fit (each is a column of the forward-mode Jacobian
+#: over the whole scan); beyond, those of the largest input changes are, the rest held.
+MAX_SWITCH_TIMES = 100
 
 
 def _nuisances(model, data: MultiRateData, grid: EventGrid, x0, initial, switch_times):
@@ -738,11 +748,19 @@ def _nuisances(model, data: MultiRateData, grid: EventGrid, x0, initial, switch_
             if np.any(used):
                 x0[states.index(s)] = float(data.output_values[j][used][0])
     idx = np.array([states.index(s) for s in initial], dtype=int)
-    switches = ()
+    switches, held = (), ()
     if switch_times == "estimate":
         inputs = list(model.input_names)
-        switches = tuple((inputs.index(n), a, b) for n, a, b in grid.input_gaps)
-    unknowns = _Unknowns(x0, idx, switches, switches)
+        gaps = grid.input_gaps
+        if len(gaps) > MAX_SWITCH_TIMES:  # the largest changes estimated, the rest held
+            u_at = {n: grid.u[:, inputs.index(n)] for n in inputs}
+            size = [abs(u_at[n][np.searchsorted(grid.t, b)] - u_at[n][np.searchsorted(grid.t, a)])
+                    for n, a, b in gaps]  # fmt: skip
+            keep = set(np.argsort(size, kind="stable")[::-1][:MAX_SWITCH_TIMES].tolist())
+            held = tuple(g for i, g in enumerate(gaps) if i not in keep)
+            gaps = tuple(g for i, g in enumerate(gaps) if i in keep)
+        switches = tuple((inputs.index(n), a, b) for n, a, b in gaps)
+    unknowns = _Unknowns(x0, idx, switches, switches, held=held)
     start = np.concatenate([x0[idx], np.zeros(len(switches))])
     x0_scale = np.array([max(abs(v), 1.0) for v in x0[idx]], dtype=float)
     return unknowns, start, x0_scale
