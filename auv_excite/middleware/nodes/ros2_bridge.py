@@ -31,8 +31,9 @@ given with ``topic_types``.
   less than half ``dt`` (vehicle time, the trial's rate factor applied) after the
   previous one is counted in ``off_period`` and the first is logged. So every ``meas`` has
   every output, and the identifier and replay use it as the simulator's.
-- Malformed CDR, unknown keys and foreign commands are counted per key and reason and
-  dropped; the node keeps running.
+- Malformed CDR, non-finite values and foreign commands are counted per key and reason
+  and dropped; the node keeps running. The other topics of the domain (the one subscriber
+  takes ``<domain>/**``) are not the bridge's and are passed over uncounted.
 
 Keys and tokens are rmw_zenoh's (:mod:`auv_excite.middleware.ros2`), or zenoh-bridge-ros2dds's
 plain topic keys with ``layout = "zenoh-bridge-ros2dds"`` (no attachment, no ROS tokens).
