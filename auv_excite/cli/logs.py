@@ -34,7 +34,8 @@ from auv_excite.identification.multirate import (
 )
 from auv_excite.ingest.mapping import LogMap, load_map
 from auv_excite.ingest.series import LogSeries, read_series
-from auv_excite.middleware.contract import Estimate, ParameterEstimate
+from auv_excite.middleware.contract import Estimate
+from auv_excite.middleware.nodes.estimating import estimate_entries
 from auv_excite.middleware.nodes.identifier import format_table
 from auv_excite.middleware.replay import replay_log
 from auv_excite.signals.profiles import load_profile
@@ -66,22 +67,14 @@ class LogEstimate:
         ``crlb_std``, …) plus ``outputs`` (σ and residual RMS per channel) and ``log`` (the
         channels read: topic, field, samples, rate, stamp clock)."""
         r, s = self.result, self.series
-        params = [
-            ParameterEstimate(
-                str(n), float(th), float(c) if np.isfinite(c) and c >= 0 else float("inf")
-            )
-            for n, th, c in zip(r.parameter_names, r.theta, r.crlb_std, strict=True)
-        ]
+        params, nuisances = estimate_entries(r)
         n = int(sum(x.stamps_ns.size for x in s.outputs))
         est = Estimate(
             0, time.time_ns(), "", True, 0.0, (s.t_end_ns - s.t0_ns) * 1e-9, n, params,
-            bool(r.converged), str(r.message)[:4096], "replay",
+            bool(r.converged), str(r.message)[:4096], "replay", nuisances,
         )  # fmt: skip
         d = est.as_dict()
-        fit = r.to_dict()
-        d["outputs"] = fit["outputs"]
-        if "nuisances" in fit:
-            d["nuisances"] = fit["nuisances"]
+        d["outputs"] = r.to_dict()["outputs"]
         d["log"] = {
             "path": str(s.path),
             "map": None if s.log_map.path is None else str(s.log_map.path),

@@ -514,7 +514,7 @@ def estimate(
     if method not in METHODS:
         raise EstimationError(f"method: expected one of {list(METHODS)}, got {method!r}")
     if method == "filter-error":
-        if nuisances is not None and (nuisances.bias or nuisances.initial or nuisances.current):
+        if nuisances is not None and nuisances.chosen:
             raise EstimationError(
                 "method 'filter-error' estimates no biases, initial states or current, and "
                 "models still water; drop the nuisances or use method 'output-error'"
@@ -525,7 +525,7 @@ def estimate(
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
     p = model.n_parameters
     names = ()
-    if nuisances is None or not (nuisances.bias or nuisances.initial or nuisances.current):
+    if nuisances is None or not nuisances.chosen:
         prob = _Problem(model, u, z, dt, scale, substeps)
         start = theta0
     else:

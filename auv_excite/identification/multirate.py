@@ -770,11 +770,10 @@ def _names(model, grid: EventGrid, unknowns: _Unknowns) -> tuple[str, ...]:
     """``x0_<state>`` of the estimated states, ``current_<component>`` of the estimated
     current, then ``switch_<input>_<k>``: the k-th gap (from 1, in time) of that input's
     :attr:`EventGrid.input_gaps`, its estimate the switch time [s]."""
-    ordinal = {}
-    for name, a, _ in grid.input_gaps:
-        ordinal[(name, a)] = sum(1 for n, _, _ in grid.input_gaps if n == name) - sum(
-            1 for n, a2, _ in grid.input_gaps if n == name and a2 > a
-        )
+    ordinal, count = {}, {}
+    for name, a, _ in grid.input_gaps:  # in time order within each input (event_grid)
+        count[name] = count.get(name, 0) + 1
+        ordinal[(name, a)] = count[name]
     return (
         tuple(f"x0_{model.state_names[i]}" for i in unknowns.x0_index)
         + tuple(f"current_{model.current_components[i]}" for i in unknowns.current_index)

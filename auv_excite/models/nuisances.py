@@ -128,6 +128,11 @@ class Nuisances:
 
     # -- which
 
+    @property
+    def chosen(self) -> bool:
+        """Whether any bias, initial state or current is named (estimated or known)."""
+        return bool(self.bias or self.initial or self.current)
+
     def check(self, model, outputs=None) -> None:
         """Refuse an output or state the model does not have, ``"measured"`` for a state
         that is no output, a current component the model does not have, and an estimated

@@ -281,8 +281,7 @@ def simulate_forced(model: Model, u, dt: float, w, theta=None, *, x0=None, subst
 
         return jax.jit(run)
 
-    key = ("simulate_forced", dt, substeps, current is None)
-    fn = _compiled(model, key, build)
+    fn = _compiled(model, ("simulate_forced", dt, substeps), build)  # jit retraces per c
     xs, ys = fn(jnp.asarray(theta), jnp.asarray(u), jnp.asarray(w), jnp.asarray(x0), c)
     return Trajectory(dt * np.arange(u.shape[0]), np.asarray(xs), np.asarray(ys), u)
 
@@ -345,7 +344,7 @@ def make_forced_stepper(model: Model, dt: float, *, substeps: int = 1, current=N
 
         return jax.jit(one)
 
-    jitted = _compiled(model, ("forced_stepper", dt, substeps, current is None), build)
+    jitted = _compiled(model, ("forced_stepper", dt, substeps), build)  # retraced per c
 
     def run(x, u, w, theta):
         xn, y = jitted(*(jnp.asarray(a, float) for a in (x, u, w, theta)), c)

@@ -34,6 +34,7 @@ __all__ = [
     "window_end",
     "model_for_trial",
     "identify",
+    "estimate_entries",
     "estimate_message",
     "nuisances_metadata",
     "nuisances_from_metadata",
@@ -238,10 +239,9 @@ def nuisances_from_metadata(record: dict | None) -> Nuisances | None:
     return Nuisances(bias=bias, initial=initial, current=current)
 
 
-def estimate_message(
-    result, data: TrialData, trial_id: str, *, final: bool, seq: int, source: str = "live"
-) -> Estimate:
-    """The :class:`Estimate` message of an estimation result (its nuisances included)."""
+def estimate_entries(result) -> tuple[list[ParameterEstimate], list[ParameterEstimate]]:
+    """The parameters and the nuisances of an estimation result as message entries (a
+    CRLB that is not finite and ≥ 0 sent as infinite: ``null`` on the wire)."""
 
     def entries(names, values, crlb):
         return [
@@ -251,8 +251,17 @@ def estimate_message(
             for n, th, c in zip(names, values, crlb, strict=True)
         ]
 
-    params = entries(result.parameter_names, result.theta, result.crlb_std)
-    nuisances = entries(result.nuisance_names, result.nuisances, result.nuisance_crlb_std)
+    return (
+        entries(result.parameter_names, result.theta, result.crlb_std),
+        entries(result.nuisance_names, result.nuisances, result.nuisance_crlb_std),
+    )
+
+
+def estimate_message(
+    result, data: TrialData, trial_id: str, *, final: bool, seq: int, source: str = "live"
+) -> Estimate:
+    """The :class:`Estimate` message of an estimation result (its nuisances included)."""
+    params, nuisances = estimate_entries(result)
     msg = str(result.message)
     if data.missing:
         msg += f" [{data.missing} samples after a gap left out]"
