@@ -22,6 +22,7 @@ from auv_excite.middleware.nodes import (
     run_player,
     run_sim,
 )
+from auv_excite.middleware.nodes.common import SeqPublisher
 from auv_excite.middleware.recording import read_log
 from auv_excite.middleware.replay import replay_log
 from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
@@ -752,3 +753,62 @@ def test_the_vehicle_is_neutral_and_untagged_after_a_trial():
     assert after, "no measurement after the trial"
     assert all(m.u_applied == {"delta_r": 0.0} for m in after), after[-1]
     assert all(m.trial_id == "" and m.cmd_seq == -1 for m in after), after[-1]
+
+
+@pytest.mark.realtime
+def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(tmp_path):
+    """A vehicle whose last samples come later than the end grace after the end message,
+    but each within the grace of the one before, still has every sample in the final
+    estimate: the grace counts from the latest sample, not from the end message."""
+    z_id, z_sim, z_play, z_relay = mesh(free_tcp_ports(4))
+    lagged, plan, hold, gap = c.Keys("lagged"), sway_plan(duration=3.0), 4, 0.8
+    n_window = round((0.25 + plan.duration) / plan.sample_period)
+    late: queue.Queue = queue.Queue()
+    relay = open_session(z_relay)  # relays with its own source info, as a bridge would
+    pubs = {k: SeqPublisher(relay, key) for k, key in
+            (("meas", KEYS.meas), ("cmd", lagged.cmd), ("trial", lagged.trial))}  # fmt: skip
+
+    def forward(kind, payload):
+        pubs[kind].put_payload(payload, c.decode(kind, payload).seq)
+
+    def pace():  # one thread keeps the order; the window's last samples come gap s apart
+        while (payload := late.get()) is not None:
+            m = c.decode("meas", payload)
+            if m.trial_id == "t-lag" and m.k >= n_window - hold:
+                time.sleep(gap)
+            forward("meas", payload)
+
+    pacer = threading.Thread(target=pace, daemon=True)
+    pacer.start()
+    subs = [
+        relay.declare_subscriber(lagged.meas, lambda s: late.put(s.payload.to_bytes())),
+        *(relay.declare_subscriber(getattr(KEYS, k), lambda s, k=k: forward(
+            k, s.payload.to_bytes())) for k in ("cmd", "trial")),
+    ]  # fmt: skip
+    ident = Node(
+        run_identifier,
+        IdentifierConfig(trial_id="t-lag", out_dir=tmp_path, rrd=False, rolling_period=0,
+                         end_grace=1.5, zenoh=z_id),
+    )  # fmt: skip
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, key_vehicle="lagged",
+                                  zenoh=z_sim))  # fmt: skip
+    ident.start()
+    sim.start()
+    try:
+        player = run_player(
+            PlayerConfig(plan, "t-lag", rate_factor=4.0, require=("identifier",),
+                         silence_timeout=30.0, lead=0.25, zenoh=z_play),
+            threading.Event(),
+        )  # fmt: skip
+        ident.join(60)
+        summary = ident.finish()
+    finally:
+        sim.finish()
+        late.put(None)
+        pacer.join(10)
+        del subs
+        relay.close()
+    assert player.event == "end", player
+    assert summary.exit_code == NodeExit.OK, summary
+    # the last sample came hold * gap = 3.2 s after the hold began, more than the 1.5 s grace
+    assert summary.final["n_samples"] == n_window

@@ -90,7 +90,9 @@ class IdentifierConfig:
     min_rolling_samples : int
         Fewest samples a rolling estimate is tried on.
     end_grace : float
-        After the end message, longest wait for the window's last samples [s wall].
+        After the end message, longest wait for the next of the window's samples [s wall]:
+        the final estimate waits while they keep coming (a vehicle that lags behind real
+        time), and is made on what came once none has for this long.
     exit_after_trial : bool
         Stop once the final estimate is recorded.
     chunk_size : int
@@ -438,6 +440,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
     end_wall = None
     final_submitted = False
     window_complete = False
+    n_seen = 0  # measurements of the trial so far
     drain_until = None  # once stopped: record what was already received, then return
     next_disk_check = 0.0
     while True:
@@ -471,8 +474,9 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 done = None
             if done == "final":
                 return
-            if done == "end":
-                end_wall = time.monotonic()
+            if done == "end" or (end_wall is not None and len(measurements) > n_seen):
+                end_wall = time.monotonic()  # the end, or a later sample: the grace restarts
+            n_seen = len(measurements)
             trial = state.trial
             if trial is not None and measurements and state.window_end is not None:
                 last = measurements[-1]
