@@ -241,3 +241,36 @@ def test_gram_blocks_and_statistics_fold_agree_with_sensitivities(kind, block, s
 def test_gram_block_must_be_a_positive_int(sway):
     with pytest.raises(ValueError, match="block must be an int >= 1"):
         gram_function(sway, DT, block=0)
+
+
+@pytest.mark.parametrize("kind, block", [("sway", 1), ("6dof", 7)])
+def test_gram_with_initial_state_and_offset_directions_is_that_of_the_nuisance_fit(
+    kind, block, sway, sixdof
+):
+    """The initial states' and offsets' directions appended to θ give the Gram matrices of
+    the output-error fit's own Jacobian (``nuisance_sensitivities``: its x0 columns by
+    forward mode from the initial state, its offset columns one-hot)."""
+    from auv_excite.models.nuisances import Nuisances, nuisance_sensitivities
+
+    model = sway if kind == "sway" else sixdof
+    rng = np.random.default_rng(8)
+    states = ["v"] if kind == "sway" else ["v", "r", "phi"]
+    outs = list(model.output_names)[-2:]
+    n = Nuisances(bias=dict.fromkeys(outs, "estimate"), initial=dict.fromkeys(states, "estimate"))
+    u = _steps(rng, 47, model.n_inputs, 9, 0.15)
+    theta = model.theta_nominal * (1 + 0.1 * rng.standard_normal(model.n_parameters))
+    y, S = nuisance_sensitivities(model, u, DT, theta, model.x0, n)
+    si = [list(model.state_names).index(s) for s in n.estimated_states(model)]
+    bi = [list(model.output_names).index(o) for o in n.estimated_biases(model)]
+    fn = jax.jit(gram_function(model, DT, block=block, states=si, biases=bi))
+    yg, G = fn(jnp.asarray(theta), jnp.asarray(u))
+    assert G.shape == (model.n_outputs, S.shape[-1], S.shape[-1])
+    np.testing.assert_allclose(np.asarray(yg), y, rtol=1e-12, atol=1e-14)
+    G_ref = np.einsum("nip,niq->ipq", S, S)
+    scale = np.abs(G_ref).max(axis=(-1, -2), keepdims=True)
+    np.testing.assert_allclose(np.asarray(G) / scale, G_ref / scale, rtol=0, atol=1e-12)
+    # the offsets' own block: N samples on their channel, nothing across channels
+    p = S.shape[-1] - len(bi)
+    for j, c in enumerate(bi):
+        assert float(G[c, p + j, p + j]) == u.shape[0]
+        assert all(float(G[o, p + j, p + j]) == 0 for o in range(model.n_outputs) if o != c)

@@ -322,6 +322,7 @@ def marginal_information(fim: np.ndarray, p: int) -> np.ndarray:
 
     Its inverse is the θ block of ``M⁻¹`` (the derivatives' CRLB with the nuisances
     unknown); it is never larger than ``M_θθ`` (the information if they were known).
+    Leading axes of ``fim`` are a batch.
 
     Examples
     --------
@@ -331,7 +332,7 @@ def marginal_information(fim: np.ndarray, p: int) -> np.ndarray:
     (2.0, 2.0)
     """
     fim = np.asarray(fim, dtype=float)
-    a, b, d = fim[:p, :p], fim[:p, p:], fim[p:, p:]
-    if d.size == 0:
+    a, b, d = fim[..., :p, :p], fim[..., :p, p:], fim[..., p:, p:]
+    if d.shape[-1] == 0:
         return a.copy()
-    return a - b @ np.linalg.solve(d, b.T)
+    return a - b @ np.linalg.solve(d, np.swapaxes(b, -1, -2))

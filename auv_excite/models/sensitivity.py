@@ -290,7 +290,14 @@ def _auto_block(model: Model) -> int:
 
 
 def gram_function(
-    model: Model, dt: float, substeps: int = 1, *, block: int | None = None, reduce=None
+    model: Model,
+    dt: float,
+    substeps: int = 1,
+    *,
+    block: int | None = None,
+    reduce=None,
+    states=(),
+    biases=(),
 ):
     """The traced map (theta [p], u [N, m]) -> (y [N, ny], G [ny, p, p]) of one trajectory.
 
@@ -309,6 +316,13 @@ def gram_function(
     ``reduce = (init, update)`` folds the outputs into ``update(acc, y_i)`` inside the scan
     instead of stacking them (statistics such as Σ y² or max |y|, for a designer that
     evaluates thousands of trajectories); the map then returns (acc, G).
+
+    ``states`` (indices into the state) and ``biases`` (indices into the outputs) append
+    nuisance directions after θ, in that order: the initial values of those states (their
+    tangents start at the unit vectors, the parameters' at zero) and constant offsets of
+    those outputs (∂y_c/∂b = 1 on its own channel). G is then
+    [ny, p + len(states) + len(biases), ...], the Gram matrices of the output-error fit
+    that estimates them too (:func:`~auv_excite.models.nuisances.nuisance_sensitivities`).
     """
     if block is None:
         block = _auto_block(model)
@@ -316,6 +330,11 @@ def gram_function(
         raise ValueError(f"block must be an int >= 1 [steps], got {block!r}")
     x0 = jnp.asarray(model.x0, dtype=float)
     ny, p = model.n_outputs, model.n_parameters
+    states, biases = [int(i) for i in states], [int(c) for c in biases]
+    n_x0, n_b = len(states), len(biases)
+    nq = p + n_x0  # directions carried through the scan; the offsets' are constant
+    one_hot = np.zeros((ny, n_b))
+    one_hot[biases, np.arange(n_b)] = 1.0
     varying = theta_dependent_leaves(model)
     treedef = jax.tree_util.tree_structure(model.prepare(jnp.asarray(model.theta_nominal)))
 
@@ -338,8 +357,11 @@ def gram_function(
         var, dvar = jax.vmap(
             lambda e: jax.jvp(lambda th: split(model.prepare(th))[0], (theta,), (e,)),
             out_axes=(None, 0),
-        )(jnp.eye(p, dtype=theta.dtype))
+        )(jnp.eye(nq, p, dtype=theta.dtype))  # the initial states' directions: no dθ
         const = split(model.prepare(theta))[1]
+        dx0 = jnp.zeros((nq, x0.size))
+        if n_x0:
+            dx0 = dx0.at[p + jnp.arange(n_x0), jnp.asarray(states, dtype=int)].set(1.0)
 
         def one_step(carry, ui):
             x, dx, i = carry
@@ -351,7 +373,8 @@ def gram_function(
 
             with fenced(i >= 0):  # the models' fusion boundaries (see _jax.fence)
                 (xn, y), (dxn, dy) = jax.vmap(tangent, out_axes=((None, None), (0, 0)))(dx, dvar)
-            return (xn, dxn, i + 1), (y, dy.T)  # dy.T: [ny, p]
+            s = dy.T if not n_b else jnp.concatenate([dy.T, one_hot], axis=1)
+            return (xn, dxn, i + 1), (y, s)  # s: [ny, nq + n_b]
 
         def fold(acc, y):
             return (None, y) if reduce is None else (reduce[1](acc, y), None)
@@ -375,7 +398,8 @@ def gram_function(
             return (state, G + jnp.einsum("ikp,ikq->ipq", d, d), acc), ys
 
         acc0 = None if reduce is None else reduce[0]
-        carry = ((x0, jnp.zeros((p, x0.size)), jnp.int32(0)), jnp.zeros((ny, p, p)), acc0)
+        r = nq + n_b
+        carry = ((x0, dx0, jnp.int32(0)), jnp.zeros((ny, r, r)), acc0)
         N = u.shape[0]
         if block == 1:
             carry, y = jax.lax.scan(outer_products, carry, u)
