@@ -482,3 +482,74 @@ def test_population_statistics_do_not_depend_on_how_the_batch_is_split():
     for workers in (2, 4):
         for a, b in zip(out[1], out[workers], strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+# ------------------------------------------------------------------ nuisances
+
+
+def test_a_design_for_a_fit_with_nuisances_scores_their_marginal_information():
+    """With an unknown start and unknown offsets, the designer's criterion at each prior
+    sample is ``analyse``'s with those nuisances marginalised (the Schur complement the
+    fit's CRLB has), never better than the same input's with them known; a problem
+    without nuisances has the fields left out of its fingerprint."""
+    from auv_excite.design.information import analyse
+    from auv_excite.design.problem import _Setup
+    from auv_excite.models.nuisances import Nuisances
+
+    pr = _short_sway(nuisance_biases=("v", "vdot"), nuisance_states=("v",))
+    res = design(pr, pso=PSOOptions(particles=4, iterations=2), rng=5)
+    assert res.design_block["criterion"]["marginalised"] == ["x0_v", "bias_v", "bias_vdot"]
+    assert res.design_block["problem"]["nuisance_biases"] == ["v", "vdot"]
+    assert "nuisance_biases" not in _short_sway().to_dict()
+    s, s0 = _Setup(pr, 1), _Setup(_short_sway(), 1)
+    n = Nuisances(bias={"v": "estimate", "vdot": "estimate"}, initial={"v": "estimate"})
+    th = s.draw(3, "random", np.random.default_rng(0))
+    u = np.broadcast_to(res.u, (3, *res.u.shape))
+    G, ss, _ = s.ev.sens(th, u)
+    F = s.criteria(G, ss, th)
+    G0, ss0, _ = s0.ev.sens(th, u)
+    F0 = s0.criteria(G0, ss0, th)
+    for j in range(3):
+        a = analyse(s.model, res.u, pr.sample_period, th[j], sigma=s.sigma_known, nuisances=n)
+        assert F[j] == pytest.approx(a.criteria["trace"], rel=1e-9)
+        assert F[j] > F0[j]  # estimating more from the same data: less information
+    assert res.criterion_nominal == pytest.approx(
+        analyse(s.model, res.u, pr.sample_period, sigma=s.sigma_known, nuisances=n)
+        .criteria["trace"], rel=1e-9
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"nuisance_biases": ("w",)}, r"unknown outputs \['w'\]; the sway model's outputs"),
+        ({"nuisance_states": ("vdot",)}, r"unknown states \['vdot'\]"),
+        ({"nuisance_biases": "v"}, "must be a sequence of names"),
+        ({"nuisance_states": ("v", "v")}, "more than once"),
+    ],
+)
+def test_nuisances_of_a_design_that_the_model_has_not_are_refused(kw, message):
+    from auv_excite.design.problem import _Setup
+
+    with pytest.raises(DesignError, match=message):
+        _Setup(_short_sway(**kw), 1)
+
+
+def test_the_design_cli_takes_nuisance_names_and_refuses_values_and_hybrid(tmp_path, capsys):
+    from auv_excite.cli.design import run_design_cli
+
+    p = argparse.ArgumentParser()
+    add_design_arguments(p)
+    base = ["--quiet", "--out", str(tmp_path / "d.json")]
+    for argv, message in (
+        (["--bias", "v=0.01"], "--bias 'v=0.01': a design marginalises what the fit will "
+                               "estimate, so it takes names only"),
+        (["--bias", "v,vdot", "--initial", "v", "--method", "hybrid"],
+         "method 'hybrid' has no nuisances in its smooth criterion"),
+        (["--initial", "r"], "nuisance_states names unknown states ['r']"),
+    ):  # fmt: skip
+        assert run_design_cli(p.parse_args([*argv, *base])) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "d.json").exists()
+    args = p.parse_args(["--bias", "v,vdot", "--initial", "v", *base])
+    assert (args.bias, args.initial) == (["v,vdot"], ["v"])

@@ -157,6 +157,16 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--resample", action="store_true", help="redraw samples every iteration")
     parser.add_argument(
+        "--bias", action="append", default=[], metavar="OUT",
+        help="the fit will estimate this output's sensor offset: design for the derivatives' "
+        "information with it marginalised; repeat or comma-separate",
+    )  # fmt: skip
+    parser.add_argument(
+        "--initial", action="append", default=[], metavar="STATE",
+        help="the fit will estimate this state's initial value: marginalised as --bias; "
+        "repeat or comma-separate",
+    )  # fmt: skip
+    parser.add_argument(
         "--constraint-handling",
         choices=("penalty", "feasibility"),
         default="penalty",
@@ -213,6 +223,18 @@ def _check_files(args: argparse.Namespace) -> None:
         )
 
 
+def _names(values, flag: str) -> tuple[str, ...]:
+    """Names given to a repeatable, comma-separated flag, in order."""
+    names = tuple(n.strip() for v in values for n in v.split(",") if n.strip())
+    given = [n for n in names if "=" in n]
+    if given:
+        raise DesignError(
+            f"{flag} {given[0]!r}: a design marginalises what the fit will estimate, so it "
+            f"takes names only (a known value changes no information); got a value"
+        )
+    return names
+
+
 def _failed_design_path(out: Path) -> Path:
     """Where a design that failed its constraints goes when ``out`` already holds a file:
     beside it, so that a good profile is not replaced by a failed one."""
@@ -237,6 +259,8 @@ def run_design_cli(args: argparse.Namespace) -> int:
             samples=args.samples if args.samples is not None else (20 if sway else 8),
             sampling=args.sampling,
             resample=args.resample,
+            nuisance_biases=_names(args.bias, "--bias"),
+            nuisance_states=_names(args.initial, "--initial"),
         )
         method = args.method or DEFAULT_METHOD[args.model]
         particles, iterations = SWARM[args.model, method]

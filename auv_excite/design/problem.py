@@ -93,6 +93,7 @@ from auv_excite.design.pso import (
 from auv_excite.design.refine import LevelMap, RefineOptions, SmoothObjective, refine_levels
 from auv_excite.models import build_model
 from auv_excite.models.noise import NoiseModel, add_noise
+from auv_excite.models.nuisances import marginal_information
 from auv_excite.models.sensitivity import gram_function
 from auv_excite.models.simulation import call_split, simulate, split_chunk, trajectory_function
 from auv_excite.signals import AprbsSchedule
@@ -252,6 +253,16 @@ class DesignProblem:
         1000 (sway) or 200 (6-DOF).
     check_samples : int
         Fresh prior draws (with noise draws) for the reported constraint-satisfaction rate.
+    nuisance_biases : tuple of str
+        Outputs whose constant sensor offsets the trial's fit will estimate too [output
+        names]; default none.
+    nuisance_states : tuple of str
+        States whose initial values the fit will estimate too [state names]; default none.
+        With either, the criterion is that of the derivatives' information with these
+        nuisances marginalised (the Schur complement, as
+        :func:`~auv_excite.design.information.analyse` with ``nuisances``), so the design
+        is the best one for a fit that does not know the vehicle's start or its sensors'
+        offsets. ``method="hybrid"`` does not take them.
     """
 
     model: str = "sway"
@@ -274,6 +285,8 @@ class DesignProblem:
     margin_sigmas: float = 4.0
     rescore_samples: int | None = None
     check_samples: int = 1000
+    nuisance_biases: tuple[str, ...] = ()
+    nuisance_states: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.model not in ("sway", "6dof"):
@@ -293,6 +306,13 @@ class DesignProblem:
         object.__setattr__(self, "channels", chans)
         object.__setattr__(self, "constraints", cons)
         object.__setattr__(self, "prior_overrides", dict(self.prior_overrides))
+        for name in ("nuisance_biases", "nuisance_states"):
+            names = getattr(self, name)
+            if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+                raise DesignError(f"{name} must be a sequence of names, got {names!r}")
+            if len(set(names)) != len(names):
+                raise DesignError(f"{name} names one more than once: {list(names)}")
+            object.__setattr__(self, name, tuple(names))
         for name, lo, hi in (
             ("horizon", 0.0, math.inf),
             ("sample_period", 0.0, math.inf),
@@ -347,6 +367,11 @@ class DesignProblem:
         d = dataclasses.asdict(self)
         d["channels"] = [dataclasses.asdict(c) for c in self.channels]
         d["constraints"] = [dataclasses.asdict(c) for c in self.constraints]
+        for name in ("nuisance_biases", "nuisance_states"):  # left out when none: the
+            if d[name]:  # fingerprint of a design without them is unchanged
+                d[name] = list(d[name])
+            else:
+                del d[name]
         return d
 
 
@@ -436,7 +461,8 @@ class _Evaluator:
     constrained outputs; ``sim`` returns (ss, dev) without sensitivities.
     """
 
-    def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
+    def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int,
+                 states=(), biases=()):  # fmt: skip
 
         self.workers = max(1, int(workers))
         cidx = np.asarray(cidx, dtype=int)
@@ -448,7 +474,7 @@ class _Evaluator:
             return ss + y * y, jnp.maximum(dev, jnp.abs(y[cidx] - y0c))
 
         init = (jnp.zeros(ny), jnp.zeros(cidx.size))
-        gram = gram_function(model, dt, reduce=(init, statistics))
+        gram = gram_function(model, dt, reduce=(init, statistics), states=states, biases=biases)
 
         def sens_one(theta, u):
             (ss, dev), G = gram(theta, u)
@@ -569,6 +595,18 @@ class _Setup:
         if bad:
             raise DesignError(f"constraints on unknown outputs {bad}; model outputs are {outs}")
         self.cidx = np.array([outs.index(c.output) for c in problem.constraints], dtype=int)
+        states = list(m.state_names)
+        checks = (("nuisance_biases", problem.nuisance_biases, outs),
+                  ("nuisance_states", problem.nuisance_states, states))  # fmt: skip
+        for what, names, known in checks:
+            bad = [n for n in names if n not in known]
+            if bad:
+                kind = "outputs" if known is outs else "states"
+                raise DesignError(f"{what} names unknown {kind} {bad}; the {problem.model} "
+                                  f"model's {kind} are {known}")  # fmt: skip
+        # nuisance directions in the Gram matrices, in the fit's order: states, then offsets
+        self.states = tuple(states.index(n) for n in problem.nuisance_states)
+        self.biases = tuple(outs.index(n) for n in problem.nuisance_biases)
         self.lam = np.array([c.bound for c in problem.constraints])
         y0 = np.asarray(m.outputs(m.x0, m.u0, self.theta_nominal))
         self.y0 = y0
@@ -580,11 +618,14 @@ class _Setup:
             problem.sample_period,
             tuple(self.cidx),
             int(workers),
+            self.states,
+            self.biases,
         )
         # Compiled kernels are reused by every problem with the same model, channels, grid
         # and constrained outputs (a cache of compiled code, not of results).
         if key not in _EVALUATORS:
-            _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers)
+            _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers,
+                                          self.states, self.biases)  # fmt: skip
         self.ev = _EVALUATORS[key]
         # the population's evaluations: here, or spread over a cluster's workers
         self.pop = self.ev if executor is None else _ClusterEvaluator(executor, problem, tasks)
@@ -625,7 +666,25 @@ class _Setup:
 
         sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
         M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
-        return np.asarray(criterion(M, theta, kind=self.problem.criterion), dtype=float)
+        p = self.theta_nominal.size
+        if M.shape[-1] == p:
+            return np.asarray(criterion(M, theta, kind=self.problem.criterion), dtype=float)
+        # nuisances marginalised; a trajectory that cannot separate them scores inf
+        out = np.full(M.shape[0], np.inf)
+        Mn = np.full(M.shape[:1] + (p, p), np.nan)
+        with np.errstate(all="ignore"):
+            try:
+                Mn = marginal_information(M, p)
+            except np.linalg.LinAlgError:
+                for b in range(M.shape[0]):
+                    try:
+                        Mn[b] = marginal_information(M[b], p)
+                    except np.linalg.LinAlgError:
+                        pass
+        ok = np.all(np.isfinite(Mn), axis=(-1, -2))
+        if np.any(ok):
+            out[ok] = criterion(Mn[ok], theta[ok], kind=self.problem.criterion)
+        return out
 
     def violation(self, ss, dev) -> np.ndarray:
         s = self.sigma(ss)[:, self.cidx]
@@ -919,6 +978,11 @@ def design(
             "method 'hybrid' refines the mean criterion over one fixed sample set: use "
             "robustness 'bayesian' or 'none' without resample, or method 'pso'"
         )
+    if method == "hybrid" and (problem.nuisance_biases or problem.nuisance_states):
+        raise DesignError(
+            "method 'hybrid' has no nuisances in its smooth criterion: design with "
+            "nuisance_biases or nuisance_states by method 'pso'"
+        )
     refine = RefineOptions() if refine is None else refine
     workers = min(4, os.cpu_count() or 1) if workers is None else workers
     tasks = (os.cpu_count() or 1) if tasks is None else tasks
@@ -986,6 +1050,8 @@ def design(
                 else "sigma = RMS of each candidate's own outputs / snr"
             ),
             "sigma": None if setup.sigma_known is None else setup.sigma_known.tolist(),
+            "marginalised": [f"x0_{n}" for n in problem.nuisance_states]
+            + [f"bias_{n}" for n in problem.nuisance_biases],
             "expected": expected,
             "expected_samples": problem.rescore_samples,
             "nominal": nominal,
