@@ -252,6 +252,7 @@ def test_typed_results_round_trip_through_their_dicts():
     assert list(d["sway"]["table2"]["optimal"])[-1] == "parameters"
     assert d["sway"]["table2"]["optimal"]["parameters"]["Yv"]["coverage_95"] is None
     assert "maxcv" not in d["designs"]["sway-optimal"]  # only for a design made in the run
+    assert d["designs"]["sway-optimal"]["method"] == "pso"  # a record that names none
 
 
 # --- slow: the quick reproduction end to end -----------------------------------------------
@@ -285,6 +286,10 @@ def test_quick_report_has_every_table_and_figure(quick_report):
     for key in ("sway-optimal", "sway-robust", "sway-minimax", "6dof-robust"):
         assert res["designs"][key]["source"]
         assert (out / "designs" / f"{key}.json").is_file()
+        # which method made it: the shipped profiles and the quick run's are the PSO's
+        assert res["designs"][key]["method"] == "pso"
+        assert f"| {key} | {res['designs'][key]['source']} " in report
+    assert "| design | source | method, swarm |" in report and "| PSO, " in report
     assert res["budget"] == QUICK.__dict__
 
 

@@ -151,11 +151,14 @@ def _claims(res: ReproductionResults) -> list[str]:
     return [*L, ""]
 
 
+_METHODS = {"pso": "PSO", "hybrid": "hybrid (PSO, then L-BFGS-B)"}
+
+
 def _designs(res: ReproductionResults) -> list[str]:
     L = [
         "## Designs used",
         "",
-        "| design | source | PSO | seed | criterion, noise R | expected criterion "
+        "| design | source | method, swarm | seed | criterion, noise R | expected criterion "
         "| constraint kept (design check) |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -164,7 +167,8 @@ def _designs(res: ReproductionResults) -> list[str]:
         crit = _CRITERIA.get(d.criterion, d.criterion)
         L.append(
             f"| {key} | {d.source} (`{d.path}`) | "
-            f"{pso.get('particles', '?')} × {pso.get('iterations', '?')} | {d.seed} | "
+            f"{_METHODS.get(d.method, d.method)}, {pso.get('particles', '?')} × "
+            f"{pso.get('iterations', '?')} | {d.seed} | "
             f"{crit}, {_NOISE_R.get(d.noise, d.noise)} | "
             f"{_fmt(d.criterion_expected)} | "
             f"{_fmt(d.constraint_satisfaction, '.3f')} |"

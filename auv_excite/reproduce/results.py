@@ -120,6 +120,9 @@ class DesignRecord:
         Share of the check's prior draws keeping the output constraints [-].
     maxcv : float, optional
         Largest constraint violation of the PSO's best point (designs made in this run).
+    method : str
+        The design method that made it (``design --method``): ``pso`` or ``hybrid``; a
+        profile that does not name one was made by the PSO (the only method then).
     """
 
     key: str
@@ -134,9 +137,11 @@ class DesignRecord:
     criterion_nominal: float | None = None
     constraint_satisfaction: float | None = None
     maxcv: float | None = None
+    method: str = "pso"
 
-    _ORDER = ("key", "criterion", "noise", "source", "path", "pso", "seed", "wall_time_s",
-              "criterion_expected", "criterion_nominal", "constraint_satisfaction")  # fmt: skip
+    _ORDER = ("key", "criterion", "noise", "source", "path", "method", "pso", "seed",
+              "wall_time_s", "criterion_expected", "criterion_nominal",
+              "constraint_satisfaction")  # fmt: skip
 
     def to_dict(self) -> dict:
         out = {k: getattr(self, k) for k in self._ORDER}
