@@ -207,6 +207,23 @@ def test_monte_carlo_with_a_current_estimated_has_honest_intervals():
         assert abs(p.std_over_crlb - 1) <= 0.25, (p.name, p.std_over_crlb)
         assert abs(p.coverage_95 - 0.95) <= band, (p.name, p.coverage_95)
     assert all(abs(p.error_mean) > 100 * p.crlb_std for p in bad.parameters)
+    # the nuisances are summarised against the sea's values, and every run records them
+    assert [(p.name, p.nominal) for p in fit.nuisances] == [
+        ("x0_v", 0.15), ("current_v", CURRENT), ("bias_vdot", 0.004)]  # fmt: skip
+    for p in fit.nuisances:
+        assert abs(p.std_over_crlb - 1) <= 0.25, (p.name, p.std_over_crlb)
+    # the DVL offset, not estimated, is one unknown with the current and the start in sway:
+    # both come out shifted by it, within 3 standard errors, while the IMU offset is honest
+    dvl = SEA["sensor_bias"]["v"]
+    for p in fit.nuisances[:2]:
+        assert abs(p.error_mean - dvl) <= 3 * p.error_std / np.sqrt(runs), (p.name, p)
+    assert abs(fit.nuisances[2].coverage_95 - 0.95) <= band, fit.nuisances[2]
+    doc = fit.to_dict(include_runs=True)
+    assert [n["name"] for n in doc["nuisances"]] == ["x0_v", "current_v", "bias_vdot"]
+    rec = doc["run_records"][0]
+    assert rec["nuisance_names"] == ["x0_v", "current_v", "bias_vdot"]
+    assert len(rec["nuisance_hat"]) == len(rec["nuisance_crlb_std_true"]) == 3
+    assert "nuisances" not in bad.to_dict() and bad.records[0].nuisance_names is None
 
 
 def test_the_sim_node_and_the_trial_launcher_take_a_current():

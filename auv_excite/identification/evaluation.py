@@ -406,7 +406,14 @@ class MonteCarloConfig:
 
 @dataclass(frozen=True)
 class RunRecord:
-    """One run of a campaign (JSON-able: lists and plain numbers)."""
+    """One run of a campaign (JSON-able: lists and plain numbers).
+
+    With nuisances estimated, ``nuisance_names`` (``x0_<state>``, ``bias_<output>``,
+    ``current_<component>``) name the fit's nuisances, ``nuisance_true`` the sea's values
+    (the configured start, sensor offset and current, in the model's frame) [SI],
+    ``nuisance_hat`` and ``nuisance_crlb_std_hat`` the fit's estimates and their reported
+    std, ``nuisance_crlb_std_true`` the joint CRLB at the truth.
+    """
 
     run: int
     theta_true: list[float]
@@ -420,6 +427,11 @@ class RunRecord:
     message: str
     process_variance_true: float | None = None
     process_variance_hat: float | None = None
+    nuisance_names: list[str] | None = None
+    nuisance_true: list[float] | None = None
+    nuisance_hat: list[float] | None = None
+    nuisance_crlb_std_hat: list[float] | None = None
+    nuisance_crlb_std_true: list[float] | None = None
 
     @classmethod
     def failed(
@@ -504,7 +516,11 @@ class CampaignInterrupted(KeyboardInterrupt):
 
 @dataclass(frozen=True)
 class MonteCarloResult:
-    """Outcome of a campaign; :meth:`to_dict` gives the JSON of ``auv-excite evaluate``."""
+    """Outcome of a campaign; :meth:`to_dict` gives the JSON of ``auv-excite evaluate``.
+
+    ``nuisances`` summarises the estimated nuisances as ``parameters`` does the derivatives
+    (empty when none is estimated), each ``nominal`` being the sea's true value [SI].
+    """
 
     parameters: list[ParameterSummary]
     runs: int
@@ -523,6 +539,7 @@ class MonteCarloResult:
     runs_requested: int | None = None  # the configured runs, when fewer were completed
     method: str = "output-error"
     process_noise_ratio: float = 0.0
+    nuisances: list[ParameterSummary] = field(default_factory=list)
 
     def to_dict(self, *, include_runs: bool = False) -> dict:
         """JSON-able form; ``include_runs`` adds every run's record under ``"run_records"``."""
@@ -548,6 +565,8 @@ class MonteCarloResult:
         if self.method != "output-error" or self.process_noise_ratio:
             out["method"] = self.method
             out["process_noise_ratio"] = self.process_noise_ratio
+        if self.nuisances:  # "nominal" of a nuisance is the sea's value
+            out["nuisances"] = [asdict(p) for p in self.nuisances]
         if include_runs:
             out["run_records"] = [asdict(r) for r in self.records]
         return out
@@ -615,6 +634,24 @@ def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
     return y, S, bias
 
 
+def _nuisance_truth(model, config: MonteCarloConfig, names) -> list[float]:
+    """The sea's value of each of the fit's nuisances ``names`` [SI]: the configured start
+    (else the model's x0), sensor offset (else 0) and current component (else 0)."""
+    states = list(model.state_names)
+    current = (np.zeros(len(model.current_components)) if config.current is None
+               else np.asarray(current_components(model, config.current), dtype=float))  # fmt: skip
+    out = []
+    for name in names:
+        kind, _, what = name.partition("_")
+        if kind == "x0":
+            out.append(float((config.initial_state or {}).get(what, model.x0[states.index(what)])))
+        elif kind == "bias":
+            out.append(float((config.sensor_bias or {}).get(what, 0.0)))
+        else:
+            out.append(float(current[list(model.current_components).index(what)]))
+    return out
+
+
 def _forced_measurement(experiment, model, config, theta_true, y, bias, sigma, rng):
     """Measurements under the configured process noise (none at ratio 0), drawn after the
     true θ: the forces, then the measurement noise. Returns ``(z, V)``, V = q² [N²]."""
@@ -673,7 +710,8 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         for name, (lo_b, hi_b) in bounds.items():
             c = model.output_names.index(name)
             kept = kept and bool(np.all((z[:, c] >= lo_b) & (z[:, c] <= hi_b)))
-        crlb_true = _crlb_at(model, S, sigma)[: model.n_parameters]
+        crlb_joint = _crlb_at(model, S, sigma)
+        crlb_true = crlb_joint[: model.n_parameters]
         extra = {} if config.nuisances is None else {"nuisances": config.nuisances}
         if filtered:
             cutoff = (config.process_noise or ProcessNoise()).cutoff
@@ -707,7 +745,14 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             message=res.message,
             process_variance_true=variance_true,
             process_variance_hat=float(res.nuisances[0]) if filtered else None,
-        )
+            **({} if filtered or not res.nuisance_names else {
+                "nuisance_names": list(res.nuisance_names),
+                "nuisance_true": _nuisance_truth(model, config, res.nuisance_names),
+                "nuisance_hat": np.asarray(res.nuisances, dtype=float).tolist(),
+                "nuisance_crlb_std_hat": np.asarray(res.nuisance_crlb_std, float).tolist(),
+                "nuisance_crlb_std_true": crlb_joint[model.n_parameters :].tolist(),
+            }),
+        )  # fmt: skip
     except Exception as exc:  # one failed run never stops the campaign
         return RunRecord.failed(
             index, f"{type(exc).__name__}: {exc}", theta_true.tolist(), checked, kept
@@ -728,50 +773,43 @@ def _run_chunk(experiment: Experiment, config: MonteCarloConfig, indices, seeds,
 # --- the campaign -------------------------------------------------------------------------
 
 
-def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloResult:
-    ok = [r for r in records if r.converged]
-    nominal = model.theta_nominal
-    names = model.parameter_names
-    n = len(ok)
+def _summaries(names, nominal, hat, true, crlb_hat, crlb_true) -> list[ParameterSummary]:
+    """Per-column statistics of the converged runs' estimates ``hat`` [n, p] against
+    ``true`` [n, p], with their reported stds ``crlb_hat`` and the bounds at the truth
+    ``crlb_true`` (see :class:`ParameterSummary`)."""
+    p = len(names)
+    hat, true = np.asarray(hat, float).reshape(-1, p), np.asarray(true, float).reshape(-1, p)
+    crlb_hat = np.asarray(crlb_hat, float).reshape(-1, p)
+    crlb_true = np.asarray(crlb_true, float).reshape(-1, p)
+    n = hat.shape[0]
 
-    def stats(rows):
+    def stats(a):
         if n == 0:
-            return np.full(len(names), np.nan), np.full(len(names), np.nan)
-        a = np.array(rows, dtype=float)
-        return a.mean(axis=0), (a.std(axis=0, ddof=1) if n > 1 else np.full(len(names), np.nan))
+            return np.full(p, np.nan), np.full(p, np.nan)
+        return a.mean(axis=0), (a.std(axis=0, ddof=1) if n > 1 else np.full(p, np.nan))
 
-    th = [r.theta_hat for r in ok]
-    mean, std = stats(th)
-    err_mean, err_std = stats([np.subtract(r.theta_hat, r.theta_true) for r in ok])
+    mean, std = stats(hat)
+    err_mean, err_std = stats(hat - true)
     with np.errstate(divide="ignore", invalid="ignore"):
-        ru_mean, ru_std = stats(
-            [100.0 * np.asarray(r.crlb_std_hat) / np.abs(r.theta_hat) for r in ok]
-        )
-        z = np.array(
-            [np.subtract(r.theta_hat, r.theta_true) / np.asarray(r.crlb_std_hat) for r in ok],
-            dtype=float,
-        ).reshape(n, len(names))
+        ru_mean, ru_std = stats(100.0 * crlb_hat / np.abs(hat))
+        z = (hat - true) / crlb_hat
         # a run whose reported std is NaN (no bound: U = 0) covers nothing, and has no z
-        coverage = np.mean(np.abs(z) <= Z_95, axis=0) if n else np.full(len(names), np.nan)
+        coverage = np.mean(np.abs(z) <= Z_95, axis=0) if n else np.full(p, np.nan)
         finite = np.isfinite(z)
         z_std = np.array(
             [
                 np.std(z[finite[:, j], j], ddof=1) if finite[:, j].sum() > 1 else np.nan
-                for j in range(len(names))
+                for j in range(p)
             ]
         )
-        crlb = (
-            np.sqrt(np.mean(np.square([r.crlb_std_true for r in ok]), axis=0))
-            if n
-            else np.full(len(names), np.nan)
-        )
+        crlb = np.sqrt(np.mean(np.square(crlb_true), axis=0)) if n else np.full(p, np.nan)
         ratio = err_std / crlb
 
     def num(x):
         x = float(x)
         return x if np.isfinite(x) else None
 
-    params = [
+    return [
         ParameterSummary(
             name=names[j],
             nominal=float(nominal[j]),
@@ -786,8 +824,27 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
             coverage_95=num(coverage[j]),
             z_std=num(z_std[j]),
         )
-        for j in range(len(names))
+        for j in range(p)
     ]
+
+
+def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloResult:
+    ok = [r for r in records if r.converged]
+    params = _summaries(
+        model.parameter_names, model.theta_nominal, [r.theta_hat for r in ok],
+        [r.theta_true for r in ok], [r.crlb_std_hat for r in ok], [r.crlb_std_true for r in ok],
+    )  # fmt: skip
+    n = len(ok)
+    with_nuisances = [r for r in ok if r.nuisance_names]
+    nuisances = []
+    if with_nuisances:  # every run fits the same nuisances: their names and truth are one
+        first = with_nuisances[0]
+        nuisances = _summaries(
+            first.nuisance_names, first.nuisance_true, [r.nuisance_hat for r in with_nuisances],
+            [r.nuisance_true for r in with_nuisances],
+            [r.nuisance_crlb_std_hat for r in with_nuisances],
+            [r.nuisance_crlb_std_true for r in with_nuisances],
+        )  # fmt: skip
     return MonteCarloResult(
         parameters=params,
         runs=len(records),
@@ -805,6 +862,7 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
         records=records,
         method=config.method,
         process_noise_ratio=float(config.process_noise.ratio if config.process_noise else 0.0),
+        nuisances=nuisances,
     )
 
 
@@ -941,6 +999,16 @@ def format_result(result: MonteCarloResult) -> str:
             f"{f(p.ru_mean, '>10.4f')} {f(p.ru_std, '>9.4f')} "
             f"{f(None if p.coverage_95 is None else 100 * p.coverage_95, '>9.1f')}"
         )
+    if result.nuisances:
+        lines.append("")
+        lines.append(f"{'nuisance':<10} {'true':>11} {'mean':>11} {'std':>10} {'crlb std':>10} "
+                     f"{'std/crlb':>8} {'cover95 %':>9}")  # fmt: skip
+        for p in result.nuisances:
+            lines.append(
+                f"{p.name:<10} {p.nominal:>11.5g} {f(p.mean, '>11.5g')} {f(p.std, '>10.4g')} "
+                f"{f(p.crlb_std, '>10.4g')} {f(p.std_over_crlb, '>8.3f')} "
+                f"{f(None if p.coverage_95 is None else 100 * p.coverage_95, '>9.1f')}"
+            )
     where = "nominal" if result.uncertainty == 0 else f"+/-{100 * result.uncertainty:g} % box"
     lines.append("")
     lines.append(
