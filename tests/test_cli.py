@@ -101,3 +101,25 @@ def test_signal_empty_out_or_huge_duration_is_exit_2(tmp_path, capsys, monkeypat
     assert main(["signal", "aprbs", "--model", "sway", *args]) == 2
     assert message in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_crlb_in_a_current_is_the_bound_of_the_fit_in_that_current(capsys):
+    """``crlb --current`` evaluates the bound in the sea's current (an estimated current's
+    sensitivities included), as ``analyse`` does with ``current``; without it, still water."""
+    from auv_excite.design.information import analyse
+    from auv_excite.models.nuisances import Nuisances
+    from auv_excite.signals.designs import robust_design
+
+    path = str(robust_design("sway"))
+    fit = ["--current-estimate", "--initial", "v", "--bias", "vdot"]
+    got = {}
+    for sea in ((), ("--current", "0.3")):
+        assert main(["crlb", path, "--json", *fit, *sea]) == 0
+        got[sea] = [p["crlb_std"] for p in json.loads(capsys.readouterr().out)["parameters"]]
+    prof = load_profile(path)
+    n = Nuisances(bias={"vdot": "estimate"}, initial={"v": "estimate"}, current="estimate")
+    for sea, current in (((), None), (("--current", "0.3"), (0.0, 0.3, 0.0))):
+        ref = analyse(prof.build_model(), prof.u, prof.sample_period, nuisances=n,
+                      current=current)  # fmt: skip
+        np.testing.assert_allclose(got[sea], ref.crlb_std, rtol=1e-12)
+    assert not np.allclose(got[()], got[("--current", "0.3")], rtol=0.05)

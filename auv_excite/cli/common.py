@@ -229,7 +229,7 @@ def setup_logging(verbose: bool = False) -> None:
 def add_sea_arguments(parser: argparse.ArgumentParser) -> None:
     """``--sensor-bias OUT=VALUE`` and ``--initial-state STATE=VALUE``: the simulated
     vehicle's sensor offsets and start (the truth, not what a fit assumes)."""
-    _add_current_argument(parser)
+    add_current_argument(parser)
     parser.add_argument(
         "--sensor-bias", action="append", default=None, metavar="OUT=VALUE",
         help="constant offset of an output's sensor [output units, SI], e.g. vdot=0.004",
@@ -273,7 +273,7 @@ def add_method_argument(parser: argparse.ArgumentParser, *, cutoff: bool = True)
     )  # fmt: skip
 
 
-def _add_current_argument(parser: argparse.ArgumentParser) -> None:
+def add_current_argument(parser: argparse.ArgumentParser) -> None:
     """``--current N,E,D | SPEED@DIRdeg | SPEED``: the simulated vehicle's ocean current."""
     parser.add_argument(
         "--current", default=None, metavar="N,E,D|SPEED@DIRdeg|SPEED",

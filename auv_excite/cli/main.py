@@ -15,10 +15,12 @@ import sys
 from auv_excite import __version__
 from auv_excite.cli.common import (
     ArgumentParser,
+    add_current_argument,
     add_json_argument,
     add_nuisance_arguments,
     add_quiet_argument,
     check_json,
+    current_from_args,
     emit_result,
     nuisances_from_args,
     parse_args,
@@ -80,7 +82,8 @@ def _cmd_crlb(args) -> int:
     model = profile.build_model()
     noise = NoiseModel(snr=args.snr, snr_unit=args.snr_unit)
     result = analyse(model, profile.u, profile.sample_period, noise=noise,
-                     nuisances=nuisances_from_args(args))  # fmt: skip
+                     nuisances=nuisances_from_args(args),
+                     current=current_from_args(args))  # fmt: skip
     snr = f"SNR {args.snr:g}" + (" dB" if args.snr_unit == "db" else " (amplitude ratio)")
     table = _crlb_table(result, f"{profile.name}: {model.describe()}, {snr}")
     # strict JSON: to_dict writes a bound that does not exist (e.g. U = 0) as null
@@ -159,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_json_argument(p, "the bounds (one that does not exist, e.g. at U = 0, is null)")
     add_quiet_argument(p)
     add_nuisance_arguments(p)  # the bound with these estimated too (marginalised)
+    add_current_argument(p)  # the sea's current the bound is evaluated in
     add_crlb_map_arguments(p)  # --map MAP.toml: a planned sensor suite (auv_excite.cli.logs)
     p.set_defaults(func=_cmd_crlb)
 

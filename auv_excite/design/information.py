@@ -210,12 +210,13 @@ class InformationResult:
         }
 
 
-def _nuisance_sensitivities(model, u, dt, theta, nuisances, x0, substeps):
-    """Outputs from ``x0`` (with the known biases) and sensitivities to θ, then to the
-    estimated initial states and biases."""
+def _nuisance_sensitivities(model, u, dt, theta, nuisances, x0, substeps, current=None):
+    """Outputs from ``x0`` (with the known biases) in ``current``, and sensitivities to θ,
+    then to the estimated initial states, current components and biases."""
     nuisances.check(model)
     x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
-    y, S = nuisance_sensitivities(model, u, dt, theta, x0, nuisances, substeps=substeps)
+    y, S = nuisance_sensitivities(model, u, dt, theta, x0, nuisances, substeps=substeps,
+                                  current=current)  # fmt: skip
     return y + nuisances.known_bias(model), S
 
 
@@ -230,6 +231,7 @@ def analyse(
     substeps: int = 1,
     nuisances: Nuisances | None = None,
     x0=None,
+    current=None,
 ) -> InformationResult:
     """Fisher information, CRLB and criteria of the input ``u`` at ``theta``.
 
@@ -253,6 +255,10 @@ def analyse(
         a fit that estimates them attains.
     x0 : array_like [n], optional
         Initial state of the trajectory [SI]; default the model's ``x0``.
+    current : array_like [3] or [k], optional
+        The sea's ocean current the trajectory runs in [m/s] (NED, or the model's
+        ``current_components``), where an estimated current's sensitivities are evaluated
+        too; default the known current of ``nuisances`` (still water without one).
 
     Examples
     --------
@@ -274,11 +280,11 @@ def analyse(
     [0.26, 0.5, 13.15]
     """
     theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
-    if nuisances is None and x0 is None:
+    if nuisances is None and x0 is None and current is None:
         y, S = output_sensitivities(model, u, dt, theta, substeps=substeps)
     else:
         y, S = _nuisance_sensitivities(model, u, dt, theta, nuisances or Nuisances(), x0,
-                                       substeps)  # fmt: skip
+                                       substeps, current)  # fmt: skip
     if y.ndim != 2:
         raise AuvExciteError("analyse takes one input and one theta (no batch axis)")
     with np.errstate(over="ignore", invalid="ignore"):  # refused below, not warned of
