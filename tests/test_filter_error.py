@@ -291,3 +291,61 @@ def test_filter_error_refuses_a_current_and_process_noise_an_accelerometer_model
     accel = SixDofAccelerometerModel(six.vehicle, six.channels, six.identified)
     with pytest.raises(ProcessNoiseError, match="specific-force outputs"):
         force_shape(accel)
+
+
+@pytest.mark.realtime
+def test_a_trial_under_process_noise_is_identified_live_by_filter_error(tmp_path):
+    """The trial launcher pushes the simulated vehicle with random forces and its identifier
+    fits by filter error: the final estimate carries the force variance, every derivative
+    is within 3 CRLB std of the truth, the log records the method, and its replay gives the
+    live numbers."""
+    from auv_excite.middleware.recording import read_log
+    from auv_excite.middleware.replay import replay_log
+    from auv_excite.middleware.trial import TrialSpec, launch_trial
+    from auv_excite.models import build_model
+    from auv_excite.signals import time_grid
+    from auv_excite.signals.profiles import profile_from_input, save_profile
+    from auv_excite.signals.standard import standard_input
+
+    m = build_model("sway")
+    u = standard_input("aprbs", m, time_grid(24.0, 0.05), amplitude=np.deg2rad(10), rng=3)
+    profile = save_profile(profile_from_input(m, u, 0.05, name="waves"), tmp_path / "w.json")
+    spec = TrialSpec(profile=profile, out_dir=tmp_path / "logs", trial_id="waves",
+                     rate_factor=4.0, rolling_period=0, rrd=False, seed=4,
+                     process_noise=ProcessNoise(ratio=1.0), method="filter-error")  # fmt: skip
+    outcome = launch_trial(spec)
+    assert outcome.exit_code == 0, outcome
+    final = outcome.summaries["identify"]["final"]
+    got = {p["name"]: p for p in final["parameters"]}
+    for name, truth in zip(m.parameter_names, m.theta_nominal, strict=True):
+        assert abs(got[name]["estimate"] - truth) < 3 * got[name]["crlb_std"], name
+    (variance,) = final["nuisances"]
+    assert variance["name"] == "process_variance_Y_w" and variance["estimate"] > 0
+    log = read_log(outcome.mcap)
+    record = log.metadata["identification"]
+    assert record["method"] == "filter-error" and float(record["process_cutoff"]) == 2.0
+    replay = replay_log(outcome.mcap)
+    assert replay.max_relative_difference <= 1e-9
+
+
+def test_the_live_filter_error_is_refused_with_nuisances_and_bad_settings():
+    from auv_excite.middleware.nodes import IdentifierConfig
+    from auv_excite.middleware.nodes.estimating import method_from_metadata
+    from auv_excite.middleware.trial import TrialSpec
+
+    n = Nuisances(bias={"v": "estimate"})
+    with pytest.raises(AuvExciteError, match="'filter-error' estimates no biases"):
+        IdentifierConfig(method="filter-error", nuisances=n)
+    with pytest.raises(AuvExciteError, match="trial method 'filter-error' estimates no biases"):
+        TrialSpec(profile="p.json", method="filter-error", nuisances=n)
+    with pytest.raises(AuvExciteError, match=r"method must be one of \['output-error'"):
+        IdentifierConfig(method="kalman")
+    with pytest.raises(AuvExciteError, match="process_cutoff must be a finite number > 0"):
+        IdentifierConfig(method="filter-error", process_cutoff=0.0)
+    with pytest.raises(AuvExciteError, match="trial method_cutoff: expected a finite number"):
+        TrialSpec(profile="p.json", method="filter-error", method_cutoff=-1.0)
+    assert method_from_metadata(None) == {"method": "output-error", "process_cutoff": 2.0}
+    with pytest.raises(AuvExciteError, match="names method 'ekf'; allowed"):
+        method_from_metadata({"method": "ekf"})
+    with pytest.raises(AuvExciteError, match="process_cutoff 'x'; expected a number > 0"):
+        method_from_metadata({"method": "filter-error", "process_cutoff": "x"})

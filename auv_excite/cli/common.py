@@ -269,7 +269,7 @@ def add_method_argument(parser: argparse.ArgumentParser, *, cutoff: bool = True)
     parser.add_argument(
         "--method-cutoff", type=float, default=None, metavar="RAD_S",
         help="filter-error: corner of the forces' low-pass it assumes [rad/s]; default "
-        "--process-cutoff",
+        "--process-cutoff where there is one, else 2",
     )  # fmt: skip
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from auv_excite.cli.common import (
     ArgumentParser,
+    add_method_argument,
     add_nuisance_arguments,
     add_sea_arguments,
     current_from_args,
@@ -58,6 +59,7 @@ from auv_excite.middleware.nodes.sim import (
 from auv_excite.middleware.ros2 import LAYOUTS
 from auv_excite.middleware.zenoh_config import ZenohSettings, free_tcp_ports
 from auv_excite.models import build_model
+from auv_excite.models.process_noise import ProcessNoise
 
 __all__ = [
     "register_cli",
@@ -153,6 +155,7 @@ def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
         "long ends the node with exit 4 [s]",
     )  # fmt: skip
     add_nuisance_arguments(p)
+    add_method_argument(p)
     p.add_argument(
         "--foxglove", default=None, metavar="[HOST:]PORT",
         help="also serve every recorded message live on a Foxglove WebSocket server "
@@ -313,7 +316,9 @@ def _identifier_config(args):
         rolling_period=args.rolling_period, end_grace=args.end_grace,
         exit_after_trial=not args.keep_running, start_timeout=args.start_timeout,
         disk_reserve=_mebibytes(args.disk_reserve_mb), zenoh=_zenoh(args),
-        nuisances=nuisances_from_args(args), foxglove=args.foxglove,
+        nuisances=nuisances_from_args(args), foxglove=args.foxglove, method=args.method,
+        process_cutoff=(ProcessNoise().cutoff if args.method_cutoff is None
+                        else args.method_cutoff),
     )  # fmt: skip
 
 

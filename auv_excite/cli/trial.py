@@ -10,6 +10,7 @@ from pathlib import Path
 
 from auv_excite.cli.common import (
     add_json_argument,
+    add_method_argument,
     add_nuisance_arguments,
     add_quiet_argument,
     add_sea_arguments,
@@ -68,6 +69,7 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     add_sea_arguments(parser)
     add_nuisance_arguments(parser)
+    add_method_argument(parser)
     parser.add_argument("--timeout", type=float, default=600.0, help="extra time allowed [s]")
     add_json_argument(parser, "the outcome (exit code, trial id, log files, node summaries)")
     add_quiet_argument(parser)
@@ -110,6 +112,7 @@ def run_trial(args: argparse.Namespace) -> int:
             sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
             initial_state=parse_assignments(args.initial_state, "--initial-state"),
             nuisances=nuisances_from_args(args), current=current_from_args(args),
+            method=args.method, method_cutoff=args.method_cutoff,
         )  # fmt: skip
         outcome = launch_trial(spec, stop)
     except AuvExciteError as exc:

@@ -28,6 +28,7 @@ from auv_excite.middleware.nodes.estimating import (
     assemble,
     estimate_message,
     identify,
+    method_from_metadata,
     model_for_trial,
     nuisances_from_metadata,
     window_end,
@@ -160,7 +161,9 @@ def replay_log(path: str | Path | LogContents, *, messages=None) -> ReplayResult
     model = model_for_trial(trial, vehicle=attached_vehicle(log))
     t_end, cut = _final_window(log, trial, end)
     data = assemble(trial, measurements, model, final=True, window_end=t_end, cut=cut)
-    result = identify(model, data, nuisances_from_metadata(log.metadata.get("identification")))
+    record = log.metadata.get("identification")
+    result = identify(model, data, nuisances_from_metadata(record),
+                      **method_from_metadata(record))  # fmt: skip
     est = estimate_message(result, data, trial.trial_id, final=True, seq=0, source="replay")
     diff = None if live_final is None else _relative_difference(est, live_final)
     return ReplayResult(est, live_final, diff, truth, log)

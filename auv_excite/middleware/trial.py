@@ -29,6 +29,7 @@ from pathlib import Path
 from auv_excite.core.documents import DocumentError, loads_json
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.files import check_not_input
+from auv_excite.identification.estimation import METHODS
 from auv_excite.middleware.contract import check_trial_id, decode
 from auv_excite.middleware.nodes.common import (
     SUMMARY_PREFIX,
@@ -102,6 +103,11 @@ class TrialSpec:
         default none.
     foxglove : str or None
         ``[HOST:]PORT`` of the identifier's live Foxglove WebSocket server; None for none.
+    method : {"output-error", "filter-error"}
+        The identifier's estimator (filter error for a vehicle under process noise).
+    method_cutoff : float or None
+        Filter error: the forces' corner it assumes [rad/s]; default the process noise's
+        cutoff when there is process noise, else 2.
     """
 
     profile: str | Path
@@ -124,6 +130,8 @@ class TrialSpec:
     nuisances: Nuisances | None = None
     foxglove: str | None = None
     current: tuple | None = None
+    method: str = "output-error"
+    method_cutoff: float | None = None
 
     def __post_init__(self) -> None:
         def positive(name, allow_zero=False):
@@ -144,6 +152,17 @@ class TrialSpec:
             raise AuvExciteError(f"trial seed: expected an integer >= 0, got {self.seed!r}")
         if self.trial_id is not None:
             check_trial_id(self.trial_id, "trial --trial-id")
+        if self.method not in METHODS:
+            raise AuvExciteError(
+                f"trial method: expected one of {list(METHODS)}, got {self.method!r}"
+            )
+        if self.method_cutoff is not None:
+            positive("method_cutoff")
+        if self.method == "filter-error" and self.nuisances is not None and self.nuisances.chosen:
+            raise AuvExciteError(
+                "trial method 'filter-error' estimates no biases, initial states or current; "
+                "drop the nuisances or use method 'output-error'"
+            )
         if self.current is not None:
             values = tuple(self.current) if isinstance(self.current, (tuple, list)) else ()
             if len(values) not in (1, 3) or not all(map(is_finite_number, values)):
@@ -188,6 +207,17 @@ def _process_arguments(process_noise) -> list[str]:
         raise AuvExciteError("trial process noise: give it as a ratio, not as a force std")
     return ["--process-noise", repr(float(process_noise.ratio)),
             "--process-cutoff", repr(float(process_noise.cutoff))]  # fmt: skip
+
+
+def _method_arguments(spec: TrialSpec) -> list[str]:
+    """The identifier's ``--method`` and ``--method-cutoff`` (none for output error): the
+    cutoff the trial gives, else that of its process noise."""
+    if spec.method == "output-error":
+        return []
+    cutoff = spec.method_cutoff
+    if cutoff is None:
+        cutoff = (spec.process_noise or ProcessNoise()).cutoff
+    return ["--method", spec.method, "--method-cutoff", repr(float(cutoff))]
 
 
 def _assignments(flag: str, table) -> list[str]:
@@ -282,6 +312,7 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             *(["--rerun-connect", spec.rerun_connect] if spec.rerun_connect else []),
             *(["--foxglove", spec.foxglove] if spec.foxglove else []),
             *(spec.nuisances.arguments() if spec.nuisances else []),
+            *_method_arguments(spec),
             *_zenoh_args(z_id),
         ),
         "sim": node_command(

@@ -16,14 +16,16 @@ rest is left out and the gap reported.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
+from auv_excite.core.documents import excerpt
 from auv_excite.core.errors import AuvExciteError
-from auv_excite.identification.estimation import estimate
+from auv_excite.identification.estimation import METHODS, estimate
 from auv_excite.middleware.contract import Estimate, Measurement, ParameterEstimate, Trial
 from auv_excite.models import build_model
 from auv_excite.models.nuisances import Nuisances
@@ -38,6 +40,7 @@ __all__ = [
     "estimate_message",
     "nuisances_metadata",
     "nuisances_from_metadata",
+    "method_from_metadata",
 ]
 
 
@@ -200,17 +203,24 @@ def assemble(
     )  # fmt: skip
 
 
-def identify(model, data: TrialData, nuisances: Nuisances | None = None):
-    """Output-error estimate on ``data`` (the offline estimator, noise estimated from the
-    residuals, nominal start, the ``nuisances`` estimated with θ) — the one call live and
-    replay share."""
+def identify(model, data: TrialData, nuisances: Nuisances | None = None, *,
+             method: str = "output-error", process_cutoff: float = 2.0):  # fmt: skip
+    """The estimate on ``data`` (the offline estimator, noise estimated from the residuals,
+    nominal start, the ``nuisances`` estimated with θ; ``method`` output error, or filter
+    error for data with process noise, its forces' corner ``process_cutoff`` [rad/s]) —
+    the one call live and replay share."""
 
-    return estimate(model, data.u, data.z, data.dt, nuisances=nuisances)
+    if method == "output-error":  # the call of logs without a method: number for number
+        return estimate(model, data.u, data.z, data.dt, nuisances=nuisances)
+    return estimate(model, data.u, data.z, data.dt, nuisances=nuisances, method=method,
+                    process_cutoff=process_cutoff)  # fmt: skip
 
 
-def nuisances_metadata(nuisances: Nuisances | None) -> dict:
+def nuisances_metadata(nuisances: Nuisances | None, method: str = "output-error",
+                       process_cutoff: float = 2.0) -> dict:  # fmt: skip
     """The MCAP metadata record (``identification``) that says which nuisances a log's
-    identifier estimated or knew, so that a replay fits the same model."""
+    identifier estimated or knew, and by which method (recorded only for filter error),
+    so that a replay fits the same model the same way."""
     n = nuisances or Nuisances()
     record = {
         "bias": json.dumps(n.bias, sort_keys=True),
@@ -218,7 +228,32 @@ def nuisances_metadata(nuisances: Nuisances | None) -> dict:
     }
     if n.current:  # an ocean current (a record without the key: still water)
         record["current"] = json.dumps(n.current, sort_keys=True)
+    if method != "output-error":  # a record without the key: output error
+        record["method"] = method
+        record["process_cutoff"] = repr(float(process_cutoff))
     return record
+
+
+def method_from_metadata(record: dict | None) -> dict:
+    """``{"method", "process_cutoff"}`` of an ``identification`` metadata record, as
+    :func:`identify` takes them (output error for a record without them)."""
+    record = record or {}
+    method = record.get("method", "output-error")
+    if method not in METHODS:
+        raise AuvExciteError(
+            f"the log's identification metadata names method {excerpt(str(method))}; "
+            f"allowed: {list(METHODS)}"
+        )
+    try:
+        cutoff = float(record.get("process_cutoff", "2.0"))
+    except ValueError:
+        cutoff = math.nan
+    if not (math.isfinite(cutoff) and cutoff > 0):
+        raise AuvExciteError(
+            f"the log's identification metadata has process_cutoff "
+            f"{excerpt(str(record.get('process_cutoff')))}; expected a number > 0 [rad/s]"
+        )
+    return {"method": method, "process_cutoff": cutoff}
 
 
 def nuisances_from_metadata(record: dict | None) -> Nuisances | None:

@@ -24,6 +24,7 @@ from pathlib import Path
 import zenoh
 
 from auv_excite.core.errors import AuvExciteError
+from auv_excite.identification.estimation import METHODS
 from auv_excite.middleware.contract import (
     KINDS,
     Command,
@@ -116,6 +117,13 @@ class IdentifierConfig:
         Output biases and initial states estimated (or known) with the derivatives in the
         rolling and final estimates; recorded in the log's ``identification`` metadata so
         that a replay fits the same model.
+    method : {"output-error", "filter-error"}
+        The estimator of the rolling and final estimates: output error, or filter error
+        for a vehicle that process noise (waves, turbulence) pushes (sway; no
+        ``nuisances``); recorded in the ``identification`` metadata too.
+    process_cutoff : float
+        Filter error: the corner frequency of the disturbance forces' low-pass it assumes
+        [rad/s].
     foxglove : str or None
         ``[HOST:]PORT`` of a Foxglove WebSocket server that shows every recorded message
         live (:class:`~auv_excite.middleware.live.LiveView`; host 127.0.0.1 by default);
@@ -140,10 +148,23 @@ class IdentifierConfig:
     disk_reserve: int = 64 * 2**20
     ring_size: int = 8192
     nuisances: Nuisances | None = None
+    method: str = "output-error"
+    process_cutoff: float = 2.0
     foxglove: str | None = None
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self):
+        if self.method not in METHODS:
+            raise AuvExciteError(f"method must be one of {list(METHODS)}, got {self.method!r}")
+        if not (is_finite_number(self.process_cutoff) and self.process_cutoff > 0):
+            raise AuvExciteError(
+                f"process_cutoff must be a finite number > 0 [rad/s], got {self.process_cutoff!r}"
+            )
+        if self.method == "filter-error" and self.nuisances is not None and self.nuisances.chosen:
+            raise AuvExciteError(
+                "method 'filter-error' estimates no biases, initial states or current; drop "
+                "the nuisances or use method 'output-error'"
+            )
         for name in ("player_timeout", "end_grace"):
             v = getattr(self, name)
             if not (is_finite_number(v) and v > 0):
@@ -190,9 +211,10 @@ class IdentifierSummary:
 class _Estimator(threading.Thread):
     """Runs estimation jobs off the worker thread; hands the payloads back to it."""
 
-    def __init__(self, session, keys: Keys, inbox: Inbox, nuisances=None):
+    def __init__(self, session, keys: Keys, inbox: Inbox, nuisances=None, fit=None):
         super().__init__(name="identifier-estimator", daemon=True)
         self.keys, self.inbox, self.nuisances = keys, inbox, nuisances
+        self.fit = fit or {}  # method and process_cutoff of identify()
 
         # Remote only: the worker records its own estimates from put_local, not twice.
         self.pub = session.declare_publisher(
@@ -222,7 +244,7 @@ class _Estimator(threading.Thread):
             self.busy.set()
             model, trial, data, final = job
             try:
-                result = identify(model, data, self.nuisances)
+                result = identify(model, data, self.nuisances, **self.fit)
                 msg = estimate_message(result, data, trial.trial_id, final=final, seq=self.seq)
                 payload = encode(msg)
                 self.seq += 1
@@ -319,7 +341,9 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
             live_sub = session.liveliness().declare_subscriber(
                 keys.node("player"), lambda s: _liveliness(inbox, s)
             )
-            estimator = _Estimator(session, keys, inbox, config.nuisances)
+            estimator = _Estimator(session, keys, inbox, config.nuisances,
+                                   {"method": config.method,
+                                    "process_cutoff": config.process_cutoff})  # fmt: skip
             estimator.start()
             token = session.liveliness().declare_token(keys.node("identifier"))
             try:
@@ -713,7 +737,8 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
                 state.early.clear()
                 summary.trial_id = msg.trial_id
                 recorder.add_metadata("trial", _trial_metadata(msg))
-                recorder.add_metadata("identification", nuisances_metadata(config.nuisances))
+                recorder.add_metadata("identification", nuisances_metadata(
+                    config.nuisances, config.method, config.process_cutoff))  # fmt: skip
                 _attach_trial_files(recorder, msg, item.recv_ns)
                 if state.review is not None and summary.theta_true:
                     # θ may have come (at power-on, or just ahead of the start) before
