@@ -107,6 +107,7 @@ __all__ = [
     "OutputConstraint",
     "aprbs_input",
     "design",
+    "score_input",
     "warm_start_positions",
 ]
 
@@ -835,6 +836,31 @@ def rescore(setup: _Setup, u: np.ndarray, k: int, rng: np.random.Generator, chun
     return float(np.mean(np.concatenate(vals))), float(
         setup.criteria(G, ss, setup.theta_nominal[None])[0]
     )
+
+
+def score_input(problem: DesignProblem, u, draws: int = 1000, rng=0, workers: int = 1):
+    """The design criterion of input ``u`` [N, m] under ``problem``: its mean over ``draws``
+    fresh prior draws and its value at θN -> (expected, nominal), as ``design`` scores its
+    result (the problem's noise R, criterion and nuisances).
+
+    Examples
+    --------
+    The shipped sway design for a fit that estimates the offsets of both outputs:
+
+    >>> from auv_excite.signals.designs import robust_design
+    >>> from auv_excite.signals.profiles import load_profile
+    >>> u = load_profile(robust_design("sway")).u
+    >>> known = score_input(DesignProblem(), u, draws=8)[1]
+    >>> offsets = score_input(DesignProblem(nuisance_biases=("v", "vdot")), u, draws=8)[1]
+    >>> bool(offsets > known)
+    True
+    """
+    setup = _Setup(problem, workers)
+    u = np.asarray(u, dtype=float)
+    if u.shape != (problem.n_samples, len(problem.channels)):
+        raise DesignError(f"u must be [{problem.n_samples}, {len(problem.channels)}] (the "
+                          f"problem's grid and channels), got {list(u.shape)}")  # fmt: skip
+    return rescore(setup, u, draws, np.random.default_rng(rng))
 
 
 def constraint_satisfaction(
