@@ -309,3 +309,117 @@ def test_process_noise_in_a_current_is_the_current_s_motion_plus_the_forces(kind
     in_current = simulate_forced(model, u, dt, w, current=c).y
     assert not np.allclose(in_current, simulate_forced(model, u, dt, w).y)
     assert not np.allclose(in_current, plain)
+
+
+# ------------------------------------------------------------------ a slowly varying current
+
+
+def test_a_drifting_current_has_the_spectrum_asked_for_and_is_seeded():
+    from auv_excite.models.current import CurrentDrift
+
+    d = CurrentDrift(std=0.05, time_constant=2.0)
+    dt, n = 0.05, 100_000
+    c = d.series((0.1, 0.3, 0.02), n, dt, rng=3)
+    assert np.array_equal(c, d.series((0.1, 0.3, 0.02), n, dt, rng=3))
+    proc = d.process((0.1, 0.3, 0.02), dt, rng=3)
+    assert np.array_equal(np.array([proc.next() for _ in range(5)]), c[:5])
+    dev = c[:, :2] - [0.1, 0.3]
+    # stationary std within 5 % (about 1250 correlation times), lag-1 correlation exp(-dt/τ)
+    np.testing.assert_allclose(dev.std(axis=0), 0.05, rtol=0.05)
+    lag = [np.corrcoef(dev[:-1, j], dev[1:, j])[0, 1] for j in range(2)]
+    np.testing.assert_allclose(lag, np.exp(-dt / 2.0), atol=2e-3)
+    assert np.all(c[:, 2] == 0.02)  # the vertical component keeps its mean
+    assert np.all(CurrentDrift(0.0).series((0.0, 0.3, 0.0), 10, dt, rng=1) == [0.0, 0.3, 0.0])
+    for bad, message in (
+        ({"std": -0.1}, "std: expected a finite number"),
+        ({"time_constant": 0.0}, "time_constant: expected a finite number"),
+    ):
+        with pytest.raises(ModelError, match=message):
+            CurrentDrift(**bad)
+
+
+def test_a_step_in_a_given_current_is_the_step_of_a_stepper_made_in_it():
+    # the per-step current of a drifting sea: held over the step, the constant-current step
+    m = build_model("sway")
+    prof = load_profile(robust_design("sway"))
+    u = np.asarray(prof.u[:200])
+    ref = simulate(m, u, prof.sample_period, current=(0.0, 0.25, 0.0)).y
+    step = make_stepper(m, prof.sample_period, current=(0.0, 0.0, 0.0))
+    x, ys = m.x0, []
+    for uk in u:
+        x, y = step(x, uk, current=(0.25,))
+        ys.append(y)
+    np.testing.assert_allclose(np.array(ys), ref, rtol=1e-12, atol=1e-15)
+
+
+def test_a_constant_current_fit_in_a_drifting_current_is_not_honest():
+    """A 1 cm/s wander (τ 60 s) of the 0.3 m/s current, which the DVL sees directly, breaks
+    a fit that estimates the current as a constant: its intervals hold the truth in well
+    under 95 % of the runs; with the drift's std at 0 the campaign is the constant one,
+    record for record."""
+    from auv_excite.models.current import CurrentDrift
+
+    fit = Nuisances(initial={"v": "estimate"}, current="estimate")
+    runs = {}
+    for std in (None, 0.0, 0.01):
+        drift = None if std is None else CurrentDrift(std, 60.0)
+        config = MonteCarloConfig(runs=30, seed=4, current=(CURRENT,), nuisances=fit,
+                                  initial_state={"v": 0.1}, current_drift=drift)  # fmt: skip
+        with ThreadPoolExecutor(1) as ex:
+            runs[std] = monte_carlo(str(robust_design("sway")), config, executor=ex,
+                                    progress=False)  # fmt: skip
+    assert runs[None].records == runs[0.0].records
+    drifting = runs[0.01]
+    assert drifting.converged == 30
+    assert all(p.coverage_95 < 0.7 and p.std_over_crlb > 2 for p in drifting.parameters)
+    assert all(abs(p.std_over_crlb - 1) < 0.3 for p in runs[None].parameters)
+
+
+def test_the_drift_reaches_the_sim_node_and_the_trial_from_the_command_line():
+    from auv_excite.cli.common import ArgumentParser, current_drift_from_args
+    from auv_excite.cli.middleware import _sim_config, add_node_arguments
+    from auv_excite.middleware.trial import TrialSpec
+    from auv_excite.models.current import CurrentDrift
+
+    parser = ArgumentParser(prog="auv-excite node")
+    add_node_arguments(parser)
+    config = _sim_config(parser.parse_args(["sim", "--current", "0.3", "--current-drift",
+                                            "0.02@90"]))  # fmt: skip
+    assert config.current_drift == CurrentDrift(0.02, 90.0)
+    assert _sim_config(parser.parse_args(["sim"])).current_drift is None
+    for bad in ("0.02", "x@90", "0.02@-1"):
+        with pytest.raises((AuvExciteError, ModelError), match="current.drift"):
+            current_drift_from_args(argparse.Namespace(current_drift=bad))
+    with pytest.raises(AuvExciteError, match="trial current_drift: expected a CurrentDrift"):
+        TrialSpec(profile="p.json", current_drift=(0.02, 90.0))
+
+
+@pytest.mark.realtime
+def test_the_sim_node_moves_a_vehicle_at_rest_in_a_drifting_current():
+    # No commands, no mean current: in still water the vehicle stays at v = 0; a drifting
+    # current carries it (the truth's v is over ground).
+    import threading
+    import time
+
+    from auv_excite.middleware.contract import Keys, decode
+    from auv_excite.middleware.nodes import SimConfig, run_sim
+    from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
+    from auv_excite.models.current import CurrentDrift
+
+    z_sim, z_probe = mesh(free_tcp_ports(2))
+    config = SimConfig(rate_factor=10.0, zenoh=z_sim, sigma={"v": 5e-4, "vdot": 2e-4},
+                       current_drift=CurrentDrift(0.05, 2.0))  # fmt: skip
+    stop, done, got = threading.Event(), [], []
+    node = threading.Thread(target=lambda: done.append(run_sim(config, stop)), daemon=True)
+    node.start()
+    with open_session(z_probe) as session:
+        sub = session.declare_subscriber(Keys("hydrolab300").truth,
+                                         lambda s: got.append(s.payload.to_bytes()))  # fmt: skip
+        deadline = time.monotonic() + 60
+        while len(got) < 60 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sub.undeclare()
+    stop.set()
+    node.join(30)
+    v = np.array([decode("truth", p).x["v"] for p in list(got)])
+    assert len(v) >= 60 and np.std(v) > 1e-4 and done and done[0].exit_code == 0

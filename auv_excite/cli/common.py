@@ -284,6 +284,43 @@ def add_current_argument(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def add_current_drift_argument(parser: argparse.ArgumentParser) -> None:
+    """``--current-drift STD@TAU``: the simulated current wanders about ``--current``."""
+    parser.add_argument(
+        "--current-drift", default=None, metavar="STD@TAU",
+        help="the current wanders about --current (still water when not given): each "
+        "horizontal NED component a first-order Gauss-Markov process of stationary std STD "
+        "[m/s] and correlation time TAU [s], e.g. 0.05@120; default a constant current",
+    )  # fmt: skip
+
+
+def current_drift_from_args(args: argparse.Namespace):
+    """The :class:`~auv_excite.models.current.CurrentDrift` of ``--current-drift`` (None when
+    not given).
+
+    Examples
+    --------
+    >>> current_drift_from_args(argparse.Namespace(current_drift="0.05@120"))
+    CurrentDrift(std=0.05, time_constant=120.0)
+    """
+    from auv_excite.models.current import CurrentDrift
+
+    text = getattr(args, "current_drift", None)
+    if text is None:
+        return None
+    std, at, tau = str(text).strip().partition("@")
+    try:
+        values = float(std), float(tau.strip().removesuffix("s"))
+    except ValueError:
+        values = None
+    if not at or values is None:
+        raise AuvExciteError(
+            f"--current-drift: {text!r} is not STD@TAU (a std [m/s] and a correlation time "
+            "[s], e.g. 0.05@120)"
+        )
+    return CurrentDrift(std=values[0], time_constant=values[1])
+
+
 def current_from_args(args: argparse.Namespace) -> tuple[float, float, float] | None:
     """The NED current [m/s] of ``--current`` (None when not given); degrees only here.
 

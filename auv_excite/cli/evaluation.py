@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 
 from auv_excite.cli.common import (
+    add_current_drift_argument,
     add_json_argument,
     add_method_argument,
     add_nuisance_arguments,
@@ -18,6 +19,7 @@ from auv_excite.cli.common import (
     add_scheduler_argument,
     add_sea_arguments,
     check_json,
+    current_drift_from_args,
     current_from_args,
     dask_cluster,
     emit_result,
@@ -68,6 +70,7 @@ def add_evaluate_arguments(parser) -> None:
         "--estimate-noise", action="store_true", help="estimate sigma from the residuals"
     )
     add_sea_arguments(parser)
+    add_current_drift_argument(parser)
     add_method_argument(parser, cutoff=False)
     add_nuisance_arguments(parser)
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
@@ -107,6 +110,7 @@ def run_evaluate_cli(args) -> int:
             initial_state=parse_assignments(args.initial_state, "--initial-state") or None,
             nuisances=nuisances_from_args(args),
             current=current_from_args(args),
+            current_drift=current_drift_from_args(args),
         )
         if args.workers is not None and args.workers < 1:
             raise EvaluationError(f"--workers: expected a positive integer, got {args.workers}")

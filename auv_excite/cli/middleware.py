@@ -20,9 +20,11 @@ from pathlib import Path
 
 from auv_excite.cli.common import (
     ArgumentParser,
+    add_current_drift_argument,
     add_method_argument,
     add_nuisance_arguments,
     add_sea_arguments,
+    current_drift_from_args,
     current_from_args,
     nuisances_from_args,
     parse_args,
@@ -100,6 +102,7 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> None:
         "--key-vehicle", default=None, help="vehicle name in the keys; default: the vehicle's"
     )
     add_sea_arguments(p)
+    add_current_drift_argument(p)
     p.add_argument("--max-ticks", type=int, default=None, help="stop after N steps (tests)")
     p.add_argument(
         "--command-timeout", type=float, default=1.0,
@@ -285,7 +288,7 @@ def _sim_config(args):
         process_noise=process_noise_from_args(args),
         sensor_bias=parse_assignments(args.sensor_bias, "--sensor-bias"),
         initial_state=parse_assignments(args.initial_state, "--initial-state"),
-        current=current_from_args(args),
+        current=current_from_args(args), current_drift=current_drift_from_args(args),
     )  # fmt: skip
 
 

@@ -9,12 +9,14 @@ from dataclasses import asdict
 from pathlib import Path
 
 from auv_excite.cli.common import (
+    add_current_drift_argument,
     add_json_argument,
     add_method_argument,
     add_nuisance_arguments,
     add_quiet_argument,
     add_sea_arguments,
     check_json,
+    current_drift_from_args,
     current_from_args,
     emit_result,
     nuisances_from_args,
@@ -68,6 +70,7 @@ def add_trial_arguments(parser: argparse.ArgumentParser) -> None:
         help="the identifier serves the trial live to Foxglove (WebSocket; host 127.0.0.1)",
     )  # fmt: skip
     add_sea_arguments(parser)
+    add_current_drift_argument(parser)
     add_nuisance_arguments(parser)
     add_method_argument(parser)
     parser.add_argument("--timeout", type=float, default=600.0, help="extra time allowed [s]")
@@ -113,6 +116,7 @@ def run_trial(args: argparse.Namespace) -> int:
             initial_state=parse_assignments(args.initial_state, "--initial-state"),
             nuisances=nuisances_from_args(args), current=current_from_args(args),
             method=args.method, method_cutoff=args.method_cutoff,
+            current_drift=current_drift_from_args(args),
         )  # fmt: skip
         outcome = launch_trial(spec, stop)
     except AuvExciteError as exc:

@@ -41,11 +41,17 @@ from auv_excite.core.progress import progress_bar
 from auv_excite.identification.estimation import METHODS, _crlb, estimate
 from auv_excite.identification.filter_error import filter_error_information
 from auv_excite.models import build_model
-from auv_excite.models.current import current_components
+from auv_excite.models.current import CurrentDrift, current_components, current_ned
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.nuisances import Nuisances, nuisance_sensitivities
-from auv_excite.models.process_noise import ProcessNoise, force_sequence, simulate_forced
+from auv_excite.models.process_noise import (
+    ProcessNoise,
+    force_sequence,
+    make_forced_stepper,
+    simulate_forced,
+)
 from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.models.simulation import make_stepper
 from auv_excite.models.vehicle import Parameter, Vehicle
 from auv_excite.signals.profiles import load_profile
 
@@ -293,6 +299,11 @@ class MonteCarloConfig:
         (:class:`~auv_excite.models.nuisances.Nuisances`); the true CRLB is then the joint
         one. Default none: the
         plain fit, which ignores any bias or start given above.
+    current_drift : CurrentDrift, optional
+        The current wanders about ``current`` (still water when None) as a first-order
+        Gauss–Markov process per horizontal component, held over each sample
+        (:class:`~auv_excite.models.current.CurrentDrift`), drawn after the true θ; the
+        true CRLB is that of the mean current. Default none: a constant current.
     process_noise : ProcessNoise, optional
         Band-limited random forces on the simulated vehicle
         (:class:`~auv_excite.models.process_noise.ProcessNoise`: its ``ratio`` of
@@ -319,8 +330,13 @@ class MonteCarloConfig:
     method: str = "output-error"
     nuisances: Nuisances | None = None
     current: tuple[float, ...] | None = None
+    current_drift: CurrentDrift | None = None
 
     def __post_init__(self):
+        if self.current_drift is not None and not isinstance(self.current_drift, CurrentDrift):
+            raise EvaluationError(
+                f"current_drift: expected a CurrentDrift or None, got {self.current_drift!r}"
+            )
         if isinstance(self.runs, bool) or not isinstance(self.runs, (int, np.integer)):
             raise EvaluationError(f"runs: expected a positive integer, got {self.runs!r}")
         if self.runs < 1:
@@ -652,19 +668,52 @@ def _nuisance_truth(model, config: MonteCarloConfig, names) -> list[float]:
     return out
 
 
-def _forced_measurement(experiment, model, config, theta_true, y, bias, sigma, rng):
+def _drifting(config: MonteCarloConfig) -> bool:
+    return config.current_drift is not None and config.current_drift.active
+
+
+def _start(model, config: MonteCarloConfig) -> np.ndarray:
+    x0 = np.asarray(model.x0, dtype=float).copy()
+    for name, value in (config.initial_state or {}).items():
+        x0[list(model.state_names).index(name)] = value
+    return x0
+
+
+def _drift_outputs(experiment, model, config, theta, current, w=None) -> np.ndarray:
+    """Noise-free outputs [N, ny] in the drifting current ``current`` [N, 3] NED (held over
+    each sample), from the configured start, with the forces ``w`` [N, nf] if given."""
+    if w is None:
+        step = make_stepper(model, experiment.dt, substeps=experiment.substeps,
+                            current=current[0])  # fmt: skip
+    else:
+        forced = make_forced_stepper(model, experiment.dt, substeps=experiment.substeps,
+                                     current=current[0])  # fmt: skip
+    x, ys = _start(model, config), []
+    for k, uk in enumerate(np.asarray(experiment.u, dtype=float)):
+        if w is None:
+            x, y = step(x, uk, theta, current=current[k])
+        else:
+            x, y = forced(x, uk, w[k], theta, current=current[k])
+        ys.append(y)
+    return np.array(ys)
+
+
+def _forced_measurement(experiment, model, config, theta_true, y, bias, sigma, rng,
+                        current=None):  # fmt: skip
     """Measurements under the configured process noise (none at ratio 0), drawn after the
-    true θ: the forces, then the measurement noise. Returns ``(z, V)``, V = q² [N²]."""
+    true θ: the forces, then the measurement noise. Returns ``(z, V)``, V = q² [N²].
+    ``current`` [N, 3]: the drifting current the forced vehicle moves in."""
     pn = config.process_noise or ProcessNoise()
     n = experiment.u.shape[0]
     q = pn.force_std(model, experiment.dt, theta_true, sigma, n)
     if q > 0:
-        x0 = np.asarray(model.x0, dtype=float).copy()
-        for name, value in (config.initial_state or {}).items():
-            x0[list(model.state_names).index(name)] = value
         w = force_sequence(model, n, experiment.dt, q, pn.cutoff, rng)
-        y = simulate_forced(model, experiment.u, experiment.dt, w, theta_true, x0=x0,
-                            substeps=experiment.substeps, current=config.current).y  # fmt: skip
+        if current is not None:
+            y = _drift_outputs(experiment, model, config, theta_true, current, w)
+        else:
+            y = simulate_forced(model, experiment.u, experiment.dt, w, theta_true,
+                                x0=_start(model, config), substeps=experiment.substeps,
+                                current=config.current).y  # fmt: skip
     return add_noise(y + bias, sigma, rng), q * q
 
 
@@ -687,7 +736,8 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         lo, hi = model.prior_bounds()
         theta0 = rng.uniform(lo, hi)
     checked, kept = False, None
-    sea = config.sensor_bias or config.initial_state or config.nuisances or config.current
+    sea = (config.sensor_bias or config.initial_state or config.nuisances or config.current
+           or _drifting(config))  # fmt: skip
     try:
         if sea:
             y, S, bias = _sea_truth(experiment, model, config, theta_true)
@@ -700,9 +750,14 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             raise FloatingPointError("the simulation at the true θ is not finite")
         noise = NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
         sigma = np.asarray(noise.sigma(y), dtype=float)
+        drift = None
+        if _drifting(config):  # the sea's current, drawn after θ; σ stays that of its mean
+            mean = np.zeros(3) if config.current is None else current_ned(model, config.current)
+            drift = config.current_drift.series(mean, experiment.u.shape[0], experiment.dt, rng)
+            y = _drift_outputs(experiment, model, config, theta_true, drift)
         if forced or filtered:
             z, variance_true = _forced_measurement(experiment, model, config, theta_true, y,
-                                                   bias, sigma, rng)  # fmt: skip
+                                                   bias, sigma, rng, drift)  # fmt: skip
         else:
             z = add_noise(y + bias, sigma, rng) if sea else add_noise(y, sigma, rng)
         checked = True

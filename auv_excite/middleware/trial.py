@@ -44,6 +44,7 @@ from auv_excite.middleware.nodes.sim import noise_sigma_for_profile, true_parame
 from auv_excite.middleware.recording import free_log_stem
 from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models import build_model
+from auv_excite.models.current import CurrentDrift
 from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.process_noise import ProcessNoise
 from auv_excite.signals.profiles import input_files
@@ -108,6 +109,9 @@ class TrialSpec:
     method_cutoff : float or None
         Filter error: the forces' corner it assumes [rad/s]; default the process noise's
         cutoff when there is process noise, else 2.
+    current_drift : CurrentDrift or None
+        The simulated current wanders about ``current`` (:class:`~auv_excite.models.current.
+        CurrentDrift`); None: a constant current.
     """
 
     profile: str | Path
@@ -132,6 +136,7 @@ class TrialSpec:
     current: tuple | None = None
     method: str = "output-error"
     method_cutoff: float | None = None
+    current_drift: CurrentDrift | None = None
 
     def __post_init__(self) -> None:
         def positive(name, allow_zero=False):
@@ -152,6 +157,10 @@ class TrialSpec:
             raise AuvExciteError(f"trial seed: expected an integer >= 0, got {self.seed!r}")
         if self.trial_id is not None:
             check_trial_id(self.trial_id, "trial --trial-id")
+        if self.current_drift is not None and not isinstance(self.current_drift, CurrentDrift):
+            raise AuvExciteError(
+                f"trial current_drift: expected a CurrentDrift or None, got {self.current_drift!r}"
+            )
         if self.method not in METHODS:
             raise AuvExciteError(
                 f"trial method: expected one of {list(METHODS)}, got {self.method!r}"
@@ -326,6 +335,8 @@ def launch_trial(spec: TrialSpec, stop: threading.Event | None = None) -> TrialO
             *_assignments("--initial-state", spec.initial_state),
             *(["--current", ",".join(repr(float(c)) for c in spec.current)]
               if spec.current is not None else []),
+            *(["--current-drift", f"{spec.current_drift.std!r}@"
+               f"{spec.current_drift.time_constant!r}"] if spec.current_drift else []),
             *_zenoh_args(z_sim),
         ),
         "player": node_command(

@@ -331,7 +331,8 @@ def make_forced_stepper(model: Model, dt: float, *, substeps: int = 1, current=N
     """A jitted single step ``step(x [n], u [m], w [nf], theta [p]) -> (x_next, y)`` with
     the disturbance forces ``w`` [N, N m] held (the simulator node's, under process noise),
     in a constant ocean ``current`` [m/s] (as :func:`simulate_forced` takes it) or still
-    water; numpy arrays in and out."""
+    water; numpy arrays in and out. ``step(..., current=c)`` takes one step in the current
+    ``c`` instead (a stepper made with a current)."""
     dt = _check_dt(dt)
     c = None if current is None else jnp.asarray(current_components(model, current))
 
@@ -346,8 +347,9 @@ def make_forced_stepper(model: Model, dt: float, *, substeps: int = 1, current=N
 
     jitted = _compiled(model, ("forced_stepper", dt, substeps), build)  # retraced per c
 
-    def run(x, u, w, theta):
-        xn, y = jitted(*(jnp.asarray(a, float) for a in (x, u, w, theta)), c)
+    def run(x, u, w, theta, current=None):
+        cc = c if current is None else jnp.asarray(current_components(model, current), float)
+        xn, y = jitted(*(jnp.asarray(a, float) for a in (x, u, w, theta)), cc)
         return np.asarray(xn), np.asarray(y)
 
     return run

@@ -278,7 +278,9 @@ def make_stepper(model: Model, dt: float, *, substeps: int = 1, current=None):
 
     For programs that advance the vehicle sample by sample (the simulator node, the
     zigzag controller); numpy arrays in and out. With ``current`` [k] or [3] (m/s, as
-    :func:`simulate` takes it) every step is in that constant ocean current.
+    :func:`simulate` takes it) every step is in that ocean current, and
+    ``step(x, u, theta, current=c)`` takes one step in the current ``c`` instead (the same
+    forms; a slowly varying current, :class:`~auv_excite.models.current.CurrentDrift`).
     """
     dt = _check_dt(dt)
     if current is not None:
@@ -316,9 +318,10 @@ def _current_stepper(model: Model, dt: float, substeps: int, current: np.ndarray
     jitted = _compiled(model, ("stepper-current", dt, substeps), build)
     c = jnp.asarray(current, float)
 
-    def run(x, u, theta=None):
+    def run(x, u, theta=None, current=None):
         th = model.theta_nominal if theta is None else theta
-        xn, y = jitted(jnp.asarray(x, float), jnp.asarray(u, float), jnp.asarray(th, float), c)
+        cc = c if current is None else jnp.asarray(current_components(model, current), float)
+        xn, y = jitted(jnp.asarray(x, float), jnp.asarray(u, float), jnp.asarray(th, float), cc)
         return np.asarray(xn), np.asarray(y)
 
     return run

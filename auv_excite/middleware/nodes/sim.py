@@ -58,6 +58,7 @@ from auv_excite.middleware.nodes.common import (
 )
 from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
 from auv_excite.models import MODEL_KINDS, build_model
+from auv_excite.models.current import CurrentDrift, current_ned
 from auv_excite.models.noise import NoiseModel
 from auv_excite.models.process_noise import (
     FORCE_NAMES,
@@ -126,6 +127,11 @@ class SimConfig:
         A constant ocean current the vehicle moves in [m/s]: NED (N, E, D) or one value per
         component of the model's ``current_components`` (:mod:`auv_excite.models.current`);
         the measured velocities are over ground. None: still water.
+    current_drift : CurrentDrift or None
+        The current wanders about ``current`` (still water when None) as a first-order
+        Gauss–Markov process per horizontal component, drawn from its own stream of
+        ``seed`` and held over each step (:class:`~auv_excite.models.current.CurrentDrift`);
+        default none (a constant current).
     """
 
     model: str = "sway"
@@ -147,6 +153,7 @@ class SimConfig:
     sensor_bias: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
     current: tuple | None = None
+    current_drift: CurrentDrift | None = None
 
     def __post_init__(self):
         if not (is_finite_number(self.command_timeout) and self.command_timeout > 0):
@@ -215,6 +222,10 @@ class SimConfig:
                     f"(N, E, D) [m/s] for model {self.model!r}, got {self.current!r}"
                 )
             object.__setattr__(self, "current", tuple(float(c) for c in values))
+        if self.current_drift is not None and not isinstance(self.current_drift, CurrentDrift):
+            raise AuvExciteError(
+                f"current_drift must be a CurrentDrift or None, got {self.current_drift!r}"
+            )
 
 
 @dataclass
@@ -318,17 +329,30 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     x_start = np.array(model.x0, dtype=float)
     for name, value in config.initial_state.items():
         x_start[model.state_names.index(name)] = value
-    step = make_stepper(model, config.dt, current=config.current)
-    step(model.x0, model.u0, theta)  # compile before going live
+    drift = config.current_drift if config.current_drift and config.current_drift.active else None
+    current = config.current
+    if drift is not None:  # the current of each step, from a fourth stream of the seed
+        mean = np.zeros(3) if current is None else current_ned(model, current)
+        current = tuple(mean)
+        flow = drift.process(mean, config.dt, np.random.SeedSequence(config.seed).spawn(4)[3])
+        log.info("sim: current drifting about %s m/s NED, std %g m/s, tau %g s",
+                 np.round(mean, 4).tolist(), drift.std, drift.time_constant)  # fmt: skip
+    steady = make_stepper(model, config.dt, current=current)
+    steady(model.x0, model.u0, theta)  # compile before going live
+
+    def step(x, u, theta):
+        return steady(x, u, theta) if drift is None else steady(x, u, theta, current=flow.next())
+
     pn = config.process_noise
     if pn is not None and pn.active:  # the forces from a third stream of the seed
         q = pn.force_std(model, config.dt, theta, sigma, int(round(60.0 / config.dt)))
         forces = ForceProcess(model, config.dt, q, pn.cutoff,
                               np.random.SeedSequence(config.seed).spawn(3)[2])  # fmt: skip
-        forced = make_forced_stepper(model, config.dt, current=config.current)
+        forced = make_forced_stepper(model, config.dt, current=current)
 
         def step(x, u, theta):
-            return forced(x, u, forces.next(), theta)
+            c = None if drift is None else flow.next()
+            return forced(x, u, forces.next(), theta, current=c)
 
         log.info("sim: process noise, Y_w std %.4g N, corner %g rad/s", q, pn.cutoff)
         forced(model.x0, model.u0, np.zeros(len(FORCE_NAMES[model.kind])), theta)  # compile
