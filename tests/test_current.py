@@ -398,28 +398,15 @@ def test_the_drift_reaches_the_sim_node_and_the_trial_from_the_command_line():
 def test_the_sim_node_moves_a_vehicle_at_rest_in_a_drifting_current():
     # No commands, no mean current: in still water the vehicle stays at v = 0; a drifting
     # current carries it (the truth's v is over ground).
-    import threading
-    import time
+    from sim_probe import idle_truth
 
-    from auv_excite.middleware.contract import Keys, decode
-    from auv_excite.middleware.nodes import SimConfig, run_sim
-    from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
+    from auv_excite.middleware.nodes import SimConfig
+    from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
     from auv_excite.models.current import CurrentDrift
 
     z_sim, z_probe = mesh(free_tcp_ports(2))
     config = SimConfig(rate_factor=10.0, zenoh=z_sim, sigma={"v": 5e-4, "vdot": 2e-4},
                        current_drift=CurrentDrift(0.05, 2.0))  # fmt: skip
-    stop, done, got = threading.Event(), [], []
-    node = threading.Thread(target=lambda: done.append(run_sim(config, stop)), daemon=True)
-    node.start()
-    with open_session(z_probe) as session:
-        sub = session.declare_subscriber(Keys("hydrolab300").truth,
-                                         lambda s: got.append(s.payload.to_bytes()))  # fmt: skip
-        deadline = time.monotonic() + 60
-        while len(got) < 60 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        sub.undeclare()
-    stop.set()
-    node.join(30)
-    v = np.array([decode("truth", p).x["v"] for p in list(got)])
-    assert len(v) >= 60 and np.std(v) > 1e-4 and done and done[0].exit_code == 0
+    truth, summary = idle_truth(config, z_probe)
+    v = np.array([t.x["v"] for t in truth])
+    assert len(v) >= 60 and np.std(v) > 1e-4 and summary and summary.exit_code == 0

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import json
 import math
-import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from sim_probe import idle_truth
 
 from auv_excite.cli.common import ArgumentParser
 from auv_excite.cli.evaluation import _process_settings, add_evaluate_arguments
@@ -34,10 +33,9 @@ from auv_excite.identification.filter_error import (
     filter_error_information,
     innovations,
 )
-from auv_excite.middleware.contract import Keys, decode
-from auv_excite.middleware.nodes import SimConfig, run_sim
+from auv_excite.middleware.nodes import SimConfig
 from auv_excite.middleware.trial import _process_arguments
-from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh, open_session
+from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.process_noise import (
@@ -225,23 +223,9 @@ def test_the_sim_node_pushes_a_vehicle_at_rest_under_process_noise():
     z_sim, z_probe = mesh(free_tcp_ports(2))
     config = SimConfig(rate_factor=10.0, zenoh=z_sim, sigma={"v": 5e-4, "vdot": 2e-4},
                        process_noise=ProcessNoise(ratio=2.0))  # fmt: skip
-    stop = threading.Event()
-    done = []
-    node = threading.Thread(target=lambda: done.append(run_sim(config, stop)), daemon=True)
-    node.start()
-    got = []
-    with open_session(z_probe) as session:
-        sub = session.declare_subscriber(Keys("hydrolab300").truth,
-                                         lambda s: got.append(s.payload.to_bytes()))  # fmt: skip
-        deadline = time.monotonic() + 60
-        while len(got) < 60 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        sub.undeclare()
-    stop.set()
-    node.join(30)
-    truth = [decode("truth", payload) for payload in list(got)]
+    truth, summary = idle_truth(config, z_probe)
     v = np.array([t.x["v"] for t in truth])
-    assert len(v) >= 60 and np.std(v) > 1e-5 and done and done[0].exit_code == 0
+    assert len(v) >= 60 and np.std(v) > 1e-5 and summary and summary.exit_code == 0
 
 
 def test_the_commands_simulate_the_forces_and_report_the_variance(tmp_path, capsys):
