@@ -11,6 +11,9 @@ of the same kind of data side by side:
   only its horizontal ones (``--current-estimated N,E``: the vertical current known as 0);
 - **nuisances ignored**: the plain fit.
 
+With ``--control``, the same seeds in a calm sea (the plain fit of plain data) separate
+what the sea costs from what the design and the estimator do anyway.
+
 Per derivative: mean error / CRLB, std / CRLB and the 95 %-interval coverage (each run's
 own reported CRLB), and the share of derivatives whose std/CRLB is within ±15 % and whose
 coverage is within 3 binomial standard errors of 95 %. Runs go in blocks of ``--block``
@@ -58,6 +61,7 @@ def fits(components: str) -> dict:
             current=current,
         ),
         "nuisances ignored": None,
+        "calm sea": None,
     }
 
 
@@ -66,7 +70,7 @@ Z95 = 1.959963984540054
 
 def _records(label: str, runs: int, args) -> list[dict]:
     """The campaign's run records, from ``--out`` where blocks are done, else run now."""
-    tag = "" if label == "nuisances ignored" else "-" + args.current_estimated.replace(",", "")
+    tag = "-" + args.current_estimated.replace(",", "") if label == "nuisances estimated" else ""
     store = Path(args.out) / f"{label.replace(' ', '-')}{tag}.json"
     done = json.loads(store.read_text()) if store.is_file() else {}
     blocks = math.ceil(runs / args.block)
@@ -75,9 +79,10 @@ def _records(label: str, runs: int, args) -> list[dict]:
             continue
         n = min(args.block, runs - b * args.block)
         nuisances = fits(args.current_estimated)[label]
-        cap = args.ignored_max_nfev if nuisances is None else None
+        cap = args.ignored_max_nfev if label == "nuisances ignored" else None
+        sea = {} if label == "calm sea" else SEA  # the control: the same seeds, no sea
         config = MonteCarloConfig(runs=n, seed=args.seed + b, nuisances=nuisances,
-                                  max_nfev=cap, **SEA)  # fmt: skip
+                                  max_nfev=cap, **sea)  # fmt: skip
         t0 = time.monotonic()
         result = monte_carlo(str(robust_design("6dof")), config, workers=args.workers,
                              progress=True)  # fmt: skip
@@ -115,6 +120,9 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument("--out", default="logs/sixdof-sea", help="folder of the kept blocks")
     parser.add_argument("--figure", default="docs/figures/fig_sixdof_sea.png")
+    parser.add_argument("--control", action="store_true",
+                        help="also run the same seeds in a calm sea (no offsets, start at "
+                        "trim, no current, nothing but θ estimated)")  # fmt: skip
     parser.add_argument("--current-estimated", default="N,E,D", metavar="N,E[,D]",
                         help="components of the current the nuisance fit estimates (the "
                         "others known as 0)")  # fmt: skip
@@ -123,8 +131,10 @@ def main(argv=None) -> int:
 
     names = list(build_model("6dof").parameter_names)
     tables = {}
-    for label, runs in (("nuisances estimated", args.runs), ("nuisances ignored",
-                                                             args.ignored_runs)):  # fmt: skip
+    campaigns = [("nuisances estimated", args.runs), ("nuisances ignored", args.ignored_runs)]
+    if args.control:
+        campaigns.append(("calm sea", args.runs))
+    for label, runs in campaigns:
         records = _records(label, runs, args)
         tab = tables[label] = _table(records, every=label == "nuisances ignored")
         converged = sum(r["converged"] for r in records)
@@ -141,10 +151,11 @@ def main(argv=None) -> int:
 
     fig, axes = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True)
     x = np.arange(len(names))
+    width = 0.8 / len(tables)
     for k, (label, tab) in enumerate(tables.items()):
-        off = 0.38 * (k - 0.5)
-        axes[0].bar(x + off, 100 * tab["cover"], 0.38, label=f"{label} ({tab['n']} runs)")
-        axes[1].bar(x + off, np.abs(tab["bias"]), 0.38, label=label)
+        off = width * (k - (len(tables) - 1) / 2)
+        axes[0].bar(x + off, 100 * tab["cover"], width, label=f"{label} ({tab['n']} runs)")
+        axes[1].bar(x + off, np.abs(tab["bias"]), width, label=label)
     n_est = tables["nuisances estimated"]["n"]
     band = 300 * math.sqrt(0.95 * 0.05 / max(n_est, 1))
     axes[0].axhspan(95 - band, 95 + band, color="0.85", zorder=0)
