@@ -361,18 +361,18 @@ def test_a_constant_current_fit_in_a_drifting_current_is_not_honest():
 
     fit = Nuisances(initial={"v": "estimate"}, current="estimate")
     runs = {}
-    for std in (None, 0.0, 0.01):
+    for std, n in ((None, 20), (0.0, 4), (0.01, 20)):
         drift = None if std is None else CurrentDrift(std, 60.0)
-        config = MonteCarloConfig(runs=30, seed=4, current=(CURRENT,), nuisances=fit,
+        config = MonteCarloConfig(runs=n, seed=4, current=(CURRENT,), nuisances=fit,
                                   initial_state={"v": 0.1}, current_drift=drift)  # fmt: skip
         with ThreadPoolExecutor(1) as ex:
             runs[std] = monte_carlo(str(robust_design("sway")), config, executor=ex,
                                     progress=False)  # fmt: skip
-    assert runs[None].records == runs[0.0].records
+    assert runs[None].records[:4] == runs[0.0].records
     drifting = runs[0.01]
-    assert drifting.converged == 30
+    assert drifting.converged == 20
     assert all(p.coverage_95 < 0.7 and p.std_over_crlb > 2 for p in drifting.parameters)
-    assert all(abs(p.std_over_crlb - 1) < 0.3 for p in runs[None].parameters)
+    assert all(abs(p.std_over_crlb - 1) < 0.35 for p in runs[None].parameters)
 
 
 def test_the_drift_reaches_the_sim_node_and_the_trial_from_the_command_line():

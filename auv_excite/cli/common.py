@@ -33,6 +33,7 @@ from auv_excite.core.files import (
     write_json_result,
 )
 from auv_excite.identification.estimation import METHODS
+from auv_excite.models.current import CurrentDrift
 from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.process_noise import ProcessNoise
 
@@ -290,7 +291,7 @@ def add_current_drift_argument(parser: argparse.ArgumentParser) -> None:
         "--current-drift", default=None, metavar="STD@TAU",
         help="the current wanders about --current (still water when not given): each "
         "horizontal NED component a first-order Gauss-Markov process of stationary std STD "
-        "[m/s] and correlation time TAU [s], e.g. 0.05@120; default a constant current",
+        "[m/s] and correlation time TAU [s], e.g. 0.05@120; none: a constant current",
     )  # fmt: skip
 
 
@@ -303,8 +304,6 @@ def current_drift_from_args(args: argparse.Namespace):
     >>> current_drift_from_args(argparse.Namespace(current_drift="0.05@120"))
     CurrentDrift(std=0.05, time_constant=120.0)
     """
-    from auv_excite.models.current import CurrentDrift
-
     text = getattr(args, "current_drift", None)
     if text is None:
         return None
