@@ -70,8 +70,11 @@ Z95 = 1.959963984540054
 
 def _records(label: str, runs: int, args) -> list[dict]:
     """The campaign's run records, from ``--out`` where blocks are done, else run now."""
+    # every setting that changes the records is in the name: a rerun continues only the same
     tag = "-" + args.current_estimated.replace(",", "") if label == "nuisances estimated" else ""
-    store = Path(args.out) / f"{label.replace(' ', '-')}{tag}.json"
+    cap = f"-nfev{args.ignored_max_nfev}" if label == "nuisances ignored" else ""
+    name = f"{label.replace(' ', '-')}{tag}-seed{args.seed}-block{args.block}{cap}.json"
+    store = Path(args.out) / name
     done = json.loads(store.read_text()) if store.is_file() else {}
     blocks = math.ceil(runs / args.block)
     for b in range(blocks):

@@ -18,7 +18,7 @@ import pytest
 from auv_excite.cli.common import current_from_args, nuisances_from_args
 from auv_excite.core.errors import AuvExciteError, ModelError
 from auv_excite.identification.estimation import estimate
-from auv_excite.identification.evaluation import MonteCarloConfig, monte_carlo
+from auv_excite.identification.evaluation import MonteCarloConfig, format_result, monte_carlo
 from auv_excite.models import build_model
 from auv_excite.models.current import current_components
 from auv_excite.models.nuisances import NuisanceError, Nuisances
@@ -370,6 +370,14 @@ def test_a_constant_current_fit_in_a_drifting_current_is_not_honest():
                                     progress=False)  # fmt: skip
     assert runs[None].records[:4] == runs[0.0].records
     drifting = runs[0.01]
+    doc = drifting.to_dict()  # the campaign says the current drifted
+    assert doc["current"] == [CURRENT] and doc["current_drift"] == {
+        "std": 0.01,
+        "time_constant": 60.0,
+    }
+    assert "drifting with std 0.01 m/s, tau 60 s" in format_result(drifting)
+    assert "current_drift" not in runs[0.0].to_dict()
+    assert all(p.ru_mean is None for p in drifting.nuisances)  # no RU of a truth near 0
     assert drifting.converged == 20
     assert all(p.coverage_95 < 0.7 and p.std_over_crlb > 2 for p in drifting.parameters)
     assert all(abs(p.std_over_crlb - 1) < 0.35 for p in runs[None].parameters)
@@ -410,3 +418,20 @@ def test_the_sim_node_moves_a_vehicle_at_rest_in_a_drifting_current():
     truth, summary = idle_truth(config, z_probe)
     v = np.array([t.x["v"] for t in truth])
     assert len(v) >= 60 and np.std(v) > 1e-4 and summary and summary.exit_code == 0
+
+
+def test_a_drifting_or_constant_current_is_refused_with_live_filter_error(capsys):
+    from auv_excite.cli.main import main
+    from auv_excite.middleware.trial import TrialSpec
+    from auv_excite.models.current import CurrentDrift
+
+    for sea in ({"current": (0.3,)}, {"current_drift": CurrentDrift(0.02, 60.0)}):
+        with pytest.raises(AuvExciteError, match="'filter-error' models still water"):
+            TrialSpec(profile="p.json", method="filter-error", **sea)
+    TrialSpec(profile="p.json", method="filter-error", current=(0.0,))  # still water is fine
+    with pytest.raises(AuvExciteError, match="method_cutoff is the filter-error method's"):
+        TrialSpec(profile="p.json", method_cutoff=1.0)
+    # crlb --map plans rates; the sea and the nuisances are for crlb without it
+    profile, sway_map = str(robust_design("sway")), "docs/maps/sway.toml"
+    assert main(["crlb", profile, "--map", sway_map, "--current", "0.3"]) == 2
+    assert "does not take --current" in capsys.readouterr().err

@@ -526,6 +526,7 @@ def test_a_design_for_a_fit_with_nuisances_scores_their_marginal_information():
         ({"nuisance_states": ("vdot",)}, r"unknown states \['vdot'\]"),
         ({"nuisance_biases": "v"}, "must be a sequence of names"),
         ({"nuisance_states": ("v", "v")}, "more than once"),
+        ({"nuisance_biases": 3}, "must be a sequence of names"),
     ],
 )
 def test_nuisances_of_a_design_that_the_model_has_not_are_refused(kw, message):
@@ -553,3 +554,15 @@ def test_the_design_cli_takes_nuisance_names_and_refuses_values_and_hybrid(tmp_p
     assert not (tmp_path / "d.json").exists()
     args = p.parse_args(["--bias", "v,vdot", "--initial", "v", *base])
     assert (args.bias, args.initial) == (["v,vdot"], ["v"])
+
+
+def test_none_means_no_nuisances_and_score_input_checks_its_arguments():
+    from auv_excite.design.problem import score_input
+
+    assert "nuisance_biases" not in _short_sway(nuisance_biases=None).to_dict()
+    pr = _short_sway()
+    for draws in (0, 2.5, True):
+        with pytest.raises(DesignError, match="draws must be an integer >= 1"):
+            score_input(pr, np.zeros((pr.n_samples, 1)), draws=draws)
+    with pytest.raises(DesignError, match=r"u must be \[120, 1\]"):
+        score_input(pr, np.zeros((7, 1)), draws=2)

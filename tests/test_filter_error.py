@@ -328,6 +328,15 @@ def test_the_live_filter_error_is_refused_with_nuisances_and_bad_settings():
         IdentifierConfig(method="filter-error", process_cutoff=0.0)
     with pytest.raises(AuvExciteError, match="trial method_cutoff: expected a finite number"):
         TrialSpec(profile="p.json", method="filter-error", method_cutoff=-1.0)
+    from auv_excite.cli.common import ArgumentParser
+    from auv_excite.cli.middleware import _identifier_config, add_node_arguments
+
+    parser = ArgumentParser(prog="auv-excite node")
+    add_node_arguments(parser)
+    with pytest.raises(AuvExciteError, match="--method-cutoff is the filter-error method's"):
+        _identifier_config(parser.parse_args(["identify", "--method-cutoff", "1.5"]))
+    fe = _identifier_config(parser.parse_args(["identify", "--method", "filter-error"]))
+    assert (fe.method, fe.process_cutoff) == ("filter-error", 2.0)
     assert method_from_metadata(None) == {"method": "output-error", "process_cutoff": 2.0}
     with pytest.raises(AuvExciteError, match="names method 'ekf'; allowed"):
         method_from_metadata({"method": "ekf"})

@@ -76,6 +76,14 @@ def _crlb_table(result, title: str = "") -> str:
 def _cmd_crlb(args) -> int:
 
     if args.map:
+        given = [f for f, v in (("--current", args.current), ("--bias", args.bias),
+                                ("--initial", args.initial),
+                                ("--current-estimate", args.current_estimate)) if v]  # fmt: skip
+        if given:
+            raise AuvExciteError(
+                f"crlb --map plans a sensor suite's rates; it does not take {', '.join(given)} "
+                "(give those without --map)"
+            )
         return run_crlb_with_map(args)
     profile = load_profile(args.profile)
     check_json(args, input_files(args.profile, profile.vehicle))

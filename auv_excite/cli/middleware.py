@@ -313,6 +313,9 @@ def _player_config(args):
 
 
 def _identifier_config(args):
+    if args.method_cutoff is not None and args.method != "filter-error":
+        raise AuvExciteError("--method-cutoff is the filter-error method's; add --method "
+                             "filter-error, or leave it out")  # fmt: skip
     return IdentifierConfig(
         key_vehicle=args.key_vehicle, trial_id=args.trial_id, out_dir=args.out,
         rrd=not args.no_rrd, rerun_connect=args.rerun_connect,

@@ -308,8 +308,12 @@ class DesignProblem:
         object.__setattr__(self, "constraints", cons)
         object.__setattr__(self, "prior_overrides", dict(self.prior_overrides))
         for name in ("nuisance_biases", "nuisance_states"):
-            names = getattr(self, name)
-            if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+            names = () if getattr(self, name) is None else getattr(self, name)
+            if (
+                not isinstance(names, (tuple, list))
+                or isinstance(names, str)
+                or not all(isinstance(n, str) for n in names)
+            ):
                 raise DesignError(f"{name} must be a sequence of names, got {names!r}")
             if len(set(names)) != len(names):
                 raise DesignError(f"{name} names one more than once: {list(names)}")
@@ -855,6 +859,8 @@ def score_input(problem: DesignProblem, u, draws: int = 1000, rng=0, workers: in
     >>> bool(offsets > known)
     True
     """
+    if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or draws < 1:
+        raise DesignError(f"draws must be an integer >= 1, got {draws!r}")
     setup = _Setup(problem, workers)
     u = np.asarray(u, dtype=float)
     if u.shape != (problem.n_samples, len(problem.channels)):

@@ -556,6 +556,8 @@ class MonteCarloResult:
     method: str = "output-error"
     process_noise_ratio: float = 0.0
     nuisances: list[ParameterSummary] = field(default_factory=list)
+    current: tuple[float, ...] | None = None
+    current_drift: CurrentDrift | None = None
 
     def to_dict(self, *, include_runs: bool = False) -> dict:
         """JSON-able form; ``include_runs`` adds every run's record under ``"run_records"``."""
@@ -581,6 +583,11 @@ class MonteCarloResult:
         if self.method != "output-error" or self.process_noise_ratio:
             out["method"] = self.method
             out["process_noise_ratio"] = self.process_noise_ratio
+        if self.current is not None:  # the sea's current [m/s], as configured
+            out["current"] = list(self.current)
+        if self.current_drift is not None and self.current_drift.active:
+            out["current_drift"] = {"std": self.current_drift.std,
+                                    "time_constant": self.current_drift.time_constant}  # fmt: skip
         if self.nuisances:  # "nominal" of a nuisance is the sea's value
             out["nuisances"] = [asdict(p) for p in self.nuisances]
         if include_runs:
@@ -828,10 +835,11 @@ def _run_chunk(experiment: Experiment, config: MonteCarloConfig, indices, seeds,
 # --- the campaign -------------------------------------------------------------------------
 
 
-def _summaries(names, nominal, hat, true, crlb_hat, crlb_true) -> list[ParameterSummary]:
+def _summaries(names, nominal, hat, true, crlb_hat, crlb_true, ru=True) -> list[ParameterSummary]:
     """Per-column statistics of the converged runs' estimates ``hat`` [n, p] against
     ``true`` [n, p], with their reported stds ``crlb_hat`` and the bounds at the truth
-    ``crlb_true`` (see :class:`ParameterSummary`)."""
+    ``crlb_true`` (see :class:`ParameterSummary`); without ``ru`` (nuisances, whose truth
+    may be 0) the relative uncertainties are None."""
     p = len(names)
     hat, true = np.asarray(hat, float).reshape(-1, p), np.asarray(true, float).reshape(-1, p)
     crlb_hat = np.asarray(crlb_hat, float).reshape(-1, p)
@@ -874,8 +882,8 @@ def _summaries(names, nominal, hat, true, crlb_hat, crlb_true) -> list[Parameter
             error_std=num(err_std[j]),
             crlb_std=num(crlb[j]),
             std_over_crlb=num(ratio[j]),
-            ru_mean=num(ru_mean[j]),
-            ru_std=num(ru_std[j]),
+            ru_mean=num(ru_mean[j]) if ru else None,
+            ru_std=num(ru_std[j]) if ru else None,
             coverage_95=num(coverage[j]),
             z_std=num(z_std[j]),
         )
@@ -898,7 +906,7 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
             first.nuisance_names, first.nuisance_true, [r.nuisance_hat for r in with_nuisances],
             [r.nuisance_true for r in with_nuisances],
             [r.nuisance_crlb_std_hat for r in with_nuisances],
-            [r.nuisance_crlb_std_true for r in with_nuisances],
+            [r.nuisance_crlb_std_true for r in with_nuisances], ru=False,
         )  # fmt: skip
     return MonteCarloResult(
         parameters=params,
@@ -918,6 +926,8 @@ def _summarise(model, config: MonteCarloConfig, records, bounds) -> MonteCarloRe
         method=config.method,
         process_noise_ratio=float(config.process_noise.ratio if config.process_noise else 0.0),
         nuisances=nuisances,
+        current=None if config.current is None else tuple(config.current),
+        current_drift=config.current_drift,
     )
 
 
@@ -1078,6 +1088,16 @@ def format_result(result: MonteCarloResult) -> str:
         f"{result.converged} converged; constraint kept in {result.constraint_kept} of "
         f"{result.constraint_checked} runs checked"
     )
+    if result.current is not None or result.current_drift is not None:
+        drift = result.current_drift
+        lines.append(
+            f"in a current of {list(result.current or (0.0,))} m/s"
+            + (
+                f", drifting with std {drift.std:g} m/s, tau {drift.time_constant:g} s"
+                if drift is not None and drift.active
+                else ""
+            )  # fmt: skip
+        )
     if result.method != "output-error" or result.process_noise_ratio:
         lines.append(
             f"estimated by {result.method}; process noise at a ratio of "

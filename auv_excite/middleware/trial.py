@@ -167,6 +167,18 @@ class TrialSpec:
             )
         if self.method_cutoff is not None:
             positive("method_cutoff")
+            if self.method != "filter-error":
+                raise AuvExciteError(
+                    "trial method_cutoff is the filter-error method's; give method "
+                    "'filter-error' with it, or leave it out"
+                )
+        drifting = self.current_drift is not None and self.current_drift.active
+        moving = self.current is not None and any(float(c) != 0.0 for c in self.current)
+        if self.method == "filter-error" and (drifting or moving):
+            raise AuvExciteError(
+                "trial method 'filter-error' models still water; with a current use method "
+                "'output-error' (and --current-estimate)"
+            )
         if self.method == "filter-error" and self.nuisances is not None and self.nuisances.chosen:
             raise AuvExciteError(
                 "trial method 'filter-error' estimates no biases, initial states or current; "
