@@ -756,12 +756,18 @@ def test_the_vehicle_is_neutral_and_untagged_after_a_trial():
 
 
 @pytest.mark.realtime
-def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(tmp_path):
+@pytest.mark.parametrize("hold, gap, grace", [(4, 0.8, 1.5), (40, 0.15, 0.2)])
+def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(
+    tmp_path, hold, gap, grace
+):
     """A vehicle whose last samples come later than the end grace after the end message,
     but each within the grace of the one before, still has every sample in the final
-    estimate: the grace counts from the latest sample, not from the end message."""
+    estimate: the grace counts from the latest sample, not from the end message. It waits
+    END_GRACE_LIMIT graces at most: 40 samples 0.15 s apart outlast 20 × 0.2 s."""
+    from auv_excite.middleware.nodes.identifier import END_GRACE_LIMIT
+
     z_id, z_sim, z_play, z_relay = mesh(free_tcp_ports(4))
-    lagged, plan, hold, gap = c.Keys("lagged"), sway_plan(duration=3.0), 4, 0.8
+    lagged, plan = c.Keys("lagged"), sway_plan(duration=3.0)
     n_window = round((0.25 + plan.duration) / plan.sample_period)
     late: queue.Queue = queue.Queue()
     relay = open_session(z_relay)  # relays with its own source info, as a bridge would
@@ -788,7 +794,7 @@ def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(tmp_pat
     ident = Node(
         run_identifier,
         IdentifierConfig(trial_id="t-lag", out_dir=tmp_path, rrd=False, rolling_period=0,
-                         end_grace=1.5, zenoh=z_id),
+                         end_grace=grace, zenoh=z_id),
     )  # fmt: skip
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, key_vehicle="lagged",
                                   zenoh=z_sim))  # fmt: skip
@@ -810,5 +816,7 @@ def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(tmp_pat
         relay.close()
     assert player.event == "end", player
     assert summary.exit_code == NodeExit.OK, summary
-    # the last sample came hold * gap = 3.2 s after the hold began, more than the 1.5 s grace
-    assert summary.final["n_samples"] == n_window
+    if hold * gap < END_GRACE_LIMIT * grace:  # 3.2 s after the hold began, > the 1.5 s grace
+        assert summary.final["n_samples"] == n_window
+    else:  # the limit: made on what came, most of the held samples, not all
+        assert n_window - hold < summary.final["n_samples"] < n_window

@@ -68,6 +68,9 @@ __all__ = ["IdentifierConfig", "IdentifierSummary", "run_identifier", "format_ta
 
 log = logging.getLogger("auv_excite.nodes.identifier")
 
+#: The longest wait after the window closes for its late samples, in end graces [-].
+END_GRACE_LIMIT = 20
+
 
 @dataclass(frozen=True)
 class IdentifierConfig:
@@ -93,7 +96,8 @@ class IdentifierConfig:
     end_grace : float
         After the end message, longest wait for the next of the window's samples [s wall]:
         the final estimate waits while they keep coming (a vehicle that lags behind real
-        time), and is made on what came once none has for this long.
+        time), and is made on what came once none has for this long, or at the latest
+        :data:`END_GRACE_LIMIT` times this long after the end.
     exit_after_trial : bool
         Stop once the final estimate is recorded.
     chunk_size : int
@@ -462,6 +466,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
     measurements: list[Measurement] = []
     next_rolling = config.rolling_period
     end_wall = None
+    ended_wall = None  # when the window was closed (end message or silent player)
     final_submitted = False
     window_complete = False
     n_seen = 0  # measurements of the trial so far
@@ -500,6 +505,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 return
             if done == "end" or (end_wall is not None and len(measurements) > n_seen):
                 end_wall = time.monotonic()  # the end, or a later sample: the grace restarts
+                ended_wall = end_wall if ended_wall is None else ended_wall
             n_seen = len(measurements)
             trial = state.trial
             if trial is not None and measurements and state.window_end is not None:
@@ -519,7 +525,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 f"player silent: no command for {config.player_timeout:g} s, no end message"
             )
             log.warning("identifier: trial %s: %s", state.trial.trial_id, state.window_reason)
-            end_wall = time.monotonic()
+            end_wall = ended_wall = time.monotonic()
         # -- a trial seen without its start: ask the player, then give up with the reason
         if state.trial is None and state.orphan and drain_until is None:
             now = time.monotonic()
@@ -544,7 +550,9 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 return
             continue
         if end_wall is not None and (
-            window_complete or time.monotonic() - end_wall > config.end_grace
+            window_complete
+            or time.monotonic() - end_wall > config.end_grace
+            or time.monotonic() - (ended_wall or end_wall) > END_GRACE_LIMIT * config.end_grace
         ):
             recorder.add_metadata(
                 "trial_window",
