@@ -820,3 +820,37 @@ def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(
         assert summary.final["n_samples"] == n_window
     else:  # the limit: made on what came, most of the held samples, not all
         assert n_window - hold < summary.final["n_samples"] < n_window
+
+
+@pytest.mark.realtime
+def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
+    """The end comes while the vehicle is still early in the window (a simulator behind
+    its player): it keeps tagging until the window the end closes (lead + commands sent)
+    is complete, then lets go: exactly k = 0 … 44 for a 0.25 s lead and 40 commands."""
+    z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    sim.start()
+    probe = Probe(z_probe, [KEYS.meas])
+    player = open_session(z_play)
+    trial_pub, cmd_pub = SeqPublisher(player, KEYS.trial), SeqPublisher(player, KEYS.cmd)
+    m = build_model("sway")
+    fields = dict(model="sway", vehicle="hydrolab300", channels=["delta_r"],
+                  identified=list(m.parameter_names), sample_period=0.05, duration=2.25,
+                  lead=0.25, rate_factor=4.0, n_commands=40)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 30
+        while not probe.messages(KEYS.meas, "meas") and time.monotonic() < deadline:
+            time.sleep(0.05)  # the vehicle is up
+        trial_pub.put(c.Trial(*trial_pub.stamp(), "t-behind", "start", **fields))
+        cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-behind", 0.0, {"delta_r": 0.05}, False))
+        time.sleep(0.1)  # about 8 samples in: the end claims all 40 commands were sent
+        trial_pub.put(c.Trial(*trial_pub.stamp(), "t-behind", "end", **fields))
+        time.sleep(1.5)
+        got = probe.messages(KEYS.meas, "meas")
+    finally:
+        probe.close()
+        player.close()
+        sim.finish()
+    tagged = sorted(x.k for x in got if x.trial_id == "t-behind")
+    assert tagged[-1] == 44 and tagged == list(range(tagged[0], 45))
+    assert any(x.trial_id == "" for x in got if x.seq > max(y.seq for y in got if y.trial_id))

@@ -18,7 +18,9 @@ One trial at a time. The session that published a trial's start owns it (Zenoh s
 info): while it runs, a start for another trial, an end from another publisher, and
 commands from any other publisher or for any other trial id are refused, counted (reason
 ``ownership``) and reported on ``errors``; a start without source info is refused (it
-names no owner). The owner's ``end``/``aborted`` releases the trial, as does a player that
+names no owner). The owner's ``end``/``aborted`` releases the trial once the vehicle has
+sent the samples of the window it closes (the lead plus the commands sent: a vehicle that
+runs behind the player still tags them), as does a player that
 falls silent for ``command_timeout`` seconds (killed, cut off): the fins go to neutral,
 no command is held (``cmd_seq`` -1) and the samples carry no trial id, so the vehicle never
 holds a finished or dead player's last command. Commands that name a released trial are
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -258,6 +261,8 @@ class _Owned:
     trial_id: str
     zid: str  # the Zenoh id of the session that started it ('' if its start had none)
     due_ns: int  # monotonic time by which the next command from the owner is due
+    k_stop: int | None = None  # ended: the first sample past its data window
+    ended: str = ""  # the owner's end event ("end" or "aborted"), once it came
 
 
 def true_parameters(model, mode: str, seed: int) -> np.ndarray:
@@ -472,7 +477,14 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                            f"{item.source or 'an unknown publisher'} refused: trial "
                            f"{owned.trial_id!r} is owned by another player")  # fmt: skip
                     return
-                release(msg.event)
+                # The window is the lead plus the commands sent: a vehicle behind the player
+                # (a loaded machine) still tags the window's last samples, then lets go.
+                t_stop = min(msg.lead, msg.duration, _MAX_LEAD) + msg.n_commands * msg.sample_period
+                k_stop = math.ceil(round(t_stop / config.dt, 9))
+                if k >= k_stop:
+                    release(msg.event)
+                else:
+                    owned.k_stop, owned.ended = k_stop, msg.event
 
         next_tick = time.monotonic_ns()
         try:
@@ -553,6 +565,8 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                 # 4. state
                 x, u_prev = x_next, u
                 k += 1
+                if owned is not None and owned.k_stop is not None and k >= owned.k_stop:
+                    release(owned.ended)
                 summary.ticks += 1
                 if config.max_ticks is not None and summary.ticks >= config.max_ticks:
                     break
