@@ -150,7 +150,7 @@ def _add_identifier_arguments(p: argparse.ArgumentParser) -> None:
         help="stream to a viewer, e.g. rerun+http://127.0.0.1:9876/proxy",
     )  # fmt: skip
     p.add_argument("--rolling-period", type=float, default=10.0, help="[s] vehicle time; 0=off")
-    p.add_argument("--end-grace", type=float, default=3.0, help="wait for a late sample [s]")
+    p.add_argument("--end-grace", type=float, default=10.0, help="wait for a late sample [s]")
     p.add_argument("--keep-running", action="store_true", help="do not exit after the trial")
     p.add_argument(
         "--start-timeout", type=float, default=10.0,

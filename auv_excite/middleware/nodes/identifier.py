@@ -70,6 +70,8 @@ log = logging.getLogger("auv_excite.nodes.identifier")
 
 #: The longest wait after the window closes for its late samples, in end graces [-].
 END_GRACE_LIMIT = 20
+#: A pause of the worker loop longer than this is not counted in the end grace [s].
+_STALL = 0.5
 
 
 @dataclass(frozen=True)
@@ -97,7 +99,8 @@ class IdentifierConfig:
         After the end message, longest wait for the next of the window's samples [s wall]:
         the final estimate waits while they keep coming (a vehicle that lags behind real
         time), and is made on what came once none has for this long, or at the latest
-        :data:`END_GRACE_LIMIT` times this long after the end.
+        :data:`END_GRACE_LIMIT` times this long after the end. Time in which the node
+        itself did not run (a pause of its loop over 0.5 s: starved of CPU) is not counted.
     exit_after_trial : bool
         Stop once the final estimate is recorded.
     chunk_size : int
@@ -142,7 +145,7 @@ class IdentifierConfig:
     rerun_connect: str | None = None
     rolling_period: float = 10.0
     min_rolling_samples: int = 40
-    end_grace: float = 3.0
+    end_grace: float = 10.0
     exit_after_trial: bool = True
     chunk_size: int = 32 * 1024
     flush_period: float = 0.5
@@ -472,7 +475,16 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
     n_seen = 0  # measurements of the trial so far
     drain_until = None  # once stopped: record what was already received, then return
     next_disk_check = 0.0
+    last_poll = None
     while True:
+        now = time.monotonic()
+        if end_wall is not None and last_poll is not None and now - last_poll > _STALL:
+            # This loop did not poll for a while (the process starved of CPU or of the GIL,
+            # which its Zenoh callbacks need too): no sample could come in, so that time
+            # is not waiting time of the end grace.
+            end_wall += now - last_poll
+            ended_wall = None if ended_wall is None else ended_wall + (now - last_poll)
+        last_poll = now
         if drain_until is None and stop.is_set():
             drain_until = time.monotonic() + config.drain_timeout
             if summary.final is None and (state.trial is not None or state.orphan):
