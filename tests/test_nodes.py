@@ -828,7 +828,9 @@ def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
     its player): it keeps tagging until the window the end closes (lead + commands sent)
     is complete, then lets go: exactly k = 0 … 44 for a 0.25 s lead and 40 commands."""
     z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
-    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    # one command only: a long command timeout, so a slow machine does not release it first
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, command_timeout=30.0,
+                                  zenoh=z_sim))  # fmt: skip
     sim.start()
     probe = Probe(z_probe, [KEYS.meas])
     player = open_session(z_play)
@@ -845,8 +847,10 @@ def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
         cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-behind", 0.0, {"delta_r": 0.05}, False))
         time.sleep(0.1)  # about 8 samples in: the end claims all 40 commands were sent
         trial_pub.put(c.Trial(*trial_pub.stamp(), "t-behind", "end", **fields))
-        time.sleep(1.5)
-        got = probe.messages(KEYS.meas, "meas")
+        got, deadline = [], time.monotonic() + 30
+        while not any(x.trial_id == "" and x.k >= 45 for x in got) and time.monotonic() < deadline:
+            time.sleep(0.1)  # until an untagged sample past the window came
+            got += probe.messages(KEYS.meas, "meas")
     finally:
         probe.close()
         player.close()
