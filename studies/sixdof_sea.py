@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from auv_excite.identification.evaluation import MonteCarloConfig, monte_carlo  # noqa: E402
 from auv_excite.models.nuisances import Nuisances  # noqa: E402
+from auv_excite.reproduce.figures import save_figure  # noqa: E402
 from auv_excite.signals.designs import robust_design  # noqa: E402
 
 SEA = {
@@ -168,9 +169,7 @@ def main(argv=None) -> int:
     axes[0].legend(fontsize=8, loc="lower left")
     fig.suptitle("6-DOF: DVL and gyro offsets, v(0) = 0.1 m/s, r(0) = 0.02 rad/s, "
                  "0.3 m/s current")  # fmt: skip
-    fig.tight_layout()
-    Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.figure, dpi=110)
+    save_figure(fig, Path(args.figure))  # whole or not at all, 110 dpi
     print(f"wrote {args.figure}")
     return 0
 

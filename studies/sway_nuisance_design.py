@@ -44,6 +44,7 @@ from auv_excite.design.problem import (  # noqa: E402
 from auv_excite.design.pso import PenaltySchedule, PSOOptions  # noqa: E402
 from auv_excite.identification.evaluation import MonteCarloConfig, monte_carlo  # noqa: E402
 from auv_excite.models.nuisances import Nuisances  # noqa: E402
+from auv_excite.reproduce.figures import save_figure  # noqa: E402
 from auv_excite.signals.designs import robust_design  # noqa: E402
 from auv_excite.signals.profiles import load_profile  # noqa: E402
 
@@ -132,9 +133,7 @@ def main(argv=None) -> int:
     print(f"\ncoverage band (3 binomial SE): 95 ± {band:.1f} %")
     fig.suptitle(f"sway: design for the nuisance fit (offsets and start estimated), "
                  f"{args.runs} runs over the ±25 % prior")  # fmt: skip
-    fig.tight_layout()
-    Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.figure, dpi=110)
+    save_figure(fig, Path(args.figure))  # whole or not at all, 110 dpi
     print(f"wrote {args.figure}")
     return 0
 

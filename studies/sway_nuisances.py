@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 from auv_excite.design.information import analyse  # noqa: E402
 from auv_excite.identification.evaluation import MonteCarloConfig, monte_carlo  # noqa: E402
 from auv_excite.models.nuisances import Nuisances  # noqa: E402
+from auv_excite.reproduce.figures import save_figure  # noqa: E402
 from auv_excite.signals.designs import robust_design  # noqa: E402
 from auv_excite.signals.profiles import load_profile  # noqa: E402
 
@@ -112,9 +113,7 @@ def main(argv=None) -> int:
     axes[0].legend(fontsize=7, loc="lower left")
     sea = f", current {args.current:g} m/s" if args.current else ""
     fig.suptitle(f"sway design, v(0) = 0.15 m/s, DVL −2 mm/s, IMU 4 mm/s²{sea}, {args.runs} runs")
-    fig.tight_layout()
-    Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.figure, dpi=110)
+    save_figure(fig, Path(args.figure))  # whole or not at all, 110 dpi
     print(f"\nwrote {args.figure}")
     return 0
 
