@@ -643,9 +643,7 @@ def _check_current(current) -> tuple[float, ...]:
 def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
     """Noise-free outputs from the configured start, their sensitivities to θ and to the
     nuisances the fit estimates (bias columns one-hot), and the sensor biases [per output]."""
-    x0 = np.asarray(model.x0, dtype=float).copy()
-    for name, value in (config.initial_state or {}).items():
-        x0[list(model.state_names).index(name)] = value
+    x0 = _start(model, config)
     nuisances = config.nuisances or Nuisances()
     current = config.current
     if current is not None:  # the truth's current, in the model's components
@@ -660,14 +658,14 @@ def _sea_truth(experiment, model, config: MonteCarloConfig, theta_true):
 def _nuisance_truth(model, config: MonteCarloConfig, names) -> list[float]:
     """The sea's value of each of the fit's nuisances ``names`` [SI]: the configured start
     (else the model's x0), sensor offset (else 0) and current component (else 0)."""
-    states = list(model.state_names)
+    states, x0 = list(model.state_names), _start(model, config)
     current = (np.zeros(len(model.current_components)) if config.current is None
                else np.asarray(current_components(model, config.current), dtype=float))  # fmt: skip
     out = []
     for name in names:
         kind, _, what = name.partition("_")
         if kind == "x0":
-            out.append(float((config.initial_state or {}).get(what, model.x0[states.index(what)])))
+            out.append(float(x0[states.index(what)]))
         elif kind == "bias":
             out.append(float((config.sensor_bias or {}).get(what, 0.0)))
         else:
@@ -680,6 +678,7 @@ def _drifting(config: MonteCarloConfig) -> bool:
 
 
 def _start(model, config: MonteCarloConfig) -> np.ndarray:
+    """The truth's initial state [SI]: the model's x0 with the configured states set."""
     x0 = np.asarray(model.x0, dtype=float).copy()
     for name, value in (config.initial_state or {}).items():
         x0[list(model.state_names).index(name)] = value
@@ -721,6 +720,8 @@ def _forced_measurement(experiment, model, config, theta_true, y, bias, sigma, r
             y = simulate_forced(model, experiment.u, experiment.dt, w, theta_true,
                                 x0=_start(model, config), substeps=experiment.substeps,
                                 current=config.current).y  # fmt: skip
+    elif current is not None:
+        y = _drift_outputs(experiment, model, config, theta_true, current)
     return add_noise(y + bias, sigma, rng), q * q
 
 
@@ -761,11 +762,12 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         if _drifting(config):  # the sea's current, drawn after θ; σ stays that of its mean
             mean = np.zeros(3) if config.current is None else current_ned(model, config.current)
             drift = config.current_drift.series(mean, experiment.u.shape[0], experiment.dt, rng)
-            y = _drift_outputs(experiment, model, config, theta_true, drift)
-        if forced or filtered:
+        if forced or filtered:  # simulates in the drifting current itself, forced or not
             z, variance_true = _forced_measurement(experiment, model, config, theta_true, y,
                                                    bias, sigma, rng, drift)  # fmt: skip
         else:
+            if drift is not None:
+                y = _drift_outputs(experiment, model, config, theta_true, drift)
             z = add_noise(y + bias, sigma, rng) if sea else add_noise(y, sigma, rng)
         checked = True
         kept = True
