@@ -210,8 +210,6 @@ def identify(model, data: TrialData, nuisances: Nuisances | None = None, *,
     error for data with process noise, its forces' corner ``process_cutoff`` [rad/s]) —
     the one call live and replay share."""
 
-    if method == "output-error":  # the call of logs without a method: number for number
-        return estimate(model, data.u, data.z, data.dt, nuisances=nuisances)
     return estimate(model, data.u, data.z, data.dt, nuisances=nuisances, method=method,
                     process_cutoff=process_cutoff)  # fmt: skip
 

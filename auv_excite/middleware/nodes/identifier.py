@@ -469,7 +469,8 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
     measurements: list[Measurement] = []
     next_rolling = config.rolling_period
     end_wall = None
-    ended_wall = None  # when the window was closed (end message or silent player)
+    ended_wall = None  # when the window was closed (end message or silent player); set
+    # together with end_wall, which later samples move on
     final_submitted = False
     window_complete = False
     n_seen = 0  # measurements of the trial so far
@@ -483,7 +484,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
             # which its Zenoh callbacks need too): no sample could come in, so that time
             # is not waiting time of the end grace.
             end_wall += now - last_poll
-            ended_wall = None if ended_wall is None else ended_wall + (now - last_poll)
+            ended_wall += now - last_poll
         last_poll = now
         if drain_until is None and stop.is_set():
             drain_until = time.monotonic() + config.drain_timeout
@@ -564,7 +565,7 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
         if end_wall is not None and (
             window_complete
             or time.monotonic() - end_wall > config.end_grace
-            or time.monotonic() - (ended_wall or end_wall) > END_GRACE_LIMIT * config.end_grace
+            or time.monotonic() - ended_wall > END_GRACE_LIMIT * config.end_grace
         ):
             recorder.add_metadata(
                 "trial_window",
