@@ -536,6 +536,25 @@ def test_nuisances_of_a_design_that_the_model_has_not_are_refused(kw, message):
         _Setup(_short_sway(**kw), 1)
 
 
+@pytest.mark.slow
+def test_a_design_refuses_nuisances_that_no_input_can_separate():
+    """With no current, the initial heading ψ(0) and an offset on ψ both only add a
+    constant to ψ: every input scores them inf, so the designer refuses the pair by name
+    before it starts (the sway nuisances of the test above pass the same check)."""
+    from auv_excite.design.problem import score_input
+
+    pr = DesignProblem(model="6dof", horizon=3.0, samples=2, rescore_samples=2,
+                       nuisance_states=("psi",), nuisance_biases=("psi",), channels=tuple(
+                           ChannelSpec(c, D10, segments=3, min_hold=0.5)
+                           for c in ("delta_rT", "delta_rB", "delta_sR", "delta_sL")))  # fmt: skip
+    message = (r"nuisance\(s\) \['x0_psi', 'bias_psi'\] cannot be identified from outputs "
+               r"\['u', .*'psi'\] with any input tried")  # fmt: skip
+    with pytest.raises(DesignError, match=message):
+        design(pr, pso=PSOOptions(particles=3, iterations=1), rng=0)
+    with pytest.raises(DesignError, match=message):
+        score_input(pr, np.zeros((pr.n_samples, 4)), draws=2)
+
+
 def test_the_design_cli_takes_nuisance_names_and_refuses_values_and_hybrid(tmp_path, capsys):
     from auv_excite.cli.design import run_design_cli
 

@@ -640,6 +640,45 @@ class _Setup:
             ss, _ = self.ev.sim(self.theta_nominal[None], reference_input(self)[None])
             self.sigma_known = self.sigma(ss)[0]
 
+    def check_nuisances(self, candidates: int = 3) -> None:
+        """Refuse nuisances that no input of this problem can separate.
+
+        The joint information at θN of the reference input and of ``candidates`` inputs
+        drawn uniformly in the problem's bounds (a fixed seed: the design's own stream is
+        untouched) is scaled to unit diagonal; a nuisance that moves along a direction of
+        eigenvalue ≤ 1e-12 · (its size) (a share of the eigenvector's square over 1e-3) on
+        every one of them is refused, as the estimator refuses it for one trial's data.
+        The initial ψ with an offset on ψ, and no current, is one such pair: both only add
+        a constant to ψ.
+        """
+        p = self.theta_nominal.size
+        if not (self.states or self.biases):
+            return
+        names = [f"x0_{n}" for n in self.problem.nuisance_states]
+        names += [f"bias_{n}" for n in self.problem.nuisance_biases]
+        pick = np.random.default_rng(0)
+        x = pick.uniform(self.lb, self.ub, size=(candidates, self.lb.size))
+        u = np.concatenate([reference_input(self)[None], aprbs_input(self.problem, x, self.u0)])
+        G, ss, _ = self.ev.sens(np.broadcast_to(self.theta_nominal, (u.shape[0], p)), u)
+        sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
+        M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
+        lost = np.ones(len(names), dtype=bool)
+        for Mb in M:
+            d = np.sqrt(np.diag(Mb))
+            d = np.where(d > 0, d, 1.0)
+            w, V = np.linalg.eigh(Mb / np.outer(d, d))  # unit diagonal: scale-free
+            null = V[:, w <= 1e-12 * w.size]  # directions the data cannot see
+            lost &= np.sum(null[p:] ** 2, axis=1) > 1e-3  # ... that move this nuisance
+        if np.any(lost):
+            bad = [n for n, gone in zip(names, lost) if gone]
+            raise DesignError(
+                f"nuisance(s) {bad} cannot be identified from outputs "
+                f"{list(self.model.output_names)} with any input tried (the reference input "
+                f"and {candidates} random ones): their sensitivity is zero or that of the "
+                "other unknowns; leave them out of nuisance_states / nuisance_biases "
+                "(--initial / --bias)"
+            )
+
     def draw(self, k: int, method: str, rng: np.random.Generator) -> np.ndarray:
         p = self.theta_nominal.size
         if method == "random":
@@ -862,6 +901,7 @@ def score_input(problem: DesignProblem, u, draws: int = 1000, rng=0, workers: in
     if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or draws < 1:
         raise DesignError(f"draws must be an integer >= 1, got {draws!r}")
     setup = _Setup(problem, workers)
+    setup.check_nuisances()
     u = np.asarray(u, dtype=float)
     if u.shape != (problem.n_samples, len(problem.channels)):
         raise DesignError(f"u must be [{problem.n_samples}, {len(problem.channels)}] (the "
@@ -1019,6 +1059,7 @@ def design(
     workers = min(4, os.cpu_count() or 1) if workers is None else workers
     tasks = (os.cpu_count() or 1) if tasks is None else tasks
     setup = _Setup(problem, workers, executor=executor, tasks=tasks)
+    setup.check_nuisances()
     ref = _reference_cost(setup)
     objective = _Objective(setup, seed, ref)
     bar = progress_bar(pso.iterations, desc="design", unit="it", enabled=progress is True)
