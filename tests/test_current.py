@@ -226,6 +226,30 @@ def test_monte_carlo_with_a_current_estimated_has_honest_intervals():
     assert "nuisances" not in bad.to_dict() and bad.records[0].nuisance_names is None
 
 
+def test_the_sea_does_not_make_the_sensors_noisier():
+    """A 0.3 m/s current adds 0.3 m/s to what the DVL measures, and so to the RMS of v, but
+    the Monte Carlo's σ (SNR 30) stays the calm trial's, as the sim node sets it: the bound
+    at the truth it records is the one of the sea's sensitivities with the calm σ."""
+    from auv_excite.identification.evaluation import _crlb_at
+    from auv_excite.middleware.nodes.sim import noise_sigma_for_profile
+    from auv_excite.models.nuisances import nuisance_sensitivities
+
+    prof = load_profile(robust_design("sway"))
+    m = prof.build_model()
+    config = MonteCarloConfig(runs=1, seed=2, current=(CURRENT,), nuisances=FIT, **SEA)
+    with ThreadPoolExecutor(1) as ex:
+        rec = monte_carlo(str(robust_design("sway")), config, executor=ex,
+                          progress=False).records[0]  # fmt: skip
+    calm = noise_sigma_for_profile(m, prof.u, prof.sample_period, m.theta_nominal, 30.0)
+    sigma = np.array([calm[n] for n in m.output_names])
+    y, S = nuisance_sensitivities(m, prof.u, prof.sample_period, m.theta_nominal,
+                                  np.array([0.15]), FIT, current=(CURRENT,))  # fmt: skip
+    assert np.sqrt(np.mean(y[:, 0] ** 2)) / 30 > 5 * sigma[0]  # the current's RMS: not σ
+    bound = _crlb_at(m, S, sigma)
+    np.testing.assert_allclose(rec.crlb_std_true, bound[:3], rtol=1e-9)
+    np.testing.assert_allclose(rec.nuisance_crlb_std_true, bound[3:], rtol=1e-9)
+
+
 def test_the_sim_node_and_the_trial_launcher_take_a_current():
     from auv_excite.cli.common import ArgumentParser
     from auv_excite.cli.middleware import _sim_config, add_node_arguments

@@ -6,8 +6,10 @@ Each run ``i`` of a campaign:
    depend only on the base seed and ``i`` — not on the executor, the worker or the order;
 2. takes the true θ: nominal (``uncertainty == 0``, Table 2) or uniform in the box
    ``θN ± uncertainty · |θN|`` (Table 3);
-3. simulates the noise-free outputs y at the true θ, sets σ per channel by the noise model
-   (default RMS(y) / 30) and measures ``z = y + noise``;
+3. simulates the noise-free outputs y at the true θ (in the configured sea: offsets, start,
+   current), sets σ per channel by the noise model (default RMS / 30 of the calm trial's
+   outputs at that θ: the sea does not make the sensors noisier) and measures
+   ``z = y + noise``;
 4. checks the output constraints on the *measured* outputs z (Eq. 3, noise included);
 5. estimates θ by output error from the start (nominal by default) with that σ;
 6. records θ̂, its own CRLB (for RU, Eq. 25) and the CRLB at the true θ.
@@ -51,7 +53,7 @@ from auv_excite.models.process_noise import (
     simulate_forced,
 )
 from auv_excite.models.sensitivity import output_sensitivities
-from auv_excite.models.simulation import make_stepper
+from auv_excite.models.simulation import make_stepper, simulate
 from auv_excite.models.vehicle import Parameter, Vehicle
 from auv_excite.signals.profiles import load_profile
 
@@ -271,7 +273,9 @@ class MonteCarloConfig:
         Signal-to-noise ratio of the noise model [-, or dB with ``snr_unit="db"``,
         20 log10 of the amplitude ratio].
     snr_unit : {"amplitude", "db"}
-        How ``snr`` is given (MODEL.md §8: σ = RMS(y) / snr as an amplitude ratio).
+        How ``snr`` is given (MODEL.md §8: σ = RMS(y) / snr as an amplitude ratio), y the
+        noise-free outputs of the calm trial at the run's θ: sensor offsets, an initial
+        state, a current or its drift do not change σ.
     seed : int
         Base seed; run i uses ``SeedSequence(seed).spawn(runs)[i]``.
     start : {"nominal", "truth", "random"}
@@ -757,9 +761,14 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         if not np.all(np.isfinite(y)):
             raise FloatingPointError("the simulation at the true θ is not finite")
         noise = NoiseModel(snr=config.snr, snr_unit=config.snr_unit)
-        sigma = np.asarray(noise.sigma(y), dtype=float)
+        # The sensors' noise is that of the calm trial at the same θ, as the sim node sets
+        # it (noise_sigma_for_profile): a current, an offset or a moving start adds to the
+        # RMS of what a DVL or a gyro measures, but does not make it noisier.
+        calm = y if not sea else simulate(model, experiment.u, experiment.dt, theta_true,
+                                          substeps=experiment.substeps).y  # fmt: skip
+        sigma = np.asarray(noise.sigma(calm), dtype=float)
         drift = None
-        if _drifting(config):  # the sea's current, drawn after θ; σ stays that of its mean
+        if _drifting(config):  # the sea's current, drawn after θ; σ stays the calm trial's
             mean = np.zeros(3) if config.current is None else current_ned(model, config.current)
             drift = config.current_drift.series(mean, experiment.u.shape[0], experiment.dt, rng)
         if forced or filtered:  # simulates in the drifting current itself, forced or not
