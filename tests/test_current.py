@@ -229,7 +229,9 @@ def test_monte_carlo_with_a_current_estimated_has_honest_intervals():
 def test_the_sea_does_not_make_the_sensors_noisier():
     """A 0.3 m/s current adds 0.3 m/s to what the DVL measures, and so to the RMS of v, but
     the Monte Carlo's σ (SNR 30) stays the calm trial's, as the sim node sets it: the bound
-    at the truth it records is the one of the sea's sensitivities with the calm σ."""
+    at the truth it records, and the one ``analyse`` gives, is that of the sea's
+    sensitivities with the calm σ."""
+    from auv_excite.design.information import analyse
     from auv_excite.identification.evaluation import _crlb_at
     from auv_excite.middleware.nodes.sim import noise_sigma_for_profile
     from auv_excite.models.nuisances import nuisance_sensitivities
@@ -248,6 +250,10 @@ def test_the_sea_does_not_make_the_sensors_noisier():
     bound = _crlb_at(m, S, sigma)
     np.testing.assert_allclose(rec.crlb_std_true, bound[:3], rtol=1e-9)
     np.testing.assert_allclose(rec.nuisance_crlb_std_true, bound[3:], rtol=1e-9)
+    # ... and the bound `crlb --current` prints is the same one
+    a = analyse(m, prof.u, prof.sample_period, nuisances=FIT, x0=[0.15], current=(CURRENT,))
+    np.testing.assert_allclose(a.sigma, sigma, rtol=1e-12)
+    np.testing.assert_allclose(a.crlb_std, bound[:3], rtol=1e-7)
 
 
 def test_the_sim_node_and_the_trial_launcher_take_a_current():

@@ -29,6 +29,7 @@ from auv_excite.models import Model
 from auv_excite.models.noise import NoiseModel
 from auv_excite.models.nuisances import Nuisances, marginal_information, nuisance_sensitivities
 from auv_excite.models.sensitivity import output_sensitivities
+from auv_excite.models.simulation import simulate
 
 __all__ = [
     "CRITERIA",
@@ -245,7 +246,9 @@ def analyse(
     theta : array_like [p], optional
         Parameters [SI]; default nominal.
     noise : NoiseModel, optional
-        Noise level from the noise-free output (default SNR 30, amplitude ratio).
+        Noise level from the noise-free output of the calm trial: from the model's x0, in
+        still water, without offsets, since none of those makes a sensor noisier (default
+        SNR 30, amplitude ratio; the Monte Carlo and the sim node set σ the same way).
     sigma : array_like [ny], optional
         Absolute noise standard deviation per channel [SI]; overrides ``noise``.
     nuisances : Nuisances, optional
@@ -280,15 +283,19 @@ def analyse(
     [0.26, 0.5, 13.15]
     """
     theta = model.theta_nominal if theta is None else np.asarray(theta, dtype=float)
+    calm = None
     if nuisances is None and x0 is None and current is None:
         y, S = output_sensitivities(model, u, dt, theta, substeps=substeps)
+        calm = y
     else:
         y, S = _nuisance_sensitivities(model, u, dt, theta, nuisances or Nuisances(), x0,
                                        substeps, current)  # fmt: skip
     if y.ndim != 2:
         raise AuvExciteError("analyse takes one input and one theta (no batch axis)")
     with np.errstate(over="ignore", invalid="ignore"):  # refused below, not warned of
-        sig = (noise or NoiseModel()).sigma(y) if sigma is None else np.asarray(sigma, float)
+        if sigma is None and calm is None:  # the sea's sensors are as noisy as in calm water
+            calm = simulate(model, u, dt, theta, substeps=substeps).y
+        sig = (noise or NoiseModel()).sigma(calm) if sigma is None else np.asarray(sigma, float)
         M = fisher_information(S, sig) if np.all(np.isfinite(sig)) else np.full((1, 1), np.nan)
         if S.shape[-1] > model.n_parameters and np.all(np.isfinite(M)):
             M = marginal_information(M, model.n_parameters)
