@@ -20,8 +20,8 @@ coverage is within 3 binomial standard errors of 95 %. Runs go in blocks of ``--
 (block b has seed ``--seed`` + b), each block's records are kept in ``--out`` as it ends,
 and a rerun continues from there, so a long campaign can be stopped and resumed.
 
-    python studies/sixdof_sea.py --runs 100 --ignored-runs 20 --seed 11
-    python studies/sixdof_sea.py --runs 100 --ignored-runs 20 --seed 11 \
+    python studies/sixdof_sea.py --runs 300 --ignored-runs 20 --seed 11 --control
+    python studies/sixdof_sea.py --runs 300 --ignored-runs 20 --seed 11 \
         --current-estimated N,E --figure docs/figures/fig_sixdof_sea_horizontal.png
 """
 
@@ -153,19 +153,22 @@ def main(argv=None) -> int:
             print(f"  {n:<8} {tab['bias'][j]:13.3g} {tab['ratio'][j]:9.3f} "
                   f"{100 * tab['cover'][j]:10.1f}{'' if honest[j] else '  *'}")  # fmt: skip
 
-    fig, axes = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.6), sharex=True)
     x = np.arange(len(names))
     width = 0.8 / len(tables)
     for k, (label, tab) in enumerate(tables.items()):
         off = width * (k - (len(tables) - 1) / 2)
         axes[0].bar(x + off, 100 * tab["cover"], width, label=f"{label} ({tab['n']} runs)")
-        axes[1].bar(x + off, np.abs(tab["bias"]), width, label=label)
+        axes[1].bar(x + off, tab["ratio"], width, label=label)
+        axes[2].bar(x + off, np.abs(tab["bias"]), width, label=label)
     n_est = tables["nuisances estimated"]["n"]
     band = 300 * math.sqrt(0.95 * 0.05 / max(n_est, 1))
     axes[0].axhspan(95 - band, 95 + band, color="0.85", zorder=0)
     axes[0].set(ylabel="95 % coverage [%]", ylim=(0, 100))
-    axes[1].set(ylabel="|mean error| / CRLB", yscale="log", xticks=x)
-    axes[1].set_xticklabels(names, rotation=90, fontsize=7)
+    axes[1].axhspan(0.85, 1.15, color="0.85", zorder=0)
+    axes[1].set(ylabel="std / CRLB at the truth", yscale="log", ylim=(0.1, 20))
+    axes[2].set(ylabel="|mean error| / CRLB", yscale="log", xticks=x)
+    axes[2].set_xticklabels(names, rotation=90, fontsize=7)
     axes[0].legend(fontsize=8, loc="lower left")
     fig.suptitle("6-DOF: DVL and gyro offsets, v(0) = 0.1 m/s, r(0) = 0.02 rad/s, "
                  "0.3 m/s current")  # fmt: skip
