@@ -9,7 +9,7 @@ iteration on 32 workers: t_1 / (32 · e), e = t_1 / (2 t_2) the parallel efficie
 at 2 workers, held constant. The baseline of every ratio is the 1-worker run of the same
 process.
 
-    python bench/bench_design_scaling.py [--iterations 2] [--sixdof] [--json out.json]
+    python bench/bench_design_scaling.py [--iterations 2] [--model sway|6dof|both] [--json out.json]
 """
 
 from __future__ import annotations
@@ -44,14 +44,22 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=2, help="PSO moves per timed design")
-    ap.add_argument("--sixdof", action="store_true", help="add the 6-DOF (p = 30) setting")
+    ap.add_argument(
+        "--model",
+        choices=("sway", "6dof", "both"),
+        default="sway",
+        help="the sway settings (p = 3), the 6-DOF ones (p = 30) or both",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
     small = dict(rescore_samples=10, check_samples=10)
-    settings = [("sway", k, 20, 60.0) for k in (8, 16, 32, 64)]
-    settings += [("sway", 8, 40, 60.0), ("sway", 8, 20, 120.0), ("sway", 8, 20, 300.0)]
-    if a.sixdof:
-        settings.append(("6dof", 8, 10, 60.0))
+    settings = []
+    if a.model in ("sway", "both"):  # k, particles, horizon grow from (8, 20, 60 s)
+        settings += [("sway", k, 20, 60.0) for k in (8, 16, 32, 64)]
+        settings += [("sway", 8, 40, 60.0), ("sway", 8, 20, 120.0), ("sway", 8, 20, 300.0)]
+    if a.model in ("6dof", "both"):  # the same from (8, 10, 60 s)
+        settings += [("6dof", k, 10, 60.0) for k in (8, 16, 32)]
+        settings += [("6dof", 8, 20, 60.0), ("6dof", 8, 10, 120.0)]
     rows = []
     for workers in (1, 2):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
@@ -73,15 +81,16 @@ def main() -> None:
         e = t1 / (2 * t2)
         table.append(dict(setting=list(key), t1_s=t1, t2_s=t2, speedup_2=t1 / t2,
                           projected_32_s=t1 / (32 * e)))  # fmt: skip
-    sway = [(key, t) for key, t in one.items() if key[0] == "sway"]
-    ks = [(key[1], t) for key, t in sway if key[2] == 20 and key[3] == 60.0]
-    ts = [(key[3], t) for key, t in sway if key[1] == 8 and key[2] == 20]
-    ps = [(key[2], t) for key, t in sway if key[1] == 8 and key[3] == 60.0]
-    growth = {
-        "k": slope(*zip(*ks)),
-        "horizon": slope(*zip(*ts)),
-        "particles": slope(*zip(*ps)),
-    }
+    growth = {}
+    for model, (k0, p0, t0) in (("sway", (8, 20, 60.0)), ("6dof", (8, 10, 60.0))):
+        rows_m = [(key, t) for key, t in one.items() if key[0] == model]
+        if not rows_m:
+            continue
+        ks = [(key[1], t) for key, t in rows_m if key[2] == p0 and key[3] == t0]
+        ts = [(key[3], t) for key, t in rows_m if key[1] == k0 and key[2] == p0]
+        ps = [(key[2], t) for key, t in rows_m if key[1] == k0 and key[3] == t0]
+        growth[model] = {"k": slope(*zip(*ks)), "horizon": slope(*zip(*ts)),
+                         "particles": slope(*zip(*ps))}  # fmt: skip
     out = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "rows": rows,
            "table": table, "growth_exponent_1_worker": growth}  # fmt: skip
     for row in table:
