@@ -450,15 +450,14 @@ def test_the_sim_node_moves_a_vehicle_at_rest_in_a_drifting_current():
     assert len(v) >= 60 and np.std(v) > 1e-4 and summary and summary.exit_code == 0
 
 
-def test_a_drifting_or_constant_current_is_refused_with_live_filter_error(capsys):
+def test_a_drifting_current_is_refused_with_live_filter_error(capsys):
     from auv_excite.cli.main import main
     from auv_excite.middleware.trial import TrialSpec
     from auv_excite.models.current import CurrentDrift
 
-    for sea in ({"current": (0.3,)}, {"current_drift": CurrentDrift(0.02, 60.0)}):
-        with pytest.raises(AuvExciteError, match="'filter-error' models still water"):
-            TrialSpec(profile="p.json", method="filter-error", **sea)
-    TrialSpec(profile="p.json", method="filter-error", current=(0.0,))  # still water is fine
+    with pytest.raises(AuvExciteError, match="'filter-error' models a constant current"):
+        TrialSpec(profile="p.json", method="filter-error", current_drift=CurrentDrift(0.02, 60.0))
+    TrialSpec(profile="p.json", method="filter-error", current=(0.3,))  # a constant one is fine
     with pytest.raises(AuvExciteError, match="method_cutoff is the filter-error method's"):
         TrialSpec(profile="p.json", method_cutoff=1.0)
     # crlb --map plans rates; the sea and the nuisances are for crlb without it

@@ -37,7 +37,7 @@ from auv_excite.middleware.nodes import SimConfig
 from auv_excite.middleware.trial import _process_arguments
 from auv_excite.middleware.zenoh_config import free_tcp_ports, mesh
 from auv_excite.models.noise import NoiseModel, add_noise
-from auv_excite.models.nuisances import Nuisances
+from auv_excite.models.nuisances import NuisanceError, Nuisances
 from auv_excite.models.process_noise import (
     ForceProcess,
     ProcessNoise,
@@ -156,6 +156,71 @@ def test_filter_error_gradient_matches_central_differences(sway):
     np.testing.assert_allclose(B0, np.broadcast_to(np.diag(sigma**2), B0.shape), rtol=1e-12)
 
 
+SEA = {"sensor_bias": {"v": -0.002, "vdot": 0.004}, "initial_state": {"v": 0.15}}
+SEA_FIT = Nuisances(bias={"v": "estimate", "vdot": "estimate"}, initial={"v": "estimate"})
+
+
+def test_the_gradient_in_the_nuisances_matches_central_differences(sway):
+    """φ = (θ, V, x0_v, current_v, bias_vdot): the filter starts from x0_v, moves in the
+    current and takes the offset off every innovation; J's exact gradient in all of them
+    agrees with central differences, and a known offset is the estimated one held."""
+    model, u, dt, _, sigma = sway
+    rng = np.random.default_rng(4)
+    w = force_sequence(model, len(u), dt, 0.15, 2.0, rng)
+    y = simulate_forced(model, u, dt, w, x0=np.array([0.15]), current=(0.3,)).y
+    z = add_noise(y + np.array([0.0, 0.004]), sigma, rng)
+    n = Nuisances(bias={"vdot": "estimate"}, initial={"v": "estimate"}, current="estimate")
+    theta, var = model.theta_nominal * np.array([1.02, 0.99, 1.05]), 0.02
+    eta = np.array([0.14, 0.31, 0.003])
+    J, g, M = filter_error_information(model, u, z, dt, theta, var, sigma, nuisances=n,
+                                       nuisance_values=eta)  # fmt: skip
+    assert g.shape == (7,) and np.all(np.linalg.eigvalsh(M) > 0)
+
+    def cost(ph):
+        return filter_error_cost(model, u, z, dt, ph[:3], ph[3], sigma, nuisances=n,
+                                 nuisance_values=ph[4:])  # fmt: skip
+
+    phi = np.concatenate([theta, [var], eta])
+    assert cost(phi) == pytest.approx(J, rel=1e-12)
+    for j in range(phi.size):
+        h = 1e-6 * max(abs(phi[j]), 1e-3)
+        hi, lo = phi.copy(), phi.copy()
+        hi[j] += h
+        lo[j] -= h
+        assert g[j] == pytest.approx((cost(hi) - cost(lo)) / (2 * h), rel=1e-5), j
+    known = Nuisances(bias={"vdot": 0.003}, initial={"v": 0.14}, current={"v": 0.31})
+    assert filter_error_cost(model, u, z, dt, theta, var, sigma, nuisances=known) == (
+        pytest.approx(J, rel=1e-12))  # fmt: skip
+
+
+def test_at_sea_under_process_noise_filter_error_estimates_the_nuisances_honestly():
+    """A moving start and two offsets under strong process noise (ρ = 2), estimated with
+    the derivatives: filter error's intervals hold the truth as often as they say, output
+    error's do not (200 runs of each: ``python studies/sway_process_noise.py --sea``)."""
+    runs = 40
+    se3 = 3 * math.sqrt(0.95 * 0.05 / runs)
+    experiment = Experiment.from_profile(robust_design("sway"))
+    out = {}
+    with ThreadPoolExecutor(1) as ex:
+        for method in ("output-error", "filter-error"):
+            config = MonteCarloConfig(runs=runs, seed=23, method=method, nuisances=SEA_FIT,
+                                      process_noise=ProcessNoise(ratio=2.0), **SEA)  # fmt: skip
+            out[method] = monte_carlo(experiment, config, executor=ex, progress=False)
+    fe, oe = out["filter-error"], out["output-error"]
+    assert fe.converged == runs, fe.records[0].message
+    assert [p.name for p in fe.nuisances] == ["x0_v", "bias_v", "bias_vdot"]
+    assert [p.nominal for p in fe.nuisances] == [0.15, -0.002, 0.004]
+    for p_fe, p_oe in zip(fe.parameters, oe.parameters, strict=True):
+        assert abs(p_fe.coverage_95 - 0.95) <= se3, p_fe
+        assert 0.75 < p_fe.std_over_crlb < 1.3, p_fe
+        assert p_oe.coverage_95 < 0.95 - se3, p_oe
+    for p in fe.nuisances:
+        assert abs(p.coverage_95 - 0.95) <= se3, p
+    rec = fe.to_dict(include_runs=True)["run_records"][0]
+    assert rec["nuisance_names"] == ["x0_v", "bias_v", "bias_vdot"]
+    assert rec["process_variance_hat"] > 0 and len(rec["nuisance_crlb_std_true"]) == 3
+
+
 def test_at_zero_process_noise_filter_error_is_output_error(sway):
     model, u, dt, _, sigma = sway
     z, _ = _measure(sway, 0.0, 8)
@@ -176,9 +241,11 @@ def test_filter_error_refuses_what_it_cannot_do(sway):
     model, u, dt, y, sigma = sway
     with pytest.raises(EstimationError, match="method"):
         estimate(model, u, y, dt, sigma=sigma, method="kalman")
-    with pytest.raises(EstimationError, match="biases, initial states or current"):
-        estimate(model, u, y, dt, sigma=sigma, method="filter-error",
-                 nuisances=Nuisances(bias={"v": "estimate"}))  # fmt: skip
+    # in sway, once v(0) is free, a current and a DVL offset are one unknown: refused as
+    # output error refuses it
+    both = Nuisances(bias={"v": "estimate"}, current="estimate", initial={"v": "estimate"})
+    with pytest.raises(NuisanceError, match=r"'current_v', 'bias_v'\] cannot be identified"):
+        estimate(model, u, y, dt, sigma=sigma, method="filter-error", nuisances=both)
 
 
 def test_under_process_noise_filter_error_is_honest_and_output_error_is_not():
@@ -256,19 +323,11 @@ def test_the_commands_simulate_the_forces_and_report_the_variance(tmp_path, caps
     assert _process_settings(parser.parse_args([profile, "--runs", "2"])) == {}
 
 
-def test_filter_error_refuses_a_current_and_process_noise_an_accelerometer_model():
-    """The filter models still water, so a current asked of it is refused, not dropped; and
-    the 6-DOF model with specific-force outputs has no disturbance-force map for them."""
+def test_process_noise_refuses_an_accelerometer_model():
+    """The 6-DOF model with specific-force outputs has no disturbance-force map for them."""
     from auv_excite.models import build_model
-    from auv_excite.models.process_noise import force_shape
-
-    sway = build_model("sway")
-    u = np.zeros((40, 1))
-    z = np.zeros((40, 2))
-    with pytest.raises(EstimationError, match="estimates no biases, initial states or current"):
-        estimate(sway, u, z, 0.05, method="filter-error",
-                 nuisances=Nuisances(current={"v": "estimate"}))  # fmt: skip
     from auv_excite.models.accelerometer import SixDofAccelerometerModel
+    from auv_excite.models.process_noise import force_shape
 
     six = build_model("6dof")
     assert force_shape(six).size == 6  # the plain 6-DOF model: forces and moments
@@ -312,16 +371,14 @@ def test_a_trial_under_process_noise_is_identified_live_by_filter_error(tmp_path
     assert replay.max_relative_difference <= 1e-9
 
 
-def test_the_live_filter_error_is_refused_with_nuisances_and_bad_settings():
+def test_the_live_filter_error_takes_nuisances_and_refuses_bad_settings():
     from auv_excite.middleware.nodes import IdentifierConfig
     from auv_excite.middleware.nodes.estimating import method_from_metadata
     from auv_excite.middleware.trial import TrialSpec
 
-    n = Nuisances(bias={"v": "estimate"})
-    with pytest.raises(AuvExciteError, match="'filter-error' estimates no biases"):
-        IdentifierConfig(method="filter-error", nuisances=n)
-    with pytest.raises(AuvExciteError, match="trial method 'filter-error' estimates no biases"):
-        TrialSpec(profile="p.json", method="filter-error", nuisances=n)
+    n = Nuisances(bias={"v": "estimate"})  # taken: filter error estimates them too
+    assert IdentifierConfig(method="filter-error", nuisances=n).nuisances == n
+    assert TrialSpec(profile="p.json", method="filter-error", nuisances=n).nuisances == n
     with pytest.raises(AuvExciteError, match=r"method must be one of \['output-error'"):
         IdentifierConfig(method="kalman")
     with pytest.raises(AuvExciteError, match="process_cutoff must be a finite number > 0"):

@@ -127,10 +127,11 @@ class EstimationResult:
     nuisances, nuisance_crlb_std : ndarray [k]
         Their estimates and Cramér–Rao standard deviations [state or output units].
     method : str
-        ``"output-error"`` or ``"filter-error"``; with filter error the one nuisance is
-        ``process_variance_Y_w``, the variance of the disturbance force [N²], ``fim`` is
-        the innovations' information of (θ, V) and then σ² per output when σ was
-        estimated, and ``process_cutoff`` the forces' corner frequency [rad/s].
+        ``"output-error"`` or ``"filter-error"``; with filter error the first nuisance is
+        ``process_variance_Y_w``, the variance of the disturbance force [N²], then those
+        chosen; ``fim`` is the innovations' information of (θ, V, the chosen nuisances)
+        and then σ² per output when σ was estimated, and ``process_cutoff`` the forces'
+        corner frequency [rad/s].
     """
 
     parameter_names: tuple[str, ...]
@@ -403,6 +404,18 @@ def _not_identifiable(J: np.ndarray, names, p: int) -> list[str]:
     return out
 
 
+def _refuse_unidentifiable(model, J: np.ndarray, names) -> None:
+    """Raise :class:`NuisanceError` naming the nuisances (columns after θ of the weighted
+    Jacobian ``J``) the data cannot identify (:func:`_not_identifiable`)."""
+    lost = _not_identifiable(J, names, model.n_parameters)
+    if lost:
+        raise NuisanceError(
+            f"nuisance(s) {lost} cannot be identified from outputs "
+            f"{list(model.output_names)} with this input: their sensitivity is zero or "
+            "that of other unknowns; give their values instead of estimating them"
+        )
+
+
 def _crlb(J_scaled: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """FIM [θ units] and CRLB std from the weighted Jacobian in scaled parameters."""
     Mx = J_scaled.T @ J_scaled
@@ -471,8 +484,8 @@ def estimate(
         Output error (the default), or filter error for data with process noise
         (:mod:`auv_excite.identification.filter_error`): a Kalman filter in the
         likelihood, the variance of the sway disturbance force estimated with θ (and σ
-        when not given). Filter error takes no ``nuisances``; ``ftol`` is its tolerance
-        and ``max_nfev`` its iteration limit.
+        when not given), and the ``nuisances`` with them; ``ftol`` is its tolerance and
+        ``max_nfev`` its iteration limit.
     process_cutoff : float
         Filter error: the corner frequency of the disturbance forces' first-order
         low-pass [rad/s] (known; :mod:`auv_excite.models.process_noise`).
@@ -514,13 +527,8 @@ def estimate(
     if method not in METHODS:
         raise EstimationError(f"method: expected one of {list(METHODS)}, got {method!r}")
     if method == "filter-error":
-        if nuisances is not None and nuisances.chosen:
-            raise EstimationError(
-                "method 'filter-error' estimates no biases, initial states or current, and "
-                "models still water; drop the nuisances or use method 'output-error'"
-            )
         return _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, ftol, max_nfev,
-                             substeps, process_cutoff)  # fmt: skip
+                             substeps, process_cutoff, nuisances)  # fmt: skip
     nominal = model.theta_nominal
     scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
     p = model.n_parameters
@@ -553,11 +561,26 @@ def estimate(
 
 
 def _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, tol, max_iterations,
-                  substeps, cutoff) -> EstimationResult:  # fmt: skip
-    """:func:`estimate` by the filter-error method."""
+                  substeps, cutoff, nuisances=None) -> EstimationResult:  # fmt: skip
+    """:func:`estimate` by the filter-error method, with the nuisances refused as output
+    error refuses them where the data cannot identify them."""
+    if nuisances is not None and nuisances.chosen:
+        nuisances.check(model)
+        names = nuisances.names(model)
+        if names:
+            start = np.concatenate([theta0, nuisances.start(model, z)])
+            sig = sigma if sigma is not None else _rms(z)
+            sig = np.where(np.isfinite(sig) & (sig > 0), sig, 1.0)
+            y, S = nuisance_sensitivities(model, u, dt, theta0, nuisances.initial_state(model, z),
+                                          nuisances, substeps=substeps)  # fmt: skip
+            p, nominal = model.n_parameters, model.theta_nominal
+            scale = np.concatenate([np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0),
+                                    np.maximum(np.abs(start[p:]), 1.0)])  # fmt: skip
+            J = (S / sig[None, :, None] * scale).reshape(-1, scale.size)
+            _refuse_unidentifiable(model, J, names)
     fit = fit_filter_error(
         model, u, z, dt, theta0=theta0, sigma=None if estimate_noise else sigma, cutoff=cutoff,
-        substeps=substeps, tol=tol, max_iterations=max_iterations or 100,
+        substeps=substeps, tol=tol, max_iterations=max_iterations or 100, nuisances=nuisances,
     )  # fmt: skip
     return EstimationResult(
         parameter_names=tuple(model.parameter_names),
@@ -576,9 +599,9 @@ def _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, tol, max_itera
         noise_estimated=fit.sigma_estimated,
         noise_iterations=1,
         fim=fit.fim,
-        nuisance_names=("process_variance_Y_w",),
-        nuisances=np.array([fit.variance]),
-        nuisance_crlb_std=np.array([fit.variance_crlb_std]),
+        nuisance_names=("process_variance_Y_w", *fit.nuisance_names),
+        nuisances=np.concatenate([[fit.variance], fit.nuisances]),
+        nuisance_crlb_std=np.concatenate([[fit.variance_crlb_std], fit.nuisance_crlb_std]),
         method="filter-error",
         process_cutoff=float(cutoff),
     )
@@ -621,13 +644,7 @@ def fit_problem(
     x = start / scale
     if names:
         prob.inv_sigma = 1.0 / sigma
-        lost = _not_identifiable(prob.jacobian(x), names, p)
-        if lost:
-            raise NuisanceError(
-                f"nuisance(s) {lost} cannot be identified from outputs "
-                f"{list(model.output_names)} with this input: their sensitivity is zero or "
-                "that of other unknowns; give their values instead of estimating them"
-            )
+        _refuse_unidentifiable(model, prob.jacobian(x), names)
     total_nfev = total_njev = 0
     iterations = 0
     settled = not estimate_noise

@@ -380,8 +380,6 @@ class MonteCarloConfig:
             )
         if self.method not in METHODS:
             raise EvaluationError(f"method: expected one of {list(METHODS)}, got {self.method!r}")
-        if self.method == "filter-error" and self.nuisances is not None:
-            raise EvaluationError("method 'filter-error' estimates no nuisances; drop them")
         if self.nuisances is not None and not isinstance(self.nuisances, Nuisances):
             raise EvaluationError(f"nuisances: expected a Nuisances, got {self.nuisances!r}")
         if self.current is not None:
@@ -783,16 +781,23 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
         for name, (lo_b, hi_b) in bounds.items():
             c = model.output_names.index(name)
             kept = kept and bool(np.all((z[:, c] >= lo_b) & (z[:, c] <= hi_b)))
+        p = model.n_parameters
         crlb_joint = _crlb_at(model, S, sigma)
-        crlb_true = crlb_joint[: model.n_parameters]
+        crlb_true, crlb_nuisances = crlb_joint[:p], crlb_joint[p:]
         extra = {} if config.nuisances is None else {"nuisances": config.nuisances}
-        if filtered:
+        if filtered:  # the innovations' information at the truth, the sea's nuisances in it
             cutoff = (config.process_noise or ProcessNoise()).cutoff
-            extra = {"method": "filter-error", "process_cutoff": cutoff}
-            fim = filter_error_information(model, experiment.u, z, experiment.dt, theta_true,
-                                           variance_true, sigma, cutoff=cutoff,
-                                           substeps=experiment.substeps)[2]  # fmt: skip
-            crlb_true = np.sqrt(np.diag(np.linalg.inv(fim)))[: model.n_parameters]
+            extra = {**extra, "method": "filter-error", "process_cutoff": cutoff}
+            nuis = config.nuisances if config.nuisances and config.nuisances.chosen else None
+            names = () if nuis is None else nuis.names(model)
+            fim = filter_error_information(
+                model, experiment.u, z, experiment.dt, theta_true, variance_true, sigma,
+                cutoff=cutoff, substeps=experiment.substeps, x0=_start(model, config),
+                nuisances=nuis, current=config.current,
+                nuisance_values=_nuisance_truth(model, config, names) if names else None,
+            )[2]  # fmt: skip
+            crlb_all = np.sqrt(np.diag(np.linalg.inv(fim)))
+            crlb_true, crlb_nuisances = crlb_all[:p], crlb_all[p + 1 : p + 1 + len(names)]
         res = fit(
             model,
             experiment.u,
@@ -818,18 +823,28 @@ def _one_run(experiment, model, config: MonteCarloConfig, index: int, seed_seq, 
             message=res.message,
             process_variance_true=variance_true,
             process_variance_hat=float(res.nuisances[0]) if filtered else None,
-            **({} if filtered or not res.nuisance_names else {
-                "nuisance_names": list(res.nuisance_names),
-                "nuisance_true": _nuisance_truth(model, config, res.nuisance_names),
-                "nuisance_hat": np.asarray(res.nuisances, dtype=float).tolist(),
-                "nuisance_crlb_std_hat": np.asarray(res.nuisance_crlb_std, float).tolist(),
-                "nuisance_crlb_std_true": crlb_joint[model.n_parameters :].tolist(),
-            }),
-        )  # fmt: skip
+            **_nuisance_fields(model, config, res, filtered, crlb_nuisances),
+        )
     except Exception as exc:  # one failed run never stops the campaign
         return RunRecord.failed(
             index, f"{type(exc).__name__}: {exc}", theta_true.tolist(), checked, kept
         )
+
+
+def _nuisance_fields(model, config, res, filtered: bool, crlb_true) -> dict:
+    """The run record's nuisance fields (none without nuisances): the fit's estimates and
+    bounds after filter error's process variance, the sea's values and the bound at them."""
+    first = 1 if filtered else 0  # filter error's first nuisance: the process variance
+    names = tuple(res.nuisance_names[first:])
+    if not names:
+        return {}
+    return {
+        "nuisance_names": list(names),
+        "nuisance_true": _nuisance_truth(model, config, names),
+        "nuisance_hat": np.asarray(res.nuisances[first:], dtype=float).tolist(),
+        "nuisance_crlb_std_hat": np.asarray(res.nuisance_crlb_std[first:], float).tolist(),
+        "nuisance_crlb_std_true": np.asarray(crlb_true, dtype=float).tolist(),
+    }
 
 
 def _run_chunk(experiment: Experiment, config: MonteCarloConfig, indices, seeds, fit=None):

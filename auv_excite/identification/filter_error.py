@@ -36,19 +36,27 @@ The Cramér–Rao bound is ``sqrt(diag M⁻¹)`` of the innovations' information
 estimate, of θ jointly with V (and R): the derivatives' bound accounts for the
 process-noise intensity being estimated.
 
+With ``nuisances`` (:class:`~auv_excite.models.nuisances.Nuisances`) φ also holds the
+estimated initial states (the filter's initial mean), current components (the model in
+that constant current) and output offsets (subtracted from every innovation), after V,
+in the order of ``Nuisances.names``; known ones are used as given. Their bounds are of
+the same joint information.
+
 Offered for the sway model (proved by ``tests/test_filter_error.py``); the code is
 generic in the model and runs on the 6-DOF one too, without a Monte Carlo proof there.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.core.jaxtools import jax, jnp
 from auv_excite.models.base import Model
+from auv_excite.models.current import current_components
+from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.process_noise import (
     force_shape,
     forced_functions,
@@ -71,22 +79,53 @@ class FilterErrorError(AuvExciteError):
     """Options the filter-error method cannot use."""
 
 
-def _filter_function(model: Model, dt: float, substeps: int, cutoff: float, n_r: int):
-    """The traced map ``(phi, u, z, x0, r) -> (e [N, ny], B [N, ny, ny])`` of the EKF.
+def _layout(model: Model, nuisances: Nuisances | None) -> tuple:
+    """What the filter estimates besides (θ, V), as a hashable key: the indices of the
+    estimated initial states, current components and output biases, and whether the
+    vehicle moves in a current (known or estimated)."""
+    if nuisances is None or not nuisances.chosen:
+        return ((), (), (), False)
+    states, outs = list(model.state_names), list(model.output_names)
+    comps = list(model.current_components)
+    return (
+        tuple(states.index(n) for n in nuisances.estimated_states(model)),
+        tuple(comps.index(n) for n in nuisances.estimated_current(model)),
+        tuple(outs.index(n) for n in nuisances.estimated_biases(model)),
+        nuisances.known_current(model) is not None,
+    )
 
-    ``phi`` = (θ [p], V [1], and R [ny] when ``n_r``); ``r`` [ny] is R when it is not in phi.
+
+def _filter_function(model: Model, dt: float, substeps: int, cutoff: float, n_r: int,
+                     layout: tuple = ((), (), (), False)):  # fmt: skip
+    """The traced map ``(phi, u, z, x0, r, c) -> (e [N, ny], B [N, ny, ny])`` of the EKF.
+
+    ``phi`` = (θ [p], V [1], the nuisances of ``layout`` (:func:`_layout`: initial states,
+    current components, output biases), and R [ny] when ``n_r``); ``r`` [ny] is R when it
+    is not in phi, ``x0`` [n] the initial state and ``c`` the current [model components]
+    where phi does not replace them.
     """
     p, nx, ny = model.n_parameters, model.n_states, model.n_outputs
+    i_x0, i_cur, i_bias = (np.asarray(ix, dtype=int) for ix in layout[:3])
+    in_current = layout[3]
+    k0 = p + 1  # phi[k0:k1] initial states, [k1:k2] current, [k2:k3] biases, [k3:] R
+    k1 = k0 + i_x0.size
+    k2 = k1 + i_cur.size
+    k3 = k2 + i_bias.size
     shape = jnp.asarray(force_shape(model) ** 2)
     nf = int(shape.size)
     a = markov_coefficient(cutoff, dt)
     step, observe = forced_functions(model, dt, substeps)
     eye = jnp.eye(nx + nf)
 
-    def run(phi, u, z, x0, r):
+    def run(phi, u, z, x0, r, c):
         theta, var = phi[:p], phi[p]
-        R = jnp.diag(phi[p + 1 : p + 1 + ny] if n_r else r)
-        aux = model.prepare(theta)
+        R = jnp.diag(phi[k3 : k3 + ny] if n_r else r)
+        x0 = x0.at[i_x0].set(phi[k0:k1]) if i_x0.size else x0
+        bias = jnp.zeros(ny).at[i_bias].set(phi[k2:k3]) if i_bias.size else jnp.zeros(ny)
+        if in_current:
+            aux = model.prepare(theta, c.at[i_cur].set(phi[k1:k2]) if i_cur.size else c)
+        else:
+            aux = model.prepare(theta)
         Qw = (1.0 - a * a) * var * jnp.diag(shape)
         Q = jnp.zeros((nx + nf, nx + nf)).at[nx:, nx:].set(Qw)
 
@@ -100,7 +139,7 @@ def _filter_function(model: Model, dt: float, substeps: int, cutoff: float, n_r:
             s, P = carry  # predicted state and covariance
             ui, zi = inp
             H = jax.jacfwd(h)(s, ui)
-            e = zi - h(s, ui)
+            e = zi - h(s, ui) - bias
             B = H @ P @ H.T + R
             K = jnp.linalg.solve(B, H @ P).T  # P Hᵀ B⁻¹ (B, P symmetric)
             IKH = eye - K @ H
@@ -117,12 +156,13 @@ def _filter_function(model: Model, dt: float, substeps: int, cutoff: float, n_r:
     return run
 
 
-def _kernels(model: Model, dt: float, substeps: int, cutoff: float, n_r: int):
-    """Jitted (cost, scoring) of the filter: ``cost(phi, u, z, x0, r) -> J`` and
+def _kernels(model: Model, dt: float, substeps: int, cutoff: float, n_r: int,
+             layout: tuple = ((), (), (), False)):  # fmt: skip
+    """Jitted (cost, scoring) of the filter: ``cost(phi, u, z, x0, r, c) -> J`` and
     ``scoring(...) -> (J, g [q], M [q, q], e [N, ny])``."""
 
     def build():
-        run = _filter_function(model, dt, substeps, cutoff, n_r)
+        run = _filter_function(model, dt, substeps, cutoff, n_r, layout)
 
         def cost_of(e, B):
             L = jnp.linalg.cholesky(B)
@@ -130,12 +170,12 @@ def _kernels(model: Model, dt: float, substeps: int, cutoff: float, n_r: int):
             logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L, axis1=-2, axis2=-1)))
             return 0.5 * (jnp.sum(y * y) + logdet)
 
-        def cost(phi, u, z, x0, r):
-            return cost_of(*run(phi, u, z, x0, r))
+        def cost(phi, u, z, x0, r, c):
+            return cost_of(*run(phi, u, z, x0, r, c))
 
-        def scoring(phi, u, z, x0, r):
+        def scoring(phi, u, z, x0, r, c):
             def f(ph):
-                out = run(ph, u, z, x0, r)
+                out = run(ph, u, z, x0, r, c)
                 return out, out
 
             (de, dB), (e, B) = jax.jacfwd(f, has_aux=True)(phi)
@@ -154,26 +194,72 @@ def _kernels(model: Model, dt: float, substeps: int, cutoff: float, n_r: int):
 
         return jax.jit(cost), jax.jit(scoring)
 
-    return _compiled(model, ("filter_error", float(dt), int(substeps), float(cutoff), n_r), build)
+    key = ("filter_error", float(dt), int(substeps), float(cutoff), n_r, layout)
+    return _compiled(model, key, build)
 
 
-def _phi(model, theta, variance, sigma, estimate_r):
+def _phi(model, theta, variance, sigma, estimate_r, eta=()):
     theta = np.asarray(theta, dtype=float)
     sigma = np.asarray(sigma, dtype=float)
-    parts = [theta, [float(variance)]] + ([sigma**2] if estimate_r else [])
+    parts = [theta, [float(variance)], np.asarray(eta, dtype=float)]
+    parts += [sigma**2] if estimate_r else []
     return np.concatenate(parts), (np.zeros(model.n_outputs) if estimate_r else sigma**2)
 
 
-def _arrays(model, u, z, x0):
+@dataclass(frozen=True)
+class _Sea:
+    """What the filter takes from the nuisances: the data with the known offsets taken
+    off, the initial state, the current [model components], the layout key and the
+    nuisances' values where the caller gives none (their starts)."""
+
+    z: np.ndarray
+    x0: np.ndarray
+    current: np.ndarray
+    layout: tuple
+    names: tuple
+    eta: np.ndarray
+
+
+def _sea(model, z, x0, nuisances, current, values=None) -> _Sea:
+    z = np.asarray(z, dtype=float)
+    layout = _layout(model, nuisances)
+    names, eta = (), np.zeros(0)
+    c = np.zeros(max(len(model.current_components), 1))
+    if nuisances is not None and nuisances.chosen:
+        nuisances.check(model)
+        z = z - nuisances.known_bias(model)
+        names = nuisances.names(model)
+        eta = nuisances.start(model, z)
+        if x0 is None:
+            x0 = nuisances.initial_state(model, z)
+        known = nuisances.known_current(model) if current is None else current
+        if known is not None:
+            c = np.asarray(current_components(model, known), dtype=float)
+    if values is not None:
+        eta = np.asarray(values, dtype=float)
+        if eta.shape != (len(names),):
+            raise FilterErrorError(
+                f"nuisance values: expected {len(names)} ({list(names)}), got {eta.shape}"
+            )
+    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
+    return _Sea(z, x0, c, layout, names, eta)
+
+
+def _current_of(model, sea: _Sea):
+    """The current of ``sea`` for :func:`simulate` (None in still water)."""
+    return sea.current if sea.layout[3] else None
+
+
+def _arrays(model, u, sea: _Sea):
     u = np.asarray(u, dtype=float)
     if u.ndim == 1:
         u = u[:, None]
-    x0 = np.asarray(model.x0 if x0 is None else x0, dtype=float)
-    return jnp.asarray(u), jnp.asarray(np.asarray(z, dtype=float)), jnp.asarray(x0)
+    return jnp.asarray(u), jnp.asarray(sea.z), jnp.asarray(sea.x0)
 
 
 def filter_error_cost(model: Model, u, z, dt: float, theta, variance: float, sigma, *,
-                      cutoff: float = 2.0, x0=None, substeps: int = 1) -> float:  # fmt: skip
+                      cutoff: float = 2.0, x0=None, substeps: int = 1, nuisances=None,
+                      nuisance_values=None, current=None) -> float:  # fmt: skip
     """The negative log-likelihood J of the innovations (module doc), up to a constant.
 
     Parameters
@@ -194,20 +280,32 @@ def filter_error_cost(model: Model, u, z, dt: float, theta, variance: float, sig
     cutoff : float
         Corner of the forces' low-pass [rad/s].
     x0 : array_like [n], optional
-        Initial state [SI]; default ``model.x0``.
+        Initial state [SI] (its estimated entries replaced); default the nuisances'
+        :meth:`~auv_excite.models.nuisances.Nuisances.initial_state`, else ``model.x0``.
     substeps : int
         RK4 steps per sample period.
+    nuisances : Nuisances, optional
+        Initial states, output offsets and current components estimated with θ and V
+        (the order of ``Nuisances.names``), and the known ones; default none.
+    nuisance_values : array_like [k], optional
+        Their values [SI]; default their starts (``Nuisances.start``).
+    current : array_like [3] or [k], optional
+        The current the vehicle moves in [m/s] (NED or the model's components), its
+        estimated components replaced; default the nuisances' known current.
     """
-    phi, r = _phi(model, theta, variance, sigma, False)
-    cost, _ = _kernels(model, dt, substeps, cutoff, 0)
-    return float(cost(jnp.asarray(phi), *_arrays(model, u, z, x0), jnp.asarray(r)))
+    sea = _sea(model, z, x0, nuisances, current, nuisance_values)
+    phi, r = _phi(model, theta, variance, sigma, False, sea.eta)
+    cost, _ = _kernels(model, dt, substeps, cutoff, 0, sea.layout)
+    return float(cost(jnp.asarray(phi), *_arrays(model, u, sea), jnp.asarray(r),
+                      jnp.asarray(sea.current)))  # fmt: skip
 
 
 def filter_error_information(model: Model, u, z, dt: float, theta, variance: float, sigma,
                              *, cutoff: float = 2.0, x0=None, substeps: int = 1,
-                             estimate_sigma: bool = False):  # fmt: skip
+                             estimate_sigma: bool = False, nuisances=None,
+                             nuisance_values=None, current=None):  # fmt: skip
     """Cost J, its exact gradient g and the innovations' Fisher information M at
-    φ = (θ, V[, σ²]) (module doc; arguments as :func:`filter_error_cost`).
+    φ = (θ, V, the nuisances[, σ²]) (module doc; arguments as :func:`filter_error_cost`).
 
     Returns
     -------
@@ -215,25 +313,32 @@ def filter_error_information(model: Model, u, z, dt: float, theta, variance: flo
     gradient : ndarray [q]
         ∂J/∂φ [1 / φ units].
     fim : ndarray [q, q]
-        [1 / (φ_i φ_j units)]; q = p + 1, or p + 1 + ny with ``estimate_sigma``.
+        [1 / (φ_i φ_j units)]; q = p + 1 + k (k nuisances), and ny more with
+        ``estimate_sigma``.
     """
-    phi, r = _phi(model, theta, variance, sigma, estimate_sigma)
-    _, scoring = _kernels(model, dt, substeps, cutoff, model.n_outputs if estimate_sigma else 0)
-    J, g, M, _ = scoring(jnp.asarray(phi), *_arrays(model, u, z, x0), jnp.asarray(r))
+    sea = _sea(model, z, x0, nuisances, current, nuisance_values)
+    phi, r = _phi(model, theta, variance, sigma, estimate_sigma, sea.eta)
+    _, scoring = _kernels(model, dt, substeps, cutoff,
+                          model.n_outputs if estimate_sigma else 0, sea.layout)  # fmt: skip
+    J, g, M, _ = scoring(jnp.asarray(phi), *_arrays(model, u, sea), jnp.asarray(r),
+                         jnp.asarray(sea.current))  # fmt: skip
     return float(J), np.asarray(g), np.asarray(M)
 
 
 def innovations(model: Model, u, z, dt: float, theta, variance: float, sigma, *,
-                cutoff: float = 2.0, x0=None, substeps: int = 1):  # fmt: skip
+                cutoff: float = 2.0, x0=None, substeps: int = 1, nuisances=None,
+                nuisance_values=None, current=None):  # fmt: skip
     """The filter's innovations e [N, ny] and their covariances B [N, ny, ny] [output
     units, squared] (arguments as :func:`filter_error_cost`)."""
-    phi, r = _phi(model, theta, variance, sigma, False)
+    sea = _sea(model, z, x0, nuisances, current, nuisance_values)
+    phi, r = _phi(model, theta, variance, sigma, False, sea.eta)
     run = _compiled(
         model,
-        ("innovations", float(dt), int(substeps), float(cutoff)),
-        lambda: jax.jit(_filter_function(model, dt, substeps, cutoff, 0)),
+        ("innovations", float(dt), int(substeps), float(cutoff), sea.layout),
+        lambda: jax.jit(_filter_function(model, dt, substeps, cutoff, 0, sea.layout)),
     )
-    e, B = run(jnp.asarray(phi), *_arrays(model, u, z, x0), jnp.asarray(r))
+    e, B = run(jnp.asarray(phi), *_arrays(model, u, sea), jnp.asarray(r),
+               jnp.asarray(sea.current))  # fmt: skip
     return np.asarray(e), np.asarray(B)
 
 
@@ -260,6 +365,11 @@ class FilterErrorFit:
         Scoring iterations (information evaluations) and cost evaluations.
     converged : bool
     message : str
+    nuisance_names : tuple of str
+        The nuisances estimated with θ and V (``x0_<state>``, ``current_<component>``,
+        ``bias_<output>``), in ``fim``'s order after V.
+    nuisances, nuisance_crlb_std : ndarray [k]
+        Their estimates and Cramér–Rao stds [state, m/s or output units].
     """
 
     theta: np.ndarray
@@ -275,12 +385,16 @@ class FilterErrorFit:
     evaluations: int
     converged: bool
     message: str
+    nuisance_names: tuple = ()
+    nuisances: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    nuisance_crlb_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, variance0=None,
                      cutoff: float = 2.0, x0=None, substeps: int = 1, tol: float = 1e-9,
-                     max_iterations: int = 100) -> FilterErrorFit:  # fmt: skip
-    """Minimise J over (θ, V[, σ²]) by damped Fisher scoring (module doc).
+                     max_iterations: int = 100, nuisances=None,
+                     current=None) -> FilterErrorFit:  # fmt: skip
+    """Minimise J over (θ, V, the nuisances[, σ²]) by damped Fisher scoring (module doc).
 
     Parameters
     ----------
@@ -299,9 +413,15 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
     cutoff : float
         Corner of the forces' low-pass [rad/s] (known).
     x0 : array [n], optional
-        Initial state [SI] (known); default ``model.x0``.
+        Initial state [SI] (its estimated entries start there); default as
+        :func:`filter_error_cost`.
     substeps : int
         RK4 steps per sample period.
+    nuisances : Nuisances, optional
+        Initial states, output offsets and current components estimated too, starting
+        from ``Nuisances.start``; their CRLB is of the joint information. Default none.
+    current : array_like, optional
+        As :func:`filter_error_cost`.
     tol : float
         Convergence when the Newton decrement gᵀ M⁻¹ g of the free unknowns, or the
         relative cost change of an accepted step, falls below this [-].
@@ -315,9 +435,13 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
         )
     p, ny = model.n_parameters, model.n_outputs
     theta0 = np.asarray(theta0, dtype=float)
+    sea = _sea(model, z, x0, nuisances, current)
+    k = len(sea.names)
+    z = sea.z
     estimate_r = sigma is None
     if estimate_r:
-        y0 = simulate(model, u, dt, theta0, substeps=substeps, x0=x0).y
+        c = _current_of(model, sea)
+        y0 = simulate(model, u, dt, theta0, substeps=substeps, x0=sea.x0, current=c).y
         sigma0 = np.sqrt(np.mean((np.asarray(z) - y0) ** 2, axis=0))
         sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, 1.0)
     else:
@@ -326,24 +450,28 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
     v_ref = 1.0 / unit if np.isfinite(unit) and unit > 0 else 1.0
     if variance0 is None:
         variance0 = 0.1 * v_ref
-    phi, r = _phi(model, theta0, variance0, sigma0, estimate_r)
+    phi, r = _phi(model, theta0, variance0, sigma0, estimate_r, sea.eta)
     nominal = model.theta_nominal
+    z_rms = np.sqrt(np.mean(z**2, axis=0))
+    n_scale = [max(abs(v), 1.0) for v in sea.eta[: k - len(sea.layout[2])]]
+    n_scale += [float(z_rms[c]) or 1.0 for c in sea.layout[2]]
     scale = np.concatenate(
-        [np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0), [v_ref]]
+        [np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0), [v_ref], n_scale]
         + ([sigma0**2] if estimate_r else [])
     )
-    lower = np.concatenate([np.full(p, -np.inf), [0.0]]
+    lower = np.concatenate([np.full(p, -np.inf), [0.0], np.full(k, -np.inf)]
                            + ([1e-12 * sigma0**2] if estimate_r else []))  # fmt: skip
-    cost_fn, scoring = _kernels(model, dt, substeps, cutoff, ny if estimate_r else 0)
-    ua, za, xa = _arrays(model, u, z, x0)
-    ra = jnp.asarray(r)
+    cost_fn, scoring = _kernels(model, dt, substeps, cutoff, ny if estimate_r else 0,
+                                sea.layout)  # fmt: skip
+    ua, za, xa = _arrays(model, u, sea)
+    ra, ca = jnp.asarray(r), jnp.asarray(sea.current)
 
     def cost(ph):
-        c = float(cost_fn(jnp.asarray(ph), ua, za, xa, ra))
+        c = float(cost_fn(jnp.asarray(ph), ua, za, xa, ra, ca))
         return c if np.isfinite(c) else np.inf
 
     def score(ph):
-        J, g, M, e = scoring(jnp.asarray(ph), ua, za, xa, ra)
+        J, g, M, e = scoring(jnp.asarray(ph), ua, za, xa, ra, ca)
         return float(J), np.asarray(g) * scale, np.asarray(M) * np.outer(scale, scale), e
 
     J, g, M, e = score(phi)
@@ -401,7 +529,7 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
     finite = bool(np.all(np.isfinite(phi)) and np.all(np.isfinite(crlb[:p])) and np.isfinite(J))
     if converged and not finite:
         converged, message = False, "the information at the estimate is singular; " + message
-    sig = np.sqrt(phi[p + 1 :]) if estimate_r else np.asarray(sigma0, dtype=float)
+    sig = np.sqrt(phi[p + 1 + k :]) if estimate_r else np.asarray(sigma0, dtype=float)
     return FilterErrorFit(
         theta=phi[:p].copy(),
         crlb_std=crlb[:p],
@@ -416,4 +544,7 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
         evaluations=evaluations,
         converged=converged,
         message=message,
+        nuisance_names=sea.names,
+        nuisances=phi[p + 1 : p + 1 + k].copy(),
+        nuisance_crlb_std=crlb[p + 1 : p + 1 + k],
     )

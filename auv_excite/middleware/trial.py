@@ -173,16 +173,10 @@ class TrialSpec:
                     "'filter-error' with it, or leave it out"
                 )
         drifting = self.current_drift is not None and self.current_drift.active
-        moving = self.current is not None and any(float(c) != 0.0 for c in self.current)
-        if self.method == "filter-error" and (drifting or moving):
+        if self.method == "filter-error" and drifting:
             raise AuvExciteError(
-                "trial method 'filter-error' models still water; with a current use method "
-                "'output-error' (and --current-estimate)"
-            )
-        if self.method == "filter-error" and self.nuisances is not None and self.nuisances.chosen:
-            raise AuvExciteError(
-                "trial method 'filter-error' estimates no biases, initial states or current; "
-                "drop the nuisances or use method 'output-error'"
+                "trial method 'filter-error' models a constant current (--current-estimate), "
+                "not a drifting one; leave out the drift or use method 'output-error'"
             )
         if self.current is not None:
             values = tuple(self.current) if isinstance(self.current, (tuple, list)) else ()

@@ -126,7 +126,7 @@ class IdentifierConfig:
         that a replay fits the same model.
     method : {"output-error", "filter-error"}
         The estimator of the rolling and final estimates: output error, or filter error
-        for a vehicle that process noise (waves, turbulence) pushes (sway; no
+        for a vehicle that process noise (waves, turbulence) pushes (with the same
         ``nuisances``); recorded in the ``identification`` metadata too.
     process_cutoff : float
         Filter error: the corner frequency of the disturbance forces' low-pass it assumes
@@ -166,11 +166,6 @@ class IdentifierConfig:
         if not (is_finite_number(self.process_cutoff) and self.process_cutoff > 0):
             raise AuvExciteError(
                 f"process_cutoff must be a finite number > 0 [rad/s], got {self.process_cutoff!r}"
-            )
-        if self.method == "filter-error" and self.nuisances is not None and self.nuisances.chosen:
-            raise AuvExciteError(
-                "method 'filter-error' estimates no biases, initial states or current; drop "
-                "the nuisances or use method 'output-error'"
             )
         for name in ("player_timeout", "end_grace"):
             v = getattr(self, name)
