@@ -10,7 +10,12 @@ variance estimated with the derivatives, σ known). Prints per derivative the me
 claims: filter error's coverage within 3 binomial standard errors of 95 % at every level,
 and its RMSE no more than 10 % above output error's at ρ = 0.
 
+With ``--sea`` the vehicle also starts at v = 0.15 m/s with a DVL offset of −2 mm/s and an
+IMU offset of 4 mm/s² (the sea of ``studies/sway_nuisances.py``), and both methods
+estimate v(0) and both offsets with the derivatives; the table then has their rows too.
+
     python studies/sway_process_noise.py --runs 200 --seed 5
+    python studies/sway_process_noise.py --runs 200 --seed 7 --sea
 """
 
 from __future__ import annotations
@@ -21,10 +26,14 @@ import math
 import numpy as np
 
 from auv_excite.identification.evaluation import MonteCarloConfig, monte_carlo
+from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.process_noise import PROCESS_NOISE_LEVELS, ProcessNoise
 from auv_excite.signals.designs import robust_design
 
 METHODS = ("output-error", "filter-error")
+SEA = {"sensor_bias": {"v": -0.002, "vdot": 0.004}, "initial_state": {"v": 0.15},
+       "nuisances": Nuisances(bias={"v": "estimate", "vdot": "estimate"},
+                              initial={"v": "estimate"})}  # fmt: skip
 
 
 def rmse(result) -> np.ndarray:
@@ -40,6 +49,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=5, help="base seed")
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument("--cutoff", type=float, default=2.0, help="force corner [rad/s]")
+    parser.add_argument("--sea", action="store_true",
+                        help="offsets and a moving start, estimated by both methods")  # fmt: skip
     args = parser.parse_args(argv)
 
     profile = str(robust_design("sway"))
@@ -51,6 +62,7 @@ def main(argv=None) -> int:
             config = MonteCarloConfig(
                 runs=args.runs, seed=args.seed, method=method,
                 process_noise=ProcessNoise(ratio=ratio, cutoff=args.cutoff),
+                **(SEA if args.sea else {}),
             )  # fmt: skip
             results[level, method] = monte_carlo(profile, config, workers=args.workers)
 
@@ -74,6 +86,12 @@ def main(argv=None) -> int:
             if ratio == 0 and errs["filter-error"][j] > 1.1 * errs["output-error"][j]:
                 ok = False
                 print("  FAIL: filter-error RMSE more than 10 % above output-error's")
+        for j, name in enumerate(results[level, METHODS[0]].nuisances):
+            for method in METHODS:
+                p = results[level, method].nuisances[j]
+                print(f"| {level} ({ratio:g}) | {name.name} | {method} | {p.error_mean:.4g} | "
+                      f"{p.std_over_crlb:.3f} | {100 * p.coverage_95:.1f} | — | "
+                      "(nuisance)")  # fmt: skip
     print(
         f"\nfilter-error coverage within 95 ± {100 * se3:.1f} % (3 binomial SE) at every "
         f"level and RMSE within 10 % of output-error's at ρ = 0: {'yes' if ok else 'NO'}"
