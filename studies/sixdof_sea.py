@@ -114,7 +114,7 @@ def _table(records: list[dict], every: bool = False) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", type=int, default=100, help="runs with nuisances estimated")
+    parser.add_argument("--runs", type=int, default=300, help="runs with nuisances estimated")
     parser.add_argument("--ignored-runs", type=int, default=20, help="runs of the plain fit")
     parser.add_argument("--ignored-max-nfev", type=int, default=60,
                         help="evaluation limit of the plain fit, whose model is wrong "

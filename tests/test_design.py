@@ -540,7 +540,9 @@ def test_nuisances_of_a_design_that_the_model_has_not_are_refused(kw, message):
 def test_a_design_refuses_nuisances_that_no_input_can_separate():
     """With no current, the initial heading ψ(0) and an offset on ψ both only add a
     constant to ψ: every input scores them inf, so the designer refuses the pair by name
-    before it starts (the sway nuisances of the test above pass the same check)."""
+    before it starts (the sway nuisances of
+    ``test_a_design_for_a_fit_with_nuisances_scores_their_marginal_information`` pass the
+    same check)."""
     from auv_excite.design.problem import score_input
 
     pr = DesignProblem(model="6dof", horizon=3.0, samples=2, rescore_samples=2,

@@ -31,6 +31,7 @@ from auv_excite.identification.evaluation import (
 from auv_excite.identification.filter_error import (
     filter_error_cost,
     filter_error_information,
+    fit_filter_error,
     innovations,
 )
 from auv_excite.middleware.nodes import SimConfig
@@ -191,6 +192,15 @@ def test_the_gradient_in_the_nuisances_matches_central_differences(sway):
     known = Nuisances(bias={"vdot": 0.003}, initial={"v": 0.14}, current={"v": 0.31})
     assert filter_error_cost(model, u, z, dt, theta, var, sigma, nuisances=known) == (
         pytest.approx(J, rel=1e-12))  # fmt: skip
+    # a current given outright is the known one; still water is another model
+    zb = z - np.array([0.0, 0.003])
+    given = filter_error_cost(model, u, zb, dt, theta, var, sigma, x0=[0.14], current=(0.31,))
+    assert given == pytest.approx(J, rel=1e-12)
+    assert filter_error_cost(model, u, zb, dt, theta, var, sigma, x0=[0.14]) > J + 100
+    # an estimated state starts from a given x0
+    start = fit_filter_error(model, u, z, dt, theta0=theta, sigma=sigma, variance0=var,
+                             nuisances=n, x0=[0.14], max_iterations=0)  # fmt: skip
+    assert start.nuisances[0] == 0.14
 
 
 def test_at_sea_under_process_noise_filter_error_estimates_the_nuisances_honestly():

@@ -143,7 +143,8 @@ def run_estimate_cli(args) -> int:
                     f"{list(model.output_names)}"
                 )
             y = simulate(model, u, dt, x0=x0, current=sea_current).y
-            sigma_true = NoiseModel(snr=args.snr).sigma(y)
+            # the sensors' noise of the calm trial, as the sim node and evaluate set it
+            sigma_true = NoiseModel(snr=args.snr).sigma(simulate(model, u, dt).y)
             bias = np.array([sea_bias.get(o, 0.0) for o in model.output_names])
             if process is None:
                 z = add_noise(y, sigma_true, args.synthetic) + bias

@@ -646,10 +646,12 @@ class _Setup:
         The joint information at θN of the reference input and of ``candidates`` inputs
         drawn uniformly in the problem's bounds (a fixed seed: the design's own stream is
         untouched) is scaled to unit diagonal; a nuisance that moves along a direction of
-        eigenvalue ≤ 1e-12 · (its size) (a share of the eigenvector's square over 1e-3) on
-        every one of them is refused, as the estimator refuses it for one trial's data.
-        The initial ψ with an offset on ψ, and no current, is one such pair: both only add
-        a constant to ψ.
+        eigenvalue ≤ 1e-12 × the matrix's dimension (a share of the eigenvector's square
+        over 1e-3) on every one of them is refused. That net is wider than the estimator's
+        refusal of one trial's data (a column within 1e-8, relative, of the others' span):
+        it also catches a nuisance whose variance with the other unknowns estimated would
+        be at least 10⁹ / (the dimension) times its variance with them known. The initial ψ with an offset on ψ, and no current, is an
+        exact case: both only add a constant to ψ.
         """
         p = self.theta_nominal.size
         if not (self.states or self.biases):
@@ -664,6 +666,8 @@ class _Setup:
         M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
         lost = np.ones(len(names), dtype=bool)
         for Mb in M:
+            if not np.all(np.isfinite(Mb)):  # a diverging candidate tells nothing
+                continue
             d = np.sqrt(np.diag(Mb))
             d = np.where(d > 0, d, 1.0)
             w, V = np.linalg.eigh(Mb / np.outer(d, d))  # unit diagonal: scale-free

@@ -568,10 +568,11 @@ def _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, tol, max_itera
         nuisances.check(model)
         names = nuisances.names(model)
         if names:
-            start = np.concatenate([theta0, nuisances.start(model, z)])
-            sig = sigma if sigma is not None else _rms(z)
+            zb = z - nuisances.known_bias(model)  # as the filter takes them off
+            start = np.concatenate([theta0, nuisances.start(model, zb)])
+            sig = sigma if sigma is not None else _rms(zb)
             sig = np.where(np.isfinite(sig) & (sig > 0), sig, 1.0)
-            y, S = nuisance_sensitivities(model, u, dt, theta0, nuisances.initial_state(model, z),
+            _, S = nuisance_sensitivities(model, u, dt, theta0, nuisances.initial_state(model, zb),
                                           nuisances, substeps=substeps)  # fmt: skip
             p, nominal = model.n_parameters, model.theta_nominal
             scale = np.concatenate([np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0),

@@ -316,7 +316,8 @@ class MonteCarloConfig:
     method : {"output-error", "filter-error"}
         The estimator's method (:func:`~auv_excite.identification.estimation.estimate`);
         with filter error the true CRLB is that of the innovations' information at the
-        true θ and process-noise variance, and the filter takes the forces' cutoff as known.
+        true θ and process-noise variance, with the fit's nuisances at the sea's values and
+        the vehicle in the sea's current, and the filter takes the forces' cutoff as known.
     """
 
     runs: int
@@ -426,8 +427,8 @@ class MonteCarloConfig:
 class RunRecord:
     """One run of a campaign (JSON-able: lists and plain numbers).
 
-    With nuisances estimated, ``nuisance_names`` (``x0_<state>``, ``bias_<output>``,
-    ``current_<component>``) name the fit's nuisances, ``nuisance_true`` the sea's values
+    With nuisances estimated, ``nuisance_names`` (``x0_<state>``, ``current_<component>``,
+    ``bias_<output>``, in that order) name the fit's nuisances, ``nuisance_true`` the sea's values
     (the configured start, sensor offset and current, in the model's frame) [SI],
     ``nuisance_hat`` and ``nuisance_crlb_std_hat`` the fit's estimates and their reported
     std, ``nuisance_crlb_std_true`` the joint CRLB at the truth.

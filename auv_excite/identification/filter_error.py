@@ -79,19 +79,19 @@ class FilterErrorError(AuvExciteError):
     """Options the filter-error method cannot use."""
 
 
-def _layout(model: Model, nuisances: Nuisances | None) -> tuple:
+def _layout(model: Model, nuisances: Nuisances | None, in_current: bool) -> tuple:
     """What the filter estimates besides (θ, V), as a hashable key: the indices of the
     estimated initial states, current components and output biases, and whether the
-    vehicle moves in a current (known or estimated)."""
+    vehicle moves in a current (given, known or estimated)."""
     if nuisances is None or not nuisances.chosen:
-        return ((), (), (), False)
+        return ((), (), (), in_current)
     states, outs = list(model.state_names), list(model.output_names)
     comps = list(model.current_components)
     return (
         tuple(states.index(n) for n in nuisances.estimated_states(model)),
         tuple(comps.index(n) for n in nuisances.estimated_current(model)),
         tuple(outs.index(n) for n in nuisances.estimated_biases(model)),
-        nuisances.known_current(model) is not None,
+        in_current,
     )
 
 
@@ -222,19 +222,22 @@ class _Sea:
 
 def _sea(model, z, x0, nuisances, current, values=None) -> _Sea:
     z = np.asarray(z, dtype=float)
-    layout = _layout(model, nuisances)
-    names, eta = (), np.zeros(0)
+    chosen = nuisances is not None and nuisances.chosen
+    known = current if current is not None or not chosen else nuisances.known_current(model)
     c = np.zeros(max(len(model.current_components), 1))
-    if nuisances is not None and nuisances.chosen:
+    if known is not None:  # a current given, or the nuisances' (known or estimated)
+        c = np.asarray(current_components(model, known), dtype=float)
+    layout = _layout(model, nuisances, known is not None)
+    names, eta = (), np.zeros(0)
+    if chosen:
         nuisances.check(model)
         z = z - nuisances.known_bias(model)
         names = nuisances.names(model)
         eta = nuisances.start(model, z)
         if x0 is None:
             x0 = nuisances.initial_state(model, z)
-        known = nuisances.known_current(model) if current is None else current
-        if known is not None:
-            c = np.asarray(current_components(model, known), dtype=float)
+        else:  # the estimated states start where the given x0 says
+            eta[: len(layout[0])] = np.asarray(x0, dtype=float)[list(layout[0])]
     if values is not None:
         eta = np.asarray(values, dtype=float)
         if eta.shape != (len(names),):
@@ -356,7 +359,7 @@ class FilterErrorFit:
         Measurement noise std, given or estimated [output units].
     sigma_estimated : bool
     fim : ndarray [q, q]
-        Information of (θ, V[, σ²]) at the estimate.
+        Information of (θ, V, the nuisances[, σ²]) at the estimate.
     cost : float
         J at the estimate [-].
     innovation_rms : ndarray [ny]
@@ -413,13 +416,14 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
     cutoff : float
         Corner of the forces' low-pass [rad/s] (known).
     x0 : array [n], optional
-        Initial state [SI] (its estimated entries start there); default as
+        Initial state [SI]; the estimated states start from its entries. Default as
         :func:`filter_error_cost`.
     substeps : int
         RK4 steps per sample period.
     nuisances : Nuisances, optional
         Initial states, output offsets and current components estimated too, starting
-        from ``Nuisances.start``; their CRLB is of the joint information. Default none.
+        from ``Nuisances.start`` (the states from ``x0`` where given); their CRLB is of
+        the joint information. Default none.
     current : array_like, optional
         As :func:`filter_error_cost`.
     tol : float
@@ -526,7 +530,8 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
         crlb = np.sqrt(np.where(np.diag(cov) > 0, np.diag(cov), np.nan))
     except np.linalg.LinAlgError:
         crlb = np.full(phi.size, np.nan)
-    finite = bool(np.all(np.isfinite(phi)) and np.all(np.isfinite(crlb[:p])) and np.isfinite(J))
+    bounds = np.concatenate([crlb[:p], crlb[p + 1 : p + 1 + k]])  # θ and the nuisances
+    finite = bool(np.all(np.isfinite(phi)) and np.all(np.isfinite(bounds)) and np.isfinite(J))
     if converged and not finite:
         converged, message = False, "the information at the estimate is singular; " + message
     sig = np.sqrt(phi[p + 1 + k :]) if estimate_r else np.asarray(sigma0, dtype=float)

@@ -126,8 +126,9 @@ class IdentifierConfig:
         that a replay fits the same model.
     method : {"output-error", "filter-error"}
         The estimator of the rolling and final estimates: output error, or filter error
-        for a vehicle that process noise (waves, turbulence) pushes (with the same
-        ``nuisances``); recorded in the ``identification`` metadata too.
+        for a vehicle that process noise (waves, turbulence) pushes, which estimates the
+        ``nuisances`` as output error does; recorded in the ``identification`` metadata
+        too.
     process_cutoff : float
         Filter error: the corner frequency of the disturbance forces' low-pass it assumes
         [rad/s].
