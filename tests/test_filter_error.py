@@ -209,14 +209,7 @@ def test_at_sea_under_process_noise_filter_error_estimates_the_nuisances_honestl
     error's do not (200 runs of each: ``python studies/sway_process_noise.py --sea``)."""
     runs = 40
     se3 = 3 * math.sqrt(0.95 * 0.05 / runs)
-    experiment = Experiment.from_profile(robust_design("sway"))
-    out = {}
-    with ThreadPoolExecutor(1) as ex:
-        for method in ("output-error", "filter-error"):
-            config = MonteCarloConfig(runs=runs, seed=23, method=method, nuisances=SEA_FIT,
-                                      process_noise=ProcessNoise(ratio=2.0), **SEA)  # fmt: skip
-            out[method] = monte_carlo(experiment, config, executor=ex, progress=False)
-    fe, oe = out["filter-error"], out["output-error"]
+    fe, oe = _strong_process_noise(runs, 23, nuisances=SEA_FIT, **SEA)
     assert fe.converged == runs, fe.records[0].message
     assert [p.name for p in fe.nuisances] == ["x0_v", "bias_v", "bias_vdot"]
     assert [p.nominal for p in fe.nuisances] == [0.15, -0.002, 0.004]
@@ -258,17 +251,23 @@ def test_filter_error_refuses_what_it_cannot_do(sway):
         estimate(model, u, y, dt, sigma=sigma, method="filter-error", nuisances=both)
 
 
-def test_under_process_noise_filter_error_is_honest_and_output_error_is_not():
-    runs = 40
-    se3 = 3 * math.sqrt(0.95 * 0.05 / runs)
+def _strong_process_noise(runs: int, seed: int, **sea):
+    """Filter error's and output error's campaigns on the same runs of the shipped sway
+    design under process noise of ratio 2, in the sea ``sea``."""
     experiment = Experiment.from_profile(robust_design("sway"))
     out = {}
     with ThreadPoolExecutor(1) as ex:
-        for method in ("output-error", "filter-error"):
-            config = MonteCarloConfig(runs=runs, seed=21, method=method,
-                                      process_noise=ProcessNoise(ratio=2.0))  # fmt: skip
+        for method in ("filter-error", "output-error"):
+            config = MonteCarloConfig(runs=runs, seed=seed, method=method,
+                                      process_noise=ProcessNoise(ratio=2.0), **sea)  # fmt: skip
             out[method] = monte_carlo(experiment, config, executor=ex, progress=False)
-    fe, oe = out["filter-error"], out["output-error"]
+    return out["filter-error"], out["output-error"]
+
+
+def test_under_process_noise_filter_error_is_honest_and_output_error_is_not():
+    runs = 40
+    se3 = 3 * math.sqrt(0.95 * 0.05 / runs)
+    fe, oe = _strong_process_noise(runs, 21)
     assert fe.converged == runs and oe.converged == runs
     for p_fe, p_oe in zip(fe.parameters, oe.parameters, strict=True):
         assert abs(p_fe.coverage_95 - 0.95) <= se3, p_fe
