@@ -650,8 +650,9 @@ class _Setup:
         over 1e-3) on every one of them is refused. That net is wider than the estimator's
         refusal of one trial's data (a column within 1e-8, relative, of the others' span):
         it also catches a nuisance whose variance with the other unknowns estimated would
-        be at least 10⁹ / (the dimension) times its variance with them known. The initial ψ with an offset on ψ, and no current, is an
-        exact case: both only add a constant to ψ.
+        be at least 10⁹ / (the dimension) times its variance with them known. The initial
+        ψ with an offset on ψ, and no current, is an exact case: both only add a constant
+        to ψ.
         """
         p = self.theta_nominal.size
         if not (self.states or self.biases):
