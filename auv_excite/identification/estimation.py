@@ -529,30 +529,7 @@ def estimate(
     if method == "filter-error":
         return _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, ftol, max_nfev,
                              substeps, process_cutoff, nuisances)  # fmt: skip
-    nominal = model.theta_nominal
-    scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
-    p = model.n_parameters
-    names = ()
-    if nuisances is None or not nuisances.chosen:
-        prob = _Problem(model, u, z, dt, scale, substeps)
-        start = theta0
-    else:
-        nuisances.check(model)
-        names = nuisances.names(model)
-        if z.size < 2 * (p + len(names)):
-            raise EstimationError(
-                f"too few samples: {z.size} residuals for {p} parameters and {len(names)} "
-                f"nuisances; at least {2 * (p + len(names))} are needed"
-            )
-        start = np.concatenate([theta0, nuisances.start(model, z)])
-        k0 = len(nuisances.estimated_states(model)) + len(nuisances.estimated_current(model))
-        z_rms = _rms(z)
-        n_scale = [max(abs(v), 1.0) for v in start[p : p + k0]] + [
-            z_rms[list(model.output_names).index(o)] or 1.0
-            for o in nuisances.estimated_biases(model)
-        ]
-        scale = np.concatenate([scale, np.asarray(n_scale, dtype=float)])
-        prob = _NuisanceProblem(model, u, z, dt, scale, substeps, nuisances)
+    prob, start, names = _output_error_problem(model, u, z, dt, theta0, nuisances, substeps)
     return fit_problem(
         prob, model, start, sigma, estimate_noise=estimate_noise, ftol=ftol, xtol=xtol,
         gtol=gtol, max_nfev=max_nfev, noise_rtol=noise_rtol,
@@ -560,25 +537,36 @@ def estimate(
     )  # fmt: skip
 
 
+def _output_error_problem(model, u, z, dt, theta0, nuisances, substeps):
+    """The output-error problem of θ (and of the estimated ``nuisances``), its start and
+    the nuisances' names -> ``(prob, start, names)``."""
+    nominal = model.theta_nominal
+    scale = np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0)
+    if nuisances is None or not nuisances.chosen:
+        return _Problem(model, u, z, dt, scale, substeps), theta0, ()
+    p = model.n_parameters
+    nuisances.check(model)
+    names = nuisances.names(model)
+    if z.size < 2 * (p + len(names)):
+        raise EstimationError(
+            f"too few samples: {z.size} residuals for {p} parameters and {len(names)} "
+            f"nuisances; at least {2 * (p + len(names))} are needed"
+        )
+    eta = nuisances.start(model, z)
+    scale = np.concatenate([scale, nuisances.scale(model, z, eta)])
+    prob = _NuisanceProblem(model, u, z, dt, scale, substeps, nuisances)
+    return prob, np.concatenate([theta0, eta]), names
+
+
 def _filter_error(model, u, z, dt, theta0, sigma, estimate_noise, tol, max_iterations,
                   substeps, cutoff, nuisances=None) -> EstimationResult:  # fmt: skip
-    """:func:`estimate` by the filter-error method, with the nuisances refused as output
-    error refuses them where the data cannot identify them."""
-    if nuisances is not None and nuisances.chosen:
-        nuisances.check(model)
-        names = nuisances.names(model)
-        if names:
-            zb = z - nuisances.known_bias(model)  # as the filter takes them off
-            start = np.concatenate([theta0, nuisances.start(model, zb)])
-            sig = sigma if sigma is not None else _rms(zb)
-            sig = np.where(np.isfinite(sig) & (sig > 0), sig, 1.0)
-            _, S = nuisance_sensitivities(model, u, dt, theta0, nuisances.initial_state(model, zb),
-                                          nuisances, substeps=substeps)  # fmt: skip
-            p, nominal = model.n_parameters, model.theta_nominal
-            scale = np.concatenate([np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0),
-                                    np.maximum(np.abs(start[p:]), 1.0)])  # fmt: skip
-            J = (S / sig[None, :, None] * scale).reshape(-1, scale.size)
-            _refuse_unidentifiable(model, J, names)
+    """:func:`estimate` by the filter-error method, with the nuisances refused where the
+    data cannot identify them, by output error's own check at the start."""
+    prob, start, names = _output_error_problem(model, u, z, dt, theta0, nuisances, substeps)
+    if names:
+        sig = prob.residual_rms(start) if sigma is None else sigma
+        prob.inv_sigma = 1.0 / np.where(np.isfinite(sig) & (sig > 0), sig, 1.0)
+        _refuse_unidentifiable(model, prob.jacobian(start / prob.scale), names)
     fit = fit_filter_error(
         model, u, z, dt, theta0=theta0, sigma=None if estimate_noise else sigma, cutoff=cutoff,
         substeps=substeps, tol=tol, max_iterations=max_iterations or 100, nuisances=nuisances,

@@ -248,7 +248,7 @@ def _sea(model, z, x0, nuisances, current, values=None) -> _Sea:
     return _Sea(z, x0, c, layout, names, eta)
 
 
-def _current_of(model, sea: _Sea):
+def _current_of(sea: _Sea):
     """The current of ``sea`` for :func:`simulate` (None in still water)."""
     return sea.current if sea.layout[3] else None
 
@@ -444,7 +444,7 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
     z = sea.z
     estimate_r = sigma is None
     if estimate_r:
-        c = _current_of(model, sea)
+        c = _current_of(sea)
         y0 = simulate(model, u, dt, theta0, substeps=substeps, x0=sea.x0, current=c).y
         sigma0 = np.sqrt(np.mean((np.asarray(z) - y0) ** 2, axis=0))
         sigma0 = np.where(np.isfinite(sigma0) & (sigma0 > 0), sigma0, 1.0)
@@ -456,9 +456,7 @@ def fit_filter_error(model: Model, u, z, dt: float, *, theta0, sigma=None, varia
         variance0 = 0.1 * v_ref
     phi, r = _phi(model, theta0, variance0, sigma0, estimate_r, sea.eta)
     nominal = model.theta_nominal
-    z_rms = np.sqrt(np.mean(z**2, axis=0))
-    n_scale = [max(abs(v), 1.0) for v in sea.eta[: k - len(sea.layout[2])]]
-    n_scale += [float(z_rms[c]) or 1.0 for c in sea.layout[2]]
+    n_scale = nuisances.scale(model, z, sea.eta) if k else []
     scale = np.concatenate(
         [np.where(np.abs(nominal) > 0, np.abs(nominal), 1.0), [v_ref], n_scale]
         + ([sigma0**2] if estimate_r else [])

@@ -258,6 +258,18 @@ class Nuisances:
                 x0[i] = float(z[0, outputs.index(s)])
         return x0
 
+    def scale(self, model, z: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """The solvers' scale of each estimated nuisance [SI], in the order of
+        :meth:`names`: max(|start|, 1) for the initial states and current components
+        (``start`` [k] the nuisances' starts), the RMS of its output in ``z`` [N, ny] for
+        an offset (1 where that is 0)."""
+        k0 = len(self.estimated_states(model)) + len(self.estimated_current(model))
+        rms = np.sqrt(np.mean(np.asarray(z, dtype=float) ** 2, axis=0))
+        outs = list(model.output_names)
+        return np.array([max(abs(v), 1.0) for v in start[:k0]]
+                        + [float(rms[outs.index(o)]) or 1.0
+                           for o in self.estimated_biases(model)], dtype=float)  # fmt: skip
+
     def start(self, model, z: np.ndarray) -> np.ndarray:
         """Start of the estimated nuisances: initial states as :meth:`initial_state`, the
         current still water (0), and each estimated bias the mean output error of the first
