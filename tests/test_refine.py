@@ -159,6 +159,44 @@ def test_design_on_a_dask_cluster_is_bit_for_bit_the_single_machine_design():
     assert there.criterion_expected == here.criterion_expected
 
 
+class _RecordingPool(ThreadPoolExecutor):
+    """An executor that keeps the arguments of every task it is given."""
+
+    def __init__(self):
+        super().__init__(2)
+        self.calls = []
+
+    def submit(self, fn, *args, **kwargs):
+        future = super().submit(fn, *args, **kwargs)
+        self.calls.append((args, future))
+        return future
+
+
+def test_a_cluster_task_carries_each_particles_input_once():
+    # a particle's k criterion rows (and its envelope rows) share one input: a task sends
+    # the distinct inputs and every row's index into them, not k copies, gets back each
+    # row's information M [p, p] (not the ny Gram matrices), and the design is the
+    # single-machine one bit for bit
+    pr = _short_sway()
+    opt = PSOOptions(particles=6, iterations=3, penalty=PenaltySchedule(scale=10.0))
+    here = design(pr, pso=opt, rng=5)
+    with _RecordingPool() as pool:
+        there = design(pr, pso=opt, rng=5, executor=pool, tasks=2)
+    assert np.array_equal(there.x, here.x)
+    assert there.criterion_expected == here.criterion_expected
+    kinds = {"information": 0, "sim": 0}
+    for (_problem, kind, theta, inputs, rows), future in pool.calls:
+        kinds[kind] += 1
+        if kind == "information":
+            assert future.result()[0].shape == (theta.shape[0], 3, 3)  # sway: p = 3
+        assert inputs.shape[1:] == (pr.n_samples, 1) and rows.shape == theta.shape[:1]
+        assert np.array_equal(np.unique(rows), np.arange(inputs.shape[0]))  # each one used
+        # rows per input: the k samples, or the box's 8 corners and the extra draws
+        per_input = pr.samples if kind == "information" else 8 + pr.constraint_samples
+        assert inputs.shape[0] <= -(-theta.shape[0] // per_input) + 1
+    assert kinds["information"] >= 2 * (opt.iterations + 1) and kinds["sim"] >= 1
+
+
 def test_threads_of_the_refinement_give_the_same_sums():
     pr = _short_sway()
     s = _Setup(pr, 2)

@@ -496,15 +496,28 @@ class _Evaluator:
 
         return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
 
+    def sens_rows(self, theta, inputs, rows, chunk: int | None = None):
+        """``sens(theta, inputs[rows])``: rows that share an input (a particle's k prior
+        samples) name it by index into ``inputs`` [n, N, m]."""
+        return self.sens(theta, inputs[rows], chunk=chunk)
+
+    def sim_rows(self, theta, inputs, rows, chunk: int | None = None):
+        """``sim(theta, inputs[rows])`` (see :meth:`sens_rows`)."""
+        return self.sim(theta, inputs[rows], chunk=chunk)
+
 
 class _ClusterEvaluator:
-    """The :class:`_Evaluator` interface with the rows spread over an executor's workers.
+    """The population's rows spread over an executor's workers.
 
     The batch is cut into ``tasks`` contiguous pieces; each task carries the problem (its
-    settings, a few hundred bytes) and its rows (θ [c, p], u [c, N, m]) and returns the
-    rows' statistics, computed on the worker by the same kernels (built once per worker
-    process, :func:`_worker_rows`). A row's numbers do not depend on the batch it is in,
-    so the result is the single-machine one bit for bit.
+    settings, a few hundred bytes), its rows' prior samples θ [c, p], the distinct inputs
+    its rows use (u [n, N, m]: a particle's k rows share one) and each row's index into
+    them, and returns the rows' statistics, computed on the worker by the same kernels on
+    one thread (built once per worker process, :func:`_worker_rows`): for the criterion
+    rows the Fisher information M [c, r, r] (the Gram matrices weighted by 1/σ_c², as
+    :meth:`_Setup.information`; ny times smaller than the Gram matrices), Σ y² and the
+    envelope deviation. A row's numbers do not depend on the batch it is in, so the result
+    is the single-machine one bit for bit.
     """
 
     def __init__(self, executor: Executor, problem: DesignProblem, tasks: int):
@@ -512,36 +525,41 @@ class _ClusterEvaluator:
         self.tasks = max(1, int(tasks))
         self.workers = 1
 
-    def _spread(self, kind: str, theta, u):
+    def _spread(self, kind: str, theta, inputs, rows):
+        theta, inputs, rows = np.asarray(theta), np.asarray(inputs), np.asarray(rows)
         b = theta.shape[0]
         size = -(-b // self.tasks)
-        futures = [
-            self.executor.submit(
-                _worker_rows, self.problem, kind, theta[i : i + size], u[i : i + size]
-            )
-            for i in range(0, b, size)
-        ]
+        futures = []
+        for i in range(0, b, size):
+            used, index = np.unique(rows[i : i + size], return_inverse=True)
+            futures.append(self.executor.submit(
+                _worker_rows, self.problem, kind, theta[i : i + size], inputs[used], index
+            ))  # fmt: skip
         parts = [f.result() for f in futures]
         return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
 
-    def sens(self, theta, u, chunk: int | None = None):
-        return self._spread("sens", np.asarray(theta), np.asarray(u))
+    def information_rows(self, theta, inputs, rows):
+        return self._spread("information", theta, inputs, rows)
 
-    def sim(self, theta, u, chunk: int | None = None):
-        return self._spread("sim", np.asarray(theta), np.asarray(u))
+    def sim_rows(self, theta, inputs, rows, chunk: int | None = None):
+        return self._spread("sim", theta, inputs, rows)
 
 
 _WORKER_SETUPS: dict[str, _Setup] = {}
 
 
-def _worker_rows(problem: DesignProblem, kind: str, theta: np.ndarray, u: np.ndarray):
-    """On a worker: the statistics of rows θ, u (``kind`` "sens" or "sim"), the kernels
-    built on the first task of a problem and reused by the next ones."""
+def _worker_rows(problem: DesignProblem, kind: str, theta: np.ndarray, inputs: np.ndarray,
+                 rows: np.ndarray):  # fmt: skip
+    """On a worker: the statistics of rows θ, ``inputs[rows]`` (``kind`` "information" or
+    "sim") on one thread (the cluster's parallelism is one task per worker thread), the
+    kernels built on the first task of a problem and reused by the next ones."""
     key = json.dumps(problem.to_dict(), sort_keys=True)
     if key not in _WORKER_SETUPS:
-        _WORKER_SETUPS[key] = _Setup(problem, min(4, os.cpu_count() or 1))
-    ev = _WORKER_SETUPS[key].ev
-    return (ev.sens if kind == "sens" else ev.sim)(theta, u)
+        _WORKER_SETUPS[key] = _Setup(problem, 1)
+    setup = _WORKER_SETUPS[key]
+    if kind == "information":
+        return setup.information_rows(theta, inputs, rows)
+    return setup.ev.sim_rows(theta, inputs, rows)
 
 
 # ----------------------------------------------------------------------------- problem setup
@@ -633,7 +651,7 @@ class _Setup:
                                           self.states, self.biases)  # fmt: skip
         self.ev = _EVALUATORS[key]
         # the population's evaluations: here, or spread over a cluster's workers
-        self.pop = self.ev if executor is None else _ClusterEvaluator(executor, problem, tasks)
+        self.cluster = None if executor is None else _ClusterEvaluator(executor, problem, tasks)
         self.lb, self.ub = _bounds(problem)
         self.sigma_known = None  # [ny] σ of the information when noise="reference"
         if problem.noise == "reference":
@@ -663,8 +681,7 @@ class _Setup:
         x = pick.uniform(self.lb, self.ub, size=(candidates, self.lb.size))
         u = np.concatenate([reference_input(self)[None], aprbs_input(self.problem, x, self.u0)])
         G, ss, _ = self.ev.sens(np.broadcast_to(self.theta_nominal, (u.shape[0], p)), u)
-        sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
-        M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
+        M = self.information(G, ss)
         lost = np.ones(len(names), dtype=bool)
         for Mb in M:
             if not np.all(np.isfinite(Mb)):  # a diverging candidate tells nothing
@@ -710,11 +727,25 @@ class _Setup:
         rms = np.sqrt(ss / self.problem.n_samples)
         return np.maximum(rms / nm.amplitude_ratio, nm.sigma_floor)
 
+    def information(self, G, ss) -> np.ndarray:
+        """Fisher information M = Σ_c G_c / σ_c² [B, r, r] of the rows' Gram matrices."""
+        sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
+        return np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
+
+    def information_rows(self, theta, inputs, rows):
+        """(M, Σ y², envelope deviation) of rows θ [B, p], ``inputs[rows]``: here, or on
+        the cluster's workers (bit for bit the same)."""
+        if self.cluster is not None:
+            return self.cluster.information_rows(theta, inputs, rows)
+        G, ss, dev = self.ev.sens_rows(theta, inputs, rows)
+        return self.information(G, ss), ss, dev
+
     def criteria(self, G, ss, theta) -> np.ndarray:
         """F(M_rel⁻¹) per batch entry, M = Σ_c G_c / σ_c², relative to each θ_j."""
+        return self.criteria_of(self.information(G, ss), theta)
 
-        sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
-        M = np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
+    def criteria_of(self, M, theta) -> np.ndarray:
+        """F(M_rel⁻¹) per batch entry of the information M, relative to each θ_j."""
         p = self.theta_nominal.size
         if M.shape[-1] == p:
             return np.asarray(criterion(M, theta, kind=self.problem.criterion), dtype=float)
@@ -777,8 +808,8 @@ class _Objective:
         s, pr = self.s, self.s.problem
         P, k = U.shape[0], crit_th.shape[0]
         th = np.tile(crit_th, (P, 1))
-        G, ss, dev = s.pop.sens(th, np.repeat(U, k, axis=0))
-        F = s.criteria(G, ss, th).reshape(P, k)
+        M, ss, dev = s.information_rows(th, U, np.repeat(np.arange(P), k))
+        F = s.criteria_of(M, th).reshape(P, k)
         V = s.violation(ss, dev).reshape(P, k)
         minimax = pr.robustness == "minimax"
         agg = np.max if minimax else np.mean
@@ -791,9 +822,9 @@ class _Objective:
             if not n:
                 return np.empty(0)
             # fixed-size calls (one compiled shape whatever the number of particles asked)
-            ss2, dev2 = s.pop.sim(
-                np.tile(con_th, (n, 1)), np.repeat(U[mask], kc, axis=0), chunk=self.sim_chunk
-            )
+            where = s.ev if s.cluster is None else s.cluster
+            rows = np.repeat(np.arange(n), kc)
+            ss2, dev2 = where.sim_rows(np.tile(con_th, (n, 1)), U[mask], rows, chunk=self.sim_chunk)
             Vc = np.concatenate([V[mask], s.violation(ss2, dev2).reshape(n, kc)], axis=1)
             return agg(Vc, axis=1)
 
