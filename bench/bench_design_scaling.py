@@ -7,9 +7,13 @@ the time per iteration, the 2-worker speed-up, the fitted growth (log-log slope 
 per iteration against k, P and T) and, *as a projection* (not a measurement), the time per
 iteration on 32 workers: t_1 / (32 · e), e = t_1 / (2 t_2) the parallel efficiency measured
 at 2 workers, held constant. The baseline of every ratio is the 1-worker run of the same
-process.
+process. ``--payload`` prints instead what one design iteration of the shipped problems
+(sway k 20 × P 40; 6-DOF k 8 × P 30, five channels, 64 envelope draws) sends to the
+workers and gets back [MB, pickled], against one input copy per row and the Gram
+matrices instead of the information.
 
-    python bench/bench_design_scaling.py [--iterations 2] [--model sway|6dof|both] [--json out.json]
+    python bench/bench_design_scaling.py [--iterations 2] [--model sway|6dof|both]
+        [--payload] [--json out.json]
 """
 
 from __future__ import annotations
@@ -17,11 +21,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pickle
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from auv_excite.cli.design import SWARM
 from auv_excite.design.problem import DesignProblem, design
 from auv_excite.design.pso import PenaltySchedule, PSOOptions
+from auv_excite.reproduce.options import FULL
+from auv_excite.reproduce.report import design_problem
 
 
 def per_iteration(problem: DesignProblem, particles: int, iterations: int, client) -> float:
@@ -32,6 +41,48 @@ def per_iteration(problem: DesignProblem, particles: int, iterations: int, clien
     design(problem, pso=warm, rng=0, executor=client.get_executor(), tasks=tasks)  # compile
     r = design(problem, pso=opt, rng=0, executor=client.get_executor(), tasks=tasks)
     return r.wall_time / (iterations + 1)
+
+
+class _Counting(ThreadPoolExecutor):
+    """Runs the tasks here and adds up their pickled arguments and results [bytes]."""
+
+    def __init__(self):
+        super().__init__(1)
+        self.sent = self.received = self.tasks = 0
+        self.rows = self.gram = 0
+
+    def submit(self, fn, *args, **kwargs):
+        future = super().submit(fn, *args, **kwargs)
+        self.sent += len(pickle.dumps((fn, args, kwargs)))
+        self.received += len(pickle.dumps(future.result()))
+        self.tasks += 1
+        _, kind, theta, inputs, _ = args
+        self.rows += theta.shape[0] * inputs[0].nbytes  # one input copy per row
+        if kind == "information":  # ny Gram matrices per row instead of M
+            M, ss, _ = future.result()  # ss [rows, ny]
+            self.gram += M.nbytes * ss.shape[1]
+        return future
+
+
+def payload() -> list[dict]:
+    """Bytes one PSO iteration moves, for the shipped sway and 6-DOF problems."""
+    out = []
+    for name in ("sway-robust", "6dof-robust"):
+        pr = design_problem(name, FULL)
+        particles = SWARM[pr.model, "pso"][0]
+        one = PSOOptions(particles=particles, iterations=0, penalty=PenaltySchedule(10.0))
+        two = PSOOptions(particles=particles, iterations=1, penalty=PenaltySchedule(10.0))
+        counts = []
+        for opt in (one, two):
+            with _Counting() as pool:
+                design(pr, pso=opt, rng=1, executor=pool, tasks=2)
+            counts.append((pool.sent, pool.received, pool.rows, pool.gram, pool.tasks))
+        d = [b - a for a, b in zip(*counts, strict=True)]  # the second evaluation alone
+        out.append(dict(problem=name, k=pr.samples, particles=particles, tasks=d[4],
+                        sent_mb=d[0] / 1e6, received_mb=d[1] / 1e6,
+                        inputs_one_per_row_mb=d[2] / 1e6, gram_matrices_mb=d[3] / 1e6))  # fmt: skip
+        print(json.dumps(out[-1]), flush=True)
+    return out
 
 
 def slope(xs, ts) -> float:
@@ -50,16 +101,24 @@ def main() -> None:
         default="sway",
         help="the sway settings (p = 3), the 6-DOF ones (p = 30) or both",
     )
+    ap.add_argument("--payload", action="store_true",
+                    help="print the bytes one iteration moves and stop")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
+    if a.payload:
+        rows = payload()
+        if a.json:
+            with open(a.json, "w") as fh:
+                json.dump(rows, fh, indent=2)
+        return
     small = dict(rescore_samples=10, check_samples=10)
     settings = []
     if a.model in ("sway", "both"):  # k, particles, horizon grow from (8, 20, 60 s)
         settings += [("sway", k, 20, 60.0) for k in (8, 16, 32, 64)]
         settings += [("sway", 8, 40, 60.0), ("sway", 8, 20, 120.0), ("sway", 8, 20, 300.0)]
     if a.model in ("6dof", "both"):  # the same from (8, 10, 60 s)
-        settings += [("6dof", k, 10, 60.0) for k in (8, 16, 32)]
-        settings += [("6dof", 8, 20, 60.0), ("6dof", 8, 10, 120.0)]
+        settings += [("6dof", k, 10, 60.0) for k in (8, 16, 32, 64)]
+        settings += [("6dof", 8, 20, 60.0), ("6dof", 8, 10, 120.0), ("6dof", 8, 10, 300.0)]
     rows = []
     for workers in (1, 2):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
