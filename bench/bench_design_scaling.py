@@ -10,7 +10,8 @@ at 2 workers, held constant. The baseline of every ratio is the 1-worker run of 
 process. ``--payload`` prints instead what one design iteration of the shipped problems
 (sway k 20 × P 40; 6-DOF k 8 × P 30, five channels, 64 envelope draws) sends to the
 workers and gets back [MB, pickled], against one input copy per row and the Gram
-matrices instead of the information.
+matrices instead of the information, and how many cores one 6-DOF task on one thread keeps
+busy (CPU time over wall time; under ``taskset -c 0`` the same task held to one core).
 
     python bench/bench_design_scaling.py [--iterations 2] [--model sway|6dof|both]
         [--payload] [--json out.json]
@@ -22,12 +23,13 @@ import argparse
 import json
 import os
 import pickle
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from auv_excite.cli.design import SWARM
-from auv_excite.design.problem import DesignProblem, design
+from auv_excite.design.problem import DesignProblem, _Setup, aprbs_input, design
 from auv_excite.design.pso import PenaltySchedule, PSOOptions
 from auv_excite.reproduce.options import FULL
 from auv_excite.reproduce.report import design_problem
@@ -85,6 +87,27 @@ def payload() -> list[dict]:
     return out
 
 
+def task_cores(rows: int = 40, calls: int = 5) -> dict:
+    """CPU time over wall time of one worker's task: ``rows`` 6-DOF criterion rows on one
+    thread, ``calls`` times (after a compiling call). Run it under ``taskset -c 0`` to see
+    the same task held to one core."""
+    pr = DesignProblem(model="6dof", samples=8)
+    s = _Setup(pr, 1)
+    rng = np.random.default_rng(0)
+    th = s.draw(rows, "lhs", rng)
+    x = s.lb + rng.random((rows, s.lb.size)) * (s.ub - s.lb)
+    u = aprbs_input(pr, x, s.u0)
+    s.information_rows(th, u, np.arange(rows))
+    c0, t0 = time.process_time(), time.perf_counter()
+    for _ in range(calls):
+        s.information_rows(th, u, np.arange(rows))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    out = dict(rows=rows, calls=calls, wall_s=wall, cpu_s=cpu, cores_busy=cpu / wall,
+               affinity=len(os.sched_getaffinity(0)))  # fmt: skip
+    print(json.dumps(out), flush=True)
+    return out
+
+
 def slope(xs, ts) -> float:
     """Fitted exponent b of t ∝ x^b (least squares in log-log)."""
     return float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
@@ -102,14 +125,14 @@ def main() -> None:
         help="the sway settings (p = 3), the 6-DOF ones (p = 30) or both",
     )
     ap.add_argument("--payload", action="store_true",
-                    help="print the bytes one iteration moves and stop")  # fmt: skip
+                    help="print what an iteration moves, a task's cores; stop")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
     if a.payload:
-        rows = payload()
+        out = {"payload": payload(), "task_cores": task_cores()}
         if a.json:
             with open(a.json, "w") as fh:
-                json.dump(rows, fh, indent=2)
+                json.dump(out, fh, indent=2)
         return
     small = dict(rescore_samples=10, check_samples=10)
     settings = []
