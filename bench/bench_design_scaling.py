@@ -58,7 +58,7 @@ class _Counting(ThreadPoolExecutor):
         self.sent += len(pickle.dumps((fn, args, kwargs)))
         self.received += len(pickle.dumps(future.result()))
         self.tasks += 1
-        _, kind, theta, inputs, _ = args
+        _, kind, theta, inputs = args[:4]
         self.rows += theta.shape[0] * inputs[0].nbytes  # one input copy per row
         if kind == "information":  # ny Gram matrices per row instead of M
             M, ss, _ = future.result()  # ss [rows, ny]

@@ -175,8 +175,8 @@ class _RecordingPool(ThreadPoolExecutor):
 def test_a_cluster_task_carries_each_particles_input_once():
     # a particle's k criterion rows (and its envelope rows) share one input: a task sends
     # the distinct inputs and every row's index into them, not k copies, gets back each
-    # row's information M [p, p] (not the ny Gram matrices), and the design is the
-    # single-machine one bit for bit
+    # row's information M [p, p] (not the ny Gram matrices) weighted by the client's σ,
+    # and the design is the single-machine one bit for bit
     pr = _short_sway()
     opt = PSOOptions(particles=6, iterations=3, penalty=PenaltySchedule(scale=10.0))
     here = design(pr, pso=opt, rng=5)
@@ -185,8 +185,10 @@ def test_a_cluster_task_carries_each_particles_input_once():
     assert np.array_equal(there.x, here.x)
     assert there.criterion_expected == here.criterion_expected
     kinds = {"information": 0, "sim": 0}
-    for (_problem, kind, theta, inputs, rows), future in pool.calls:
+    known = _Setup(pr, 1).sigma_known  # the reference input's σ, sent with every task
+    for (_problem, kind, theta, inputs, rows, sigma), future in pool.calls:
         kinds[kind] += 1
+        assert np.array_equal(sigma, known)
         if kind == "information":
             assert future.result()[0].shape == (theta.shape[0], 3, 3)  # sway: p = 3
         assert inputs.shape[1:] == (pr.n_samples, 1) and rows.shape == theta.shape[:1]

@@ -520,10 +520,11 @@ class _ClusterEvaluator:
     is the single-machine one bit for bit.
     """
 
-    def __init__(self, executor: Executor, problem: DesignProblem, tasks: int):
+    def __init__(self, executor: Executor, problem: DesignProblem, tasks: int, sigma_known=None):
         self.executor, self.problem = executor, problem
         self.tasks = max(1, int(tasks))
         self.workers = 1
+        self.sigma_known = sigma_known  # the client's, so that workers weight G by it
 
     def _spread(self, kind: str, theta, inputs, rows):
         theta, inputs, rows = np.asarray(theta), np.asarray(inputs), np.asarray(rows)
@@ -533,7 +534,8 @@ class _ClusterEvaluator:
         for i in range(0, b, size):
             used, index = np.unique(rows[i : i + size], return_inverse=True)
             futures.append(self.executor.submit(
-                _worker_rows, self.problem, kind, theta[i : i + size], inputs[used], index
+                _worker_rows, self.problem, kind, theta[i : i + size], inputs[used], index,
+                self.sigma_known,
             ))  # fmt: skip
         parts = [f.result() for f in futures]
         return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
@@ -549,16 +551,19 @@ _WORKER_SETUPS: dict[str, _Setup] = {}
 
 
 def _worker_rows(problem: DesignProblem, kind: str, theta: np.ndarray, inputs: np.ndarray,
-                 rows: np.ndarray):  # fmt: skip
+                 rows: np.ndarray, sigma_known=None):  # fmt: skip
     """On a worker: the statistics of rows θ, ``inputs[rows]`` (``kind`` "information" or
     "sim") on one thread (the cluster's parallelism is one task per worker thread), the
-    kernels built on the first task of a problem and reused by the next ones."""
+    kernels built on the first task of a problem and reused by the next ones. The
+    information is weighted by the client's known σ (``sigma_known``, None when each row's
+    own RMS sets it), not by one the worker computes."""
     key = json.dumps(problem.to_dict(), sort_keys=True)
     if key not in _WORKER_SETUPS:
         _WORKER_SETUPS[key] = _Setup(problem, 1)
     setup = _WORKER_SETUPS[key]
     if kind == "information":
-        return setup.information_rows(theta, inputs, rows)
+        G, ss, dev = setup.ev.sens_rows(theta, inputs, rows)
+        return setup.information(G, ss, sigma_known), ss, dev
     return setup.ev.sim_rows(theta, inputs, rows)
 
 
@@ -651,12 +656,14 @@ class _Setup:
                                           self.states, self.biases)  # fmt: skip
         self.ev = _EVALUATORS[key]
         # the population's evaluations: here, or spread over a cluster's workers
-        self.cluster = None if executor is None else _ClusterEvaluator(executor, problem, tasks)
         self.lb, self.ub = _bounds(problem)
         self.sigma_known = None  # [ny] σ of the information when noise="reference"
         if problem.noise == "reference":
             ss, _ = self.ev.sim(self.theta_nominal[None], reference_input(self)[None])
             self.sigma_known = self.sigma(ss)[0]
+        self.cluster = None
+        if executor is not None:
+            self.cluster = _ClusterEvaluator(executor, problem, tasks, self.sigma_known)
 
     def check_nuisances(self, candidates: int = 3) -> None:
         """Refuse nuisances that no input of this problem can separate.
@@ -727,9 +734,11 @@ class _Setup:
         rms = np.sqrt(ss / self.problem.n_samples)
         return np.maximum(rms / nm.amplitude_ratio, nm.sigma_floor)
 
-    def information(self, G, ss) -> np.ndarray:
-        """Fisher information M = Σ_c G_c / σ_c² [B, r, r] of the rows' Gram matrices."""
-        sig = self.sigma(ss) if self.sigma_known is None else self.sigma_known[None]
+    def information(self, G, ss, sigma_known=None) -> np.ndarray:
+        """Fisher information M = Σ_c G_c / σ_c² [B, r, r] of the rows' Gram matrices, σ
+        the known one (``sigma_known``, default this problem's) or each row's own RMS."""
+        known = self.sigma_known if sigma_known is None else sigma_known
+        sig = self.sigma(ss) if known is None else known[None]
         return np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
 
     def information_rows(self, theta, inputs, rows):
