@@ -172,25 +172,32 @@ class _RecordingPool(ThreadPoolExecutor):
         return future
 
 
-def test_a_cluster_task_carries_each_particles_input_once():
+@pytest.mark.parametrize(
+    "extra", [{}, {"noise": "own"}, {"nuisance_biases": ("v", "vdot")}],
+    ids=["known-noise", "own-noise", "offsets-marginalised"],
+)  # fmt: skip
+def test_a_cluster_task_carries_each_particles_input_once(extra):
     # a particle's k criterion rows (and its envelope rows) share one input: a task sends
     # the distinct inputs and every row's index into them, not k copies, gets back each
-    # row's information M [p, p] (not the ny Gram matrices) weighted by the client's σ,
-    # and the design is the single-machine one bit for bit
-    pr = _short_sway()
+    # row's information M (not the ny Gram matrices; nuisance rows and columns included,
+    # marginalised on the client) weighted by the client's σ, and the design is the
+    # single-machine one bit for bit
+    pr = _short_sway(**extra)
     opt = PSOOptions(particles=6, iterations=3, penalty=PenaltySchedule(scale=10.0))
     here = design(pr, pso=opt, rng=5)
     with _RecordingPool() as pool:
         there = design(pr, pso=opt, rng=5, executor=pool, tasks=2)
     assert np.array_equal(there.x, here.x)
+    assert np.array_equal(there.pso.history.best_fun, here.pso.history.best_fun)
     assert there.criterion_expected == here.criterion_expected
     kinds = {"information": 0, "sim": 0}
-    known = _Setup(pr, 1).sigma_known  # the reference input's σ, sent with every task
+    known = _Setup(pr, 1).sigma_known  # the reference input's σ, or None: each row's own
+    r = 3 + len(pr.nuisance_biases)  # sway: p = 3, and the offsets
     for (_problem, kind, theta, inputs, rows, sigma), future in pool.calls:
         kinds[kind] += 1
-        assert np.array_equal(sigma, known)
+        assert (sigma is None) if known is None else np.array_equal(sigma, known)
         if kind == "information":
-            assert future.result()[0].shape == (theta.shape[0], 3, 3)  # sway: p = 3
+            assert future.result()[0].shape == (theta.shape[0], r, r)
         assert inputs.shape[1:] == (pr.n_samples, 1) and rows.shape == theta.shape[:1]
         assert np.array_equal(np.unique(rows), np.arange(inputs.shape[0]))  # each one used
         # rows per input: the k samples, or the box's 8 corners and the extra draws

@@ -512,12 +512,13 @@ class _ClusterEvaluator:
     The batch is cut into ``tasks`` contiguous pieces; each task carries the problem (its
     settings, a few hundred bytes), its rows' prior samples θ [c, p], the distinct inputs
     its rows use (u [n, N, m]: a particle's k rows share one) and each row's index into
-    them, and returns the rows' statistics, computed on the worker by the same kernels on
-    one thread (built once per worker process, :func:`_worker_rows`): for the criterion
-    rows the Fisher information M [c, r, r] (the Gram matrices weighted by 1/σ_c², as
-    :meth:`_Setup.information`; ny times smaller than the Gram matrices), Σ y² and the
-    envelope deviation. A row's numbers do not depend on the batch it is in, so the result
-    is the single-machine one bit for bit.
+    them, and returns the rows' statistics, computed on the worker by the same kernels from
+    one calling thread (no :func:`~auv_excite.models.simulation.call_split` threads; built
+    once per worker process, :func:`_worker_rows`): for the criterion rows the Fisher
+    information M [c, r, r] (the Gram matrices weighted by 1/σ_c², as
+    :meth:`_Setup.information`, nuisances not yet marginalised; ny times smaller than the
+    Gram matrices), Σ y² and the envelope deviation. A row's numbers do not depend on the
+    batch it is in, so the result is the single-machine one bit for bit.
     """
 
     def __init__(self, executor: Executor, problem: DesignProblem, tasks: int, sigma_known=None):
@@ -553,14 +554,17 @@ _WORKER_SETUPS: dict[str, _Setup] = {}
 def _worker_rows(problem: DesignProblem, kind: str, theta: np.ndarray, inputs: np.ndarray,
                  rows: np.ndarray, sigma_known=None):  # fmt: skip
     """On a worker: the statistics of rows θ, ``inputs[rows]`` (``kind`` "information" or
-    "sim") on one thread (the cluster's parallelism is one task per worker thread), the
-    kernels built on the first task of a problem and reused by the next ones. The
-    information is weighted by the client's known σ (``sigma_known``, None when each row's
-    own RMS sets it), not by one the worker computes."""
+    "sim") from one calling thread (the cluster's parallelism is one task per worker
+    thread), the kernels built on the first task of a problem and reused by the next ones.
+    The information is weighted by the client's known σ (``sigma_known``; None when the
+    problem's noise is each row's own RMS), not by one the worker computes."""
     key = json.dumps(problem.to_dict(), sort_keys=True)
     if key not in _WORKER_SETUPS:
         _WORKER_SETUPS[key] = _Setup(problem, 1)
     setup = _WORKER_SETUPS[key]
+    if (sigma_known is None) != (setup.sigma_known is None):
+        raise DesignError("a design task's known sigma does not match its problem's noise "
+                          f"{problem.noise!r}: the client and the worker disagree")  # fmt: skip
     if kind == "information":
         G, ss, dev = setup.ev.sens_rows(theta, inputs, rows)
         return setup.information(G, ss, sigma_known), ss, dev
@@ -749,6 +753,11 @@ class _Setup:
         G, ss, dev = self.ev.sens_rows(theta, inputs, rows)
         return self.information(G, ss), ss, dev
 
+    def sim_rows(self, theta, inputs, rows, chunk: int | None = None):
+        """(Σ y², envelope deviation) of rows θ, ``inputs[rows]``: here, or on the cluster."""
+        where = self.ev if self.cluster is None else self.cluster
+        return where.sim_rows(theta, inputs, rows, chunk=chunk)
+
     def criteria(self, G, ss, theta) -> np.ndarray:
         """F(M_rel⁻¹) per batch entry, M = Σ_c G_c / σ_c², relative to each θ_j."""
         return self.criteria_of(self.information(G, ss), theta)
@@ -831,9 +840,8 @@ class _Objective:
             if not n:
                 return np.empty(0)
             # fixed-size calls (one compiled shape whatever the number of particles asked)
-            where = s.ev if s.cluster is None else s.cluster
             rows = np.repeat(np.arange(n), kc)
-            ss2, dev2 = where.sim_rows(np.tile(con_th, (n, 1)), U[mask], rows, chunk=self.sim_chunk)
+            ss2, dev2 = s.sim_rows(np.tile(con_th, (n, 1)), U[mask], rows, chunk=self.sim_chunk)
             Vc = np.concatenate([V[mask], s.violation(ss2, dev2).reshape(n, kc)], axis=1)
             return agg(Vc, axis=1)
 
