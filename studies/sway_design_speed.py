@@ -3,7 +3,7 @@
     .venv/bin/python studies/sway_design_speed.py [--seeds 5] [--draws 1000]
         [--budgets 50,100,150,200] [--figure docs/figures/sway_design_speed.png]
 
-The shipped robust sway design (k = 20, 40 particles × 200 iterations, seed 0) sets the
+The shipped robust sway design (k = 20, 40 particles × 200 iterations, seed 1) sets the
 bar of ``bench/bench_design.py``'s hybrid row: a method that takes ≤ 3 s should end within
 0.5 % of its expected criterion. Per seed, this designs the same problem by
 
@@ -13,16 +13,17 @@ bar of ``bench/bench_design.py``'s hybrid row: a method that takes ≤ 3 s shoul
 - the hybrid at ``auv-excite design --method hybrid``'s default budget (20 × 30, then up
   to 3 rounds × 40 L-BFGS-B iterations);
 - a CMA-ES (Hansen's (μ/μ_w, λ)-CMA-ES with 40 candidates per generation, Deb's
-  feasibility ranking, the box by clipping; a reference implementation in this file, not
-  part of the package) on the designer's exact objective, with as many evaluations as the
-  PSO at 100 and 200 iterations;
+  feasibility ranking, the box by clipping with a penalty or by mirroring; a reference
+  implementation in this file, not part of the package) on the designer's exact objective,
+  with the PSO's lazy envelope check and as many evaluations as the PSO at 100 and 200
+  iterations;
 
 and scores every design on one common set of ``--draws`` prior draws (``score_input``:
 the designer's known R, A-optimal on the relative parameters), with the 1000-draw measured
 envelope check. Prints a table (wall time [s], expected criterion, its change against the
 shipped design and against the same seed's 40 × 200 PSO [%], envelope kept) and draws the
 criterion against the wall time. Wall times depend on what else the machine runs; the
-evaluation counts do not. About 4 min for 5 seeds on the 2-core machine.
+evaluation counts do not. About 6 min for 5 seeds on the 2-core machine.
 """
 
 from __future__ import annotations
@@ -58,12 +59,16 @@ SCORE_SEED = 20261217  # the common prior draws every design is scored on
 
 
 def cma_es(fun, lb, ub, candidates: int, generations: int, rng: np.random.Generator,
-           sigma0: float = 0.3):  # fmt: skip
+           sigma0: float = 0.3, boundary: str = "clip"):  # fmt: skip
     """Minimise ``fun(X [λ, d]) -> (F [λ], V [λ])`` in the box [lb, ub] by CMA-ES
     (Hansen 2016, "The CMA Evolution Strategy: A Tutorial", default weights and rates) in
-    coordinates scaled to [0, 1]; candidates are clipped into the box (the distance outside
-    is added to their rank key) and ranked by Deb's rules (feasible by F, then by V).
-    Returns the best feasible point seen (its F) and the number of evaluations."""
+    coordinates scaled to [0, 1]. A candidate outside the box is evaluated at its nearest
+    point in the box (``boundary="clip"``, as the PSO keeps its particles, with 1e3 × the
+    squared distance added to its rank key, Hansen's repair-and-penalise)
+    or at its mirror image inside (``"mirror"``, period 2 in each coordinate); the update
+    uses the samples as drawn, and candidates are ranked by Deb's rules (feasible by F,
+    then by V). Returns the best feasible point evaluated, its F and the number of
+    evaluations."""
     n, span = lb.size, ub - lb
     mu = candidates // 2
     w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
@@ -82,13 +87,18 @@ def cma_es(fun, lb, ub, candidates: int, generations: int, rng: np.random.Genera
     for g in range(generations):
         y = rng.standard_normal((candidates, n)) @ (B * D).T
         xs = m + sigma * y
-        xc = np.clip(xs, 0.0, 1.0)
+        if boundary == "clip":
+            xc = np.clip(xs, 0.0, 1.0)
+        else:
+            xc = np.mod(xs, 2.0)
+            xc = np.where(xc > 1.0, 2.0 - xc, xc)  # the mirror image in [0, 1]
         F, V = fun(lb + xc * span)
-        outside = np.sum((xs - xc) ** 2, axis=1)
-        key = np.where(V > 0, 1e6 + V, F) + 1e3 * outside
-        order = np.argsort(key, kind="stable")
-        i = order[0]
-        if V[i] <= 0 and F[i] < best_f:
+        outside = 1e3 * np.sum((xs - xc) ** 2, axis=1) if boundary == "clip" else 0.0
+        # feasible by F, then infeasible by V (1e6 above any F), each + the box penalty
+        order = np.argsort(np.where(V > 0, 1e6 + V, F) + outside, kind="stable")
+        ok = np.flatnonzero(V <= 0)  # the best evaluated point, penalty or not
+        if ok.size and F[ok].min() < best_f:
+            i = ok[np.argmin(F[ok])]
             best_f, best_x = float(F[i]), lb + xc[i] * span
         ysel = y[order[:mu]]
         yw = w @ ysel
@@ -103,24 +113,32 @@ def cma_es(fun, lb, ub, candidates: int, generations: int, rng: np.random.Genera
         C = np.triu(C) + np.triu(C, 1).T
         d2, B = np.linalg.eigh(C)
         D = np.sqrt(np.maximum(d2, 1e-20))
+    if best_x is None:
+        raise RuntimeError(f"CMA-ES found no feasible point in {generations} generations")
     return best_x, best_f, candidates * generations
 
 
-def cma_design(problem: DesignProblem, generations: int, seed: int):
+def cma_design(problem: DesignProblem, generations: int, seed: int, boundary: str):
     """The CMA-ES on ``design``'s objective (same reference cost, samples and violation)."""
     setup = _Setup(problem, 2)
     objective = _Objective(setup, seed, _reference_cost(setup))
 
     def fun(X):
-        F, V = objective(X, 0)
-        if isinstance(V, LazyViolation):
-            V = V.complete(np.ones(len(F), dtype=bool))
-        return np.asarray(F), np.asarray(V)
+        # the PSO's lazy check: a positive lower bound already proves a point infeasible
+        # (it is ranked by the bound); the others' envelope draws are simulated
+        F, lazy = objective(X, 0)
+        if not isinstance(lazy, LazyViolation):
+            return np.asarray(F), np.asarray(lazy)
+        V = np.array(lazy.lower, dtype=float)
+        ask = V <= 0
+        if ask.any():
+            V[ask] = lazy.complete(ask)
+        return np.asarray(F), V
 
     fun(np.tile(setup.lb, (PARTICLES, 1)))  # compile outside the timing, as design's warm-up
     t0 = time.perf_counter()
     x, _, nfev = cma_es(fun, setup.lb, setup.ub, PARTICLES, generations,
-                        np.random.default_rng([seed, 7]))  # fmt: skip
+                        np.random.default_rng([seed, 7]), boundary=boundary)  # fmt: skip
     wall = time.perf_counter() - t0
     u = aprbs_input(problem, x, setup.u0)
     sat = constraint_satisfaction(setup, u, problem.check_samples, np.random.default_rng([seed, 3]))
@@ -157,9 +175,10 @@ def run(a) -> tuple[float, list[dict]]:
         r = design(problem, pso=opt, rng=seed, method="hybrid", refine=RefineOptions())
         add(seed, "hybrid 20x30 + L-BFGS-B", r.u, r.wall_time, r.pso.nfev,
             r.constraint_satisfaction)  # fmt: skip
-        for gens in (100, 200):
-            u, wall, nfev, sat = cma_design(problem, gens, seed)
-            add(seed, f"cma-es 40x{gens}", u, wall, nfev, sat)
+        for boundary in ("clip", "mirror"):
+            for gens in (100, 200):
+                u, wall, nfev, sat = cma_design(problem, gens, seed, boundary)
+                add(seed, f"cma-es {boundary} 40x{gens}", u, wall, nfev, sat)
     return shipped, rows
 
 
