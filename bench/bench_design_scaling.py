@@ -9,8 +9,8 @@ iteration on 32 workers: t_1 / (32 · e), e = t_1 / (2 t_2) the parallel efficie
 at 2 workers, held constant. The baseline of every ratio is the 1-worker run of the same
 process. ``--payload`` prints instead what one design iteration of the shipped problems
 (sway k 20 × P 40; 6-DOF k 8 × P 30, five channels, 64 envelope draws) sends to the
-workers and gets back [MB, pickled], against one input copy per row and the Gram
-matrices instead of the information, and how many cores one 6-DOF task on one thread keeps
+workers and gets back [MB, pickled], against one input copy per row and the rows' Gram
+matrices, and how many cores one 6-DOF task on one thread keeps
 busy (CPU time over wall time; under ``taskset -c 0`` the same task held to one core).
 
     python bench/bench_design_scaling.py [--iterations 2] [--model sway|6dof|both]
@@ -46,23 +46,27 @@ def per_iteration(problem: DesignProblem, particles: int, iterations: int, clien
 
 
 class _Counting(ThreadPoolExecutor):
-    """Runs the tasks here and adds up their pickled arguments and results [bytes]."""
+    """Runs the tasks here and adds up their pickled arguments and results [bytes], and
+    what one input copy per row and the rows' ny Gram matrices would have been."""
 
-    def __init__(self):
+    def __init__(self, problem: DesignProblem):
         super().__init__(1)
         self.sent = self.received = self.tasks = 0
         self.rows = self.gram = 0
+        s = _Setup(problem, 1)
+        self.input_bytes = problem.n_samples * len(problem.channels) * 8
+        r = s.theta_nominal.size + len(problem.nuisance_biases) + len(problem.nuisance_states)
+        self.gram_bytes = s.model.n_outputs * r * r * 8
 
     def submit(self, fn, *args, **kwargs):
         future = super().submit(fn, *args, **kwargs)
         self.sent += len(pickle.dumps((fn, args, kwargs)))
         self.received += len(pickle.dumps(future.result()))
         self.tasks += 1
-        _, kind, theta, inputs = args[:4]
-        self.rows += theta.shape[0] * inputs[0].nbytes  # one input copy per row
-        if kind == "information":  # ny Gram matrices per row instead of M
-            M, ss, _ = future.result()  # ss [rows, ny]
-            self.gram += M.nbytes * ss.shape[1]
+        kind, rows = args[1], args[2][1].size  # theta as (samples, index)
+        self.rows += rows * self.input_bytes  # one input copy per row
+        if kind == "criteria":  # ny Gram matrices per row instead of F
+            self.gram += rows * self.gram_bytes
         return future
 
 
@@ -76,7 +80,7 @@ def payload() -> list[dict]:
         two = PSOOptions(particles=particles, iterations=1, penalty=PenaltySchedule(10.0))
         counts = []
         for opt in (one, two):
-            with _Counting() as pool:
+            with _Counting(pr) as pool:
                 design(pr, pso=opt, rng=1, executor=pool, tasks=2)
             counts.append((pool.sent, pool.received, pool.rows, pool.gram, pool.tasks))
         d = [b - a for a, b in zip(*counts, strict=True)]  # the second evaluation alone
@@ -97,10 +101,10 @@ def task_cores(rows: int = 40, calls: int = 5) -> dict:
     th = s.draw(rows, "lhs", rng)
     x = s.lb + rng.random((rows, s.lb.size)) * (s.ub - s.lb)
     u = aprbs_input(pr, x, s.u0)
-    s.information_rows(th, u, np.arange(rows))
+    s.criteria_rows(th, u, np.arange(rows))
     c0, t0 = time.process_time(), time.perf_counter()
     for _ in range(calls):
-        s.information_rows(th, u, np.arange(rows))
+        s.criteria_rows(th, u, np.arange(rows))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     out = dict(rows=rows, calls=calls, wall_s=wall, cpu_s=cpu, cores_busy=cpu / wall,
                affinity=len(os.sched_getaffinity(0)))  # fmt: skip

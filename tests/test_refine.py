@@ -178,10 +178,11 @@ class _RecordingPool(ThreadPoolExecutor):
 )  # fmt: skip
 def test_a_cluster_task_carries_each_particles_input_once(extra):
     # a particle's k criterion rows (and its envelope rows) share one input: a task sends
-    # the distinct inputs and every row's index into them, not k copies, gets back each
-    # row's information M (not the ny Gram matrices; nuisance rows and columns included,
-    # marginalised on the client) weighted by the client's σ, and the design is the
-    # single-machine one bit for bit
+    # the swarm positions its rows' inputs are made from, once each, and every row's index
+    # into them, not k copies of the sampled input (and the prior samples once each); it
+    # gets back each row's criterion (from the information weighted by the client's σ,
+    # nuisances marginalised on the worker), not the ny Gram matrices, and the design is
+    # the single-machine one bit for bit
     pr = _short_sway(**extra)
     opt = PSOOptions(particles=6, iterations=3, penalty=PenaltySchedule(scale=10.0))
     here = design(pr, pso=opt, rng=5)
@@ -190,20 +191,23 @@ def test_a_cluster_task_carries_each_particles_input_once(extra):
     assert np.array_equal(there.x, here.x)
     assert np.array_equal(there.pso.history.best_fun, here.pso.history.best_fun)
     assert there.criterion_expected == here.criterion_expected
-    kinds = {"information": 0, "sim": 0}
-    known = _Setup(pr, 1).sigma_known  # the reference input's σ, or None: each row's own
-    r = 3 + len(pr.nuisance_biases)  # sway: p = 3, and the offsets
-    for (_problem, kind, theta, inputs, rows, sigma), future in pool.calls:
+    kinds = {"criteria": 0, "sim": 0}
+    s = _Setup(pr, 1)
+    known = s.sigma_known  # the reference input's σ, or None: each row's own
+    for (_problem, kind, (samples, which), positions, rows, sigma, made), future in pool.calls:
         kinds[kind] += 1
+        theta = samples[which]  # the distinct prior samples, once each, and an index
+        assert len(np.unique(samples, axis=0)) == len(samples) <= pr.samples + 8 + 4
+        assert made and positions.shape[1:] == s.lb.shape  # positions, not inputs
         assert (sigma is None) if known is None else np.array_equal(sigma, known)
-        if kind == "information":
-            assert future.result()[0].shape == (theta.shape[0], r, r)
-        assert inputs.shape[1:] == (pr.n_samples, 1) and rows.shape == theta.shape[:1]
-        assert np.array_equal(np.unique(rows), np.arange(inputs.shape[0]))  # each one used
+        if kind == "criteria":
+            assert future.result()[0].shape == theta.shape[:1]  # one number per row
+        assert rows.shape == theta.shape[:1]
+        assert np.array_equal(np.unique(rows), np.arange(positions.shape[0]))  # each used
         # rows per input: the k samples, or the box's 8 corners and the extra draws
-        per_input = pr.samples if kind == "information" else 8 + pr.constraint_samples
-        assert inputs.shape[0] <= -(-theta.shape[0] // per_input) + 1
-    assert kinds["information"] >= 2 * (opt.iterations + 1) and kinds["sim"] >= 1
+        per_input = pr.samples if kind == "criteria" else 8 + pr.constraint_samples
+        assert positions.shape[0] <= -(-theta.shape[0] // per_input) + 1
+    assert kinds["criteria"] >= 2 * (opt.iterations + 1) and kinds["sim"] >= 1
 
 
 def test_threads_of_the_refinement_give_the_same_sums():

@@ -510,15 +510,17 @@ class _ClusterEvaluator:
     """The population's rows spread over an executor's workers.
 
     The batch is cut into ``tasks`` contiguous pieces; each task carries the problem (its
-    settings, a few hundred bytes), its rows' prior samples θ [c, p], the distinct inputs
-    its rows use (u [n, N, m]: a particle's k rows share one) and each row's index into
-    them, and returns the rows' statistics, computed on the worker by the same kernels from
-    one calling thread (no :func:`~auv_excite.models.simulation.call_split` threads; built
-    once per worker process, :func:`_worker_rows`): for the criterion rows the Fisher
-    information M [c, r, r] (the Gram matrices weighted by 1/σ_c², as
-    :meth:`_Setup.information`, nuisances not yet marginalised; ny times smaller than the
-    Gram matrices), Σ y² and the envelope deviation. A row's numbers do not depend on the
-    batch it is in, so the result is the single-machine one bit for bit.
+    settings, a few hundred bytes), the distinct prior samples its rows use with each row's
+    index into them (θ [c, p] is a few samples tiled), and what the distinct inputs its
+    rows use are made from (a particle's k rows share one) with each row's index into
+    them: the swarm's positions x [n, d], from which the worker builds the inputs by
+    :func:`aprbs_input`, or the sampled inputs u [n, N, m] themselves. It returns
+    the rows' statistics, computed on the worker by the same code from one calling thread
+    (no :func:`~auv_excite.models.simulation.call_split` threads; kernels built once per
+    worker process, :func:`_worker_rows`): for the criterion rows the criterion F of each
+    row (:meth:`_Setup.criteria_of` of the information weighted by the client's σ, the
+    nuisances marginalised there), Σ y² and the envelope deviation. A row's numbers do not
+    depend on the batch it is in, so the result is the single-machine one bit for bit.
     """
 
     def __init__(self, executor: Executor, problem: DesignProblem, tasks: int, sigma_known=None):
@@ -527,37 +529,43 @@ class _ClusterEvaluator:
         self.workers = 1
         self.sigma_known = sigma_known  # the client's, so that workers weight G by it
 
-    def _spread(self, kind: str, theta, inputs, rows):
-        theta, inputs, rows = np.asarray(theta), np.asarray(inputs), np.asarray(rows)
+    def _spread(self, kind: str, theta, inputs, rows, positions=None):
+        theta, rows = np.asarray(theta), np.asarray(rows)
+        made_of = np.asarray(inputs if positions is None else positions)
         b = theta.shape[0]
         size = -(-b // self.tasks)
         futures = []
         for i in range(0, b, size):
             used, index = np.unique(rows[i : i + size], return_inverse=True)
+            # the rows' θ are a few prior samples tiled: each sent once, with an index
+            samples, which = np.unique(theta[i : i + size], axis=0, return_inverse=True)
             futures.append(self.executor.submit(
-                _worker_rows, self.problem, kind, theta[i : i + size], inputs[used], index,
-                self.sigma_known,
+                _worker_rows, self.problem, kind, (samples, which.reshape(-1)),
+                made_of[used], index, self.sigma_known, positions is not None,
             ))  # fmt: skip
         parts = [f.result() for f in futures]
         return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
 
-    def information_rows(self, theta, inputs, rows):
-        return self._spread("information", theta, inputs, rows)
+    def criteria_rows(self, theta, inputs, rows, positions=None):
+        return self._spread("criteria", theta, inputs, rows, positions)
 
-    def sim_rows(self, theta, inputs, rows, chunk: int | None = None):
-        return self._spread("sim", theta, inputs, rows)
+    def sim_rows(self, theta, inputs, rows, chunk: int | None = None, positions=None):
+        return self._spread("sim", theta, inputs, rows, positions)
 
 
 _WORKER_SETUPS: dict[str, _Setup] = {}
 
 
-def _worker_rows(problem: DesignProblem, kind: str, theta: np.ndarray, inputs: np.ndarray,
-                 rows: np.ndarray, sigma_known=None):  # fmt: skip
-    """On a worker: the statistics of rows θ, ``inputs[rows]`` (``kind`` "information" or
-    "sim") from one calling thread (the cluster's parallelism is one task per worker
+def _worker_rows(problem: DesignProblem, kind: str, theta, inputs: np.ndarray,
+                 rows: np.ndarray, sigma_known=None, positions: bool = False):  # fmt: skip
+    """On a worker: the statistics of rows θ, ``inputs[rows]`` (``kind`` "criteria" or
+    "sim"; ``theta`` [c, p], or (samples [s, p], index [c]) for ``samples[index]``) from
+    one calling thread (the cluster's parallelism is one task per worker
     thread), the kernels built on the first task of a problem and reused by the next ones.
-    The information is weighted by the client's known σ (``sigma_known``; None when the
-    problem's noise is each row's own RMS), not by one the worker computes."""
+    With ``positions`` the ``inputs`` are the swarm's positions, made into inputs here by
+    :func:`aprbs_input`. The information is weighted by the client's known σ
+    (``sigma_known``; None when the problem's noise is each row's own RMS), not by one the
+    worker computes."""
     key = json.dumps(problem.to_dict(), sort_keys=True)
     if key not in _WORKER_SETUPS:
         _WORKER_SETUPS[key] = _Setup(problem, 1)
@@ -565,9 +573,14 @@ def _worker_rows(problem: DesignProblem, kind: str, theta: np.ndarray, inputs: n
     if (sigma_known is None) != (setup.sigma_known is None):
         raise DesignError("a design task's known sigma does not match its problem's noise "
                           f"{problem.noise!r}: the client and the worker disagree")  # fmt: skip
-    if kind == "information":
+    if isinstance(theta, tuple):
+        samples, which = theta
+        theta = samples[which]
+    if positions:
+        inputs = aprbs_input(problem, inputs, setup.u0)
+    if kind == "criteria":
         G, ss, dev = setup.ev.sens_rows(theta, inputs, rows)
-        return setup.information(G, ss, sigma_known), ss, dev
+        return setup.criteria_of(setup.information(G, ss, sigma_known), theta), ss, dev
     return setup.ev.sim_rows(theta, inputs, rows)
 
 
@@ -745,18 +758,21 @@ class _Setup:
         sig = self.sigma(ss) if known is None else known[None]
         return np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
 
-    def information_rows(self, theta, inputs, rows):
-        """(M, Σ y², envelope deviation) of rows θ [B, p], ``inputs[rows]``: here, or on
-        the cluster's workers (bit for bit the same)."""
+    def criteria_rows(self, theta, inputs, rows, positions=None):
+        """(F, Σ y², envelope deviation) of rows θ [B, p], ``inputs[rows]``: here, or on
+        the cluster's workers (bit for bit the same), which get the ``positions`` the
+        inputs were made from instead of the inputs where they are given."""
         if self.cluster is not None:
-            return self.cluster.information_rows(theta, inputs, rows)
+            return self.cluster.criteria_rows(theta, inputs, rows, positions)
         G, ss, dev = self.ev.sens_rows(theta, inputs, rows)
-        return self.information(G, ss), ss, dev
+        return self.criteria_of(self.information(G, ss), theta), ss, dev
 
-    def sim_rows(self, theta, inputs, rows, chunk: int | None = None):
-        """(Σ y², envelope deviation) of rows θ, ``inputs[rows]``: here, or on the cluster."""
-        where = self.ev if self.cluster is None else self.cluster
-        return where.sim_rows(theta, inputs, rows, chunk=chunk)
+    def sim_rows(self, theta, inputs, rows, chunk: int | None = None, positions=None):
+        """(Σ y², envelope deviation) of rows θ, ``inputs[rows]``: here, or on the cluster
+        (see :meth:`criteria_rows`)."""
+        if self.cluster is not None:
+            return self.cluster.sim_rows(theta, inputs, rows, positions=positions)
+        return self.ev.sim_rows(theta, inputs, rows, chunk=chunk)
 
     def criteria(self, G, ss, theta) -> np.ndarray:
         """F(M_rel⁻¹) per batch entry, M = Σ_c G_c / σ_c², relative to each θ_j."""
@@ -814,8 +830,11 @@ class _Objective:
         extra = s.draw(pr.constraint_samples, "random", rng) if pr.constraint_samples else crit[:0]
         return crit, np.concatenate([s.corners(), extra])
 
-    def raw(self, U: np.ndarray, crit_th: np.ndarray, con_th: np.ndarray, lazy: bool = False):
-        """Per-particle aggregated criterion and violation (raw, unnormalised).
+    def raw(self, U: np.ndarray, crit_th: np.ndarray, con_th: np.ndarray, lazy: bool = False,
+            X: np.ndarray | None = None):  # fmt: skip
+        """Per-particle aggregated criterion and violation (raw, unnormalised) of the inputs
+        U [P, N, m] (made from the positions ``X`` [P, d], where given: a cluster's workers
+        get those instead of U).
 
         With ``lazy`` the violation is a :class:`~auv_excite.design.pso.LazyViolation`: bounded
         from below by the criterion samples (whose trajectories the sensitivity pass has
@@ -826,8 +845,8 @@ class _Objective:
         s, pr = self.s, self.s.problem
         P, k = U.shape[0], crit_th.shape[0]
         th = np.tile(crit_th, (P, 1))
-        M, ss, dev = s.information_rows(th, U, np.repeat(np.arange(P), k))
-        F = s.criteria_of(M, th).reshape(P, k)
+        F, ss, dev = s.criteria_rows(th, U, np.repeat(np.arange(P), k), positions=X)
+        F = F.reshape(P, k)
         V = s.violation(ss, dev).reshape(P, k)
         minimax = pr.robustness == "minimax"
         agg = np.max if minimax else np.mean
@@ -841,7 +860,8 @@ class _Objective:
                 return np.empty(0)
             # fixed-size calls (one compiled shape whatever the number of particles asked)
             rows = np.repeat(np.arange(n), kc)
-            ss2, dev2 = s.sim_rows(np.tile(con_th, (n, 1)), U[mask], rows, chunk=self.sim_chunk)
+            ss2, dev2 = s.sim_rows(np.tile(con_th, (n, 1)), U[mask], rows, chunk=self.sim_chunk,
+                                   positions=None if X is None else X[mask])  # fmt: skip
             Vc = np.concatenate([V[mask], s.violation(ss2, dev2).reshape(n, kc)], axis=1)
             return agg(Vc, axis=1)
 
@@ -859,7 +879,8 @@ class _Objective:
 
     def __call__(self, X: np.ndarray, iteration: int):
         crit_th, con_th = self.fixed if self.fixed is not None else self._samples(iteration)
-        F, V = self.raw(aprbs_input(self.s.problem, X, self.s.u0), crit_th, con_th, lazy=True)
+        U = aprbs_input(self.s.problem, X, self.s.u0)
+        F, V = self.raw(U, crit_th, con_th, lazy=True, X=X)
         return self.normalise(F), V
 
 
@@ -1241,7 +1262,8 @@ def _refine(setup, objective, res: PSOResult, options: RefineOptions, pso: PSOOp
         return np.concatenate(cs)
 
     def score(cs):
-        F, V = objective.raw(aprbs_input(pr, position(cs)[None], setup.u0), crit_th, con_th)
+        x = position(cs)[None]
+        F, V = objective.raw(aprbs_input(pr, x, setup.u0), crit_th, con_th, X=x)
         return float(objective.normalise(F)[0]), float(V[0])
 
     smooth = _smooth_objective(setup, objective.ref, options)
