@@ -559,10 +559,10 @@ _WORKER_SETUPS: dict[str, _Setup] = {}
 def _worker_rows(problem: DesignProblem, kind: str, theta, inputs: np.ndarray,
                  rows: np.ndarray, sigma_known=None, positions: bool = False):  # fmt: skip
     """On a worker: the statistics of rows θ, ``inputs[rows]`` (``kind`` "criteria" or
-    "sim"; ``theta`` [c, p], or (samples [s, p], index [c]) for ``samples[index]``) from
-    one calling thread (the cluster's parallelism is one task per worker
-    thread), the kernels built on the first task of a problem and reused by the next ones.
-    With ``positions`` the ``inputs`` are the swarm's positions, made into inputs here by
+    "sim"; ``theta`` [c, p], or (samples [s, p], index [c]) for ``samples[index]``), from
+    one calling thread (the cluster's parallelism is one task per worker thread), with the
+    kernels built on the first task of a problem and reused by the next ones. With
+    ``positions`` the ``inputs`` are the swarm's positions, made into inputs here by
     :func:`aprbs_input`. The information is weighted by the client's known σ
     (``sigma_known``; None when the problem's noise is each row's own RMS), not by one the
     worker computes."""
@@ -672,13 +672,12 @@ class _Setup:
             _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers,
                                           self.states, self.biases)  # fmt: skip
         self.ev = _EVALUATORS[key]
-        # the population's evaluations: here, or spread over a cluster's workers
         self.lb, self.ub = _bounds(problem)
         self.sigma_known = None  # [ny] σ of the information when noise="reference"
         if problem.noise == "reference":
             ss, _ = self.ev.sim(self.theta_nominal[None], reference_input(self)[None])
             self.sigma_known = self.sigma(ss)[0]
-        self.cluster = None
+        self.cluster = None  # the population's evaluations: here, or on a cluster's workers
         if executor is not None:
             self.cluster = _ClusterEvaluator(executor, problem, tasks, self.sigma_known)
 
