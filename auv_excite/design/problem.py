@@ -412,8 +412,13 @@ def _levels(spec: ChannelSpec, a: np.ndarray) -> np.ndarray:
 
 
 def aprbs_input(problem: DesignProblem, x: np.ndarray, u0: np.ndarray) -> np.ndarray:
-    """Sampled inputs [P, N, m] [SI] for positions x [P, d] (or [d] -> [N, m])."""
-    x = np.asarray(x, dtype=float)
+    """Sampled inputs [P, N, m] [SI] for positions x [P, d] (or [d] -> [N, m]).
+
+    Row by row: a row's input does not depend on the other rows (a cluster's worker builds
+    a particle's input from its position alone); x is made C-contiguous first, so that the
+    sums over a row run in one order whatever the caller's layout.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
     single = x.ndim == 1
     x = np.atleast_2d(x)
     n_total, dt = problem.n_samples, problem.sample_period
