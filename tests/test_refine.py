@@ -194,11 +194,11 @@ def test_a_cluster_task_carries_each_particles_input_once(extra):
     kinds = {"criteria": 0, "sim": 0}
     s = _Setup(pr, 1)
     known = s.sigma_known  # the reference input's σ, or None: each row's own
-    for (_problem, kind, (samples, which), positions, rows, sigma, made), future in pool.calls:
+    for (_problem, kind, (samples, which), positions, rows, sigma), future in pool.calls:
         kinds[kind] += 1
         theta = samples[which]  # the distinct prior samples, once each, and an index
         assert len(np.unique(samples, axis=0)) == len(samples) <= pr.samples + 8 + 4
-        assert made and positions.shape[1:] == s.lb.shape  # positions, not inputs
+        assert positions.shape[1:] == s.lb.shape  # positions, not inputs
         assert (sigma is None) if known is None else np.array_equal(sigma, known)
         if kind == "criteria":
             assert future.result()[0].shape == theta.shape[:1]  # one number per row

@@ -501,25 +501,15 @@ class _Evaluator:
 
         return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
 
-    def sens_rows(self, theta, inputs, rows, chunk: int | None = None):
-        """``sens(theta, inputs[rows])``: rows that share an input (a particle's k prior
-        samples) name it by index into ``inputs`` [n, N, m]."""
-        return self.sens(theta, inputs[rows], chunk=chunk)
-
-    def sim_rows(self, theta, inputs, rows, chunk: int | None = None):
-        """``sim(theta, inputs[rows])`` (see :meth:`sens_rows`)."""
-        return self.sim(theta, inputs[rows], chunk=chunk)
-
 
 class _ClusterEvaluator:
     """The population's rows spread over an executor's workers.
 
     The batch is cut into ``tasks`` contiguous pieces; each task carries the problem (its
     settings, a few hundred bytes), the distinct prior samples its rows use with each row's
-    index into them (θ [c, p] is a few samples tiled), and what the distinct inputs its
-    rows use are made from (a particle's k rows share one) with each row's index into
-    them: the swarm's positions x [n, d], from which the worker builds the inputs by
-    :func:`aprbs_input`, or the sampled inputs u [n, N, m] themselves. It returns
+    index into them (θ [c, p] is a few samples tiled), and the swarm positions x [n, d] of
+    the particles its rows belong to (a particle's k rows share one input) with each row's
+    index into them; the worker builds the inputs from them by :func:`aprbs_input`. It returns
     the rows' statistics, computed on the worker by the same code from one calling thread
     (no :func:`~auv_excite.models.simulation.call_split` threads; kernels built once per
     worker process, :func:`_worker_rows`): for the criterion rows the criterion F of each
@@ -534,9 +524,8 @@ class _ClusterEvaluator:
         self.workers = 1
         self.sigma_known = sigma_known  # the client's, so that workers weight G by it
 
-    def _spread(self, kind: str, theta, inputs, rows, positions=None):
-        theta, rows = np.asarray(theta), np.asarray(rows)
-        made_of = np.asarray(inputs if positions is None else positions)
+    def _spread(self, kind: str, theta, positions, rows):
+        theta, positions, rows = np.asarray(theta), np.asarray(positions), np.asarray(rows)
         b = theta.shape[0]
         size = -(-b // self.tasks)
         futures = []
@@ -546,31 +535,30 @@ class _ClusterEvaluator:
             samples, which = np.unique(theta[i : i + size], axis=0, return_inverse=True)
             futures.append(self.executor.submit(
                 _worker_rows, self.problem, kind, (samples, which.reshape(-1)),
-                made_of[used], index, self.sigma_known, positions is not None,
+                positions[used], index, self.sigma_known,
             ))  # fmt: skip
         parts = [f.result() for f in futures]
         return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
 
-    def criteria_rows(self, theta, inputs, rows, positions=None):
-        return self._spread("criteria", theta, inputs, rows, positions)
+    def criteria_rows(self, theta, positions, rows):
+        return self._spread("criteria", theta, positions, rows)
 
-    def sim_rows(self, theta, inputs, rows, chunk: int | None = None, positions=None):
-        return self._spread("sim", theta, inputs, rows, positions)
+    def sim_rows(self, theta, positions, rows):
+        return self._spread("sim", theta, positions, rows)
 
 
 _WORKER_SETUPS: dict[str, _Setup] = {}
 
 
-def _worker_rows(problem: DesignProblem, kind: str, theta, inputs: np.ndarray,
-                 rows: np.ndarray, sigma_known=None, positions: bool = False):  # fmt: skip
-    """On a worker: the statistics of rows θ, ``inputs[rows]`` (``kind`` "criteria" or
-    "sim"; ``theta`` [c, p], or (samples [s, p], index [c]) for ``samples[index]``), from
-    one calling thread (the cluster's parallelism is one task per worker thread), with the
-    kernels built on the first task of a problem and reused by the next ones. With
-    ``positions`` the ``inputs`` are the swarm's positions, made into inputs here by
-    :func:`aprbs_input`. The information is weighted by the client's known σ
-    (``sigma_known``; None when the problem's noise is each row's own RMS), not by one the
-    worker computes."""
+def _worker_rows(problem: DesignProblem, kind: str, thetas: tuple, positions: np.ndarray,
+                 rows: np.ndarray, sigma_known=None):  # fmt: skip
+    """On a worker: the statistics of rows θ = ``samples[index]`` (``thetas`` = (samples
+    [s, p], index [c])) with the inputs of ``positions[rows]`` (made here by
+    :func:`aprbs_input`; ``kind`` "criteria" or "sim"), from one calling thread (the
+    cluster's parallelism is one task per worker thread), with the kernels built on the
+    first task of a problem and reused by the next ones. The information is weighted by
+    the client's known σ (``sigma_known``; None when the problem's noise is each row's own
+    RMS), not by one the worker computes."""
     key = json.dumps(problem.to_dict(), sort_keys=True)
     if key not in _WORKER_SETUPS:
         _WORKER_SETUPS[key] = _Setup(problem, 1)
@@ -578,15 +566,13 @@ def _worker_rows(problem: DesignProblem, kind: str, theta, inputs: np.ndarray,
     if (sigma_known is None) != (setup.sigma_known is None):
         raise DesignError("a design task's known sigma does not match its problem's noise "
                           f"{problem.noise!r}: the client and the worker disagree")  # fmt: skip
-    if isinstance(theta, tuple):
-        samples, which = theta
-        theta = samples[which]
-    if positions:
-        inputs = aprbs_input(problem, inputs, setup.u0)
+    samples, index = thetas
+    theta = samples[index]
+    u = aprbs_input(problem, positions, setup.u0)[rows]
     if kind == "criteria":
-        G, ss, dev = setup.ev.sens_rows(theta, inputs, rows)
+        G, ss, dev = setup.ev.sens(theta, u)
         return setup.criteria_of(setup.information(G, ss, sigma_known), theta), ss, dev
-    return setup.ev.sim_rows(theta, inputs, rows)
+    return setup.ev.sim(theta, u)
 
 
 # ----------------------------------------------------------------------------- problem setup
@@ -762,21 +748,27 @@ class _Setup:
         sig = self.sigma(ss) if known is None else known[None]
         return np.einsum("bc,bcpq->bpq", 1.0 / np.broadcast_to(sig, ss.shape) ** 2, G)
 
+    def _on_cluster(self, positions) -> bool:
+        if self.cluster is not None and positions is None:
+            raise DesignError("a design on a cluster sends the swarm's positions, not "
+                              "inputs: give the positions the inputs were made from")  # fmt: skip
+        return self.cluster is not None
+
     def criteria_rows(self, theta, inputs, rows, positions=None):
         """(F, Σ y², envelope deviation) of rows θ [B, p], ``inputs[rows]``: here, or on
         the cluster's workers (bit for bit the same), which get the ``positions`` the
-        inputs were made from instead of the inputs where they are given."""
-        if self.cluster is not None:
-            return self.cluster.criteria_rows(theta, inputs, rows, positions)
-        G, ss, dev = self.ev.sens_rows(theta, inputs, rows)
+        inputs were made from instead of the inputs."""
+        if self._on_cluster(positions):
+            return self.cluster.criteria_rows(theta, positions, rows)
+        G, ss, dev = self.ev.sens(theta, inputs[rows])
         return self.criteria_of(self.information(G, ss), theta), ss, dev
 
     def sim_rows(self, theta, inputs, rows, chunk: int | None = None, positions=None):
         """(Σ y², envelope deviation) of rows θ, ``inputs[rows]``: here, or on the cluster
         (see :meth:`criteria_rows`)."""
-        if self.cluster is not None:
-            return self.cluster.sim_rows(theta, inputs, rows, positions=positions)
-        return self.ev.sim_rows(theta, inputs, rows, chunk=chunk)
+        if self._on_cluster(positions):
+            return self.cluster.sim_rows(theta, positions, rows)
+        return self.ev.sim(theta, inputs[rows], chunk=chunk)
 
     def criteria(self, G, ss, theta) -> np.ndarray:
         """F(M_rel⁻¹) per batch entry, M = Σ_c G_c / σ_c², relative to each θ_j."""
@@ -837,8 +829,8 @@ class _Objective:
     def raw(self, U: np.ndarray, crit_th: np.ndarray, con_th: np.ndarray, lazy: bool = False,
             X: np.ndarray | None = None):  # fmt: skip
         """Per-particle aggregated criterion and violation (raw, unnormalised) of the inputs
-        U [P, N, m] (made from the positions ``X`` [P, d], where given: a cluster's workers
-        get those instead of U).
+        U [P, N, m] made from the positions ``X`` [P, d] (a cluster's workers get X instead
+        of U: needed there).
 
         With ``lazy`` the violation is a :class:`~auv_excite.design.pso.LazyViolation`: bounded
         from below by the criterion samples (whose trajectories the sensitivity pass has
