@@ -858,3 +858,85 @@ def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
     tagged = sorted(x.k for x in got if x.trial_id == "t-behind")
     assert tagged[-1] == 44 and tagged == list(range(tagged[0], 45))
     assert any(x.trial_id == "" for x in got if x.seq > max(y.seq for y in got if y.trial_id))
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("player", ["stalled", "gone", "token lost first"])
+def test_a_player_silent_for_a_while_is_waited_for_and_one_gone_is_cut_at_its_last_command(
+    tmp_path, player
+):
+    """The identifier hears the player through a relay that holds its commands from the
+    50th on: for 2 s ("stalled", then everything, end included, comes) or for good ("gone",
+    the end message too). Past ``player_timeout`` (1 s) the window is closed at the last
+    command, provisionally: the stalled player speaks again within ``end_grace`` (1.5 s) and
+    the final estimate has the whole window; the gone one does not, and the final estimate
+    is made on the samples before its next command. "token lost first": the relay's player
+    token goes away before the held messages come 0.5 s later (as Zenoh may deliver a
+    declaration ahead of data); the window is still the whole trial."""
+    z_id, z_sim, z_play, z_relay = mesh(free_tcp_ports(4))
+    quiet, plan, j = c.Keys("quiet"), sway_plan(duration=3.0), 50
+    n_window = round((0.25 + plan.duration) / plan.sample_period)
+    held: queue.Queue = queue.Queue()
+    relay = open_session(z_relay)
+    pubs = {k: SeqPublisher(relay, getattr(quiet, k)) for k in ("meas", "cmd", "trial")}
+    token = relay.liveliness().declare_token(quiet.node("player"))
+
+    def forward(kind, payload):
+        pubs[kind].put_payload(payload, c.decode(kind, payload).seq)
+
+    def pace():  # one thread keeps the order of commands and trial events
+        holding = False
+        while (got := held.get()) is not None:
+            kind, payload = got
+            msg = c.decode(kind, payload)
+            if kind == "cmd" and msg.trial_id == "t-quiet" and not holding:
+                if round(msg.t / plan.sample_period) >= j:
+                    holding = True
+                    if player == "stalled":
+                        time.sleep(2.0)
+                    if player == "token lost first":
+                        token.undeclare()
+                        time.sleep(0.5)
+            if holding and player == "gone" and msg.trial_id == "t-quiet":
+                continue
+            forward(kind, payload)
+
+    pacer = threading.Thread(target=pace, daemon=True)
+    pacer.start()
+    subs = [
+        relay.declare_subscriber(KEYS.meas, lambda s: forward("meas", s.payload.to_bytes())),
+        *(relay.declare_subscriber(getattr(KEYS, k), lambda s, k=k: held.put(
+            (k, s.payload.to_bytes()))) for k in ("cmd", "trial")),
+    ]  # fmt: skip
+    ident = Node(
+        run_identifier,
+        IdentifierConfig(key_vehicle="quiet", trial_id="t-quiet", out_dir=tmp_path, rrd=False,
+                         rolling_period=0, player_timeout=1.0, end_grace=1.5, zenoh=z_id),
+    )  # fmt: skip
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    ident.start()
+    sim.start()
+    try:
+        played = run_player(
+            PlayerConfig(plan, "t-quiet", rate_factor=4.0, require=("sim",), lead=0.25,
+                         zenoh=z_play),
+            threading.Event(),
+        )  # fmt: skip
+        ident.join(60)
+        summary = ident.finish()
+    finally:
+        sim.finish()
+        held.put(None)
+        pacer.join(10)
+        del subs
+        relay.close()
+    assert played.event == "end", played
+    assert summary.exit_code == NodeExit.OK, summary
+    window = read_log(tmp_path / "t-quiet.mcap").metadata["trial_window"]
+    if player != "gone":
+        assert summary.final["n_samples"] == n_window
+        assert window["reason"] == "" and "cut short" not in summary.final["message"]
+    else:
+        assert summary.final["n_samples"] == 5 + j  # the lead and commands 0 … j-1
+        assert window["reason"].startswith("player silent")
+        assert "window cut short" in summary.final["message"]

@@ -114,7 +114,12 @@ class IdentifierConfig:
         or end on the bus) while its player is queried for it; then exit 4 [s].
     player_timeout : float
         Longest wall time without a command from a running trial's player, and no end
-        message, before its window is closed at the last command [s].
+        message, before its window is closed at the last command [s]. Silence is judged
+        only with nothing left to handle, and time in which the node itself did not run is
+        not counted. The closing is provisional, as is the one when the player's liveliness
+        token goes away: the final estimate waits a further ``end_grace``, in which the
+        player's end message sets the window, a command of a silent player reopens it (one
+        that stalled, not died) and a late command of a lost one extends it.
     disk_reserve : int
         Free bytes under which the review (``.rrd``) stops so that the MCAP log keeps the
         disk [bytes]; 0 never stops it.
@@ -432,6 +437,8 @@ class _State:
     idle_vehicle: str = ""  # Zenoh id of the publisher of samples outside any trial
     vehicle_left: bool = False  # after the end: the vehicle's samples no longer carry it
     last_cmd_wall: float | None = None  # monotonic time of the owner's last command [s]
+    closed_by: str = ""  # "silent" or "lost": the window closed at the player's last command
+    closed_wall: float | None = None  # ... at this monotonic time [s], for an end grace
     final_submitted: bool = False
 
 
@@ -481,6 +488,12 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
             # is not waiting time of the end grace.
             end_wall += now - last_poll
             ended_wall += now - last_poll
+        if last_poll is not None and now - last_poll > _STALL:
+            # nor is it silence of the player
+            if state.last_cmd_wall is not None:
+                state.last_cmd_wall += now - last_poll
+            if state.closed_wall is not None:
+                state.closed_wall += now - last_poll
         last_poll = now
         if drain_until is None and stop.is_set():
             drain_until = time.monotonic() + config.drain_timeout
@@ -512,6 +525,10 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 done = None
             if done == "final":
                 return
+            if done == "resumed":  # the silent player spoke again: its window is open
+                end_wall = ended_wall = None
+            if done in ("end", "resumed", "moved"):  # the window's end moved: look again
+                window_complete = False
             if done == "end" or (end_wall is not None and len(measurements) > n_seen):
                 end_wall = time.monotonic()  # the end, or a later sample: the grace restarts
                 ended_wall = end_wall if ended_wall is None else ended_wall
@@ -521,20 +538,22 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 last = measurements[-1]
                 if last.t >= state.window_end - last.dt / 2 or state.vehicle_left:
                     window_complete = True
+        now = time.monotonic()
         # -- a player that falls silent without a word (killed while another player's token
-        # keeps the liveliness key alive, cut off): the window ends at its last command
+        # keeps the liveliness key alive, cut off): the window ends at its last command.
+        # Judged only with nothing waiting in the inbox, so that commands still waiting
+        # behind a backlog are not taken for silence.
         if (
-            state.trial is not None
+            inbox.pending() == 0
+            and state.trial is not None
             and state.window_end is None
             and state.last_cmd_wall is not None
-            and time.monotonic() - state.last_cmd_wall > config.player_timeout
+            and now - state.last_cmd_wall > config.player_timeout
         ):
-            state.window_end = state.trial.lead + state.last_cmd_t + state.trial.sample_period
-            state.window_reason = (
-                f"player silent: no command for {config.player_timeout:g} s, no end message"
-            )
+            _close_at_last_command(state, "silent", f"player silent: no command for "
+                                   f"{config.player_timeout:g} s, no end message")  # fmt: skip
             log.warning("identifier: trial %s: %s", state.trial.trial_id, state.window_reason)
-            end_wall = ended_wall = time.monotonic()
+            end_wall = ended_wall = now
         # -- a trial seen without its start: ask the player, then give up with the reason
         if state.trial is None and state.orphan and drain_until is None:
             now = time.monotonic()
@@ -558,10 +577,19 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 summary.exit_code = NodeExit.FAILED
                 return
             continue
-        if end_wall is not None and (
-            window_complete
-            or time.monotonic() - end_wall > config.end_grace
-            or time.monotonic() - ended_wall > END_GRACE_LIMIT * config.end_grace
+        # a window closed at the player's last command waits an end grace for its word
+        provisional = (
+            state.closed_wall is not None
+            and time.monotonic() - state.closed_wall <= config.end_grace
+        )
+        if (
+            end_wall is not None
+            and not provisional
+            and (
+                window_complete
+                or time.monotonic() - end_wall > config.end_grace
+                or time.monotonic() - ended_wall > END_GRACE_LIMIT * config.end_grace
+            )
         ):
             recorder.add_metadata(
                 "trial_window",
@@ -589,6 +617,17 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
             block = max(1, round(config.rolling_period / dt)) if dt > 0 else 1
             if _submit(estimator, state.model, trial, measurements, final=False, block=block):
                 next_rolling = measurements[-1].t + config.rolling_period
+
+
+def _close_at_last_command(state, by: str, reason: str) -> None:
+    """Close the window at the end of the player's last command (``by`` "silent": no
+    command for a while; "lost": its liveliness token went away), provisionally: the final
+    estimate waits an end grace from now for the player's end message or later commands."""
+    t_last = state.last_cmd_t
+    state.window_end = state.trial.lead + (
+        0.0 if t_last is None else t_last + state.trial.sample_period
+    )
+    state.window_reason, state.closed_by, state.closed_wall = reason, by, time.monotonic()
 
 
 def _check_disk(config, state, recorder) -> None:
@@ -668,17 +707,21 @@ def _foxglove(recorder, msg, item, ours: bool) -> None:
 
 def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measurements):
     """Record one item and update the trial state; returns ``"final"`` when the node is
-    done, ``"end"`` when its trial ended, else None."""
+    done, ``"end"`` when its trial ended (or its player was lost), ``"resumed"`` when a
+    player judged silent spoke again, ``"moved"`` when a late command of a lost player
+    moved the window's end, else None."""
     if item.source == "local" and "/@node/" in item.key:  # the player's liveliness
         if item.payload == b"DELETE" and state.trial is None:
             log.info("identifier: a player went away before this node saw its trial start")
-        if item.payload == b"DELETE" and state.trial is not None and state.window_end is None:
-            lead = state.trial.lead
-            t_last = state.last_cmd_t
-            state.window_end = lead + (
-                0.0 if t_last is None else t_last + state.trial.sample_period
-            )
-            state.window_reason = "player lost (its liveliness token went away)"
+        if (
+            item.payload == b"DELETE"
+            and state.trial is not None
+            and (state.window_end is None or state.closed_by == "silent")
+        ):
+            # Zenoh 1.x sends declarations, the token's loss among them, at its control
+            # priority, which can pass the player's last data still queued (zenoh-protocol's
+            # QoSType::DECLARE): the closing waits the end grace for them.
+            _close_at_last_command(state, "lost", "player lost (its liveliness token went away)")
             log.warning("identifier: trial %s: %s", state.trial.trial_id, state.window_reason)
             return "end"
         return None
@@ -763,6 +806,7 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
                     state.review.true_parameters(summary.theta_true)
                 log.info("identifier: trial %s started", msg.trial_id)
         elif ours and msg.event in ("end", "aborted") and not state.final_submitted:
+            state.closed_by, state.closed_wall = "", None  # its own end counts
             summary.trial_event = msg.event
             state.window_end = window_end(trial, msg)
             state.window_reason = "" if msg.event == "end" else f"trial aborted: {msg.reason}"
@@ -773,7 +817,18 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
     elif isinstance(msg, Command):
         if ours and not msg.neutral:  # the neutral command after the last is no profile
             state.last_cmd_t = msg.t if state.last_cmd_t is None else max(state.last_cmd_t, msg.t)
+        if ours:
             state.last_cmd_wall = time.monotonic()
+            if state.closed_by == "silent" and not state.final_submitted:
+                log.warning("identifier: trial %s: the silent player spoke again; its window "
+                            "is open", trial.trial_id)  # fmt: skip
+                state.window_end, state.window_reason = None, ""
+                state.closed_by, state.closed_wall = "", None
+                result = "resumed"
+            elif state.closed_by == "lost" and not state.final_submitted and not msg.neutral:
+                # a command the lost player sent before its token went: the window grows
+                _close_at_last_command(state, "lost", state.window_reason)
+                result = "moved"
         elif trial is None and msg.trial_id and _wanted(config, msg):
             _orphan(state, msg.trial_id)
     elif isinstance(msg, Measurement):
