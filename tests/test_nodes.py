@@ -755,6 +755,24 @@ def test_the_vehicle_is_neutral_and_untagged_after_a_trial():
     assert all(m.trial_id == "" and m.cmd_seq == -1 for m in after), after[-1]
 
 
+def _play_through_relay(ident, sim, player_config, queue_, pacer, relay, subs):
+    """Start the identifier and simulator nodes, play ``player_config`` to its end, wait
+    for the identifier; then stop the simulator, the relay's pacer thread (a None on its
+    queue) and the relay. Returns the player's and the identifier's summaries."""
+    ident.start()
+    sim.start()
+    try:
+        player = run_player(player_config, threading.Event())
+        ident.join(60)
+        return player, ident.finish()
+    finally:
+        sim.finish()
+        queue_.put(None)
+        pacer.join(10)
+        subs.clear()
+        relay.close()
+
+
 @pytest.mark.realtime
 @pytest.mark.parametrize("hold, gap, grace", [(4, 0.8, 1.5), (40, 0.15, 0.2)])
 def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(
@@ -798,22 +816,11 @@ def test_the_final_estimate_waits_for_a_vehicle_that_lags_behind_the_end(
     )  # fmt: skip
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, key_vehicle="lagged",
                                   zenoh=z_sim))  # fmt: skip
-    ident.start()
-    sim.start()
-    try:
-        player = run_player(
-            PlayerConfig(plan, "t-lag", rate_factor=4.0, require=("identifier",),
-                         silence_timeout=30.0, lead=0.25, zenoh=z_play),
-            threading.Event(),
-        )  # fmt: skip
-        ident.join(60)
-        summary = ident.finish()
-    finally:
-        sim.finish()
-        late.put(None)
-        pacer.join(10)
-        del subs
-        relay.close()
+    player, summary = _play_through_relay(
+        ident, sim, PlayerConfig(plan, "t-lag", rate_factor=4.0, require=("identifier",),
+                                 silence_timeout=30.0, lead=0.25, zenoh=z_play),
+        late, pacer, relay, subs,
+    )  # fmt: skip
     assert player.event == "end", player
     assert summary.exit_code == NodeExit.OK, summary
     if hold * gap < END_GRACE_LIMIT * grace:  # 3.2 s after the hold began, > the 1.5 s grace
@@ -914,22 +921,11 @@ def test_a_player_silent_for_a_while_is_waited_for_and_one_gone_is_cut_at_its_la
                          rolling_period=0, player_timeout=1.0, end_grace=1.5, zenoh=z_id),
     )  # fmt: skip
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
-    ident.start()
-    sim.start()
-    try:
-        played = run_player(
-            PlayerConfig(plan, "t-quiet", rate_factor=4.0, require=("sim",), lead=0.25,
-                         zenoh=z_play),
-            threading.Event(),
-        )  # fmt: skip
-        ident.join(60)
-        summary = ident.finish()
-    finally:
-        sim.finish()
-        held.put(None)
-        pacer.join(10)
-        del subs
-        relay.close()
+    played, summary = _play_through_relay(
+        ident, sim, PlayerConfig(plan, "t-quiet", rate_factor=4.0, require=("sim",),
+                                 lead=0.25, zenoh=z_play),
+        held, pacer, relay, subs,
+    )  # fmt: skip
     assert played.event == "end", played
     assert summary.exit_code == NodeExit.OK, summary
     window = read_log(tmp_path / "t-quiet.mcap").metadata["trial_window"]
