@@ -4,6 +4,7 @@ and a flood of malformed payloads."""
 
 import dataclasses
 import json
+import logging
 import queue
 import threading
 import time
@@ -870,16 +871,17 @@ def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
 @pytest.mark.realtime
 @pytest.mark.parametrize("player", ["stalled", "gone", "token lost first"])
 def test_a_player_silent_for_a_while_is_waited_for_and_one_gone_is_cut_at_its_last_command(
-    tmp_path, player
+    tmp_path, player, caplog
 ):
     """The identifier hears the player through a relay that holds its commands from the
     50th on: for 2 s ("stalled", then everything, end included, comes) or for good ("gone",
     the end message too). Past ``player_timeout`` (1 s) the window is closed at the last
-    command, provisionally: the stalled player speaks again within ``end_grace`` (1.5 s) and
+    command, provisionally: the stalled player speaks again within ``end_grace`` (3 s) and
     the final estimate has the whole window; the gone one does not, and the final estimate
     is made on the samples before its next command. "token lost first": the relay's player
     token goes away before the held messages come 0.5 s later (as Zenoh may deliver a
     declaration ahead of data); the window is still the whole trial."""
+    caplog.set_level(logging.WARNING, logger="auv_excite.nodes.identifier")
     z_id, z_sim, z_play, z_relay = mesh(free_tcp_ports(4))
     quiet, plan, j = c.Keys("quiet"), sway_plan(duration=3.0), 50
     n_window = round((0.25 + plan.duration) / plan.sample_period)
@@ -918,7 +920,7 @@ def test_a_player_silent_for_a_while_is_waited_for_and_one_gone_is_cut_at_its_la
     ident = Node(
         run_identifier,
         IdentifierConfig(key_vehicle="quiet", trial_id="t-quiet", out_dir=tmp_path, rrd=False,
-                         rolling_period=0, player_timeout=1.0, end_grace=1.5, zenoh=z_id),
+                         rolling_period=0, player_timeout=1.0, end_grace=3.0, zenoh=z_id),
     )  # fmt: skip
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
     played, summary = _play_through_relay(
@@ -929,6 +931,10 @@ def test_a_player_silent_for_a_while_is_waited_for_and_one_gone_is_cut_at_its_la
     assert played.event == "end", played
     assert summary.exit_code == NodeExit.OK, summary
     window = read_log(tmp_path / "t-quiet.mcap").metadata["trial_window"]
+    said = caplog.text  # the closing the relay provoked did happen
+    assert ("spoke again" in said) == (player == "stalled"), said
+    assert ("player lost" in said) == (player == "token lost first"), said
+    assert ("player silent" in said) == (player != "token lost first"), said
     if player != "gone":
         assert summary.final["n_samples"] == n_window
         assert window["reason"] == "" and "cut short" not in summary.final["message"]
@@ -936,3 +942,17 @@ def test_a_player_silent_for_a_while_is_waited_for_and_one_gone_is_cut_at_its_la
         assert summary.final["n_samples"] == 5 + j  # the lead and commands 0 … j-1
         assert window["reason"].startswith("player silent")
         assert "window cut short" in summary.final["message"]
+
+
+def test_the_inbox_counts_what_waits_on_some_keys_across_publishers():
+    # The identifier judges a player silent only with none of its commands waiting.
+    from auv_excite.middleware.nodes.common import Inbox, Item
+
+    inbox = Inbox(ring_size=4, keys=[KEYS.cmd, KEYS.meas, KEYS.trial])
+    for key, source in [(KEYS.cmd, "a:1"), (KEYS.meas, "v:1"), (KEYS.cmd, "b:1"),
+                        (KEYS.meas, "v:1")]:  # fmt: skip
+        inbox._put(Item(key, b"x", time.time_ns(), source))
+    assert inbox.pending_on([KEYS.cmd]) == 2 and inbox.pending_on([KEYS.cmd, KEYS.trial]) == 2
+    assert inbox.pending_on([KEYS.trial]) == 0 and inbox.pending() == 4
+    assert [inbox.get_nowait().key for _ in range(3)] == [KEYS.cmd, KEYS.meas, KEYS.cmd]
+    assert inbox.pending_on([KEYS.cmd]) == 0 and inbox.pending_on([KEYS.meas]) == 1

@@ -355,6 +355,12 @@ class Inbox:
         with self._lock:
             return self._pending
 
+    def pending_on(self, keys) -> int:
+        """Items waiting on any of ``keys``, from any publisher [-]."""
+        keys = frozenset(keys)
+        with self._lock:
+            return sum(len(ring) for (key, _), ring in self._rings.items() if key in keys)
+
     def count_drop(self, key: str, source: str, n: int = 1) -> None:
         """Count ``n`` items of ``(key, source)`` as dropped (taken but never handled)."""
         with self._lock:

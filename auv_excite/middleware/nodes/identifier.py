@@ -99,7 +99,8 @@ class IdentifierConfig:
         After the end message, longest wait for the next of the window's samples [s wall]:
         the final estimate waits while they keep coming (a vehicle that lags behind real
         time), and is made on what came once none has for this long, or at the latest
-        :data:`END_GRACE_LIMIT` times this long after the end. Time in which the node
+        :data:`END_GRACE_LIMIT` times this long after the window closed (the end
+        message, or a lost or silent player: ``player_timeout``). Time in which the node
         itself did not run (a pause of its loop over 0.5 s: starved of CPU) is not counted.
     exit_after_trial : bool
         Stop once the final estimate is recorded.
@@ -541,10 +542,10 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
         now = time.monotonic()
         # -- a player that falls silent without a word (killed while another player's token
         # keeps the liveliness key alive, cut off): the window ends at its last command.
-        # Judged only with nothing waiting in the inbox, so that commands still waiting
-        # behind a backlog are not taken for silence.
+        # Judged only with none of the player's messages waiting in the inbox, so that
+        # commands behind a backlog are not taken for silence.
         if (
-            inbox.pending() == 0
+            inbox.pending_on((keys.cmd, keys.trial)) == 0
             and state.trial is not None
             and state.window_end is None
             and state.last_cmd_wall is not None
@@ -582,14 +583,10 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
             state.closed_wall is not None
             and time.monotonic() - state.closed_wall <= config.end_grace
         )
-        if (
-            end_wall is not None
-            and not provisional
-            and (
-                window_complete
-                or time.monotonic() - end_wall > config.end_grace
-                or time.monotonic() - ended_wall > END_GRACE_LIMIT * config.end_grace
-            )
+        now = time.monotonic()
+        if end_wall is not None and (
+            now - ended_wall > END_GRACE_LIMIT * config.end_grace  # the bound on any wait
+            or (not provisional and (window_complete or now - end_wall > config.end_grace))
         ):
             recorder.add_metadata(
                 "trial_window",
@@ -718,9 +715,9 @@ def _handle(config, keys, item, recorder, state, refusals, seqs, summary, measur
             and state.trial is not None
             and (state.window_end is None or state.closed_by == "silent")
         ):
-            # Zenoh 1.x sends declarations, the token's loss among them, at its control
-            # priority, which can pass the player's last data still queued (zenoh-protocol's
-            # QoSType::DECLARE): the closing waits the end grace for them.
+            # The token's loss may come ahead of the player's last data: zenoh-protocol
+            # versions that send declarations at control priority (QoSType::DECLARE) let
+            # them pass queued data. The closing waits the end grace for that data.
             _close_at_last_command(state, "lost", "player lost (its liveliness token went away)")
             log.warning("identifier: trial %s: %s", state.trial.trial_id, state.window_reason)
             return "end"
