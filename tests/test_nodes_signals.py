@@ -253,3 +253,29 @@ def test_simulator_killed_mid_trial_makes_the_player_abort_within_its_timeout():
     assert p.exit_code == NodeExit.ABORTED and p.event == "aborted"
     assert "liveliness lost" in p.reason or "no measurement" in p.reason
     assert elapsed < cfg.silence_timeout + 1.0
+
+
+def test_a_node_that_hangs_after_a_stop_signal_writes_its_stacks_to_stderr():
+    # A shutdown stuck somewhere (a Zenoh close, a join) says where before it is killed.
+    child = (
+        "import threading, time\n"
+        "from auv_excite.middleware.nodes import common\n"
+        "common.STOP_STACKS_AFTER = 0.5\n"
+        "stop = threading.Event()\n"
+        "common.install_stop_handlers(stop)\n"
+        "print('ready', flush=True)\n"
+        "def hang_in_shutdown():\n"
+        "    time.sleep(3.0)\n"
+        "stop.wait(60)\n"
+        "hang_in_shutdown()\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT)  # fmt: skip
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert "hang_in_shutdown" in err and "Timeout (0:00:00.500000)!" in err, err

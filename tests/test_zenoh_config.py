@@ -178,3 +178,37 @@ def test_the_router_entry_runs_until_a_signal_and_refuses_a_bad_file(tmp_path):
     assert len(routers) == 1
     assert proc.returncode == 0, err
     assert WARNING not in err
+
+
+class _ClosesBadly:
+    """Stands for a session whose close runs into Zenoh's close timeout."""
+
+    closed = 0
+
+    def close(self):
+        type(self).closed += 1
+        raise zenoh.ZError("Closing session (timeout 10s): close operation timed out")
+
+
+def test_a_session_that_cannot_close_is_warned_about_and_the_work_stands(monkeypatch, caplog):
+    from auv_excite.middleware import zenoh_config
+
+    monkeypatch.setattr(zenoh_config, "open_session", lambda settings: _ClosesBadly())
+    with zenoh_config.session_scope(ZenohSettings()) as session:
+        assert isinstance(session, _ClosesBadly)
+    assert _ClosesBadly.closed == 1
+    assert any("did not close cleanly" in w and "timed out" in w for w in warnings(caplog))
+    # an error of the work itself still reaches the caller, and the session is closed
+    with pytest.raises(RuntimeError, match="the work failed"):
+        with zenoh_config.session_scope(ZenohSettings()):
+            raise RuntimeError("the work failed")
+    assert _ClosesBadly.closed == 2
+
+
+def test_a_real_session_closes_quietly_in_its_scope(caplog):
+    from auv_excite.middleware.zenoh_config import session_scope
+
+    (port,) = free_tcp_ports(1)
+    with session_scope(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",))) as session:
+        session.put("auv/test/scope", b"x")
+    assert session.is_closed() and warnings(caplog) == []

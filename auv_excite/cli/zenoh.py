@@ -17,7 +17,7 @@ from auv_excite.middleware.zenoh_config import (
     ZenohConfigError,
     ZenohSettings,
     build_config,
-    open_session,
+    session_scope,
 )
 
 
@@ -76,7 +76,7 @@ def run_router(args: argparse.Namespace) -> int:
     try:
         settings = ZenohSettings(mode="router", config_file=args.config)
         listen = json.loads(build_config(settings).get_json("listen/endpoints"))
-        with open_session(settings) as session:
+        with session_scope(settings) as session:
             if isinstance(listen, dict):
                 listen = listen.get("router", [])
             print(f"zenoh router {session.info.zid()} listening on {listen}", flush=True)

@@ -35,7 +35,7 @@ from auv_excite.middleware.nodes.estimating import (
 )
 from auv_excite.middleware.recording import VEHICLE_ATTACHMENT, LogContents, read_log
 from auv_excite.middleware.review import ReviewLog
-from auv_excite.middleware.zenoh_config import open_session
+from auv_excite.middleware.zenoh_config import session_scope
 from auv_excite.models.vehicle import loads_vehicle
 
 __all__ = [
@@ -240,7 +240,7 @@ def publish_log(log: LogContents, settings, *, rate_factor: float = 1.0, stop=No
     if not msgs:
         return 0
     n = 0
-    with open_session(settings) as session:
+    with session_scope(settings) as session:
         pubs = {}
         t_log0, t_wall0 = msgs[0].log_time_ns, time.monotonic_ns()
         for m in msgs:

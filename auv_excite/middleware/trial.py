@@ -90,7 +90,9 @@ class TrialSpec:
     timeout : float
         Longest run of the whole trial beyond the profile's length [s].
     stop_timeout : float
-        Wait after SIGTERM before SIGKILL [s].
+        Wait after SIGTERM before SIGKILL [s]: longer than Zenoh's own bound on closing a
+        session (:data:`~auv_excite.middleware.zenoh_config.ZENOH_CLOSE_TIMEOUT`), so that
+        a node whose close runs into it still exits by itself and reports.
     sensor_bias, initial_state : mapping of str to float
         The simulated vehicle's sensor offsets per output [output units] and its start
         [SI] (sea effects; default none, rest).
@@ -127,7 +129,7 @@ class TrialSpec:
     rerun_connect: str | None = None
     rrd: bool = True
     timeout: float = 600.0
-    stop_timeout: float = 10.0
+    stop_timeout: float = 30.0
     process_noise: ProcessNoise | None = None
     sensor_bias: Mapping[str, float] = field(default_factory=dict)
     initial_state: Mapping[str, float] = field(default_factory=dict)

@@ -20,7 +20,9 @@ import json
 import logging
 import re
 import socket
-from collections.abc import Sequence
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +36,7 @@ __all__ = [
     "build_config",
     "free_tcp_ports",
     "open_session",
+    "session_scope",
     "mesh",
     "SAFE_DEFAULTS",
     "exposure",
@@ -246,6 +249,34 @@ def open_session(settings: ZenohSettings):
             f"could not open a Zenoh session (listen={conf.get_json('listen/endpoints')}, "
             f"connect={conf.get_json('connect/endpoints')}{where}): {exc}"
         ) from None
+
+
+#: Zenoh gives up closing a session after this long and reports an error (its
+#: ``CloseBuilder`` default in zenoh/src/api/builders/close.rs) [s].
+ZENOH_CLOSE_TIMEOUT = 10.0
+
+
+@contextmanager
+def session_scope(settings: ZenohSettings) -> Iterator[zenoh.Session]:
+    """``with session_scope(settings) as session``: a session from :func:`open_session`,
+    closed on the way out. A close that fails (Zenoh gives up after
+    :data:`ZENOH_CLOSE_TIMEOUT`, with a peer's link still going away, say) is logged as a
+    WARNING and not raised: the work done in the session stands, and the node goes on to
+    report it.
+    """
+    session = open_session(settings)
+    try:
+        yield session
+    finally:
+        t0 = time.monotonic()
+        try:
+            session.close()
+        except zenoh.ZError as exc:
+            log.warning("Zenoh session did not close cleanly after %.1f s: %s",
+                        time.monotonic() - t0, exc)  # fmt: skip
+        else:
+            if time.monotonic() - t0 > 1.0:
+                log.warning("Zenoh session took %.1f s to close", time.monotonic() - t0)
 
 
 def free_tcp_ports(n: int, host: str = "127.0.0.1") -> list[int]:

@@ -12,6 +12,7 @@ drains the rings in arrival order, a bounded number of items at a time.
 from __future__ import annotations
 
 import base64
+import faulthandler
 import itertools
 import json
 import logging
@@ -149,8 +150,17 @@ def prefer_the_worker() -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
 
 
+#: A node still running this long after a stop signal writes every thread's stack to
+#: its stderr, so that a shutdown that hangs says where [s]: past Zenoh's own bound on
+#: closing a session (``ZENOH_CLOSE_TIMEOUT``, 10 s), short of the trial launcher's SIGKILL
+#: (``TrialSpec.stop_timeout``, 30 s).
+STOP_STACKS_AFTER = 15.0
+
+
 def install_stop_handlers(stop: threading.Event) -> None:
-    """Make SIGINT and SIGTERM set ``stop`` (main thread only; elsewhere a no-op).
+    """Make SIGINT and SIGTERM set ``stop`` (main thread only; elsewhere a no-op), and
+    have the process write its threads' stacks to stderr if it is still running
+    :data:`STOP_STACKS_AFTER` seconds later.
 
     Without a handler SIGTERM kills Python with no cleanup: the MCAP file would stay
     unfinished and the Zenoh session open.
@@ -161,6 +171,10 @@ def install_stop_handlers(stop: threading.Event) -> None:
     def handler(signum, _frame):
         log.info("signal %s: stopping", signal.Signals(signum).name)
         stop.set()
+        try:
+            faulthandler.dump_traceback_later(STOP_STACKS_AFTER, exit=False, file=sys.stderr)
+        except (OSError, ValueError, RuntimeError):  # no usable stderr: nothing to write to
+            pass
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

@@ -57,7 +57,7 @@ from auv_excite.middleware.recording import (
     free_log_stem,
 )
 from auv_excite.middleware.review import ReviewLog, euler_to_quaternion
-from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
 from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.vehicle import vehicle_file
 
@@ -325,7 +325,7 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
     recorder = review = live = None
     state = _State()
     try:
-        with open_session(config.zenoh) as session:
+        with session_scope(config.zenoh) as session:
             if config.foxglove is not None:
                 live = LiveView(config.foxglove, name=f"auv-excite identifier {stem}")
                 summary.foxglove = f"ws://{live.host}:{live.port}"

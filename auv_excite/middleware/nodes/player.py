@@ -62,7 +62,7 @@ from auv_excite.middleware.nodes.common import (
     wait_for_nodes,
 )
 from auv_excite.middleware.recording import SequenceTracker
-from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
 from auv_excite.models import MODEL_KINDS, build_model
 from auv_excite.models.simulation import simulate
 from auv_excite.signals.profiles import load_profile
@@ -494,7 +494,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
     period_ns = int(round(plan.sample_period / config.rate_factor * 1e9))
     spin_ns = int(config.spin * 1e9)
 
-    with open_session(config.zenoh) as session:
+    with session_scope(config.zenoh) as session:
         sub = session.declare_subscriber(keys.meas, inbox.callback)
         live_sub = session.liveliness().declare_subscriber(keys.nodes, live_inbox.callback)
         cmd_pub = SeqPublisher(session, keys.cmd, **publisher_options("cmd"))  # express, high

@@ -79,7 +79,7 @@ from auv_excite.middleware.ros2 import (
     set_field,
     topic_key,
 )
-from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
 
 __all__ = ["BridgeConfig", "BridgeSummary", "BridgeTopic", "plan_bridge", "run_bridge"]
 
@@ -290,7 +290,7 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
     rmw = config.layout == "rmw_zenoh"
     timeout_ns = int(config.command_timeout * 1e9)
 
-    with open_session(config.zenoh) as session:
+    with session_scope(config.zenoh) as session:
         zid = str(session.info.zid())
         tokens = [session.liveliness().declare_token(keys.node(NODE_NAME))]
         nid = 0

@@ -59,7 +59,7 @@ from auv_excite.middleware.nodes.common import (
     prefer_the_worker,
     sleep_until,
 )
-from auv_excite.middleware.zenoh_config import ZenohSettings, open_session
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
 from auv_excite.models import MODEL_KINDS, build_model
 from auv_excite.models.current import CurrentDrift, current_ned
 from auv_excite.models.noise import NoiseModel
@@ -371,7 +371,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
     period_ns = int(round(config.dt / config.rate_factor * 1e9))
     timeout_ns = int(config.command_timeout * 1e9)
 
-    with open_session(config.zenoh) as session:
+    with session_scope(config.zenoh) as session:
         # trial first: a start is handled before the commands pulled in the same tick
         subs = [
             RingSubscription(session, keys.trial, config.ring_size),
