@@ -260,9 +260,8 @@ def test_a_node_that_hangs_after_a_stop_signal_writes_its_stacks_to_stderr():
     child = (
         "import threading, time\n"
         "from auv_excite.middleware.nodes import common\n"
-        "common.STOP_STACKS_AFTER = 0.5\n"
         "stop = threading.Event()\n"
-        "common.install_stop_handlers(stop)\n"
+        "common.install_stop_handlers(stop, stacks_after=0.5)\n"
         "print('ready', flush=True)\n"
         "def hang_in_shutdown():\n"
         "    time.sleep(3.0)\n"
@@ -274,6 +273,8 @@ def test_a_node_that_hangs_after_a_stop_signal_writes_its_stacks_to_stderr():
     try:
         assert proc.stdout.readline().strip() == "ready"
         proc.send_signal(signal.SIGTERM)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)  # a second signal (Ctrl-C after SIGTERM) is harmless
         _, err = proc.communicate(timeout=30)
     finally:
         proc.kill()

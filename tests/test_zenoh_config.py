@@ -211,4 +211,5 @@ def test_a_real_session_closes_quietly_in_its_scope(caplog):
     (port,) = free_tcp_ports(1)
     with session_scope(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",))) as session:
         session.put("auv/test/scope", b"x")
-    assert session.is_closed() and warnings(caplog) == []
+    assert session.is_closed()
+    assert not any("did not close cleanly" in w for w in warnings(caplog)), warnings(caplog)

@@ -38,6 +38,7 @@ from auv_excite.cli.zenoh import add_zenoh_arguments, settings_from_args
 from auv_excite.core.errors import AuvExciteError
 from auv_excite.ingest.mapping import load_map
 from auv_excite.middleware.nodes.common import (
+    STOP_STACKS_AFTER,
     install_stop_handlers,
     is_finite_number,
     parse_assignments,
@@ -348,7 +349,7 @@ def run_node(args: argparse.Namespace) -> int:
 
     setup_logging(getattr(args, "verbose", False))
     stop = threading.Event()
-    install_stop_handlers(stop)
+    install_stop_handlers(stop, STOP_STACKS_AFTER)
     try:
         if args.node == "sim":
             summary = run_sim(_sim_config(args), stop)

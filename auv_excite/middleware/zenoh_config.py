@@ -37,6 +37,7 @@ __all__ = [
     "free_tcp_ports",
     "open_session",
     "session_scope",
+    "undeclare",
     "mesh",
     "SAFE_DEFAULTS",
     "exposure",
@@ -227,7 +228,8 @@ def exposure(conf) -> list[str]:
 
 
 def open_session(settings: ZenohSettings):
-    """Open a Zenoh session (use it in ``with``: a session with callbacks must be closed).
+    """Open a Zenoh session (close it: a session with callbacks must be closed;
+    :func:`session_scope` does, and survives a close that fails).
 
     Logs one WARNING on ``auv_excite.middleware.zenoh_config`` when the session's configuration
     reaches beyond this machine (:func:`exposure`); the nodes log WARNING to stderr.
@@ -254,6 +256,8 @@ def open_session(settings: ZenohSettings):
 #: Zenoh gives up closing a session after this long and reports an error (its
 #: ``CloseBuilder`` default in zenoh/src/api/builders/close.rs) [s].
 ZENOH_CLOSE_TIMEOUT = 10.0
+#: A session close slower than this is logged as a WARNING [s].
+SLOW_CLOSE = 1.0
 
 
 @contextmanager
@@ -275,8 +279,19 @@ def session_scope(settings: ZenohSettings) -> Iterator[zenoh.Session]:
             log.warning("Zenoh session did not close cleanly after %.1f s: %s",
                         time.monotonic() - t0, exc)  # fmt: skip
         else:
-            if time.monotonic() - t0 > 1.0:
+            if time.monotonic() - t0 > SLOW_CLOSE:
                 log.warning("Zenoh session took %.1f s to close", time.monotonic() - t0)
+
+
+def undeclare(*entities) -> None:
+    """Undeclare Zenoh entities (tokens, subscribers, queryables) on a node's way out: one
+    that fails (its link gone, say) is logged as a WARNING and the rest are still
+    undeclared; closing the session undeclares whatever is left."""
+    for entity in entities:
+        try:
+            entity.undeclare()
+        except zenoh.ZError as exc:
+            log.warning("Zenoh: undeclaring %s failed: %s", type(entity).__name__, exc)
 
 
 def free_tcp_ports(n: int, host: str = "127.0.0.1") -> list[int]:

@@ -151,30 +151,40 @@ def prefer_the_worker() -> None:
 
 
 #: A node still running this long after a stop signal writes every thread's stack to
-#: its stderr, so that a shutdown that hangs says where [s]: past Zenoh's own bound on
-#: closing a session (``ZENOH_CLOSE_TIMEOUT``, 10 s), short of the trial launcher's SIGKILL
+#: its stderr, so that a shutdown that hangs says where [s]: past what a stopped node may
+#: take (the identifier's ``drain_timeout``, 10 s, then Zenoh's bound on closing a
+#: session, ``ZENOH_CLOSE_TIMEOUT``, 10 s), short of the trial launcher's SIGKILL
 #: (``TrialSpec.stop_timeout``, 30 s).
-STOP_STACKS_AFTER = 15.0
+STOP_STACKS_AFTER = 25.0
 
 
-def install_stop_handlers(stop: threading.Event) -> None:
-    """Make SIGINT and SIGTERM set ``stop`` (main thread only; elsewhere a no-op), and
-    have the process write its threads' stacks to stderr if it is still running
-    :data:`STOP_STACKS_AFTER` seconds later.
+def install_stop_handlers(stop: threading.Event, stacks_after: float | None = None) -> None:
+    """Make SIGINT and SIGTERM set ``stop`` (main thread only; elsewhere a no-op).
 
     Without a handler SIGTERM kills Python with no cleanup: the MCAP file would stay
     unfinished and the Zenoh session open.
+
+    Parameters
+    ----------
+    stop : threading.Event
+        Set by the first signal.
+    stacks_after : float or None
+        If given, a process still running this long after the first signal writes its
+        threads' stacks to stderr (:mod:`faulthandler`; later signals do not move that
+        time) [s]. The nodes use :data:`STOP_STACKS_AFTER`.
     """
     if threading.current_thread() is not threading.main_thread():
         return
 
     def handler(signum, _frame):
         log.info("signal %s: stopping", signal.Signals(signum).name)
+        first = not stop.is_set()
         stop.set()
-        try:
-            faulthandler.dump_traceback_later(STOP_STACKS_AFTER, exit=False, file=sys.stderr)
-        except (OSError, ValueError, RuntimeError):  # no usable stderr: nothing to write to
-            pass
+        if first and stacks_after is not None:
+            try:
+                faulthandler.dump_traceback_later(stacks_after, exit=False, file=sys.stderr)
+            except Exception:  # no stderr with a file descriptor: nothing to write to
+                pass
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

@@ -57,7 +57,7 @@ from auv_excite.middleware.recording import (
     free_log_stem,
 )
 from auv_excite.middleware.review import ReviewLog, euler_to_quaternion
-from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope, undeclare
 from auv_excite.models.nuisances import Nuisances
 from auv_excite.models.vehicle import vehicle_file
 
@@ -367,9 +367,7 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
                 summary.exit_code = NodeExit.FAILED
                 summary.message = f"internal error {type(exc).__name__}: {exc}"
             finally:
-                token.undeclare()
-                live_sub.undeclare()
-                sub.undeclare()
+                undeclare(token, live_sub, sub)
                 estimator.close()
                 if estimator.failures:
                     summary.message = "; ".join([*estimator.failures, summary.message]).strip("; ")

@@ -62,7 +62,7 @@ from auv_excite.middleware.nodes.common import (
     wait_for_nodes,
 )
 from auv_excite.middleware.recording import SequenceTracker
-from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope, undeclare
 from auv_excite.models import MODEL_KINDS, build_model
 from auv_excite.models.simulation import simulate
 from auv_excite.signals.profiles import load_profile
@@ -639,10 +639,7 @@ def run_player(config: PlayerConfig, stop: threading.Event) -> PlayerSummary:
             started.clear()
             watcher.finished.set()
             watcher.join(timeout=2.0)
-            token.undeclare()
-            queryable.undeclare()
-            live_sub.undeclare()
-            sub.undeclare()
+            undeclare(token, queryable, live_sub, sub)
     summary.measurements = watcher.count
     summary.other_trial_measurements = watcher.other_trial
     summary.vehicle_source = watcher.vehicle or ""

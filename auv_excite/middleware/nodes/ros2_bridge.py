@@ -79,7 +79,7 @@ from auv_excite.middleware.ros2 import (
     set_field,
     topic_key,
 )
-from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope, undeclare
 
 __all__ = ["BridgeConfig", "BridgeSummary", "BridgeTopic", "plan_bridge", "run_bridge"]
 
@@ -472,10 +472,7 @@ def run_bridge(config: BridgeConfig, stop: threading.Event) -> BridgeSummary:
                     log.info("trial %s: bridge stopping; neutral command sent", owner[0])
                 except Exception:  # best effort: the session may be gone already
                     log.exception("ros2 bridge: the neutral command on stopping failed")
-            for s in subs:
-                s.undeclare()
-            for tok in tokens:
-                tok.undeclare()
+            undeclare(*subs, *tokens)
     summary.ros_sent = {t: p.sent for t, p in publishers.items()}
     summary.refused = refusals.as_dict()
     summary.dropped = inbox.dropped

@@ -59,7 +59,7 @@ from auv_excite.middleware.nodes.common import (
     prefer_the_worker,
     sleep_until,
 )
-from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope
+from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope, undeclare
 from auv_excite.models import MODEL_KINDS, build_model
 from auv_excite.models.current import CurrentDrift, current_ned
 from auv_excite.models.noise import NoiseModel
@@ -579,9 +579,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
             summary.exit_code = NodeExit.FAILED
             summary.message = f"internal error {type(exc).__name__}: {exc}"
         finally:
-            token.undeclare()
-            for sub in subs:
-                sub.undeclare()
+            undeclare(token, *subs)
     summary.refused = refusals.as_dict()
     summary.dropped = sum(sub.full_pulls for sub in subs)
     summary.reports = {"sent": reporter.sent, "suppressed": reporter.suppressed}
