@@ -119,6 +119,33 @@ def test_the_live_view_sends_what_the_recorder_writes(node_client, tmp_path):
     assert last.k == 200 and last.y == {"v": 0.2}  # the payload itself, unchanged
 
 
+def test_the_recorder_s_channels_are_advertised_whole_before_any_message(node_client):
+    # Channels made while a client connects may be advertised to it and then refused
+    # when it subscribes (foxglove-sdk 0.30: "attempted to subscribe to unknown channel");
+    # the identifier's live view declares every channel its recorder mirrors first.
+    from auv_excite.middleware.recording import TF_TOPIC, mirror_channels
+
+    keys = c.Keys("hydrolab300")
+    specs = mirror_channels(keys)
+    live = LiveView("127.0.0.1:0", channels=specs)
+    try:
+        listener = Listener(node_client, f"ws://127.0.0.1:{live.port}", 5)
+        topics = set(listener.subscribed())
+        assert topics == {spec[0] for spec in specs}
+        assert {keys.key(k) for k in c.KINDS} | {TF_TOPIC, POSE_TOPIC, EVENTS_TOPIC} == topics
+        time.sleep(0.5)  # its subscriptions reach the server
+        meas = next(spec for spec in specs if spec[0] == keys.meas)
+        for k in range(20):
+            m = c.Measurement(k, 1 + k, "t", k, 0.05 * k, 0.05, {"v": 0.0}, {"delta_r": 0.0})
+            live.message(*meas, c.encode(m), 1 + k)
+        got = listener.result()
+    finally:
+        live.close()
+    assert (
+        got["counts"][keys.meas] == 20 and got["schemas"][keys.meas] == c.schema_of("meas")["title"]
+    )
+
+
 def test_a_port_in_use_is_refused_with_the_address():
     first = LiveView("127.0.0.1:0")
     try:
@@ -164,6 +191,7 @@ def test_a_trial_at_sea_streams_live_and_identifies_with_its_nuisances(node_clie
     assert json.loads(log.metadata["identification"]["initial"]) == {"v": "estimate"}
     keys = c.Keys("hydrolab300")
     for topic in (keys.meas, keys.cmd, keys.truth):
+        assert topic in got["first"], (topic, got["counts"], ident.get("foxglove_sent"))
         since = int(got["first"][topic])
         logged = sum(1 for msg in log.messages if msg.topic == topic and msg.log_time_ns >= since)
         assert logged > 100 and got["counts"][topic] >= 0.95 * logged, (topic, got, logged)

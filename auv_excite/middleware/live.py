@@ -56,12 +56,21 @@ class LiveView:
         ``[HOST:]PORT`` to bind (port 0: a free one; see :attr:`port`).
     name : str
         Server name shown by clients.
+    channels : iterable of tuple, optional
+        ``(topic, message_encoding, schema_name, schema_encoding, schema_data)`` of the
+        channels to declare before the server accepts clients
+        (:func:`~auv_excite.middleware.recording.mirror_channels`). A channel first made
+        while a client connects can be advertised to it and then refused when it
+        subscribes ("attempted to subscribe to unknown channel", foxglove-sdk 0.30), so
+        that client never gets its messages; channels declared first are advertised to
+        every client whole. Other topics are still declared on first use.
 
     Its :meth:`message` is what :class:`~auv_excite.middleware.recording.McapRecorder` calls
     for each message it writes (its ``mirror``); :meth:`close` stops the server.
     """
 
-    def __init__(self, address: str = "127.0.0.1:8765", *, name: str = "auv-excite"):
+    def __init__(self, address: str = "127.0.0.1:8765", *, name: str = "auv-excite",
+                 channels=()):  # fmt: skip
         try:
             import foxglove  # the optional foxglove-sdk: only where a live view is asked for
         except ImportError:
@@ -71,6 +80,9 @@ class LiveView:
         host, port = parse_address(address)
         self._fox = foxglove
         self._context = foxglove.Context()
+        self._channels: dict[str, object] = {}
+        for spec in channels:
+            self._declare(*spec)
         try:
             self._server = foxglove.start_server(
                 name=name, host=host, port=port, context=self._context
@@ -78,7 +90,6 @@ class LiveView:
         except Exception as exc:  # the SDK raises its own error for a port in use
             raise LiveViewError(f"live view on {host}:{port}: {exc}") from None
         self.host, self.port = host, int(self._server.port)
-        self._channels: dict[str, object] = {}
         self.sent = 0
         log.warning("live view: Foxglove WebSocket server on ws://%s:%d", self.host, self.port)
 
@@ -87,13 +98,17 @@ class LiveView:
         """Send one message on ``topic`` (its channel advertised on first use)."""
         channel = self._channels.get(topic)
         if channel is None:
-            schema = self._fox.Schema(name=schema_name, encoding=schema_encoding,
-                                      data=bytes(schema_data))  # fmt: skip
-            channel = self._fox.Channel(topic, schema=schema, message_encoding=encoding,
-                                        context=self._context)  # fmt: skip
-            self._channels[topic] = channel
+            channel = self._declare(topic, encoding, schema_name, schema_encoding, schema_data)
         channel.log(bytes(data), log_time=int(log_time_ns))
         self.sent += 1
+
+    def _declare(self, topic, encoding, schema_name, schema_encoding, schema_data):
+        schema = self._fox.Schema(name=schema_name, encoding=schema_encoding,
+                                  data=bytes(schema_data))  # fmt: skip
+        channel = self._fox.Channel(topic, schema=schema, message_encoding=encoding,
+                                    context=self._context)  # fmt: skip
+        self._channels[topic] = channel
+        return channel
 
     def close(self) -> None:
         """Stop the server (clients are disconnected)."""

@@ -60,6 +60,7 @@ __all__ = [
     "POSE_TOPIC",
     "EVENTS_TOPIC",
     "STATIC_FRAMES",
+    "mirror_channels",
     "file_descriptor_set",
 ]
 
@@ -85,6 +86,22 @@ def _json_schema(kind: str) -> tuple[str, bytes]:
     if kind not in _JSON_SCHEMAS:
         _JSON_SCHEMAS[kind] = (contract.schema_of(kind)["title"], contract.schema_json(kind))
     return _JSON_SCHEMAS[kind]
+
+
+def mirror_channels(keys: Keys) -> list[tuple[str, str, str, str, bytes]]:
+    """Every channel a recorder for ``keys`` gives its ``mirror``, as ``(topic,
+    message_encoding, schema_name, schema_encoding, schema_data)``: the contract's JSON
+    channels and the Foxglove-native :data:`TF_TOPIC`, :data:`POSE_TOPIC` and
+    :data:`EVENTS_TOPIC`. A live view declares them before it accepts clients."""
+    out = []
+    for kind in contract.KINDS:
+        name, schema = _json_schema(kind)
+        out.append((keys.key(kind), "json", name, "jsonschema", schema))
+    for topic, cls in ((TF_TOPIC, FrameTransform), (POSE_TOPIC, PoseInFrame), (EVENTS_TOPIC, Log)):
+        name = cls.DESCRIPTOR.full_name
+        fds = _DESCRIPTOR_SETS.setdefault(name, file_descriptor_set(cls))
+        out.append((topic, "protobuf", name, "protobuf", fds))
+    return out
 
 
 def file_descriptor_set(message_class) -> bytes:

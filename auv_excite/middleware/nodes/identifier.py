@@ -55,6 +55,7 @@ from auv_excite.middleware.recording import (
     McapRecorder,
     SequenceTracker,
     free_log_stem,
+    mirror_channels,
 )
 from auv_excite.middleware.review import ReviewLog, euler_to_quaternion
 from auv_excite.middleware.zenoh_config import ZenohSettings, session_scope, undeclare
@@ -327,7 +328,8 @@ def run_identifier(config: IdentifierConfig, stop: threading.Event) -> Identifie
     try:
         with session_scope(config.zenoh) as session:
             if config.foxglove is not None:
-                live = LiveView(config.foxglove, name=f"auv-excite identifier {stem}")
+                live = LiveView(config.foxglove, name=f"auv-excite identifier {stem}",
+                                channels=mirror_channels(keys))  # fmt: skip
                 summary.foxglove = f"ws://{live.host}:{live.port}"
             if config.rrd or config.rerun_connect:
                 review = ReviewLog(
