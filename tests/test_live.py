@@ -129,15 +129,19 @@ def test_the_recorder_s_channels_are_advertised_whole_before_any_message(node_cl
     specs = mirror_channels(keys)
     live = LiveView("127.0.0.1:0", channels=specs)
     try:
-        listener = Listener(node_client, f"ws://127.0.0.1:{live.port}", 5)
+        listener = Listener(node_client, f"ws://127.0.0.1:{live.port}", 60)
         topics = set(listener.subscribed())
         assert topics == {spec[0] for spec in specs}
         assert {keys.key(k) for k in c.KINDS} | {TF_TOPIC, POSE_TOPIC, EVENTS_TOPIC} == topics
-        time.sleep(0.5)  # its subscriptions reach the server
+        deadline = time.monotonic() + 30
+        while not live.has_subscribers(keys.meas) and time.monotonic() < deadline:
+            time.sleep(0.05)  # its subscriptions reach the server
         meas = next(spec for spec in specs if spec[0] == keys.meas)
         for k in range(20):
             m = c.Measurement(k, 1 + k, "t", k, 0.05 * k, 0.05, {"v": 0.0}, {"delta_r": 0.0})
             live.message(*meas, c.encode(m), 1 + k)
+        time.sleep(0.5)
+        listener.proc.terminate()  # it prints what it received
         got = listener.result()
     finally:
         live.close()

@@ -88,6 +88,8 @@ class LiveView:
                 name=name, host=host, port=port, context=self._context
             )
         except Exception as exc:  # the SDK raises its own error for a port in use
+            for channel in self._channels.values():
+                channel.close()
             raise LiveViewError(f"live view on {host}:{port}: {exc}") from None
         self.host, self.port = host, int(self._server.port)
         self.sent = 0
@@ -101,6 +103,11 @@ class LiveView:
             channel = self._declare(topic, encoding, schema_name, schema_encoding, schema_data)
         channel.log(bytes(data), log_time=int(log_time_ns))
         self.sent += 1
+
+    def has_subscribers(self, topic: str) -> bool:
+        """Whether a client is subscribed to ``topic`` (False for a topic not declared)."""
+        channel = self._channels.get(topic)
+        return channel is not None and channel.has_sinks()
 
     def _declare(self, topic, encoding, schema_name, schema_encoding, schema_data):
         schema = self._fox.Schema(name=schema_name, encoding=schema_encoding,

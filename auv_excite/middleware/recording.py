@@ -99,7 +99,9 @@ def mirror_channels(keys: Keys) -> list[tuple[str, str, str, str, bytes]]:
         out.append((keys.key(kind), "json", name, "jsonschema", schema))
     for topic, cls in ((TF_TOPIC, FrameTransform), (POSE_TOPIC, PoseInFrame), (EVENTS_TOPIC, Log)):
         name = cls.DESCRIPTOR.full_name
-        fds = _DESCRIPTOR_SETS.setdefault(name, file_descriptor_set(cls))
+        fds = _DESCRIPTOR_SETS.get(name) or _DESCRIPTOR_SETS.setdefault(
+            name, file_descriptor_set(cls)
+        )
         out.append((topic, "protobuf", name, "protobuf", fds))
     return out
 
@@ -425,7 +427,9 @@ class McapRecorder:
         self.native_counts[topic] += 1
         if self.mirror is not None:
             name = type(message).DESCRIPTOR.full_name
-            fds = _DESCRIPTOR_SETS.setdefault(name, file_descriptor_set(type(message)))
+            fds = _DESCRIPTOR_SETS.get(name) or _DESCRIPTOR_SETS.setdefault(
+                name, file_descriptor_set(type(message))
+            )
             self._mirror(topic, "protobuf", name, "protobuf", fds, data, log_time_ns)
         self.maybe_flush()
 
