@@ -113,8 +113,14 @@ class SimConfig:
         time, ``lead / rate_factor`` after the start).
     max_items_per_tick : int
         Most payloads handled per key and tick [-]; the rest wait for the next tick.
+        Another publisher's payloads during a trial cost a source comparison each, so
+        the work per tick follows what arrives; the bound is there for a backlog.
     ring_size : int
-        Payloads kept per key before the oldest are dropped [-].
+        Payloads kept per key before the oldest are dropped [-]. Zenoh's ring is shared
+        by every publisher of the key, so a flood can push out the player's commands:
+        8192 holds about a quarter of a second of a flood of 31 000 payloads per second
+        and key (``tests/rogue_peer.py`` on this project's 2-core test machine) across a
+        stalled tick.
     process_noise : ProcessNoise or None
         Band-limited random forces on the vehicle
         (:mod:`auv_excite.models.process_noise`), drawn from their own stream of ``seed``;
@@ -150,8 +156,8 @@ class SimConfig:
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     max_ticks: int | None = None
     command_timeout: float = 1.0
-    max_items_per_tick: int = 2048
-    ring_size: int = 2048
+    max_items_per_tick: int = 8192
+    ring_size: int = 8192
     process_noise: ProcessNoise | None = None
     sensor_bias: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
