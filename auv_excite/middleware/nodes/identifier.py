@@ -117,11 +117,12 @@ class IdentifierConfig:
     player_timeout : float
         Longest wall time without a command from a running trial's player, and no end
         message, before its window is closed at the last command [s]. Silence is judged
-        only with nothing left to handle, and time in which the node itself did not run is
-        not counted. The closing is provisional, as is the one when the player's liveliness
-        token goes away: the final estimate waits a further ``end_grace``, in which the
-        player's end message sets the window, a command of a silent player reopens it (one
-        that stalled, not died) and a late command of a lost one extends it.
+        only with none of the player's command or trial messages waiting in the inbox, and
+        time in which the node itself did not run is not counted. The closing is
+        provisional, as is the one when the player's liveliness token goes away: the final
+        estimate waits a further ``end_grace``, in which the player's end message sets the
+        window, a command of a silent player reopens it (one that stalled, not died) and a
+        late command of a lost one extends it.
     disk_reserve : int
         Free bytes under which the review (``.rrd``) stops so that the MCAP log keeps the
         disk [bytes]; 0 never stops it.
