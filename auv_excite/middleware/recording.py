@@ -88,6 +88,14 @@ def _json_schema(kind: str) -> tuple[str, bytes]:
     return _JSON_SCHEMAS[kind]
 
 
+def _proto_schema(message_class) -> tuple[str, bytes]:
+    """The full name and the ``FileDescriptorSet`` of a protobuf type, built once."""
+    name = message_class.DESCRIPTOR.full_name
+    if name not in _DESCRIPTOR_SETS:
+        _DESCRIPTOR_SETS[name] = file_descriptor_set(message_class)
+    return name, _DESCRIPTOR_SETS[name]
+
+
 def mirror_channels(keys: Keys) -> list[tuple[str, str, str, str, bytes]]:
     """Every channel a recorder for ``keys`` gives its ``mirror``, as ``(topic,
     message_encoding, schema_name, schema_encoding, schema_data)``: the contract's JSON
@@ -98,10 +106,7 @@ def mirror_channels(keys: Keys) -> list[tuple[str, str, str, str, bytes]]:
         name, schema = _json_schema(kind)
         out.append((keys.key(kind), "json", name, "jsonschema", schema))
     for topic, cls in ((TF_TOPIC, FrameTransform), (POSE_TOPIC, PoseInFrame), (EVENTS_TOPIC, Log)):
-        name = cls.DESCRIPTOR.full_name
-        fds = _DESCRIPTOR_SETS.get(name) or _DESCRIPTOR_SETS.setdefault(
-            name, file_descriptor_set(cls)
-        )
+        name, fds = _proto_schema(cls)
         out.append((topic, "protobuf", name, "protobuf", fds))
     return out
 
@@ -403,11 +408,8 @@ class McapRecorder:
     def _proto_channel(self, topic: str, message_class) -> int:
         cid = self._proto_channels.get(topic)
         if cid is None:
-            sid = self._writer.register_schema(
-                name=message_class.DESCRIPTOR.full_name,
-                encoding="protobuf",
-                data=file_descriptor_set(message_class),
-            )
+            name, fds = _proto_schema(message_class)
+            sid = self._writer.register_schema(name=name, encoding="protobuf", data=fds)
             cid = self._writer.register_channel(topic=topic, message_encoding="protobuf",
                                                 schema_id=sid)  # fmt: skip
             self._proto_channels[topic] = cid
@@ -426,10 +428,7 @@ class McapRecorder:
         )
         self.native_counts[topic] += 1
         if self.mirror is not None:
-            name = type(message).DESCRIPTOR.full_name
-            fds = _DESCRIPTOR_SETS.get(name) or _DESCRIPTOR_SETS.setdefault(
-                name, file_descriptor_set(type(message))
-            )
+            name, fds = _proto_schema(type(message))
             self._mirror(topic, "protobuf", name, "protobuf", fds, data, log_time_ns)
         self.maybe_flush()
 

@@ -484,18 +484,17 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
     last_poll = None
     while True:
         now = time.monotonic()
-        if end_wall is not None and last_poll is not None and now - last_poll > _STALL:
+        if last_poll is not None and now - last_poll > _STALL:
             # This loop did not poll for a while (the process starved of CPU or of the GIL,
             # which its Zenoh callbacks need too): no sample could come in, so that time
-            # is not waiting time of the end grace.
-            end_wall += now - last_poll
-            ended_wall += now - last_poll
-        if last_poll is not None and now - last_poll > _STALL:
-            # nor is it silence of the player
+            # is neither waiting time of the end grace nor silence of the player.
+            pause = now - last_poll
+            if end_wall is not None:
+                end_wall, ended_wall = end_wall + pause, ended_wall + pause
             if state.last_cmd_wall is not None:
-                state.last_cmd_wall += now - last_poll
+                state.last_cmd_wall += pause
             if state.closed_wall is not None:
-                state.closed_wall += now - last_poll
+                state.closed_wall += pause
         last_poll = now
         if drain_until is None and stop.is_set():
             drain_until = time.monotonic() + config.drain_timeout
@@ -580,11 +579,8 @@ def _work(config, keys, inbox, recorder, state, refusals, seqs, estimator, summa
                 return
             continue
         # a window closed at the player's last command waits an end grace for its word
-        provisional = (
-            state.closed_wall is not None
-            and time.monotonic() - state.closed_wall <= config.end_grace
-        )
         now = time.monotonic()
+        provisional = state.closed_wall is not None and now - state.closed_wall <= config.end_grace
         if end_wall is not None and (
             now - ended_wall > END_GRACE_LIMIT * config.end_grace  # the bound on any wait
             or (not provisional and (window_complete or now - end_wall > config.end_grace))
