@@ -162,7 +162,7 @@ _POOL: dict[int, ThreadPoolExecutor] = {}
 def split_chunk(b: int, workers: int) -> int:
     """Rows per call that :func:`call_split` gives a batch of ``b`` over ``workers`` threads."""
     chunk = -(-b // workers)
-    return 8 * -(-chunk // 8) if chunk > 8 else chunk
+    return 8 * -(-chunk // 8)
 
 
 def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None):
@@ -173,15 +173,27 @@ def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None
     them all. Chunks are padded to a multiple of 8 rows so that few shapes are compiled;
     with ``chunk`` every call gets exactly that many rows (the last one padded), for
     callers whose batch size changes from call to call and should not compile each one.
-    On an accelerator, or for a small batch, ``fn`` is called once. Returns numpy arrays.
+    On an accelerator, or for a small batch, ``fn`` is called once, on the batch padded to
+    a multiple of 8 rows too. Returns numpy arrays.
+
+    XLA's CPU code computes a row of a batch that is not a multiple of the vector width
+    in a remainder loop whose rounding can differ in the last digit from the vector loop's
+    (seen on an AMD EPYC: 5 rows against the same rows of 96). Padded to 8 rows, a row's
+    numbers do not depend on the batch it is in, however the rows are cut
+    (``python -m pytest tests/test_simulation.py -k padded``).
     """
     b = arrays[0].shape[0]
     if workers is None:
         workers = min(4, os.cpu_count() or 1)
     if chunk is None:
         if jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
-            return tuple(np.asarray(o) for o in jax.block_until_ready(fn(*arrays)))
+            pad = -b % 8
+            if pad and b:
+                arrays = tuple(np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in arrays)
+            out = jax.block_until_ready(fn(*arrays))
+            return tuple(np.asarray(o)[:b] for o in out)
         chunk = split_chunk(b, workers)
+    chunk = 8 * -(-int(chunk) // 8)
     n = -(-b // chunk)
     pad = chunk * n - b
     if pad:
