@@ -6,9 +6,14 @@ Prints, in one run, with a baseline measured in the same run:
   kernel, and the same population through the core paths
   (``output_sensitivities`` → ``fisher_information`` → ``criterion``, and
   ``output_gram`` → ``criterion``), as ratios;
-- the sway robust design (k = 20, 40 particles, 200 iterations), wall time of the PSO and
-  of the whole call (compilation, re-scoring on 1000 draws and the 1000-draw measured
-  constraint check included);
+- the same sway population through the compiled kernel of ``method="pso-native"``
+  (:mod:`auv_excite.models.native`), as a ratio;
+- the sway robust design (k = 20, 40 particles, 200 iterations) by ``method="pso"`` (the
+  JAX kernels) and by ``method="pso-native"`` (the same swarm on the compiled kernel;
+  ``design``'s default for sway), each after a 2-iteration warm-up that compiles its
+  kernels: wall time of the PSO and of the whole call (setup, re-scoring on 1000 draws and
+  the 1000-draw measured constraint check included), both expected criteria, whether the
+  two ended at the same position, and the ratios; ``--seeds`` repeats it per seed;
 - with ``--sixdof``: the 6-DOF robust design (k = 8, 30 particles, 100 iterations);
   ``--sixdof-iterations`` runs fewer iterations and also prints the per-iteration cost;
 - with ``--method hybrid``: the same designs by ``method="hybrid"`` (a short swarm, then
@@ -19,12 +24,12 @@ Prints, in one run, with a baseline measured in the same run:
   seed 1, as the shipped profile), and ``--no-baseline`` skips the PSO run of the 6-DOF
   case and compares with the shipped profile's recorded figures.
 
-Targets: sway < 10 s, 6-DOF < 5 min on the 2-core CI machine (PSO); hybrid: sway ≤ 3 s
-within 0.5 % of the PSO's criterion, 6-DOF ≤ 60 s no worse than the PSO's. The figures
-depend on what else the machine runs; the ratios do not.
+Targets: sway < 10 s, 6-DOF < 5 min on the 2-core CI machine (PSO); the sway design ≤ 3 s
+within 0.5 % of the PSO's criterion (pso-native, hybrid), 6-DOF ≤ 60 s no worse than the
+PSO's (hybrid). The figures depend on what else the machine runs; the ratios do not.
 
-    python bench/bench_design.py [--sixdof] [--method hybrid] [--problem shipped]
-        [--no-baseline] [--json out.json]
+    python bench/bench_design.py [--seeds 0 1 2] [--sixdof] [--method hybrid]
+        [--problem shipped] [--no-baseline] [--json out.json]
 """
 
 from __future__ import annotations
@@ -38,7 +43,14 @@ import numpy as np
 
 from auv_excite.cli.design import SWARM
 from auv_excite.design.information import criterion, fisher_information
-from auv_excite.design.problem import DesignProblem, _reference_cost, _Setup, aprbs_input, design
+from auv_excite.design.problem import (
+    DesignProblem,
+    _reference_cost,
+    _Setup,
+    aprbs_input,
+    design,
+    native_kernel_refusal,
+)
 from auv_excite.design.pso import PenaltySchedule, PSOOptions
 from auv_excite.design.refine import RefineOptions
 from auv_excite.models.noise import NoiseModel
@@ -79,15 +91,24 @@ def population_ratio(problem: DesignProblem, particles: int) -> dict:
         M = np.einsum("bc,bcpq->bpq", 1.0 / noise_sigma(y) ** 2, G)
         return criterion(M, th, kind=problem.criterion)
 
+    fns = [("fused", fused), ("core", core), ("gram", gram)]
+    if native_kernel_refusal(problem) is None:
+        nat = _Setup(problem, min(4, os.cpu_count() or 1), kernel="native")
+
+        def native():
+            G, ss, _ = nat.ev.sens(th, u)
+            return nat.criteria(G, ss, th)
+
+        fns.append(("native", native))
     out = {}
-    for name, fn in (("fused", fused), ("core", core), ("gram", gram)):
+    for name, fn in fns:
         fn()  # compile
         t0 = time.perf_counter()
         val = fn()
         out[name] = time.perf_counter() - t0
         out[name + "_value"] = val
     agree = float(np.max(np.abs(out["fused_value"] - out["core_value"]) / out["core_value"]))
-    return {
+    res = {
         "batch": int(th.shape[0]),
         "fused_s": out["fused"],
         "core_s": out["core"],
@@ -96,6 +117,13 @@ def population_ratio(problem: DesignProblem, particles: int) -> dict:
         "speedup_vs_output_gram": out["gram"] / out["fused"],
         "max_rel_difference": agree,
     }
+    if "native" in out:
+        res["native_s"] = out["native"]
+        res["native_speedup_vs_fused"] = out["fused"] / out["native"]
+        res["native_max_rel_difference"] = float(
+            np.max(np.abs(out["native_value"] - out["fused_value"]) / out["fused_value"])
+        )
+    return res
 
 
 def run_design(
@@ -115,6 +143,8 @@ def run_design(
     total = time.perf_counter() - t0
     return {
         "method": method,
+        "seed": seed,
+        "x": r.x,
         "particles": particles,
         "iterations": iterations,
         "pso_wall_s": r.wall_time,
@@ -128,23 +158,38 @@ def run_design(
     }
 
 
-def compare(name: str, pso: dict, hybrid: dict) -> dict:
-    """Both methods' figures and the ratios (time PSO / hybrid; criterion change [%] of
-    the hybrid against the PSO, relative to |PSO|, negative = better)."""
+def compare(name: str, pso: dict, other: dict) -> dict:
+    """Both methods' figures and the ratios (time PSO / other; criterion change [%] of
+    the other method against the PSO, relative to |PSO|, negative = better)."""
     change = (
         100.0
-        * (hybrid["criterion_expected"] - pso["criterion_expected"])
+        * (other["criterion_expected"] - pso["criterion_expected"])
         / abs(pso["criterion_expected"])
     )
     out = {
-        "pso": pso,
-        "hybrid": hybrid,
-        "speedup_total": pso["total_s"] / hybrid["total_s"],
-        "speedup_optimisation": pso["pso_wall_s"] / hybrid["pso_wall_s"],
+        "pso": {k: v for k, v in pso.items() if k != "x"},
+        other["method"]: {k: v for k, v in other.items() if k != "x"},
+        "speedup_total": pso["total_s"] / other["total_s"],
+        "speedup_optimisation": pso["pso_wall_s"] / other["pso_wall_s"],
+        "time_ratio_total": other["total_s"] / pso["total_s"],
         "criterion_change_percent": change,
     }
-    print(f"{name}: {json.dumps(out)}", flush=True)
+    if "x" in pso and "x" in other:
+        out["same_position"] = bool(np.array_equal(pso["x"], other["x"]))
+    print(f"{name}: {json.dumps(out, default=float)}", flush=True)
     return out
+
+
+def sway_native(sway: DesignProblem, seeds) -> list[dict]:
+    """The sway design by the PSO and by pso-native, seed by seed, kernels compiled first."""
+    for method in ("pso", "pso-native"):
+        run_design(sway, 40, 2, method=method)  # compiles (or loads) the method's kernels
+    rows = []
+    for seed in seeds:
+        base = run_design(sway, 40, 200, seed=seed)
+        new = run_design(sway, 40, 200, method="pso-native", seed=seed)
+        rows.append(compare(f"sway pso-native vs PSO, seed {seed}", base, new))
+    return rows
 
 
 def shipped_baseline() -> dict:
@@ -174,6 +219,8 @@ def main() -> None:
                     help="hybrid: L-BFGS-B iterations per round")  # fmt: skip
     ap.add_argument("--refine-rounds", type=int, default=RefineOptions().rounds,
                     help="hybrid: penalty rounds")  # fmt: skip
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0],
+                    help="sway: seeds of the PSO / pso-native comparison")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
     refine = RefineOptions(iterations=a.refine_iterations, rounds=a.refine_rounds)
@@ -188,10 +235,8 @@ def main() -> None:
     sway = DesignProblem(model="sway", samples=20)
     out["sway_population"] = population_ratio(sway, 40)
     print("sway population (40 x 20):", json.dumps(out["sway_population"]), flush=True)
-    out["sway_design"] = run_design(sway, 40, 200)
-    print(
-        "sway robust design k=20, 40 particles, 200 it:", json.dumps(out["sway_design"]), flush=True
-    )
+    out["sway_native"] = sway_native(sway, a.seeds)
+    out["sway_design"] = out["sway_native"][0]["pso"]  # the PSO at the first seed
     if a.method == "hybrid":
         hyb = run_design(sway, *SWARM["sway", "hybrid"], method="hybrid", refine=refine)
         out["sway_hybrid"] = compare("sway hybrid vs PSO", out["sway_design"], hyb)

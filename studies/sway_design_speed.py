@@ -8,6 +8,8 @@ bar of ``bench/bench_design.py``'s hybrid row: a method that takes ≤ 3 s shoul
 0.5 % of its expected criterion. Per seed, this designs the same problem by
 
 - the PSO at 40 particles and each of ``--budgets`` iterations (``design(method="pso")``);
+- the same 40 × 200 swarm on the compiled sway kernel (``design(method="pso-native")``,
+  ``design``'s default for this problem);
 - the PSO at 40 × 200, its end refined by L-BFGS-B on the exact gradient
   (``design(method="hybrid")`` with the full swarm): is the PSO's end a local optimum?
 - the hybrid at ``auv-excite design --method hybrid``'s default budget (20 × 30, then up
@@ -153,7 +155,8 @@ def run(a) -> tuple[float, list[dict]]:
     shipped = score_input(problem, shipped_u, draws=a.draws, rng=SCORE_SEED, workers=2)[0]
     print(f"shipped design (sway-robust.json, 40 x 200 PSO, seed 1): expected {shipped:.6f} "
           f"on {a.draws} draws")  # fmt: skip
-    design(problem, pso=PSOOptions(particles=PARTICLES, iterations=1), rng=0)  # compile
+    for method in ("pso", "pso-native"):  # compile (or load) each kernel
+        design(problem, pso=PSOOptions(particles=PARTICLES, iterations=1), rng=0, method=method)
     rows = []
 
     def add(seed, method, u, wall, nfev, sat):
@@ -165,8 +168,11 @@ def run(a) -> tuple[float, list[dict]]:
     for seed in range(a.seeds):
         for it in budgets:
             opt = PSOOptions(particles=PARTICLES, iterations=it, penalty=PenaltySchedule(10.0))
-            r = design(problem, pso=opt, rng=seed)
+            r = design(problem, pso=opt, rng=seed, method="pso")
             add(seed, f"pso 40x{it}", r.u, r.wall_time, r.pso.nfev, r.constraint_satisfaction)
+        opt = PSOOptions(particles=PARTICLES, iterations=200, penalty=PenaltySchedule(10.0))
+        r = design(problem, pso=opt, rng=seed, method="pso-native")
+        add(seed, "pso-native 40x200", r.u, r.wall_time, r.pso.nfev, r.constraint_satisfaction)
         opt = PSOOptions(particles=PARTICLES, iterations=200, penalty=PenaltySchedule(10.0))
         r = design(problem, pso=opt, rng=seed, method="hybrid", refine=RefineOptions())
         add(seed, "pso 40x200 + L-BFGS-B", r.u, r.wall_time, r.pso.nfev,

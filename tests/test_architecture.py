@@ -110,10 +110,10 @@ def _function_local_imports() -> list[str]:
 def test_function_local_imports_are_only_the_heavy_ones():
     # rerun-sdk (1.3 s to import) where a review is drawn, matplotlib where figures are,
     # the optional foxglove-sdk where a live view is asked for, rosbags where a bag is read,
-    # dask where a cluster is
+    # dask where a cluster is, numba (0.3 s) where the compiled sway kernel is first used
     heavy = ("import rerun", "import rerun.blueprint", "auv_excite.reproduce import figures",
              "auv_excite.reproduce.figures import", "import foxglove",
-             "from rosbags", "from dask")  # fmt: skip
+             "from rosbags", "from dask", "import numba")  # fmt: skip
     found = [line for line in _function_local_imports() if not any(h in line for h in heavy)]
     assert found == []
 

@@ -146,14 +146,24 @@ def test_hybrid_refuses_what_it_does_not_refine():
         design(_short_sway(), method="newton")
 
 
-def test_design_on_a_dask_cluster_is_bit_for_bit_the_single_machine_design():
+@pytest.mark.parametrize("method", ["hybrid", "pso-native"])
+def test_design_on_a_dask_cluster_is_bit_for_bit_the_single_machine_design(method):
     distributed = pytest.importorskip("dask.distributed")
     pr = _short_sway()
-    here = _hybrid(pr)
+    if method == "hybrid":
+        run = _hybrid
+    else:
+
+        def run(pr, **kw):
+            opt = PSOOptions(particles=6, iterations=3, penalty=PenaltySchedule(scale=10.0))
+            return design(pr, pso=opt, rng=5, method=method, **kw)
+
+    here = run(pr)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:  # fmt: skip
         with distributed.Client(cluster) as client:
-            there = _hybrid(pr, executor=client.get_executor(), tasks=2)
+            there = run(pr, executor=client.get_executor(), tasks=2)
+    assert there.design_block["design_method"] == method
     assert np.array_equal(there.x, here.x)
     assert np.array_equal(there.pso.history.best_fun, here.pso.history.best_fun)
     assert there.criterion_expected == here.criterion_expected
@@ -192,9 +202,14 @@ def test_a_cluster_task_carries_each_particles_input_once(extra):
     assert np.array_equal(there.pso.history.best_fun, here.pso.history.best_fun)
     assert there.criterion_expected == here.criterion_expected
     kinds = {"criteria": 0, "sim": 0}
-    s = _Setup(pr, 1)
+    # the workers evaluate with the client's kernel: the compiled one under the default
+    # method where it serves (known and own noise), JAX's with the offsets
+    kernel = {"pso-native": "native", "pso": "jax"}[here.design_block["design_method"]]
+    assert kernel == ("jax" if extra.get("nuisance_biases") else "native")
+    s = _Setup(pr, 1, kernel=kernel)
     known = s.sigma_known  # the reference input's σ, or None: each row's own
-    for (_problem, kind, (samples, which), positions, rows, sigma), future in pool.calls:
+    for (_problem, kind, (samples, which), positions, rows, sigma, k), future in pool.calls:
+        assert k == kernel
         kinds[kind] += 1
         theta = samples[which]  # the distinct prior samples, once each, and an index
         assert len(np.unique(samples, axis=0)) == len(samples) <= pr.samples + 8 + 4

@@ -33,7 +33,9 @@ from auv_excite.design.problem import (
     DesignError,
     DesignProblem,
     _default_channels,
+    default_method,
     design,
+    native_kernel_refusal,
     save_design_profile,
     warm_start_positions,
 )
@@ -44,11 +46,12 @@ from auv_excite.models.vehicle import vehicle_file
 
 __all__ = ["add_design_arguments", "channels_from_arguments", "run_design_cli"]
 
-# Per model: the method `design` runs without --method (the PSO for both: at the budgets
-# below the hybrid's expected criterion is not yet the PSO's, docs/performance.md), and the
-# swarm's default budget (particles, iterations) under each method.
-DEFAULT_METHOD = {"sway": "pso", "6dof": "pso"}
+# The method `design` runs without --method is the library's default_method: "pso-native"
+# (the PSO on the compiled sway kernel) for the sway model without --bias / --initial, else
+# "pso" (at the budgets below the hybrid's expected criterion is not yet the PSO's,
+# docs/performance.md). The swarm's default budget (particles, iterations) per method:
 SWARM = {("sway", "pso"): (40, 200), ("6dof", "pso"): (30, 100),
+         ("sway", "pso-native"): (40, 200),
          ("sway", "hybrid"): (20, 30), ("6dof", "hybrid"): (30, 10)}  # fmt: skip
 
 
@@ -97,10 +100,10 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
         "--method",
         choices=METHODS,
         default=None,
-        help="pso: the swarm alone; hybrid: a short swarm, then exact-gradient L-BFGS-B on "
-        "the levels and switch times (default: "
-        + ", ".join(f"{m} {v}" for m, v in DEFAULT_METHOD.items())
-        + ")",
+        help="pso: the swarm alone on the JAX kernels; pso-native: the same swarm on the "
+        "compiled sway kernel (same numbers to ~1e-13, several times faster); hybrid: a short "
+        "swarm, then exact-gradient L-BFGS-B on the levels and switch times (default: "
+        "pso-native for sway without --bias/--initial, else pso)",
     )
     for flag, what, i in (("--particles", "swarm size", 0), ("--iterations", "PSO moves", 1)):
         budget = ", ".join(f"{m} {meth} {SWARM[m, meth][i]}" for m, meth in SWARM)
@@ -262,7 +265,10 @@ def run_design_cli(args: argparse.Namespace) -> int:
             nuisance_biases=_names(args.bias, "--bias"),
             nuisance_states=_names(args.initial, "--initial"),
         )
-        method = args.method or DEFAULT_METHOD[args.model]
+        method = args.method or default_method(problem)
+        if (args.model, method) not in SWARM:
+            raise DesignError(f"--method {method}: {native_kernel_refusal(problem)}; use "
+                              "--method pso")  # fmt: skip
         particles, iterations = SWARM[args.model, method]
         pso = PSOOptions(
             particles=args.particles if args.particles is not None else particles,

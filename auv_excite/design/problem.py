@@ -52,6 +52,11 @@ accumulated inside the scan and the output statistics folded into it, so neither
 [B, N, ny, p] nor y is stored), split across CPU threads. ``tests/test_design.py`` checks
 the fused FIM against ``output_sensitivities`` → ``fisher_information`` to 1e-10.
 
+``design(method="pso-native")`` runs the same swarm with the population evaluated by the
+compiled kernel of :mod:`auv_excite.models.native` (the sway model's hand-derived tangent
+equations; its numbers equal the JAX kernel's to ~1e-13 relative, ``tests/test_native.py``),
+the default where that kernel serves the problem (:func:`default_method`).
+
 ``design(method="hybrid")`` follows a short swarm with exact-gradient refinement of the
 levels and switch times (:mod:`auv_excite.design.refine`) on the same samples, the result
 scored by the same objective and feasibility rule (``tests/test_refine.py``). With an
@@ -91,7 +96,7 @@ from auv_excite.design.pso import (
     minimize_pso,
 )
 from auv_excite.design.refine import LevelMap, RefineOptions, SmoothObjective, refine_levels
-from auv_excite.models import build_model
+from auv_excite.models import build_model, native
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.nuisances import marginal_information
 from auv_excite.models.sensitivity import gram_function
@@ -106,6 +111,8 @@ __all__ = [
     "DesignResult",
     "OutputConstraint",
     "aprbs_input",
+    "default_method",
+    "native_kernel_refusal",
     "design",
     "score_input",
     "warm_start_positions",
@@ -115,7 +122,7 @@ _CRITERIA = ("trace", "maxeig", "det")
 _ROBUST = ("none", "bayesian", "minimax")
 _SAMPLING = ("random", "lhs", "sobol")
 _NOISE = ("reference", "own")
-METHODS = ("hybrid", "pso")
+METHODS = ("hybrid", "pso", "pso-native")
 
 
 class DesignError(AuvExciteError):
@@ -502,6 +509,74 @@ class _Evaluator:
         return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
 
 
+class _NativeEvaluator:
+    """:class:`_Evaluator`'s ``sens`` and ``sim`` from the compiled sway kernels of
+    :mod:`auv_excite.models.native`, the batch split over worker threads (numba releases
+    the GIL; a row's numbers do not depend on the split)."""
+
+    def __init__(self, model, dt: float, cidx: np.ndarray, y0: np.ndarray, workers: int):
+        self.workers = max(1, int(workers))
+        self.m_rigid, self.gain = native.sway_constants(model)
+        self.dt = float(dt)
+        self.cidx = np.asarray(cidx, dtype=int)
+        self.y0 = np.asarray(y0, dtype=float)
+
+    def _split(self, fn, theta, u):
+        theta = np.asarray(theta, dtype=float)
+        u = np.asarray(u, dtype=float)
+        b = theta.shape[0]
+        kw = {"m_rigid": self.m_rigid, "gain": self.gain, "dt": self.dt, "y0": self.y0}
+        n = min(self.workers, max(1, b // 64))  # at least 64 rows (one block) a thread
+        if n == 1:
+            return fn(theta, u, **kw)
+        cuts = np.linspace(0, b, n + 1).astype(int)
+        if n not in _POOLS:
+            _POOLS[n] = ThreadPoolExecutor(n)
+
+        def part(i):
+            return fn(theta[cuts[i] : cuts[i + 1]], u[cuts[i] : cuts[i + 1]], **kw)
+
+        parts = list(_POOLS[n].map(part, range(n)))
+        return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
+
+    def sens(self, theta, u, chunk: int | None = None):
+        G, ss, dev = self._split(native.sway_statistics, theta, u)
+        return G, ss, dev[:, self.cidx]
+
+    def sim(self, theta, u, chunk: int | None = None):
+        ss, dev = self._split(native.sway_outputs, theta, u)
+        return ss, dev[:, self.cidx]
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def native_kernel_refusal(problem: DesignProblem) -> str | None:
+    """Why the compiled kernel cannot evaluate ``problem`` (None: it can)."""
+    if not native.available():
+        return "numba is not installed"
+    if problem.model != "sway":
+        return f"native kernels exist for the sway model only, not {problem.model!r}"
+    if problem.nuisance_biases or problem.nuisance_states:
+        return "the native kernel has no nuisance directions (nuisance_biases, nuisance_states)"
+    try:
+        native.sway_constants(build_model(problem.model, problem.vehicle,
+                                          channels=[c.name for c in problem.channels]))  # fmt: skip
+    except (ValueError, AuvExciteError) as e:
+        return str(e)
+    return None
+
+
+def default_method(problem: DesignProblem) -> str:
+    """The method :func:`design` runs without one: "pso-native" where the compiled kernel
+    serves the problem (the sway model without nuisances), else "pso".
+
+    >>> default_method(DesignProblem()), default_method(DesignProblem(model="6dof"))
+    ('pso-native', 'pso')
+    """
+    return "pso-native" if native_kernel_refusal(problem) is None else "pso"
+
+
 class _ClusterEvaluator:
     """The population's rows spread over an executor's workers.
 
@@ -518,8 +593,9 @@ class _ClusterEvaluator:
     depend on the batch it is in, so the result is the single-machine one bit for bit.
     """
 
-    def __init__(self, executor: Executor, problem: DesignProblem, tasks: int, sigma_known=None):
-        self.executor, self.problem = executor, problem
+    def __init__(self, executor: Executor, problem: DesignProblem, tasks: int, sigma_known=None,
+                 kernel: str = "jax"):  # fmt: skip
+        self.executor, self.problem, self.kernel = executor, problem, kernel
         self.tasks = max(1, int(tasks))
         self.workers = 1
         self.sigma_known = sigma_known  # the client's, so that workers weight G by it
@@ -535,7 +611,7 @@ class _ClusterEvaluator:
             samples, which = np.unique(theta[i : i + size], axis=0, return_inverse=True)
             futures.append(self.executor.submit(
                 _worker_rows, self.problem, kind, (samples, which.reshape(-1)),
-                positions[used], index, self.sigma_known,
+                positions[used], index, self.sigma_known, self.kernel,
             ))  # fmt: skip
         parts = [f.result() for f in futures]
         return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
@@ -551,17 +627,17 @@ _WORKER_SETUPS: dict[str, _Setup] = {}
 
 
 def _worker_rows(problem: DesignProblem, kind: str, thetas: tuple, positions: np.ndarray,
-                 rows: np.ndarray, sigma_known=None):  # fmt: skip
+                 rows: np.ndarray, sigma_known=None, kernel: str = "jax"):  # fmt: skip
     """On a worker: the statistics of rows θ = ``samples[index]`` (``thetas`` = (samples
     [s, p], index [c])) with the inputs of ``positions[rows]`` (made here by
     :func:`aprbs_input`; ``kind`` "criteria" or "sim"), from one calling thread (the
     cluster's parallelism is one task per worker thread), with the kernels built on the
     first task of a problem and reused by the next ones. The information is weighted by
     the client's known σ (``sigma_known``; None when the problem's noise is each row's own
-    RMS), not by one the worker computes."""
-    key = json.dumps(problem.to_dict(), sort_keys=True)
+    RMS), not by one the worker computes. ``kernel`` is the client's ("jax" or "native")."""
+    key = json.dumps(problem.to_dict(), sort_keys=True) + kernel
     if key not in _WORKER_SETUPS:
-        _WORKER_SETUPS[key] = _Setup(problem, 1)
+        _WORKER_SETUPS[key] = _Setup(problem, 1, kernel=kernel)
     setup = _WORKER_SETUPS[key]
     if (sigma_known is None) != (setup.sigma_known is None):
         raise DesignError("a design task's known sigma does not match its problem's noise "
@@ -590,9 +666,11 @@ class _Setup:
         workers: int,
         executor: Executor | None = None,
         tasks: int = 1,
+        kernel: str = "jax",
     ):
 
         self.problem = problem
+        self.kernel = kernel
         names = [c.name for c in problem.channels]
         self.model = m = build_model(problem.model, problem.vehicle, channels=names)
         self.u0 = m.u0
@@ -656,12 +734,17 @@ class _Setup:
             int(workers),
             self.states,
             self.biases,
+            kernel,
         )
         # Compiled kernels are reused by every problem with the same model, channels, grid
         # and constrained outputs (a cache of compiled code, not of results).
         if key not in _EVALUATORS:
-            _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers,
-                                          self.states, self.biases)  # fmt: skip
+            if kernel == "native":
+                _EVALUATORS[key] = _NativeEvaluator(m, problem.sample_period, self.cidx, y0,
+                                                    workers)  # fmt: skip
+            else:
+                _EVALUATORS[key] = _Evaluator(m, problem.sample_period, self.cidx, y0, workers,
+                                              self.states, self.biases)  # fmt: skip
         self.ev = _EVALUATORS[key]
         self.lb, self.ub = _bounds(problem)
         self.sigma_known = None  # [ny] σ of the information when noise="reference"
@@ -670,7 +753,7 @@ class _Setup:
             self.sigma_known = self.sigma(ss)[0]
         self.cluster = None  # the population's evaluations: here, or on a cluster's workers
         if executor is not None:
-            self.cluster = _ClusterEvaluator(executor, problem, tasks, self.sigma_known)
+            self.cluster = _ClusterEvaluator(executor, problem, tasks, self.sigma_known, kernel)
 
     def check_nuisances(self, candidates: int = 3) -> None:
         """Refuse nuisances that no input of this problem can separate.
@@ -1048,7 +1131,7 @@ def design(
     resume: bool = False,
     workers: int | None = None,
     x_init: Any = None,
-    method: str = "pso",
+    method: str | None = None,
     refine: RefineOptions | None = None,
     executor: Executor | None = None,
     tasks: int | None = None,
@@ -1074,12 +1157,18 @@ def design(
         CPU threads for the batched evaluation; default min(4, os.cpu_count()).
     x_init : array_like [n0, d], optional
         Positions to seed the swarm with.
-    method : {"pso", "hybrid"}
-        "pso": the swarm alone. "hybrid": the swarm (give it a short budget) fixes the
-        switch times, then L-BFGS-B moves the levels down the exact gradient of the smooth
-        objective of :mod:`auv_excite.design.refine` over the same prior samples, and the
-        result is the best point by the exact feasibility rule among the swarm's best and
-        the end of every refinement round (robustness "bayesian" or "none", fixed samples).
+    method : {"pso-native", "pso", "hybrid"}, optional
+        "pso": the swarm alone, its population evaluated by the JAX kernels (any model).
+        "pso-native": the same swarm (same options, samples, feasibility rule, progress
+        and checkpoints), its population evaluated by the compiled sway kernel of
+        :mod:`auv_excite.models.native` (sway model, no nuisances; the same numbers to
+        ~1e-13 relative, several times faster). Default :func:`default_method`:
+        "pso-native" where that kernel serves the problem, else "pso". "hybrid": the swarm
+        (give it a short budget) fixes the switch times, then L-BFGS-B moves the levels
+        down the exact gradient of the smooth objective of :mod:`auv_excite.design.refine`
+        over the same prior samples, and the result is the best point by the exact
+        feasibility rule among the swarm's best and the end of every refinement round
+        (robustness "bayesian" or "none", fixed samples).
     refine : RefineOptions, optional
         Settings of the refinement (``method="hybrid"``).
     executor : concurrent.futures.Executor, optional
@@ -1113,8 +1202,12 @@ def design(
         seed = int(rng)
     else:
         raise DesignError(f"rng must be a non-negative int, a numpy Generator or None, got {rng!r}")
+    method = default_method(problem) if method is None else method
     if method not in METHODS:
         raise DesignError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "pso-native" and (why := native_kernel_refusal(problem)) is not None:
+        raise DesignError(f"method 'pso-native' cannot evaluate this problem: {why}; use "
+                          "method 'pso'")  # fmt: skip
     if method == "hybrid" and (problem.robustness == "minimax" or problem.resample):
         raise DesignError(
             "method 'hybrid' refines the mean criterion over one fixed sample set: use "
@@ -1128,7 +1221,8 @@ def design(
     refine = RefineOptions() if refine is None else refine
     workers = min(4, os.cpu_count() or 1) if workers is None else workers
     tasks = (os.cpu_count() or 1) if tasks is None else tasks
-    setup = _Setup(problem, workers, executor=executor, tasks=tasks)
+    kernel = "native" if method == "pso-native" else "jax"
+    setup = _Setup(problem, workers, executor=executor, tasks=tasks, kernel=kernel)
     setup.check_nuisances()
     ref = _reference_cost(setup)
     objective = _Objective(setup, seed, ref)
@@ -1148,7 +1242,7 @@ def design(
             callback=callback,
             checkpoint=checkpoint,
             resume=resume,
-            checkpoint_tag=_fingerprint(problem, seed),
+            checkpoint_tag=_fingerprint(problem, seed, method),
         )
     refined = None
     if method == "hybrid":
@@ -1167,12 +1261,7 @@ def design(
     )
     sat = constraint_satisfaction(setup, u, problem.check_samples, np.random.default_rng([seed, 3]))
     block = {
-        "method": (
-            "constraint-robust PSO (Nouri & Valadi 2017, Table 1)"
-            if method == "pso"
-            else "hybrid: constraint-robust PSO for the switch times, then exact-gradient "
-            "L-BFGS-B on the levels (auv_excite.design.refine)"
-        ),
+        "method": _METHOD_TEXT[method],
         "design_method": method,
         "problem": problem.to_dict(),
         "pso": pso.to_dict(),
@@ -1234,6 +1323,15 @@ def design(
         wall_time=wall,
         design_block=block,
     )
+
+
+_METHOD_TEXT = {
+    "pso": "constraint-robust PSO (Nouri & Valadi 2017, Table 1)",
+    "pso-native": "constraint-robust PSO (Nouri & Valadi 2017, Table 1), the population "
+    "evaluated by the compiled sway kernel (auv_excite.models.native)",
+    "hybrid": "hybrid: constraint-robust PSO for the switch times, then exact-gradient "
+    "L-BFGS-B on the levels (auv_excite.design.refine)",
+}
 
 
 def _refine(setup, objective, res: PSOResult, options: RefineOptions, pso: PSOOptions,
@@ -1313,11 +1411,15 @@ def _smooth_objective(setup, ref: float, options: RefineOptions) -> SmoothObject
     return _SMOOTH[key]
 
 
-def _fingerprint(problem: DesignProblem, seed: int) -> str:
-    """The objective a checkpoint belongs to: the problem's settings and the seed its
-    prior samples derive from (a resume under any other is refused)."""
+def _fingerprint(problem: DesignProblem, seed: int, method: str = "pso") -> str:
+    """The objective a checkpoint belongs to: the problem's settings, the seed its prior
+    samples derive from and the kernel that evaluates it ("pso-native"'s differs from the
+    others' in the last digits; a resume under any other is refused)."""
 
-    text = json.dumps({"problem": problem.to_dict(), "seed": int(seed)}, sort_keys=True)
+    what = {"problem": problem.to_dict(), "seed": int(seed)}
+    if method == "pso-native":
+        what["kernel"] = "native"
+    text = json.dumps(what, sort_keys=True)
     return "design:" + hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

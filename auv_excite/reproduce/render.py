@@ -151,7 +151,11 @@ def _claims(res: ReproductionResults) -> list[str]:
     return [*L, ""]
 
 
-_METHODS = {"pso": "PSO", "hybrid": "hybrid (PSO, then L-BFGS-B)"}
+_METHODS = {
+    "pso": "PSO",
+    "pso-native": "PSO (compiled sway kernel)",
+    "hybrid": "hybrid (PSO, then L-BFGS-B)",
+}
 
 
 def _designs(res: ReproductionResults) -> list[str]:
