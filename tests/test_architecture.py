@@ -113,7 +113,8 @@ def test_function_local_imports_are_only_the_heavy_ones():
     # dask where a cluster is, numba (0.3 s) where the compiled sway kernel is first used
     heavy = ("import rerun", "import rerun.blueprint", "auv_excite.reproduce import figures",
              "auv_excite.reproduce.figures import", "import foxglove",
-             "from rosbags", "from dask", "import numba")  # fmt: skip
+             "from rosbags", "from dask", "import numba",
+             "auv_excite.models import _native_kernels")  # fmt: skip
     found = [line for line in _function_local_imports() if not any(h in line for h in heavy)]
     assert found == []
 

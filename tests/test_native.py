@@ -6,11 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from auv_excite.cli.main import main
 from auv_excite.core.jaxtools import jax, jnp
 from auv_excite.design.problem import (
     ChannelSpec,
     DesignError,
     DesignProblem,
+    _Setup,
     default_method,
     design,
     native_kernel_refusal,
@@ -140,14 +142,30 @@ def test_default_method_is_the_native_kernel_where_it_serves():
         design(DesignProblem(model="6dof"), method="pso-native", pso=_swarm(2, 1))
     with pytest.raises(DesignError, match="'pso-native' cannot evaluate.*nuisance"):
         design(DesignProblem(nuisance_biases=("v",)), method="pso-native", pso=_swarm(2, 1))
+    with pytest.raises(DesignError, match="native kernel has no nuisance directions"):
+        _Setup(DesignProblem(nuisance_states=("v",)), 1, kernel="native")
 
 
-@pytest.mark.parametrize("robustness", ["bayesian", "minimax"])
-def test_native_design_takes_the_jax_designs_path(robustness):
+def test_the_command_line_refuses_the_native_kernel_where_it_does_not_serve(tmp_path, capsys):
+    out = tmp_path / "D.json"
+    code = main(["design", "--model", "6dof", "--method", "pso-native", "--out", str(out)])
+    assert code == 2 and not out.exists()
+    err = capsys.readouterr().err
+    assert "--method pso-native: native kernels exist for the sway model only" in err
+    assert "use --method pso" in err
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [{"robustness": "bayesian"}, {"robustness": "minimax"}, {"noise": "own"},
+     {"robustness": "none"}],
+    ids=["bayesian", "minimax", "own-noise", "nominal"],
+)  # fmt: skip
+def test_native_design_takes_the_jax_designs_path(settings):
     """Same seed, same swarm: the kernels' last-digit differences change no comparison of
     the swarm here, so the two methods end at the same position; the criteria agree to
     round-off. Corners checked lazily, as the PSO always does."""
-    pr = DesignProblem(robustness=robustness, samples=6, horizon=30.0)
+    pr = DesignProblem(samples=6, horizon=30.0, **settings)
     a = design(pr, method="pso", pso=_swarm(), rng=4)
     b = design(pr, method="pso-native", pso=_swarm(), rng=4)
     np.testing.assert_array_equal(b.x, a.x)

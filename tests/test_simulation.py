@@ -128,9 +128,11 @@ def test_reduce_folds_the_outputs_the_scan_would_stack(sixdof):
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_row_does_not_depend_on_the_batch_it_is_padded_into(sway, workers):
     """XLA's CPU code can round a row of a batch that is no multiple of the vector width
-    differently in its remainder loop; call_split pads every call to 8 rows, so any cut of
-    the rows (a design's population, a cluster's tasks) gives each row the same bits."""
-    from auv_excite.core.jaxtools import jax, jnp
+    differently in its remainder loop; call_split(pad=True) pads every call to 8 rows, so
+    any cut of the rows (a design's population, a cluster's tasks) gives each row the same
+    bits. (On a CPU whose remainder loop rounds as its vector loop does, this passes
+    without the padding too; on the AMD EPYC 2-core machine it does not.)"""
+    from auv_excite.core.jaxtools import jax
     from auv_excite.models.sensitivity import gram_function
     from auv_excite.models.simulation import call_split
 
@@ -139,9 +141,9 @@ def test_a_row_does_not_depend_on_the_batch_it_is_padded_into(sway, workers):
     b = 37
     theta = sway.theta_nominal * rng.uniform(0.75, 1.25, (b, 3))
     u = np.repeat(rng.uniform(-0.17, 0.17, (b, 20, 1)), 15, axis=1)
-    y, G = call_split(gram, theta, u, workers=workers)
+    y, G = call_split(gram, theta, u, workers=workers, pad=True)
+    assert y.shape == (b, 300, 2) and G.shape == (b, 2, 3, 3)  # the padding cut off
     for a, e in ((0, 1), (0, 5), (3, 4), (5, 18), (30, 37), (1, 9)):
-        ya, Ga = call_split(gram, theta[a:e], u[a:e], workers=workers)
+        ya, Ga = call_split(gram, theta[a:e], u[a:e], workers=workers, pad=True)
         np.testing.assert_array_equal(ya, y[a:e])
         np.testing.assert_array_equal(Ga, G[a:e])
-    assert jnp.asarray(G).shape == (b, 2, 3, 3)

@@ -101,9 +101,9 @@ def add_design_arguments(parser: argparse.ArgumentParser) -> None:
         choices=METHODS,
         default=None,
         help="pso: the swarm alone on the JAX kernels; pso-native: the same swarm on the "
-        "compiled sway kernel (same numbers to ~1e-13, several times faster); hybrid: a short "
-        "swarm, then exact-gradient L-BFGS-B on the levels and switch times (default: "
-        "pso-native for sway without --bias/--initial, else pso)",
+        "compiled sway kernel (the same numbers to 1e-12 relative, several times faster); "
+        "hybrid: a short swarm, then exact-gradient L-BFGS-B on the levels and switch times "
+        "(default: pso-native for sway without --bias/--initial, else pso)",
     )
     for flag, what, i in (("--particles", "swarm size", 0), ("--iterations", "PSO moves", 1)):
         budget = ", ".join(f"{m} {meth} {SWARM[m, meth][i]}" for m, meth in SWARM)

@@ -54,7 +54,7 @@ the fused FIM against ``output_sensitivities`` → ``fisher_information`` to 1e-
 
 ``design(method="pso-native")`` runs the same swarm with the population evaluated by the
 compiled kernel of :mod:`auv_excite.models.native` (the sway model's hand-derived tangent
-equations; its numbers equal the JAX kernel's to ~1e-13 relative, ``tests/test_native.py``),
+equations; its numbers equal the JAX kernel's to 1e-12 relative, ``tests/test_native.py``),
 the default where that kernel serves the problem (:func:`default_method`).
 
 ``design(method="hybrid")`` follows a short swarm with exact-gradient refinement of the
@@ -72,6 +72,7 @@ import itertools
 import json
 import math
 import os
+import threading
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Executor, ThreadPoolExecutor
@@ -502,11 +503,11 @@ class _Evaluator:
 
     def sens(self, theta, u, chunk: int | None = None):
 
-        return call_split(self._sens, theta, u, workers=self.workers, chunk=chunk)
+        return call_split(self._sens, theta, u, workers=self.workers, chunk=chunk, pad=True)
 
     def sim(self, theta, u, chunk: int | None = None):
 
-        return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk)
+        return call_split(self._sim, theta, u, workers=self.workers, chunk=chunk, pad=True)
 
 
 class _NativeEvaluator:
@@ -530,8 +531,9 @@ class _NativeEvaluator:
         if n == 1:
             return fn(theta, u, **kw)
         cuts = np.linspace(0, b, n + 1).astype(int)
-        if n not in _POOLS:
-            _POOLS[n] = ThreadPoolExecutor(n)
+        with _POOLS_LOCK:
+            if n not in _POOLS:
+                _POOLS[n] = ThreadPoolExecutor(n)
 
         def part(i):
             return fn(theta[cuts[i] : cuts[i + 1]], u[cuts[i] : cuts[i + 1]], **kw)
@@ -549,6 +551,7 @@ class _NativeEvaluator:
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
 
 
 def native_kernel_refusal(problem: DesignProblem) -> str | None:
@@ -654,7 +657,7 @@ def _worker_rows(problem: DesignProblem, kind: str, thetas: tuple, positions: np
 # ----------------------------------------------------------------------------- problem setup
 
 
-_EVALUATORS: dict[tuple, _Evaluator] = {}
+_EVALUATORS: dict[tuple, _Evaluator | _NativeEvaluator] = {}
 
 
 class _Setup:
@@ -671,6 +674,11 @@ class _Setup:
 
         self.problem = problem
         self.kernel = kernel
+        if kernel == "native" and (problem.nuisance_biases or problem.nuisance_states):
+            raise DesignError(
+                "the native kernel has no nuisance directions: use the JAX kernels "
+                "(method 'pso') for nuisance_biases / nuisance_states"
+            )
         names = [c.name for c in problem.channels]
         self.model = m = build_model(problem.model, problem.vehicle, channels=names)
         self.u0 = m.u0
@@ -1162,7 +1170,7 @@ def design(
         "pso-native": the same swarm (same options, samples, feasibility rule, progress
         and checkpoints), its population evaluated by the compiled sway kernel of
         :mod:`auv_excite.models.native` (sway model, no nuisances; the same numbers to
-        ~1e-13 relative, several times faster). Default :func:`default_method`:
+        1e-12 relative, several times faster). Default :func:`default_method`:
         "pso-native" where that kernel serves the problem, else "pso". "hybrid": the swarm
         (give it a short budget) fixes the switch times, then L-BFGS-B moves the levels
         down the exact gradient of the smooth objective of :mod:`auv_excite.design.refine`
@@ -1420,7 +1428,8 @@ def _fingerprint(problem: DesignProblem, seed: int, method: str = "pso") -> str:
     if method == "pso-native":
         what["kernel"] = "native"
     text = json.dumps(what, sort_keys=True)
-    return "design:" + hashlib.sha256(text.encode()).hexdigest()[:16]
+    prefix = "design[pso-native]:" if method == "pso-native" else "design:"
+    return prefix + hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def save_design_profile(result: DesignResult, path: str | os.PathLike[str]) -> Path:

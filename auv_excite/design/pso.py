@@ -775,8 +775,9 @@ class ParticleSwarm:
             raise CheckpointError(
                 f"checkpoint {str(path)!r} was written for a different objective (tag "
                 f"{meta.get('tag')!r}, resuming {tag!r}): its personal bests were scored by "
-                "another problem; resume with the same problem and seed (a design run "
-                "without a seed cannot be resumed), or start a new checkpoint"
+                "another problem; resume with the same problem, seed and design method (a "
+                "tag design[METHOD]: names a method other than pso; a design run without a "
+                "seed cannot be resumed), or start a new checkpoint"
                 + (
                     " (this one is from a version that did not tag its checkpoints)"
                     if meta.get("tag") is None

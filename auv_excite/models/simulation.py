@@ -162,10 +162,11 @@ _POOL: dict[int, ThreadPoolExecutor] = {}
 def split_chunk(b: int, workers: int) -> int:
     """Rows per call that :func:`call_split` gives a batch of ``b`` over ``workers`` threads."""
     chunk = -(-b // workers)
-    return 8 * -(-chunk // 8)
+    return 8 * -(-chunk // 8) if chunk > 8 else chunk
 
 
-def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None):
+def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None,
+               pad: bool = False):  # fmt: skip
     """``fn(*arrays)`` for a jitted, vmapped ``fn``, the batch split over CPU threads.
 
     One call of the RK4 scan keeps about one core busy (XLA's CPU backend parallelises
@@ -173,27 +174,33 @@ def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None
     them all. Chunks are padded to a multiple of 8 rows so that few shapes are compiled;
     with ``chunk`` every call gets exactly that many rows (the last one padded), for
     callers whose batch size changes from call to call and should not compile each one.
-    On an accelerator, or for a small batch, ``fn`` is called once, on the batch padded to
-    a multiple of 8 rows too. Returns numpy arrays.
+    On an accelerator, or for a small batch, ``fn`` is called once. Returns numpy arrays.
 
-    XLA's CPU code computes a row of a batch that is not a multiple of the vector width
-    in a remainder loop whose rounding can differ in the last digit from the vector loop's
-    (seen on an AMD EPYC: 5 rows against the same rows of 96). Padded to 8 rows, a row's
-    numbers do not depend on the batch it is in, however the rows are cut
-    (``python -m pytest tests/test_simulation.py -k padded``).
+    With ``pad`` every call gets a multiple of 8 rows (the single call and ``chunk``
+    included), for callers whose rows must have the same bits in any batch (the designer's
+    population, cut differently on one machine and on a cluster's tasks). XLA's CPU code
+    can compute the rows of a batch that is no multiple of the vector width in a remainder
+    loop that rounds differently in the last digit: on the AMD EPYC 2-core machine a row of
+    a 5-row batch differs from the same row in a batch of 96, and ``python -m pytest
+    tests/test_simulation.py -k padded`` fails there without the padding.
     """
     b = arrays[0].shape[0]
     if workers is None:
         workers = min(4, os.cpu_count() or 1)
     if chunk is None:
         if jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
-            pad = -b % 8
-            if pad and b:
-                arrays = tuple(np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in arrays)
+            extra = -b % 8 if pad and b else 0
+            if extra:
+                arrays = tuple(np.concatenate([a, np.repeat(a[-1:], extra, 0)]) for a in arrays)
             out = jax.block_until_ready(fn(*arrays))
-            return tuple(np.asarray(o)[:b] for o in out)
+            return (
+                tuple(np.asarray(o)[:b] for o in out)
+                if extra
+                else tuple(np.asarray(o) for o in out)
+            )
         chunk = split_chunk(b, workers)
-    chunk = 8 * -(-int(chunk) // 8)
+    if pad:
+        chunk = 8 * -(-int(chunk) // 8)
     n = -(-b // chunk)
     pad = chunk * n - b
     if pad:
