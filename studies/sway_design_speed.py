@@ -9,7 +9,8 @@ bar of ``bench/bench_design.py``'s hybrid row: a method that takes ≤ 3 s shoul
 
 - the PSO at 40 particles and each of ``--budgets`` iterations (``design(method="pso")``);
 - the same 40 × 200 swarm on the compiled sway kernel (``design(method="pso-native")``,
-  ``design``'s default for this problem);
+  ``design``'s default for this problem), and an 80 × 200 swarm on it (the time it saves
+  spent on a larger swarm);
 - the PSO at 40 × 200, its end refined by L-BFGS-B on the exact gradient
   (``design(method="hybrid")`` with the full swarm): is the PSO's end a local optimum?
 - the hybrid at ``auv-excite design --method hybrid``'s default budget (20 × 30, then up
@@ -25,7 +26,7 @@ the designer's known R, A-optimal on the relative parameters), with the 1000-dra
 envelope check. Prints a table (wall time [s], expected criterion, its change against the
 shipped design and against the same seed's 40 × 200 PSO [%], envelope kept) and draws the
 criterion against the wall time. Wall times depend on what else the machine runs; the
-evaluation counts do not. About 6 min for 5 seeds on the 2-core machine.
+evaluation counts do not. About 9 min for 5 seeds on the 2-core machine.
 """
 
 from __future__ import annotations
@@ -173,6 +174,9 @@ def run(a) -> tuple[float, list[dict]]:
         opt = PSOOptions(particles=PARTICLES, iterations=200, penalty=PenaltySchedule(10.0))
         r = design(problem, pso=opt, rng=seed, method="pso-native")
         add(seed, "pso-native 40x200", r.u, r.wall_time, r.pso.nfev, r.constraint_satisfaction)
+        opt = PSOOptions(particles=2 * PARTICLES, iterations=200, penalty=PenaltySchedule(10.0))
+        r = design(problem, pso=opt, rng=seed, method="pso-native")
+        add(seed, "pso-native 80x200", r.u, r.wall_time, r.pso.nfev, r.constraint_satisfaction)
         opt = PSOOptions(particles=PARTICLES, iterations=200, penalty=PenaltySchedule(10.0))
         r = design(problem, pso=opt, rng=seed, method="hybrid", refine=RefineOptions())
         add(seed, "pso 40x200 + L-BFGS-B", r.u, r.wall_time, r.pso.nfev,
