@@ -146,6 +146,14 @@ def test_default_method_is_the_native_kernel_where_it_serves():
         _Setup(DesignProblem(nuisance_states=("v",)), 1, kernel="native")
 
 
+def test_without_an_importable_numba_the_default_is_the_jax_kernels(monkeypatch):
+    monkeypatch.setitem(native._COMPILED, "available", False)
+    assert default_method(DesignProblem()) == "pso"
+    assert "numba does not import here" in native_kernel_refusal(DesignProblem())
+    with pytest.raises(DesignError, match="'pso-native' cannot evaluate.*numba does not import"):
+        design(DesignProblem(), method="pso-native", pso=_swarm(2, 1))
+
+
 def test_the_command_line_refuses_the_native_kernel_where_it_does_not_serve(tmp_path, capsys):
     out = tmp_path / "D.json"
     code = main(["design", "--model", "6dof", "--method", "pso-native", "--out", str(out)])

@@ -557,7 +557,7 @@ _POOLS_LOCK = threading.Lock()
 def native_kernel_refusal(problem: DesignProblem) -> str | None:
     """Why the compiled kernel cannot evaluate ``problem`` (None: it can)."""
     if not native.available():
-        return "numba is not installed"
+        return "numba does not import here (not installed, or built for another numpy)"
     if problem.model != "sway":
         return f"native kernels exist for the sway model only, not {problem.model!r}"
     if problem.nuisance_biases or problem.nuisance_states:
