@@ -147,7 +147,7 @@ def test_default_method_is_the_native_kernel_where_it_serves():
 
 
 def test_without_an_importable_numba_the_default_is_the_jax_kernels(monkeypatch):
-    monkeypatch.setitem(native._COMPILED, "available", False)
+    monkeypatch.setattr(native, "available", lambda: False)
     assert default_method(DesignProblem()) == "pso"
     assert "numba does not import here" in native_kernel_refusal(DesignProblem())
     with pytest.raises(DesignError, match="'pso-native' cannot evaluate.*numba does not import"):

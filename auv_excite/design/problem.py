@@ -72,7 +72,6 @@ import itertools
 import json
 import math
 import os
-import threading
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Executor, ThreadPoolExecutor
@@ -101,7 +100,13 @@ from auv_excite.models import build_model, native
 from auv_excite.models.noise import NoiseModel, add_noise
 from auv_excite.models.nuisances import marginal_information
 from auv_excite.models.sensitivity import gram_function
-from auv_excite.models.simulation import call_split, simulate, split_chunk, trajectory_function
+from auv_excite.models.simulation import (
+    call_split,
+    simulate,
+    split_chunk,
+    thread_pool,
+    trajectory_function,
+)
 from auv_excite.signals import AprbsSchedule
 from auv_excite.signals.profiles import Profile, load_profile, profile_from_input, save_profile
 
@@ -531,14 +536,11 @@ class _NativeEvaluator:
         if n == 1:
             return fn(theta, u, **kw)
         cuts = np.linspace(0, b, n + 1).astype(int)
-        with _POOLS_LOCK:
-            if n not in _POOLS:
-                _POOLS[n] = ThreadPoolExecutor(n)
 
         def part(i):
             return fn(theta[cuts[i] : cuts[i + 1]], u[cuts[i] : cuts[i + 1]], **kw)
 
-        parts = list(_POOLS[n].map(part, range(n)))
+        parts = list(thread_pool(n).map(part, range(n)))
         return tuple(np.concatenate(z, axis=0) for z in zip(*parts, strict=True))
 
     def sens(self, theta, u, chunk: int | None = None):
@@ -548,10 +550,6 @@ class _NativeEvaluator:
     def sim(self, theta, u, chunk: int | None = None):
         ss, dev = self._split(native.sway_outputs, theta, u)
         return ss, dev[:, self.cidx]
-
-
-_POOLS: dict[int, ThreadPoolExecutor] = {}
-_POOLS_LOCK = threading.Lock()
 
 
 def native_kernel_refusal(problem: DesignProblem) -> str | None:
@@ -674,11 +672,9 @@ class _Setup:
 
         self.problem = problem
         self.kernel = kernel
-        if kernel == "native" and (problem.nuisance_biases or problem.nuisance_states):
-            raise DesignError(
-                "the native kernel has no nuisance directions: use the JAX kernels "
-                "(method 'pso') for nuisance_biases / nuisance_states"
-            )
+        if kernel == "native" and (why := native_kernel_refusal(problem)) is not None:
+            raise DesignError(f"method 'pso-native' cannot evaluate this problem: {why}; use "
+                              "method 'pso'")  # fmt: skip
         names = [c.name for c in problem.channels]
         self.model = m = build_model(problem.model, problem.vehicle, channels=names)
         self.u0 = m.u0
@@ -1210,12 +1206,10 @@ def design(
         seed = int(rng)
     else:
         raise DesignError(f"rng must be a non-negative int, a numpy Generator or None, got {rng!r}")
-    method = default_method(problem) if method is None else method
-    if method not in METHODS:
+    if method is None:
+        method = default_method(problem)
+    elif method not in METHODS:
         raise DesignError(f"method must be one of {METHODS}, got {method!r}")
-    if method == "pso-native" and (why := native_kernel_refusal(problem)) is not None:
-        raise DesignError(f"method 'pso-native' cannot evaluate this problem: {why}; use "
-                          "method 'pso'")  # fmt: skip
     if method == "hybrid" and (problem.robustness == "minimax" or problem.resample):
         raise DesignError(
             "method 'hybrid' refines the mean criterion over one fixed sample set: use "

@@ -30,7 +30,7 @@ so a split of the batch over threads gives the same numbers bit for bit.
 
 from __future__ import annotations
 
-import threading
+import functools
 
 import numpy as np
 
@@ -40,17 +40,15 @@ from auv_excite.models.sway import SwayModel
 __all__ = ["available", "sway_constants", "sway_statistics", "sway_outputs"]
 
 
+@functools.cache
 def available() -> bool:
     """Whether the compiled kernels can run here: numba imports (a numba built for
     another numpy does not)."""
-    if "available" not in _COMPILED:
-        try:
-            import numba  # noqa: F401
-        except Exception:  # ImportError, or numba's own refusal of this numpy
-            _COMPILED["available"] = False
-        else:
-            _COMPILED["available"] = True
-    return _COMPILED["available"]
+    try:
+        import numba  # noqa: F401
+    except Exception:  # ImportError, or numba's own refusal of this numpy
+        return False
+    return True
 
 
 def sway_constants(model) -> tuple[float, float]:
@@ -77,17 +75,12 @@ def sway_constants(model) -> tuple[float, float]:
 
 def _kernels():
     """The two compiled kernels (numba compiles them on their first call, or loads them
-    from its cache)."""
-    with _LOCK:
-        if "gram" not in _COMPILED:
-            from auv_excite.models import _native_kernels as k
+    from its cache; the module is imported on the first use)."""
+    from auv_excite.models import _native_kernels as k
 
-            _COMPILED["gram"], _COMPILED["sim"] = k.gram, k.sim
-        return _COMPILED["gram"], _COMPILED["sim"]
+    return k.gram, k.sim
 
 
-_COMPILED: dict = {}
-_LOCK = threading.Lock()
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 

@@ -17,6 +17,7 @@ anything was batched, else [N, ·].
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -157,6 +158,7 @@ def broadcast_batch(model: Model, u, theta):
 
 
 _POOL: dict[int, ThreadPoolExecutor] = {}
+_POOL_LOCK = threading.Lock()
 
 
 def split_chunk(b: int, workers: int) -> int:
@@ -189,32 +191,33 @@ def call_split(fn, *arrays, workers: int | None = None, chunk: int | None = None
         workers = min(4, os.cpu_count() or 1)
     if chunk is None:
         if jax.default_backend() != "cpu" or b < 2 * workers or workers < 2:
-            extra = -b % 8 if pad and b else 0
-            if extra:
-                arrays = tuple(np.concatenate([a, np.repeat(a[-1:], extra, 0)]) for a in arrays)
-            out = jax.block_until_ready(fn(*arrays))
-            return (
-                tuple(np.asarray(o)[:b] for o in out)
-                if extra
-                else tuple(np.asarray(o) for o in out)
-            )
-        chunk = split_chunk(b, workers)
+            if not (pad and b % 8):
+                return tuple(np.asarray(o) for o in jax.block_until_ready(fn(*arrays)))
+            chunk = b  # one call, padded below
+        else:
+            chunk = split_chunk(b, workers)
     if pad:
         chunk = 8 * -(-int(chunk) // 8)
     n = -(-b // chunk)
-    pad = chunk * n - b
-    if pad:
-        arrays = tuple(np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in arrays)
-    if workers not in _POOL:
-        _POOL[workers] = ThreadPoolExecutor(workers)
-    pool = _POOL[workers]
+    extra = chunk * n - b
+    if extra:
+        arrays = tuple(np.concatenate([a, np.repeat(a[-1:], extra, 0)]) for a in arrays)
 
     def part(i):
         out = fn(*(a[i * chunk : (i + 1) * chunk] for a in arrays))
         return [np.asarray(o) for o in jax.block_until_ready(out)]
 
-    parts = list(pool.map(part, range(n))) if n > 1 else [part(0)]
+    parts = list(thread_pool(workers).map(part, range(n))) if n > 1 else [part(0)]
     return tuple(np.concatenate(z, axis=0)[:b] for z in zip(*parts, strict=True))
+
+
+def thread_pool(workers: int) -> ThreadPoolExecutor:
+    """The process's pool of ``workers`` threads (made on first use, then shared by every
+    caller that splits a batch over threads)."""
+    with _POOL_LOCK:
+        if workers not in _POOL:
+            _POOL[workers] = ThreadPoolExecutor(workers)
+        return _POOL[workers]
 
 
 def _compiled(model: Model, key, build):
