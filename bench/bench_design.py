@@ -158,6 +158,14 @@ def run_design(
     }
 
 
+def _plain(value):
+    """JSON form of a figure the encoder does not know: arrays as lists, numbers as
+    floats."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return float(value)
+
+
 def compare(name: str, pso: dict, other: dict) -> dict:
     """Both methods' figures and the ratios (time PSO / other; criterion change [%] of
     the other method against the PSO, relative to |PSO|, negative = better)."""
@@ -176,7 +184,7 @@ def compare(name: str, pso: dict, other: dict) -> dict:
     }
     if "x" in pso and "x" in other:
         out["same_position"] = bool(np.array_equal(pso["x"], other["x"]))
-    print(f"{name}: {json.dumps(out, default=float)}", flush=True)
+    print(f"{name}: {json.dumps(out, default=_plain)}", flush=True)
     return out
 
 
@@ -257,7 +265,7 @@ def main() -> None:
         out["sixdof_design"] = run_design(six, 30, a.sixdof_iterations)
         print(
             f"6-DOF robust design k=8, 30 particles, {a.sixdof_iterations} it:",
-            json.dumps(out["sixdof_design"]),
+            json.dumps({k: v for k, v in out["sixdof_design"].items() if k != "x"}),
             flush=True,
         )
         if a.method == "hybrid":
@@ -265,7 +273,7 @@ def main() -> None:
             out["sixdof_hybrid"] = compare("6-DOF hybrid vs PSO", out["sixdof_design"], hyb)
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=2, default=float)
+            json.dump(out, fh, indent=2, default=_plain)
 
 
 if __name__ == "__main__":
