@@ -733,7 +733,8 @@ def test_an_identifier_that_joins_late_recovers_the_start_from_the_player(tmp_pa
 @pytest.mark.realtime
 def test_the_vehicle_is_neutral_and_untagged_after_a_trial():
     """The neutral command and the end arrive in one tick: the vehicle must not keep the
-    profile's last deflection, nor tag its samples with the finished trial."""
+    profile's last deflection, nor tag its samples with the finished trial, and it takes
+    the closing neutral command as received, not as a refused one."""
     z_sim, z_play, z_probe = mesh(free_tcp_ports(3))
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
     sim.start()
@@ -749,8 +750,10 @@ def test_the_vehicle_is_neutral_and_untagged_after_a_trial():
         after = probe.messages(KEYS.meas, "meas")
     finally:
         probe.close()
-        sim.finish()
+        summary = sim.finish()
     assert player.exit_code == NodeExit.OK and player.event == "end", player
+    assert summary.refused == {}, summary.refused
+    assert summary.commands == player.commands_sent + 1  # the profile and the neutral
     assert after, "no measurement after the trial"
     assert all(m.u_applied == {"delta_r": 0.0} for m in after), after[-1]
     assert all(m.trial_id == "" and m.cmd_seq == -1 for m in after), after[-1]
@@ -866,6 +869,57 @@ def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
     tagged = sorted(x.k for x in got if x.trial_id == "t-behind")
     assert tagged[-1] == 44 and tagged == list(range(tagged[0], 45))
     assert any(x.trial_id == "" for x in got if x.seq > max(y.seq for y in got if y.trial_id))
+
+
+@pytest.mark.realtime
+def test_the_owners_neutral_after_its_end_is_received_and_other_late_commands_refused():
+    """The end overtakes the closing neutral command (the trial key is read first): the
+    owner's neutral is counted as received; after the release, a neutral from another
+    publisher and a deflection from the owner are refused, and the fins stay neutral."""
+    z_sim, z_play, z_other, z_probe = mesh(free_tcp_ports(4))
+    sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
+    sim.start()
+    probe = Probe(z_probe, [KEYS.meas])
+    owner, other = open_session(z_play), open_session(z_other)
+    trial_pub, cmd_pub = SeqPublisher(owner, KEYS.trial), SeqPublisher(owner, KEYS.cmd)
+    other_cmd = SeqPublisher(other, KEYS.cmd)
+    m = build_model("sway")
+    fields = dict(model="sway", vehicle="hydrolab300", channels=["delta_r"],
+                  identified=list(m.parameter_names), sample_period=0.05, duration=0.3,
+                  lead=0.05, rate_factor=4.0, n_commands=4)  # fmt: skip
+
+    def until(pred, what):
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            got = probe.messages(KEYS.meas, "meas")
+            if any(pred(x) for x in got):
+                return got
+            time.sleep(0.02)
+        raise AssertionError(f"no measurement {what} within 30 s")
+
+    try:
+        until(lambda x: True, "at all")  # the vehicle is up
+        trial_pub.put(c.Trial(*trial_pub.stamp(), "t-late", "start", **fields))
+        for i in range(4):
+            cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-late", 0.05 * i, {"delta_r": 0.05}))
+        until(lambda x: x.trial_id == "t-late" and x.k >= 6, "past the window")
+        trial_pub.put(c.Trial(*trial_pub.stamp(), "t-late", "end", **fields))
+        until(lambda x: x.trial_id == "" and x.seq > 0, "untagged after the end")
+        # the end has released the trial; now the commands that come after it
+        cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-late", 0.2, {"delta_r": 0.0}, True))
+        other_cmd.put(c.Command(*other_cmd.stamp(), "t-late", 0.2, {"delta_r": 0.0}, True))
+        cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-late", 0.2, {"delta_r": 0.1}))
+        time.sleep(0.5)
+        probe.messages(KEYS.meas, "meas")  # drop what came before
+        after = until(lambda x: True, "after the late commands")
+    finally:
+        probe.close()
+        owner.close()
+        other.close()
+        summary = sim.finish()
+    assert summary.commands == 5  # the four of the profile and the owner's neutral
+    assert summary.refused == {KEYS.cmd: {"ownership": 2}}, summary.refused
+    assert all(x.u_applied == {"delta_r": 0.0} and x.trial_id == "" for x in after), after
 
 
 @pytest.mark.realtime

@@ -24,7 +24,9 @@ runs behind the player still tags them), as does a player that
 falls silent for ``command_timeout`` seconds (killed, cut off): the fins go to neutral,
 no command is held (``cmd_seq`` -1) and the samples carry no trial id, so the vehicle never
 holds a finished or dead player's last command. Commands that name a released trial are
-refused afterwards.
+refused afterwards, except the owner's closing neutral command: the trial key is read
+first in a tick, so an ``end`` that arrives with it releases the trial before it is read;
+it is counted as received and changes nothing (the fins are neutral already).
 """
 
 from __future__ import annotations
@@ -393,13 +395,13 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
         held_cmd: tuple[int, int, int] = (-1, 0, 0)  # seq, stamp, receive time
         trial_id, k, send_theta = "", 0, True
         owned: _Owned | None = None
-        released: set[str] = set()  # trials that ended: their commands are refused
+        released: dict[str, str] = {}  # trials that ended, and their owners' zid
 
         def release(why: str) -> None:
             """End the running trial: fins neutral, no command held, samples untagged."""
             nonlocal owned, held, held_cmd, trial_id
             log.info("trial %s: %s", owned.trial_id, why)
-            released.add(owned.trial_id)
+            released[owned.trial_id] = owned.zid
             owned = None
             held = u0.copy()
             held_cmd = (-1, 0, 0)
@@ -438,6 +440,9 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                            f"{owned.trial_id!r} runs")  # fmt: skip
                     return
                 if owned is None and msg.trial_id in released:
+                    if msg.neutral and item.zid == released[msg.trial_id]:
+                        summary.commands += 1  # the owner's closing neutral, after its end
+                        return
                     refuse(item, f"command for trial {msg.trial_id!r}, which has ended")
                     return
                 unknown = [c for c in msg.u if c not in names_in]
@@ -471,7 +476,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                 lead = min(msg.lead, msg.duration, _MAX_LEAD)
                 lead_ns = int(lead / max(msg.rate_factor, 1e-3) * 1e9)
                 owned = _Owned(msg.trial_id, item.zid, time.monotonic_ns() + lead_ns + timeout_ns)
-                released.discard(msg.trial_id)
+                released.pop(msg.trial_id, None)
                 trial_id, k, send_theta = msg.trial_id, 0, True
                 x = x_start.copy()
                 u_prev = u0.copy()
