@@ -16,6 +16,9 @@ Prints, in one run, with a baseline measured in the same run:
   two ended at the same position, and the ratios; ``--seeds`` repeats it per seed;
 - with ``--sixdof``: the 6-DOF robust design (k = 8, 30 particles, 100 iterations);
   ``--sixdof-iterations`` runs fewer iterations and also prints the per-iteration cost;
+  ``--envelope-baseline`` runs it again with the envelope check in one pass (no partial
+  check first, as ``_PARTIAL_MIN_SAMPLES`` above 64 makes it) and prints the ratio, the
+  envelope rows simulated by each, and whether both ended at the same position;
 - with ``--method hybrid``: the same designs by ``method="hybrid"`` (a short swarm, then
   exact-gradient refinement; the swarm budgets of ``auv-excite design``'s hybrid
   defaults) beside the PSO's, with both times, both expected criteria and the ratios.
@@ -28,8 +31,8 @@ Targets: sway < 10 s, 6-DOF < 5 min on the 2-core CI machine (PSO); the sway des
 within 0.5 % of the PSO's criterion (pso-native, hybrid), 6-DOF ≤ 60 s no worse than the
 PSO's (hybrid). The figures depend on what else the machine runs; the ratios do not.
 
-    python bench/bench_design.py [--seeds 0 1 2] [--sixdof] [--method hybrid]
-        [--problem shipped] [--no-baseline] [--json out.json]
+    python bench/bench_design.py [--seeds 0 1 2] [--sixdof] [--envelope-baseline]
+        [--method hybrid] [--problem shipped] [--no-baseline] [--json out.json]
 """
 
 from __future__ import annotations
@@ -166,6 +169,30 @@ def _plain(value):
     return float(value)
 
 
+def envelope_rows(problem: DesignProblem, particles: int, iterations: int, staged: bool):
+    """run_design with the partial envelope check on or off, and the envelope rows it
+    simulated (the constraint samples' trajectories, the criterion samples' apart)."""
+    import auv_excite.design.problem as problem_module
+
+    rows, real = [], problem_module._Setup.sim_rows
+    limit = problem_module._PARTIAL_MIN_SAMPLES
+
+    def counted(self, theta, *args, **kwargs):
+        rows.append(len(theta))
+        return real(self, theta, *args, **kwargs)
+
+    problem_module._Setup.sim_rows = counted
+    problem_module._PARTIAL_MIN_SAMPLES = limit if staged else 10**9
+    try:
+        out = run_design(problem, particles, iterations)
+    finally:
+        problem_module._Setup.sim_rows = real
+        problem_module._PARTIAL_MIN_SAMPLES = limit
+    out["method"] = "pso, partial envelope check" if staged else "pso, envelope in one pass"
+    out["envelope_rows"] = sum(rows)
+    return out
+
+
 def compare(name: str, pso: dict, other: dict) -> dict:
     """Both methods' figures and the ratios (time PSO / other; criterion change [%] of
     the other method against the PSO, relative to |PSO|, negative = better)."""
@@ -217,6 +244,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sixdof", action="store_true", help="also run the 6-DOF design")
     ap.add_argument("--sixdof-iterations", type=int, default=100)
+    ap.add_argument("--envelope-baseline", action="store_true",
+                    help="6-DOF: also check the envelope in one pass, a baseline")  # fmt: skip
     ap.add_argument("--method", choices=("pso", "hybrid"), default="pso",
                     help="hybrid: also run the hybrid method and print the ratios")  # fmt: skip
     ap.add_argument("--problem", choices=("bench", "shipped"), default="bench",
@@ -262,7 +291,19 @@ def main() -> None:
         six = DesignProblem(model="6dof", samples=8, constraint_samples=64)
         out["sixdof_population"] = population_ratio(six, 30)
         print("6-DOF population (30 x 8):", json.dumps(out["sixdof_population"]), flush=True)
-        out["sixdof_design"] = run_design(six, 30, a.sixdof_iterations)
+        if a.envelope_baseline:
+            one = envelope_rows(six, 30, a.sixdof_iterations, staged=False)
+            out["sixdof_design"] = envelope_rows(six, 30, a.sixdof_iterations, staged=True)
+            cmp = compare("6-DOF envelope check, partial vs one pass", one, out["sixdof_design"])
+            cmp["envelope_rows_ratio"] = (
+                out["sixdof_design"]["envelope_rows"] / one["envelope_rows"]
+            )
+            rows = (out["sixdof_design"]["envelope_rows"], one["envelope_rows"])
+            print(f"  envelope rows {rows[0]} against {rows[1]} ({rows[0] / rows[1]:.2f})",
+                  flush=True)  # fmt: skip
+            out["sixdof_envelope"] = cmp
+        else:
+            out["sixdof_design"] = run_design(six, 30, a.sixdof_iterations)
         print(
             f"6-DOF robust design k=8, 30 particles, {a.sixdof_iterations} it:",
             json.dumps({k: v for k, v in out["sixdof_design"].items() if k != "x"}),

@@ -290,6 +290,58 @@ def test_objective_aggregates_bayesian_minimax_and_nominal():
     assert np.all(out["minimax"][1] >= out["bayesian"][1] - 1e-12)
 
 
+@pytest.mark.parametrize("robustness", ["bayesian", "minimax"])
+def test_the_partial_envelope_check_bounds_the_violation_and_completes_to_the_eager_value(
+    robustness,
+):
+    # With 8 corners and 32 extra draws (40 >= 32) the envelope check comes in two parts:
+    # a quarter of the constraint samples first, a bound between the lower one and the
+    # exact violation; completed, with or without the partial part, the eager value bit
+    # for bit (each (particle, sample) row is simulated once, in whichever call)
+    s = _Setup(_short_sway(robustness=robustness, constraint_samples=32), 1)
+    ob = _Objective(s, seed=3, ref=1.0)
+    x = s.lb + np.random.default_rng(2).random((6, s.lb.size)) * (s.ub - s.lb)
+    cost, lazy = ob(x, 0)
+    assert lazy.partial is not None
+    crit_th, con_th = ob.fixed
+    assert con_th.shape == (8 + 32, 3)
+    _, V = ob.raw(aprbs_input(s.problem, x, s.u0), crit_th, con_th)
+    asked = np.array([True, True, False, True, False, True])
+    bound = lazy.partial(asked)
+    assert np.all(lazy.lower[asked] <= bound) and np.all(bound <= V[asked])
+    assert np.any(bound > lazy.lower[asked])  # the corners of a 6 s sway trial do bind
+    done = np.array([True, False, True, True, False, False])  # partial-ed or not
+    np.testing.assert_array_equal(lazy.complete(done), V[done])
+    np.testing.assert_array_equal(lazy.complete(~done), V[~done])
+    # the sway default (8 corners, no extra draws) has no partial part
+    assert _Objective(_Setup(_short_sway(constraint_samples=0), 1), 3, 1.0)(x, 0)[1].partial is None
+
+
+@pytest.mark.parametrize("method", ["pso", "pso-native"])
+def test_a_design_with_the_partial_envelope_check_is_the_design_without_it(monkeypatch, method):
+    import auv_excite.design.problem as problem_module
+
+    pr = _short_sway(constraint_samples=32)
+    opt = PSOOptions(particles=8, iterations=6, penalty=PenaltySchedule(scale=10.0))
+    calls = []
+    real = problem_module._Setup.sim_rows
+
+    def counted(self, theta, *args, **kwargs):
+        calls.append(len(theta))
+        return real(self, theta, *args, **kwargs)
+
+    monkeypatch.setattr(problem_module._Setup, "sim_rows", counted)
+    staged = design(pr, pso=opt, rng=4, method=method)
+    rows_staged, calls[:] = sum(calls), []
+    monkeypatch.setattr(problem_module, "_PARTIAL_MIN_SAMPLES", 10**9)
+    whole = design(pr, pso=opt, rng=4, method=method)
+    assert np.array_equal(staged.x, whole.x)
+    for k in ("best_fun", "best_criterion", "best_violation", "nfev"):
+        assert np.array_equal(getattr(staged.pso.history, k), getattr(whole.pso.history, k))
+    assert staged.criterion_expected == whole.criterion_expected
+    assert rows_staged < sum(calls)  # fewer envelope simulations for the same design
+
+
 # ------------------------------------------------------------------ whole design
 
 

@@ -353,6 +353,52 @@ def test_lazy_violation_gives_the_eager_run_and_completes_few_particles(handling
     assert sum(asked[1:]) < 20 * 60  # moves that cannot beat their best are not completed
 
 
+@pytest.mark.parametrize("handling", ["penalty", "feasibility"])
+def test_a_partial_bound_gives_the_eager_run_and_completes_fewer_particles(handling):
+    # the violation in three layers: a quarter known with the cost, half from the partial
+    # check, the whole from the completion; the run is the eager one bit for bit
+    asked = {"partial": [], "complete": []}
+
+    def staged(partial):
+        def fun(x):
+            f, v = g06(x)
+
+            def part(mask):
+                asked["partial"].append(int(mask.sum()))
+                return 0.5 * v[mask]
+
+            def complete(mask):
+                asked["complete"].append(int(mask.sum()))
+                return v[mask]
+
+            return f, LazyViolation(0.25 * v, complete, part if partial else None)
+
+        return fun
+
+    opt = PSOOptions(particles=20, iterations=60, constraint_handling=handling)
+    r_eager = minimize_pso(g06, G06_BOUNDS, options=opt, rng=7)
+    r_two = minimize_pso(staged(False), G06_BOUNDS, options=opt, rng=7)
+    two = sum(asked["complete"])
+    asked["complete"].clear()
+    r_three = minimize_pso(staged(True), G06_BOUNDS, options=opt, rng=7)
+    for r in (r_two, r_three):
+        assert np.array_equal(r.x, r_eager.x)
+        assert np.array_equal(r.population, r_eager.population)
+        for k in ("best_fun", "best_criterion", "best_violation", "nfev"):
+            assert np.array_equal(getattr(r.history, k), getattr(r_eager.history, k))
+    assert sum(asked["complete"][1:]) < sum(asked["partial"])  # some cut by the partial bound
+    assert sum(asked["complete"]) < two
+
+
+def test_a_partial_bound_below_the_lower_bound_is_refused():
+    def fun(x):
+        v = np.ones(x.shape[0])
+        return x[:, 0], LazyViolation(v, lambda mask: v[mask], lambda mask: 0.5 * v[mask])
+
+    with pytest.raises(ValueError, match="partial returned less"):
+        minimize_pso(fun, [(0, 1)], options=PSOOptions(particles=4, iterations=2), rng=0)
+
+
 def test_lazy_violation_below_its_own_bound_is_refused():
     def fun(x):
         v = np.ones(x.shape[0])

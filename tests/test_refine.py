@@ -146,10 +146,11 @@ def test_hybrid_refuses_what_it_does_not_refine():
         design(_short_sway(), method="newton")
 
 
-@pytest.mark.parametrize("method", ["hybrid", "pso-native"])
+@pytest.mark.parametrize("method", ["hybrid", "pso-native", "pso"])
 def test_design_on_a_dask_cluster_is_bit_for_bit_the_single_machine_design(method):
     distributed = pytest.importorskip("dask.distributed")
-    pr = _short_sway()
+    # pso: the JAX kernels, with 32 extra envelope draws (the partial envelope check)
+    pr = _short_sway(constraint_samples=32) if method == "pso" else _short_sway()
     if method == "hybrid":
         run = _hybrid
     else:

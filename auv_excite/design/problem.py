@@ -889,6 +889,11 @@ class _Setup:
         return np.max(np.maximum(dev - bound, 0.0) / self.lam, axis=1)
 
 
+# Constraint samples from which the lazy envelope check simulates a quarter of them first
+# (the 6-DOF design's 64 extra draws; the sway design's 8 corners are checked in one pass).
+_PARTIAL_MIN_SAMPLES = 32
+
+
 class _Objective:
     """fun(X [P, d], iteration) -> (cost [P], violation [P]) for the PSO."""
 
@@ -899,10 +904,13 @@ class _Objective:
         pr = setup.problem
         first = self._samples(0)
         self.fixed = None if pr.resample else first
-        # Trajectories per call of the constraint simulations: a few particles' worth
-        # (kc samples each: two), at least 64 rows, padded up to a multiple of 8.
+        # Trajectories per call of the constraint simulations: a particle's worth (kc
+        # samples), at least 64 rows, padded up to a multiple of 8. Every call gets that
+        # many rows (one compiled shape), so a small chunk wastes little on the partial
+        # check's calls and splits a few particles' rows over both threads.
         kc = first[1].shape[0]
-        self.sim_chunk = 8 * -(-max(64, 2 * kc) // 8) if kc else None
+        self.sim_chunk = 8 * -(-max(64, kc) // 8) if kc else None
+        self._first: tuple[bytes, np.ndarray] | None = None  # (samples, partial's subset)
 
     def _samples(self, iteration: int) -> tuple[np.ndarray, np.ndarray]:
         pr, s = self.s.problem, self.s
@@ -922,7 +930,10 @@ class _Objective:
         With ``lazy`` the violation is a :class:`~auv_excite.design.pso.LazyViolation`: bounded
         from below by the criterion samples (whose trajectories the sensitivity pass has
         already run), the extra constraint samples simulated only for the particles the
-        swarm asks about. Completed, it is the eager value bit for bit.
+        swarm asks about. With 32 constraint samples or more (the 6-DOF design's 64 extra
+        draws) its ``partial`` check simulates the quarter of them on which the reference
+        input comes closest to the envelope first, and the rest only for the particles
+        that still beat their best. Completed, it is the eager value bit for bit.
         """
 
         s, pr = self.s, self.s.problem
@@ -937,23 +948,60 @@ class _Objective:
         if not kc:
             return agg(F, axis=1), agg(V, axis=1)
 
-        def complete(mask: np.ndarray) -> np.ndarray:
-            n = int(mask.sum())
-            if not n:
-                return np.empty(0)
+        Vx = np.zeros((P, kc))  # the extra samples' violations, where ``done``
+        done = np.zeros((P, kc), dtype=bool)
+
+        def simulate(todo: np.ndarray) -> None:
+            """Simulate the (particle, extra sample) pairs set in ``todo`` [P, kc] and not
+            done yet. A row's numbers do not depend on the rows beside it (the evaluator
+            pads every call), so a pair gives the same violation whichever call runs it."""
+            pi, di = np.nonzero(todo & ~done)
+            if not pi.size:
+                return
+            sel, rows = np.unique(pi, return_inverse=True)
             # fixed-size calls (one compiled shape whatever the number of particles asked)
-            rows = np.repeat(np.arange(n), kc)
-            ss2, dev2 = s.sim_rows(np.tile(con_th, (n, 1)), U[mask], rows, chunk=self.sim_chunk,
-                                   positions=None if X is None else X[mask])  # fmt: skip
-            Vc = np.concatenate([V[mask], s.violation(ss2, dev2).reshape(n, kc)], axis=1)
-            return agg(Vc, axis=1)
+            ss2, dev2 = s.sim_rows(con_th[di], U[sel], rows, chunk=self.sim_chunk,
+                                   positions=None if X is None else X[sel])  # fmt: skip
+            Vx[pi, di] = s.violation(ss2, dev2)
+            done[pi, di] = True
+
+        def bound(part: np.ndarray) -> np.ndarray:
+            # max over more samples >= max over these; mean >= their sum / all (1e-12
+            # below, so that round-off in the mean cannot put the exact value under it)
+            return part.max(axis=1) if minimax else part.sum(axis=1) / (k + kc) * (1 - 1e-12)
+
+        def complete(mask: np.ndarray) -> np.ndarray:
+            if not mask.any():
+                return np.empty(0)
+            simulate(np.broadcast_to(mask[:, None], done.shape))
+            return agg(np.concatenate([V[mask], Vx[mask]], axis=1), axis=1)
+
+        staged = lazy and kc >= _PARTIAL_MIN_SAMPLES
+        first = self._closest_to_the_envelope(con_th) if staged else None
+
+        def partial(mask: np.ndarray) -> np.ndarray:
+            todo = np.zeros_like(done)
+            todo[np.ix_(mask, first)] = True
+            simulate(todo)
+            return bound(np.concatenate([V[mask], Vx[mask][:, first]], axis=1))
 
         if not lazy:
             return agg(F, axis=1), complete(np.ones(P, dtype=bool))
-        # max over more samples >= max over these; mean >= their sum / all (1e-12 below,
-        # so that round-off in the mean cannot put the exact value under the bound).
-        lower = V.max(axis=1) if minimax else V.sum(axis=1) / (k + kc) * (1.0 - 1e-12)
-        return agg(F, axis=1), LazyViolation(lower, complete)
+        return agg(F, axis=1), LazyViolation(bound(V), complete, partial if staged else None)
+
+    def _closest_to_the_envelope(self, con_th: np.ndarray) -> np.ndarray:
+        """The quarter of the constraint samples on which the reference input comes
+        closest to the envelope (largest |y − y0| / λ), most first: the samples the
+        partial check simulates, where a moved particle's violation shows first."""
+        key = con_th.tobytes()
+        if self._first is None or self._first[0] != key:
+            s = self.s
+            u = np.repeat(reference_input(s)[None], con_th.shape[0], axis=0)
+            _, dev = s.ev.sim(con_th, u, chunk=self.sim_chunk)
+            closeness = np.max(dev / s.lam, axis=1)
+            order = np.argsort(-closeness, kind="stable")
+            self._first = (key, np.sort(order[: con_th.shape[0] // 4]))
+        return self._first[1]
 
     def normalise(self, F: np.ndarray) -> np.ndarray:
         if self.s.problem.criterion == "det":

@@ -40,9 +40,11 @@ designer checks the envelope on many extra prior samples by simulation) may retu
 violation from below, and ``complete(mask)`` returns the exact violation of the masked
 particles. Both rules are monotone in V (a larger violation never makes a point better), so
 a particle whose (cost, lower bound) already fails to beat its personal best cannot beat it
-with the exact value: only the others are completed. Bests, moves and results are those of
-the eager evaluation, bit for bit; the swarm statistics of the history (feasible fraction,
-mean violation) are then over the completed particles.
+with the exact value: only the others are completed. An optional ``partial(mask)`` tightens
+the bound of those others first from part of the work (the designer: a quarter of the extra
+samples), and only the particles that still beat their best are completed. Bests, moves and
+results are those of the eager evaluation, bit for bit; the swarm statistics of the history
+(feasible fraction, mean violation) are then over the completed particles.
 
 A point is feasible when ``V <= feasibility_tol``. A non-finite cost or violation (for
 example a diverged simulation) is treated as +inf.
@@ -115,10 +117,17 @@ class LazyViolation:
     complete : callable
         ``complete(mask [P] bool) -> violation [mask.sum()]``: the exact violation of the
         masked particles (each ``>= lower``).
+    partial : callable, optional
+        ``partial(mask [P] bool) -> bound [mask.sum()]``: a tighter lower bound of the
+        masked particles' violation (each between ``lower`` and the exact value), from part
+        of the work ``complete`` would do. Asked once per move, before ``complete``, for
+        the particles whose ``lower`` still beats their best; only those that still beat it
+        with the tighter bound are completed.
     """
 
     lower: Any
     complete: Callable[[np.ndarray], Any]
+    partial: Callable[[np.ndarray], Any] | None = None
 
 
 def constriction_coefficient(phi1: float = 2.05, phi2: float = 2.05) -> float:
@@ -463,6 +472,12 @@ class ParticleSwarm:
         self.checked = np.ones(p, dtype=bool)
         if lazy is not None:
             mask = np.ones(p, dtype=bool) if rival is None else self._better(cost, viol, *rival)
+            if rival is not None and lazy.partial is not None and mask.any():
+                bound = self._violation(lazy.partial(mask.copy()), (int(mask.sum()),), "partial")
+                if np.any(bound < viol[mask] * (1.0 - 1e-9)):
+                    raise ValueError("LazyViolation.partial returned less than its lower bound")
+                viol[mask] = bound
+                mask &= self._better(cost, viol, *rival)
             exact = self._violation(lazy.complete(mask.copy()), (int(mask.sum()),), "complete")
             if np.any(exact < viol[mask] * (1.0 - 1e-9)):
                 raise ValueError("LazyViolation.complete returned less than its lower bound")
