@@ -16,9 +16,11 @@ Prints, in one run, with a baseline measured in the same run:
   two ended at the same position, and the ratios; ``--seeds`` repeats it per seed;
 - with ``--sixdof``: the 6-DOF robust design (k = 8, 30 particles, 100 iterations);
   ``--sixdof-iterations`` runs fewer iterations and also prints the per-iteration cost;
-  ``--envelope-baseline`` runs it again with the envelope check in one pass (no partial
-  check first, as ``_PARTIAL_MIN_SAMPLES`` above 64 makes it) and prints the ratio, the
-  envelope rows simulated by each, and whether both ended at the same position;
+  ``--envelope-baseline`` runs it twice after a 1-iteration warm-up that compiles its
+  kernels, first with the envelope check in one pass (no partial check first, as
+  ``_PARTIAL_MIN_SAMPLES`` above 64 makes it), then as ``design`` runs it, and prints the
+  ratio, the envelope rows of the swarm each simulated (the 64 reference-input rows that
+  choose the partial check's samples apart), and whether both ended at the same position;
 - with ``--method hybrid``: the same designs by ``method="hybrid"`` (a short swarm, then
   exact-gradient refinement; the swarm budgets of ``auv-excite design``'s hybrid
   defaults) beside the PSO's, with both times, both expected criteria and the ratios.
@@ -260,6 +262,9 @@ def main() -> None:
                     help="sway: seeds of the PSO / pso-native comparison")  # fmt: skip
     ap.add_argument("--json", default=None, help="write the figures to this file")
     a = ap.parse_args()
+    if a.envelope_baseline and (not a.sixdof or a.problem != "bench"):
+        ap.error("--envelope-baseline compares the bench's 6-DOF design: give --sixdof, "
+                 "without --problem shipped")  # fmt: skip
     refine = RefineOptions(iterations=a.refine_iterations, rounds=a.refine_rounds)
     from auv_excite.core.jaxtools import jax
 
@@ -292,6 +297,7 @@ def main() -> None:
         out["sixdof_population"] = population_ratio(six, 30)
         print("6-DOF population (30 x 8):", json.dumps(out["sixdof_population"]), flush=True)
         if a.envelope_baseline:
+            run_design(six, 30, 1)  # compiles the envelope and check kernels for both
             one = envelope_rows(six, 30, a.sixdof_iterations, staged=False)
             out["sixdof_design"] = envelope_rows(six, 30, a.sixdof_iterations, staged=True)
             cmp = compare("6-DOF envelope check, partial vs one pass", one, out["sixdof_design"])

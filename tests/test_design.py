@@ -310,6 +310,15 @@ def test_the_partial_envelope_check_bounds_the_violation_and_completes_to_the_ea
     bound = lazy.partial(asked)
     assert np.all(lazy.lower[asked] <= bound) and np.all(bound <= V[asked])
     assert np.any(bound > lazy.lower[asked])  # the corners of a 6 s sway trial do bind
+    # the partial check's quarter: the samples on which the reference input comes closest
+    # to the envelope (none of the other samples closer than any of them)
+    first = ob._closest_to_the_envelope(con_th)
+    ss, dev = s.ev.sim(con_th, np.repeat(reference_input(s)[None], len(con_th), axis=0))
+    closeness = s.exceedance(ss, dev)
+    assert first.size == 10 and closeness[first].min() >= np.delete(closeness, first).max()
+    np.testing.assert_array_equal(
+        np.maximum(closeness, 0.0), s.violation(ss, dev)
+    )  # the violation before its clip at 0
     done = np.array([True, False, True, True, False, False])  # partial-ed or not
     np.testing.assert_array_equal(lazy.complete(done), V[done])
     np.testing.assert_array_equal(lazy.complete(~done), V[~done])

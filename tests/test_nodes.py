@@ -874,8 +874,10 @@ def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
 @pytest.mark.realtime
 def test_the_owners_neutral_after_its_end_is_received_and_other_late_commands_refused():
     """The end overtakes the closing neutral command (the trial key is read first): the
-    owner's neutral is counted as received; after the release, a neutral from another
-    publisher and a deflection from the owner are refused, and the fins stay neutral."""
+    owner's neutral is counted as received, once; after the release, a second neutral, a
+    neutral from another publisher and a deflection from the owner are refused, and the
+    fins stay neutral. A trial released by its command timeout (a silent player) takes no
+    neutral command afterwards either."""
     z_sim, z_play, z_other, z_probe = mesh(free_tcp_ports(4))
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
     sim.start()
@@ -899,17 +901,25 @@ def test_the_owners_neutral_after_its_end_is_received_and_other_late_commands_re
 
     try:
         until(lambda x: True, "at all")  # the vehicle is up
+        # a player that falls silent: its trial is released by the command timeout (1 s)
+        trial_pub.put(c.Trial(*trial_pub.stamp(), "t-gone", "start", **fields))
+        cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-gone", 0.0, {"delta_r": 0.05}))
+        until(lambda x: x.trial_id == "t-gone", "of the first trial")
+        until(lambda x: x.trial_id == "" and x.seq > 0, "untagged after the timeout")
+        # a trial that ends: four commands, the end once the vehicle is past its window
         trial_pub.put(c.Trial(*trial_pub.stamp(), "t-late", "start", **fields))
         for i in range(4):
             cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-late", 0.05 * i, {"delta_r": 0.05}))
         until(lambda x: x.trial_id == "t-late" and x.k >= 6, "past the window")
         trial_pub.put(c.Trial(*trial_pub.stamp(), "t-late", "end", **fields))
         until(lambda x: x.trial_id == "" and x.seq > 0, "untagged after the end")
-        # the end has released the trial; now the commands that come after it
-        cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-late", 0.2, {"delta_r": 0.0}, True))
+        # both trials are released; now the commands that come after them
+        for _ in range(2):
+            cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-late", 0.2, {"delta_r": 0.0}, True))
         other_cmd.put(c.Command(*other_cmd.stamp(), "t-late", 0.2, {"delta_r": 0.0}, True))
         cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-late", 0.2, {"delta_r": 0.1}))
-        time.sleep(0.5)
+        cmd_pub.put(c.Command(*cmd_pub.stamp(), "t-gone", 0.05, {"delta_r": 0.0}, True))
+        time.sleep(1.0)  # for the vehicle to read them
         probe.messages(KEYS.meas, "meas")  # drop what came before
         after = until(lambda x: True, "after the late commands")
     finally:
@@ -917,8 +927,9 @@ def test_the_owners_neutral_after_its_end_is_received_and_other_late_commands_re
         owner.close()
         other.close()
         summary = sim.finish()
-    assert summary.commands == 5  # the four of the profile and the owner's neutral
-    assert summary.refused == {KEYS.cmd: {"ownership": 2}}, summary.refused
+    assert summary.commands == 6  # t-gone's, t-late's four and its owner's neutral
+    assert summary.command_timeouts == 1
+    assert summary.refused == {KEYS.cmd: {"ownership": 4}}, summary.refused
     assert all(x.u_applied == {"delta_r": 0.0} and x.trial_id == "" for x in after), after
 
 

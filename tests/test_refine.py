@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from test_design import _short_sway as short_sway
 
+import auv_excite.design.problem as problem_module
 from auv_excite.design.problem import (
     ChannelSpec,
     DesignError,
@@ -22,7 +23,7 @@ from auv_excite.design.problem import (
     aprbs_input,
     design,
 )
-from auv_excite.design.pso import PenaltySchedule, PSOOptions
+from auv_excite.design.pso import LazyViolation, PenaltySchedule, PSOOptions
 from auv_excite.design.refine import LevelMap, RefineOptions
 
 D10 = math.radians(10.0)
@@ -147,10 +148,20 @@ def test_hybrid_refuses_what_it_does_not_refine():
 
 
 @pytest.mark.parametrize("method", ["hybrid", "pso-native", "pso"])
-def test_design_on_a_dask_cluster_is_bit_for_bit_the_single_machine_design(method):
+def test_design_on_a_dask_cluster_is_bit_for_bit_the_single_machine_design(method, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     # pso: the JAX kernels, with 32 extra envelope draws (the partial envelope check)
     pr = _short_sway(constraint_samples=32) if method == "pso" else _short_sway()
+    partials = []
+
+    def spied(lower, complete, partial=None):  # counts the partial checks asked for
+        def counted(mask):
+            partials.append(int(mask.sum()))
+            return partial(mask)
+
+        return LazyViolation(lower, complete, None if partial is None else counted)
+
+    monkeypatch.setattr(problem_module, "LazyViolation", spied)
     if method == "hybrid":
         run = _hybrid
     else:
@@ -160,11 +171,14 @@ def test_design_on_a_dask_cluster_is_bit_for_bit_the_single_machine_design(metho
             return design(pr, pso=opt, rng=5, method=method, **kw)
 
     here = run(pr)
+    n_here = len(partials)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:  # fmt: skip
         with distributed.Client(cluster) as client:
             there = run(pr, executor=client.get_executor(), tasks=2)
     assert there.design_block["design_method"] == method
+    if method == "pso":  # the partial check ran, as often here as on the cluster
+        assert n_here > 0 and len(partials) == 2 * n_here
     assert np.array_equal(there.x, here.x)
     assert np.array_equal(there.pso.history.best_fun, here.pso.history.best_fun)
     assert there.criterion_expected == here.criterion_expected

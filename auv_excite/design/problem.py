@@ -888,6 +888,12 @@ class _Setup:
         bound = self.lam - self.problem.margin_sigmas * s
         return np.max(np.maximum(dev - bound, 0.0) / self.lam, axis=1)
 
+    def exceedance(self, ss, dev) -> np.ndarray:
+        """max_c (dev_c − bound_c) / λ_c: the violation before it is clipped at 0
+        (negative: the margin left to the tightened bound)."""
+        s = self.sigma(ss)[:, self.cidx]
+        return np.max((dev - (self.lam - self.problem.margin_sigmas * s)) / self.lam, axis=1)
+
 
 # Constraint samples from which the lazy envelope check simulates a quarter of them first
 # (the 6-DOF design's 64 extra draws; the sway design's 8 corners are checked in one pass).
@@ -991,14 +997,16 @@ class _Objective:
 
     def _closest_to_the_envelope(self, con_th: np.ndarray) -> np.ndarray:
         """The quarter of the constraint samples on which the reference input comes
-        closest to the envelope (largest |y − y0| / λ), most first: the samples the
-        partial check simulates, where a moved particle's violation shows first."""
+        closest to the envelope (the violation's exceedance before it is clipped at 0;
+        a diverged simulation counts as closest): the samples the partial check simulates,
+        where a moved particle's violation shows first. Simulated here, also when the
+        population is evaluated on a cluster."""
         key = con_th.tobytes()
         if self._first is None or self._first[0] != key:
             s = self.s
             u = np.repeat(reference_input(s)[None], con_th.shape[0], axis=0)
-            _, dev = s.ev.sim(con_th, u, chunk=self.sim_chunk)
-            closeness = np.max(dev / s.lam, axis=1)
+            ss, dev = s.ev.sim(con_th, u, chunk=self.sim_chunk)
+            closeness = np.nan_to_num(s.exceedance(ss, dev), nan=np.inf)
             order = np.argsort(-closeness, kind="stable")
             self._first = (key, np.sort(order[: con_th.shape[0] // 4]))
         return self._first[1]

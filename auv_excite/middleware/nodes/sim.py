@@ -24,9 +24,10 @@ runs behind the player still tags them), as does a player that
 falls silent for ``command_timeout`` seconds (killed, cut off): the fins go to neutral,
 no command is held (``cmd_seq`` -1) and the samples carry no trial id, so the vehicle never
 holds a finished or dead player's last command. Commands that name a released trial are
-refused afterwards, except the owner's closing neutral command: the trial key is read
-first in a tick, so an ``end`` that arrives with it releases the trial before it is read;
-it is counted as received and changes nothing (the fins are neutral already).
+refused afterwards, except one closing neutral command from the owner of a trial its
+``end`` or ``aborted`` released: the trial key is read first in a tick, so an end that
+arrives with the neutral command releases the trial before that is read; it is counted as
+received and changes nothing (the fins are neutral already).
 """
 
 from __future__ import annotations
@@ -395,13 +396,14 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
         held_cmd: tuple[int, int, int] = (-1, 0, 0)  # seq, stamp, receive time
         trial_id, k, send_theta = "", 0, True
         owned: _Owned | None = None
-        released: dict[str, str] = {}  # trials that ended, and their owners' zid
+        # trials that ended -> the zid whose closing neutral command is still due ("": none)
+        released: dict[str, str] = {}
 
         def release(why: str) -> None:
             """End the running trial: fins neutral, no command held, samples untagged."""
             nonlocal owned, held, held_cmd, trial_id
             log.info("trial %s: %s", owned.trial_id, why)
-            released[owned.trial_id] = owned.zid
+            released[owned.trial_id] = owned.zid if why in ("end", "aborted") else ""
             owned = None
             held = u0.copy()
             held_cmd = (-1, 0, 0)
@@ -439,18 +441,19 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                     refuse(item, f"command for trial {msg.trial_id!r} while trial "
                            f"{owned.trial_id!r} runs")  # fmt: skip
                     return
-                if owned is None and msg.trial_id in released:
-                    if msg.neutral and item.zid == released[msg.trial_id]:
-                        summary.commands += 1  # the owner's closing neutral, after its end
-                        return
-                    refuse(item, f"command for trial {msg.trial_id!r}, which has ended")
-                    return
                 unknown = [c for c in msg.u if c not in names_in]
                 if unknown:
                     refusals.add(
                         item.key, "semantic",
                         f"command channels {unknown} are not inputs {list(names_in)}",
                     )  # fmt: skip
+                    return
+                if owned is None and msg.trial_id in released:
+                    if msg.neutral and item.zid and item.zid == released[msg.trial_id]:
+                        released[msg.trial_id] = ""  # once: the owner's closing neutral
+                        summary.commands += 1
+                        return
+                    refuse(item, f"command for trial {msg.trial_id!r}, which has ended")
                     return
                 for i, c in enumerate(names_in):
                     held[i] = msg.u.get(c, held[i])
