@@ -20,7 +20,8 @@ Prints, in one run, with a baseline measured in the same run:
   kernels, first with the envelope check in one pass (no partial check first, as
   ``_PARTIAL_MIN_SAMPLES`` above 64 makes it), then as ``design`` runs it, and prints the
   ratio, the envelope rows of the swarm each simulated (the 64 reference-input rows that
-  choose the partial check's samples apart), and whether both ended at the same position;
+  choose the partial check's samples apart) and the wall time spent simulating them, and
+  whether both ended at the same position;
 - with ``--method hybrid``: the same designs by ``method="hybrid"`` (a short swarm, then
   exact-gradient refinement; the swarm budgets of ``auv-excite design``'s hybrid
   defaults) beside the PSO's, with both times, both expected criteria and the ratios.
@@ -176,12 +177,16 @@ def envelope_rows(problem: DesignProblem, particles: int, iterations: int, stage
     simulated (the constraint samples' trajectories, the criterion samples' apart)."""
     import auv_excite.design.problem as problem_module
 
-    rows, real = [], problem_module._Setup.sim_rows
+    rows, spent, real = [], [0.0], problem_module._Setup.sim_rows
     limit = problem_module._PARTIAL_MIN_SAMPLES
 
     def counted(self, theta, *args, **kwargs):
         rows.append(len(theta))
-        return real(self, theta, *args, **kwargs)
+        t0 = time.perf_counter()
+        try:
+            return real(self, theta, *args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - t0
 
     problem_module._Setup.sim_rows = counted
     problem_module._PARTIAL_MIN_SAMPLES = limit if staged else 10**9
@@ -192,6 +197,7 @@ def envelope_rows(problem: DesignProblem, particles: int, iterations: int, stage
         problem_module._PARTIAL_MIN_SAMPLES = limit
     out["method"] = "pso, partial envelope check" if staged else "pso, envelope in one pass"
     out["envelope_rows"] = sum(rows)
+    out["envelope_s"] = spent[0]  # wall time in the swarm's envelope simulations
     return out
 
 
@@ -305,8 +311,10 @@ def main() -> None:
                 out["sixdof_design"]["envelope_rows"] / one["envelope_rows"]
             )
             rows = (out["sixdof_design"]["envelope_rows"], one["envelope_rows"])
-            print(f"  envelope rows {rows[0]} against {rows[1]} ({rows[0] / rows[1]:.2f})",
-                  flush=True)  # fmt: skip
+            spent = (out["sixdof_design"]["envelope_s"], one["envelope_s"])
+            print(f"  envelope rows {rows[0]} against {rows[1]} ({rows[0] / rows[1]:.2f}); "
+                  f"their simulation {spent[0]:.1f} s against {spent[1]:.1f} s "
+                  f"({spent[0] / spent[1]:.2f})", flush=True)  # fmt: skip
             out["sixdof_envelope"] = cmp
         else:
             out["sixdof_design"] = run_design(six, 30, a.sixdof_iterations)
