@@ -873,11 +873,11 @@ def test_a_vehicle_behind_the_player_tags_the_whole_window_before_letting_go():
 
 @pytest.mark.realtime
 def test_the_owners_neutral_after_its_end_is_received_and_other_late_commands_refused():
-    """The end overtakes the closing neutral command (the trial key is read first): the
-    owner's neutral is counted as received, once; after the release, a second neutral, a
-    neutral from another publisher and a deflection from the owner are refused, and the
-    fins stay neutral. A trial released by its command timeout (a silent player) takes no
-    neutral command afterwards either."""
+    """The end overtakes the closing neutral commands (the trial key is read first): the
+    owner's neutrals are counted as received (a player sends three before an abort); after
+    the release, a neutral from another publisher and a deflection from the owner are
+    refused, and the fins stay neutral. A trial released by its command timeout (a silent
+    player) takes no neutral command afterwards."""
     z_sim, z_play, z_other, z_probe = mesh(free_tcp_ports(4))
     sim = Node(run_sim, SimConfig(rate_factor=4.0, sigma=SIGMA, zenoh=z_sim))
     sim.start()
@@ -927,9 +927,9 @@ def test_the_owners_neutral_after_its_end_is_received_and_other_late_commands_re
         owner.close()
         other.close()
         summary = sim.finish()
-    assert summary.commands == 6  # t-gone's, t-late's four and its owner's neutral
+    assert summary.commands == 7  # t-gone's, t-late's four and its owner's two neutrals
     assert summary.command_timeouts == 1
-    assert summary.refused == {KEYS.cmd: {"ownership": 4}}, summary.refused
+    assert summary.refused == {KEYS.cmd: {"ownership": 3}}, summary.refused
     assert all(x.u_applied == {"delta_r": 0.0} and x.trial_id == "" for x in after), after
 
 

@@ -24,10 +24,11 @@ runs behind the player still tags them), as does a player that
 falls silent for ``command_timeout`` seconds (killed, cut off): the fins go to neutral,
 no command is held (``cmd_seq`` -1) and the samples carry no trial id, so the vehicle never
 holds a finished or dead player's last command. Commands that name a released trial are
-refused afterwards, except one closing neutral command from the owner of a trial its
-``end`` or ``aborted`` released: the trial key is read first in a tick, so an end that
-arrives with the neutral command releases the trial before that is read; it is counted as
-received and changes nothing (the fins are neutral already).
+refused afterwards, except the closing neutral commands from the owner of a trial its
+``end`` or ``aborted`` released (a player sends one before its end, three before an
+abort): the trial key is read first in a tick, so an end that arrives with them releases
+the trial before they are read; they are counted as received and change nothing (the fins
+are neutral already).
 """
 
 from __future__ import annotations
@@ -396,7 +397,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
         held_cmd: tuple[int, int, int] = (-1, 0, 0)  # seq, stamp, receive time
         trial_id, k, send_theta = "", 0, True
         owned: _Owned | None = None
-        # trials that ended -> the zid whose closing neutral command is still due ("": none)
+        # trials that ended -> the zid whose closing neutral commands are taken ("": none)
         released: dict[str, str] = {}
 
         def release(why: str) -> None:
@@ -450,8 +451,7 @@ def run_sim(config: SimConfig, stop: threading.Event) -> SimSummary:
                     return
                 if owned is None and msg.trial_id in released:
                     if msg.neutral and item.zid and item.zid == released[msg.trial_id]:
-                        released[msg.trial_id] = ""  # once: the owner's closing neutral
-                        summary.commands += 1
+                        summary.commands += 1  # the owner's closing neutral, after its end
                         return
                     refuse(item, f"command for trial {msg.trial_id!r}, which has ended")
                     return
