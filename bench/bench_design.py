@@ -307,11 +307,9 @@ def main() -> None:
             one = envelope_rows(six, 30, a.sixdof_iterations, staged=False)
             out["sixdof_design"] = envelope_rows(six, 30, a.sixdof_iterations, staged=True)
             cmp = compare("6-DOF envelope check, partial vs one pass", one, out["sixdof_design"])
-            cmp["envelope_rows_ratio"] = (
-                out["sixdof_design"]["envelope_rows"] / one["envelope_rows"]
-            )
             rows = (out["sixdof_design"]["envelope_rows"], one["envelope_rows"])
             spent = (out["sixdof_design"]["envelope_s"], one["envelope_s"])
+            cmp["envelope_rows_ratio"] = rows[0] / rows[1]
             print(f"  envelope rows {rows[0]} against {rows[1]} ({rows[0] / rows[1]:.2f}); "
                   f"their simulation {spent[0]:.1f} s against {spent[1]:.1f} s "
                   f"({spent[0] / spent[1]:.2f})", flush=True)  # fmt: skip

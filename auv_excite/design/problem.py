@@ -884,9 +884,9 @@ class _Setup:
         return out
 
     def violation(self, ss, dev) -> np.ndarray:
-        s = self.sigma(ss)[:, self.cidx]
-        bound = self.lam - self.problem.margin_sigmas * s
-        return np.max(np.maximum(dev - bound, 0.0) / self.lam, axis=1)
+        """max_c max(dev_c − bound_c, 0) / λ_c: the relative exceedance of the bound
+        tightened by ``margin_sigmas`` σ_c, 0 inside it."""
+        return np.maximum(self.exceedance(ss, dev), 0.0)
 
     def exceedance(self, ss, dev) -> np.ndarray:
         """max_c (dev_c − bound_c) / λ_c: the violation before it is clipped at 0
@@ -957,7 +957,7 @@ class _Objective:
         Vx = np.zeros((P, kc))  # the extra samples' violations, where ``done``
         done = np.zeros((P, kc), dtype=bool)
 
-        def simulate(todo: np.ndarray) -> None:
+        def run_pairs(todo: np.ndarray) -> None:
             """Simulate the (particle, extra sample) pairs set in ``todo`` [P, kc] and not
             done yet. A row's numbers do not depend on the rows beside it (the evaluator
             pads every call), so a pair gives the same violation whichever call runs it."""
@@ -979,7 +979,7 @@ class _Objective:
         def complete(mask: np.ndarray) -> np.ndarray:
             if not mask.any():
                 return np.empty(0)
-            simulate(np.broadcast_to(mask[:, None], done.shape))
+            run_pairs(np.broadcast_to(mask[:, None], done.shape))
             return agg(np.concatenate([V[mask], Vx[mask]], axis=1), axis=1)
 
         staged = lazy and kc >= _PARTIAL_MIN_SAMPLES
@@ -988,7 +988,7 @@ class _Objective:
         def partial(mask: np.ndarray) -> np.ndarray:
             todo = np.zeros_like(done)
             todo[np.ix_(mask, first)] = True
-            simulate(todo)
+            run_pairs(todo)
             return bound(np.concatenate([V[mask], Vx[mask][:, first]], axis=1))
 
         if not lazy:

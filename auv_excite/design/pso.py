@@ -473,18 +473,20 @@ class ParticleSwarm:
         if lazy is not None:
             mask = np.ones(p, dtype=bool) if rival is None else self._better(cost, viol, *rival)
             if rival is not None and lazy.partial is not None and mask.any():
-                bound = self._violation(lazy.partial(mask.copy()), (int(mask.sum()),), "partial")
-                if np.any(bound < viol[mask] * (1.0 - 1e-9)):
-                    raise ValueError("LazyViolation.partial returned less than its lower bound")
-                viol[mask] = bound
+                viol[mask] = self._tighter(lazy.partial, mask, viol[mask], "partial")
                 mask &= self._better(cost, viol, *rival)
-            exact = self._violation(lazy.complete(mask.copy()), (int(mask.sum()),), "complete")
-            if np.any(exact < viol[mask] * (1.0 - 1e-9)):
-                raise ValueError("LazyViolation.complete returned less than its lower bound")
-            viol[mask] = exact
+            viol[mask] = self._tighter(lazy.complete, mask, viol[mask], "complete")
             self.checked = mask
         self.nfev += p
         return cost, viol
+
+    def _tighter(self, fn, mask: np.ndarray, floor: np.ndarray, what: str) -> np.ndarray:
+        """``fn(mask)`` of a :class:`LazyViolation` (``what`` names it), checked to be no
+        less than the bound ``floor`` it tightens."""
+        v = self._violation(fn(mask.copy()), (int(mask.sum()),), what)
+        if np.any(v < floor * (1.0 - 1e-9)):
+            raise ValueError(f"LazyViolation.{what} returned less than its lower bound")
+        return v
 
     @staticmethod
     def _violation(v, shape, what) -> np.ndarray:
